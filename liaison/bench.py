@@ -1,0 +1,110 @@
+"""Benchmarks: throughput of the bank, and the FilterPy reference it is compared with.
+
+``liaison bench`` prints one JSON object. Figures are wall-clock on a shared machine:
+compare ratios measured in the same run (``--reference``), not absolute numbers across
+runs.
+"""
+
+from __future__ import annotations
+
+import resource
+import sys
+import time
+
+import numpy as np
+
+from liaison.dynamics import acceleration, propagate, propagate_rk4
+from liaison.measurements import range_rangerate
+from liaison.montecarlo import run_trial
+from liaison.scenario import Scenario, get_preset
+from liaison.simulate import initial_true_state, simulate, trial_rng
+
+REFERENCE_RK4_SUBSTEPS = 10
+
+
+def peak_memory_mb() -> float:
+    """Peak resident set size of this process, MB (Linux reports ru_maxrss in KiB)."""
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return rss / (1024.0 * 1024.0) if sys.platform == "darwin" else rss / 1024.0
+
+
+def bench_engine(scenario: Scenario, trials: int = 2, seed: int = 0) -> dict:
+    """Time full trials of ``scenario`` (the first one also warms caches, so it is excluded)."""
+    run_trial(scenario.model_copy(update={"steps": 2}), 0, seed)  # warm-up
+    times = []
+    for i in range(trials):
+        t0 = time.perf_counter()
+        run_trial(scenario, i, seed)
+        times.append(time.perf_counter() - t0)
+    per_trial = float(np.median(times))
+    hyp_steps = scenario.hypothesis_count * scenario.steps
+    return {"seconds_per_trial": per_trial, "hypothesis_steps_per_second": hyp_steps / per_trial,
+            "microseconds_per_hypothesis_step": 1e6 * per_trial / hyp_steps, "trial_seconds": times}
+
+
+def bench_filterpy_reference(scenario: Scenario, hypotheses: int = 3, steps: int = 3, seed: int = 0) -> dict:
+    """The straightforward FilterPy MMAE: one UnscentedKalmanFilter per hypothesis, RK4 x 10.
+
+    Times ``hypotheses`` x ``steps`` hypothesis-steps on the scenario's first measurements.
+    """
+    from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
+
+    sim = simulate(scenario, trial_rng(seed, 0))
+    b, dt = scenario.body, scenario.dt
+    grid = np.geomspace(1e-3, 1e-1, hypotheses)
+    filters = []
+    for J2 in grid:
+        def fx(x, dt, J2=J2):
+            return propagate_rk4(x.reshape(2, 6), dt, b.mu, b.radius, J2, 0.0, REFERENCE_RK4_SUBSTEPS).reshape(12)
+        pts = MerweScaledSigmaPoints(12, alpha=scenario.ukf.alpha, beta=scenario.ukf.beta, kappa=scenario.ukf.kappa)
+        f = UnscentedKalmanFilter(dim_x=12, dim_z=2, dt=dt, fx=fx, hx=range_rangerate, points=pts)
+        f.x, f.P = sim.x0_est.copy(), sim.P0.copy()
+        f.R = np.diag([scenario.measurement_noise.range_variance, scenario.measurement_noise.range_rate_variance])
+        f.Q = np.zeros((12, 12))
+        filters.append(f)
+    t0 = time.perf_counter()
+    for k in range(steps):
+        for f in filters:
+            f.predict()
+            f.update(sim.z[k])
+    elapsed = time.perf_counter() - t0
+    return {"seconds_per_hypothesis_step": elapsed / (hypotheses * steps), "hypothesis_steps": hypotheses * steps}
+
+
+def propagation_accuracy(scenario: Scenario, steps: int | None = None) -> dict:
+    """Max position error over one filter step, km, against SciPy DOP853 at rtol 1e-12.
+
+    Compares the engine's RKN8 (scenario substeps) and the reference RK4 x 10, over the
+    steps of a full trajectory of spacecraft 1 (periapsis passes included).
+    """
+    from scipy.integrate import solve_ivp
+
+    b, dt = scenario.body, scenario.dt
+    x = initial_true_state(scenario, [0.0, 0.0])[:6]
+    J2, J3 = scenario.true_coefficients()["J2"], scenario.true_coefficients()["J3"]
+
+    def f(_, y):
+        return np.concatenate([y[3:], acceleration(y[:3], b.mu, b.radius, J2, J3)])
+
+    err_rkn, err_rk4 = [], []
+    for _ in range(steps or scenario.steps):
+        ref = solve_ivp(f, (0, dt), x, method="DOP853", rtol=1e-12, atol=1e-12).y[:, -1]
+        err_rkn.append(np.abs(propagate(x, dt, b.mu, b.radius, J2, J3, scenario.propagator_substeps) - ref)[:3].max())
+        err_rk4.append(np.abs(propagate_rk4(x, dt, b.mu, b.radius, J2, J3, REFERENCE_RK4_SUBSTEPS) - ref)[:3].max())
+        x = ref
+    return {"rkn8_max_step_error_km": float(max(err_rkn)), "rk4x10_max_step_error_km": float(max(err_rk4)),
+            "range_sigma_km": float(np.sqrt(scenario.measurement_noise.range_variance))}
+
+
+def run_bench(preset: str = "vesta-j2", trials: int = 2, reference: bool = False) -> dict:
+    """The ``liaison bench`` JSON object."""
+    scenario = get_preset(preset)
+    out = {"preset": preset, "hypotheses": scenario.hypothesis_count, "steps": scenario.steps}
+    out.update(bench_engine(scenario, trials))
+    out["peak_memory_mb"] = peak_memory_mb()
+    out.update(propagation_accuracy(scenario))
+    if reference:
+        ref = bench_filterpy_reference(scenario)
+        out["filterpy_seconds_per_hypothesis_step"] = ref["seconds_per_hypothesis_step"]
+        out["speedup_vs_filterpy"] = ref["seconds_per_hypothesis_step"] * out["hypothesis_steps_per_second"]
+    return out

@@ -1,0 +1,323 @@
+"""Cramer-Rao lower bound on the zonal coefficients: an observability diagnostic.
+
+For a scenario and its two initial true anomalies, the batch Fisher information of the
+inter-satellite range and range-rate measurements at steps ``k = 1..K`` (``t_k = k dt``)
+is
+
+    F = sum_k H_k^T R^-1 H_k + blkdiag(P0^-1, 0),
+
+with ``H_k = d z_k / d theta`` (2 x (12 + nJ)), ``theta = [x0 (12), J (nJ)]`` the
+initial two-spacecraft state ``[r1, v1, r2, v2]`` and the estimated coefficients, all
+evaluated along the TRUE trajectory (truth model coefficients of
+:meth:`Scenario.true_coefficients`). The prior P0 acts on the 12 states only; there is
+no prior on J. Process noise is ignored (deterministic dynamics): with the paper's
+``Q`` it is many orders of magnitude below the measurement information. The bound is
+``cov(theta_hat) >= F^-1`` for any unbiased estimator using the same data and prior.
+
+Sensitivities
+-------------
+``H_k`` comes from central finite differences of the full nonlinear propagation with
+the project's propagator (:func:`liaison.dynamics.propagate`, the same fixed RKN8 step
+``dt / propagator_substeps`` the filters use). Each spacecraft's dynamics depends only
+on its own state and on J, so the perturbed runs are batched per spacecraft:
+``1 + 2 (6 + nJ)`` trajectories each. The step of parameter ``i`` is
+``rel_step * scale_i`` with ``scale`` = ``|r0|`` (km) for positions, ``|v0|`` (km/s)
+for velocities and ``max(|J_true|, J_STEP_FLOOR)`` for a coefficient. With an order-8
+integrator of fixed step the map ``theta -> z_k`` is smooth in theta, so the central
+difference error is ``O(h^2)`` plus round-off ``O(eps / h)``; ``DEFAULT_REL_STEP``
+balances them (see ``tests/test_crlb.py``, which compares two steps a decade apart).
+
+Units: km, s, km/s; J dimensionless.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from liaison.dynamics import propagate
+from liaison.measurements import range_rangerate
+from liaison.orbits import elements_to_cartesian
+
+DEFAULT_REL_STEP = 1e-5
+J_STEP_FLOOR = 1e-4  # scale of the J step when the true value is 0 (J absent from the truth)
+NU0_DRAW_DEG = (0.0, 359.0)  # the trials' uniform draw of a free initial true anomaly
+
+
+# --- trajectories and sensitivities --------------------------------------------------
+
+def initial_states(scenario, nu0_deg) -> np.ndarray:
+    """Initial Cartesian states of both spacecraft.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    nu0_deg : (..., 2) deg, initial true anomalies of spacecraft 1 and 2
+
+    Returns
+    -------
+    (..., 2, 6) km, km/s.
+    """
+    nu0 = np.asarray(nu0_deg, float)
+    states = []
+    for k, orbit in enumerate(scenario.orbits):
+        states.append(elements_to_cartesian(scenario.body.mu, orbit.a, orbit.e, orbit.i,
+                                            orbit.raan, orbit.argp, nu0[..., k]))
+    return np.stack(states, axis=-2)
+
+
+def _step_sizes(x0, J_true, rel_step) -> np.ndarray:
+    """Finite-difference steps per spacecraft and parameter.
+
+    Parameters
+    ----------
+    x0 : (..., 2, 6) km, km/s;  J_true : (nJ,);  rel_step : dimensionless
+
+    Returns
+    -------
+    (..., 2, 6 + nJ): km for positions, km/s for velocities, dimensionless for J.
+    """
+    rn = np.linalg.norm(x0[..., :3], axis=-1, keepdims=True)
+    vn = np.linalg.norm(x0[..., 3:], axis=-1, keepdims=True)
+    state_scale = np.concatenate([np.repeat(rn, 3, -1), np.repeat(vn, 3, -1)], axis=-1)
+    j_scale = np.broadcast_to(np.maximum(np.abs(J_true), J_STEP_FLOOR), x0.shape[:-1] + (len(J_true),))
+    return rel_step * np.concatenate([state_scale, j_scale], axis=-1)
+
+
+def _perturbed_batch(scenario, x0, h):
+    """Nominal and +-perturbed initial states and coefficients per spacecraft.
+
+    Column 0 is the nominal run; columns ``1 + 2i`` and ``2 + 2i`` perturb parameter
+    ``i`` (6 own states, then the estimated J) by ``+h_i`` and ``-h_i``.
+
+    Parameters
+    ----------
+    x0 : (..., 2, 6);  h : (..., 2, p) with p = 6 + nJ
+
+    Returns
+    -------
+    states (..., 2, 1 + 2p, 6), J2 and J3 (..., 2, 1 + 2p).
+    """
+    p = h.shape[-1]
+    names = scenario.estimated
+    truth = scenario.true_coefficients()
+    m = 1 + 2 * p
+    states = np.repeat(x0[..., None, :], m, axis=-2).copy()
+    coeffs = {c: np.full(x0.shape[:-1] + (m,), truth[c]) for c in ("J2", "J3")}
+    for i in range(p):
+        for col, sign in ((1 + 2 * i, 1.0), (2 + 2 * i, -1.0)):
+            if i < 6:
+                states[..., col, i] += sign * h[..., i]
+            else:
+                coeffs[names[i - 6]][..., col] += sign * h[..., i]
+    return states, coeffs["J2"], coeffs["J3"]
+
+
+def _propagate_steps(scenario, states, J2, J3) -> np.ndarray:
+    """States at steps 1..K with the project's propagator. (..., 6) -> (K, ..., 6)."""
+    out = np.empty((scenario.steps,) + states.shape)
+    x = states
+    for k in range(scenario.steps):
+        x = propagate(x, scenario.dt, scenario.body.mu, scenario.body.radius, J2, J3,
+                      substeps=scenario.propagator_substeps)
+        out[k] = x
+    return out
+
+
+def measurement_sensitivities(scenario, nu0_deg, rel_step: float = DEFAULT_REL_STEP):
+    """True measurements and their sensitivities at steps 1..K.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    nu0_deg : (..., 2) deg, initial true anomalies
+    rel_step : relative finite-difference step (see the module docstring)
+
+    Returns
+    -------
+    z : (K, ..., 2) true [range km, range-rate km/s]
+    H : (K, ..., 2, 12 + nJ) dz/dtheta, theta = [r1, v1, r2, v2, J...]
+    """
+    names = scenario.estimated
+    truth = scenario.true_coefficients()
+    J_true = np.array([truth[c] for c in names])
+    nJ = len(names)
+    x0 = initial_states(scenario, nu0_deg)
+    h = _step_sizes(x0, J_true, rel_step)
+    states, J2, J3 = _perturbed_batch(scenario, x0, h)
+    traj = _propagate_steps(scenario, states, J2, J3)  # (K, ..., 2, m, 6)
+    sc1, sc2 = traj[..., 0, :, :], traj[..., 1, :, :]  # (K, ..., m, 6)
+    nom1, nom2 = sc1[..., :1, :], sc2[..., :1, :]
+    z = range_rangerate(np.concatenate([nom1, nom2], axis=-1))[..., 0, :]
+
+    # measurements with spacecraft 1 perturbed, spacecraft 2 perturbed, both (same J)
+    z1 = range_rangerate(np.concatenate([sc1, np.broadcast_to(nom2, sc1.shape)], axis=-1))
+    z2 = range_rangerate(np.concatenate([np.broadcast_to(nom1, sc2.shape), sc2], axis=-1))
+    zb = range_rangerate(np.concatenate([sc1, sc2], axis=-1))  # (K, ..., m, 2)
+
+    def diff(zz, i, hi):
+        return (zz[..., 1 + 2 * i, :] - zz[..., 2 + 2 * i, :]) / (2.0 * hi[..., None])
+
+    cols = [diff(z1, i, h[..., 0, i]) for i in range(6)]
+    cols += [diff(z2, i, h[..., 1, i]) for i in range(6)]
+    cols += [diff(zb, 6 + j, h[..., 0, 6 + j]) for j in range(nJ)]
+    return z, np.stack(cols, axis=-1)
+
+
+# --- Fisher information and the bound --------------------------------------------------
+
+def prior_information(scenario, nJ: int) -> np.ndarray:
+    """blkdiag(P0^-1, 0): (12 + nJ, 12 + nJ), P0 from ``scenario.initial_covariance``."""
+    p0 = scenario.initial_covariance
+    per_sc = [1.0 / p0.position_variance] * 3 + [1.0 / p0.velocity_variance] * 3
+    return np.diag(per_sc * 2 + [0.0] * nJ)
+
+
+def fisher_information(scenario, nu0_deg=None, rel_step: float = DEFAULT_REL_STEP,
+                       with_prior: bool = True) -> np.ndarray:
+    """Batch Fisher information F = sum_k H_k^T R^-1 H_k (+ blkdiag(P0^-1, 0)).
+
+    Parameters
+    ----------
+    scenario : Scenario
+    nu0_deg : (..., 2) deg or None (see :func:`default_anomalies`)
+    rel_step : relative finite-difference step
+    with_prior : add the P0 prior on the 12 states
+
+    Returns
+    -------
+    (..., 12 + nJ, 12 + nJ), units of 1/(theta_i theta_j).
+    """
+    nu0 = default_anomalies(scenario) if nu0_deg is None else np.asarray(nu0_deg, float)
+    _, H = measurement_sensitivities(scenario, nu0, rel_step)
+    mn = scenario.measurement_noise
+    r_inv = np.array([1.0 / mn.range_variance, 1.0 / mn.range_rate_variance])
+    F = np.einsum("k...ai,a,k...aj->...ij", H, r_inv, H)
+    if with_prior:
+        F = F + prior_information(scenario, len(scenario.estimated))
+    return 0.5 * (F + np.swapaxes(F, -1, -2))
+
+
+def bound_from_fisher(F: np.ndarray):
+    """Invert a Fisher matrix through its unit-diagonal (correlation) form.
+
+    Parameters
+    ----------
+    F : (n, n) symmetric positive semi-definite
+
+    Returns
+    -------
+    cov : (n, n) F^-1, or None if F is numerically singular
+    cond : float, condition number of D^-1/2 F D^-1/2 with D = diag(F) (scale-free)
+    """
+    d = np.sqrt(np.diag(F))
+    if not np.all(d > 0):
+        return None, float("inf")
+    Fn = F / np.outer(d, d)
+    w, V = np.linalg.eigh(Fn)
+    cond = float(w[-1] / w[0]) if w[0] > 0 else float("inf")
+    if not (w[0] > w[-1] * 1e-15):
+        return None, cond
+    cov = (V / w) @ V.T / np.outer(d, d)
+    return 0.5 * (cov + cov.T), cond
+
+
+def default_anomalies(scenario) -> np.ndarray:
+    """(2,) deg: each orbit's fixed ``true_anomaly``, or 0.0 where it is None."""
+    return np.array([0.0 if o.true_anomaly is None else float(o.true_anomaly) for o in scenario.orbits])
+
+
+def _summary(scenario, F, nu0) -> dict:
+    """JSON-ready bound for one Fisher matrix (see :func:`crlb`)."""
+    names = scenario.estimated
+    truth = scenario.true_coefficients()
+    J_true = [float(truth[c]) for c in names]
+    nJ = len(names)
+    cov, cond = bound_from_fisher(F)
+    finite_cond = cond if np.isfinite(cond) else None
+    if cov is None:
+        return {"J_names": names, "J_true": J_true, "sigma_J": [None] * nJ,
+                "sigma_J_rel_percent": [None] * nJ, "sigma_x0": [None] * 12,
+                "correlation_J": [[None] * nJ for _ in range(nJ)],
+                "nu0_deg": [float(v) for v in nu0], "steps": int(scenario.steps),
+                "condition_number": finite_cond}
+    sig = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    sJ = sig[12:]
+    corr = cov[12:, 12:] / np.outer(sJ, sJ)
+    rel = [float(100.0 * s / abs(t)) if t != 0 else None for s, t in zip(sJ, J_true)]
+    return {"J_names": names, "J_true": J_true, "sigma_J": [float(s) for s in sJ],
+            "sigma_J_rel_percent": rel, "sigma_x0": [float(s) for s in sig[:12]],
+            "correlation_J": [[float(c) for c in row] for row in corr],
+            "nu0_deg": [float(v) for v in nu0], "steps": int(scenario.steps),
+            "condition_number": finite_cond}
+
+
+def crlb(scenario, nu0_deg=None, rel_step: float = DEFAULT_REL_STEP) -> dict:
+    """Cramer-Rao lower bound for one pair of initial true anomalies.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    nu0_deg : (2,) deg or None: each orbit's fixed ``true_anomaly``, 0.0 where None
+    rel_step : relative finite-difference step
+
+    Returns
+    -------
+    JSON-ready dict: ``J_names``, ``J_true``, ``sigma_J`` (bound, dimensionless),
+    ``sigma_J_rel_percent`` (100 sigma_J/|J_true|, null if J_true = 0), ``sigma_x0``
+    (12 bounds on the initial state, km and km/s), ``correlation_J`` (nJ x nJ),
+    ``nu0_deg`` (2), ``steps`` (K), ``condition_number`` (of the unit-diagonal Fisher
+    matrix, null if infinite). Bounds are null if F is numerically singular.
+    """
+    nu0 = default_anomalies(scenario) if nu0_deg is None else np.asarray(nu0_deg, float).reshape(2)
+    F = fisher_information(scenario, nu0, rel_step)
+    return _summary(scenario, F, nu0)
+
+
+def draw_anomalies(scenario, n: int, seed: int = 0) -> np.ndarray:
+    """(n, 2) deg: free anomalies drawn uniformly in [0, 359] deg (as the trials do),
+    fixed ones repeated. Uses ``numpy.random.default_rng(seed)``."""
+    rng = np.random.default_rng(seed)
+    draws = rng.uniform(*NU0_DRAW_DEG, size=(n, 2))
+    fixed = [o.true_anomaly for o in scenario.orbits]
+    for k, value in enumerate(fixed):
+        if value is not None:
+            draws[:, k] = value
+    return draws
+
+
+def crlb_over_anomalies(scenario, n: int = 8, seed: int = 0,
+                        rel_step: float = DEFAULT_REL_STEP) -> dict:
+    """The bound's spread over random initial true anomalies.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    n : number of anomaly pairs (>= 1)
+    seed : seed of ``numpy.random.default_rng`` for the draws
+
+    Returns
+    -------
+    JSON-ready dict: ``J_names``, ``J_true``, ``n``, ``seed``, ``steps``,
+    ``sigma_J_median``/``_min``/``_max`` and ``sigma_J_rel_percent_median``/``_min``/
+    ``_max`` (per J, over the finite draws), ``n_singular`` (draws with no finite
+    bound) and ``samples``: the :func:`crlb` dict of every draw.
+    """
+    if int(n) != n or n < 1:
+        raise ValueError(f"n must be a positive integer, got {n!r}")
+    nu0 = draw_anomalies(scenario, int(n), seed)
+    F = fisher_information(scenario, nu0, rel_step)  # (n, p, p), one vectorised batch
+    samples = [_summary(scenario, F[i], nu0[i]) for i in range(int(n))]
+    names = scenario.estimated
+    out = {"J_names": names, "J_true": samples[0]["J_true"], "n": int(n), "seed": int(seed),
+           "steps": int(scenario.steps)}
+    good = [s for s in samples if s["sigma_J"][0] is not None]
+    out["n_singular"] = len(samples) - len(good)
+    for key in ("sigma_J", "sigma_J_rel_percent"):
+        for stat, fn in (("median", np.median), ("min", np.min), ("max", np.max)):
+            vals = []
+            for j in range(len(names)):
+                col = [s[key][j] for s in good if s[key][j] is not None]
+                vals.append(float(fn(col)) if col else None)
+            out[f"{key}_{stat}"] = vals
+    out["samples"] = samples
+    return out

@@ -1,0 +1,191 @@
+"""Two-body plus zonal J2/J3 dynamics and the fixed-step propagator.
+
+Equations are those of the paper (AAS 26-685, "Dynamics Model"): the zonal
+disturbing potentials
+
+    Phi_J2 = J2/2 mu/r (R/r)^2 (3 cos^2 phi - 1)
+    Phi_J3 = J3/2 mu/r (R/r)^3 (5 cos^3 phi - 3 cos phi),   cos phi = z / r
+
+and a = -mu r / r^3 - grad(Phi_J2) - grad(Phi_J3), with the gradients written out
+component by component in the paper. Units: km, s, km/s, km/s^2.
+
+Array convention: positions are ``(..., 3)`` and states ``(..., 6)`` (r then v) or
+``(..., 12)`` for the two-spacecraft state ``[r1, v1, r2, v2]``. Coefficient arrays
+(``J2``, ``J3``) broadcast against the leading axes ``...``.
+
+The propagator is a fixed-step explicit Runge-Kutta method of order 8: the
+Dormand-Prince 8(5,3) tableau (Hairer, Norsett & Wanner, "Solving ODEs I", the one
+SciPy's DOP853 uses), without its error estimator, written in Runge-Kutta-Nystrom
+form for r'' = a(r). The Nystrom form is algebraically the same method (its matrix is
+A @ A), but each stage forms only the position, half the work. See
+``tests/test_dynamics.py`` for its accuracy against SciPy's adaptive DOP853 at
+rtol 1e-12.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.integrate._ivp import dop853_coefficients as _dop853
+
+# --- Dormand-Prince 8 tableau in Nystrom form --------------------------------------
+N_STAGES = _dop853.N_STAGES  # 12 function evaluations per step
+_A = np.asarray(_dop853.A[:N_STAGES, :N_STAGES], dtype=float)
+RKN_C = np.asarray(_dop853.C[:N_STAGES], dtype=float)
+RKN_A = _A @ _A  # position weights of earlier stage accelerations
+RKN_B = np.asarray(_dop853.B, dtype=float)  # velocity weights
+RKN_BBAR = RKN_B @ _A  # position weights
+
+
+def potential(r, mu, R, J2=0.0, J3=0.0):
+    """Total potential Phi (km^2/s^2) with a = -grad(Phi).
+
+    Parameters
+    ----------
+    r : (..., 3) km
+    mu : km^3/s^2;  R : km;  J2, J3 : broadcast against ``r[..., 0]``
+
+    Returns
+    -------
+    (...) km^2/s^2: -mu/r + Phi_J2 + Phi_J3 (paper's expressions).
+    """
+    r = np.asarray(r, float)
+    rn = np.linalg.norm(r, axis=-1)
+    c = r[..., 2] / rn
+    phi_j2 = 0.5 * J2 * mu / rn * (R / rn) ** 2 * (3.0 * c**2 - 1.0)
+    phi_j3 = 0.5 * J3 * mu / rn * (R / rn) ** 3 * (5.0 * c**3 - 3.0 * c)
+    return -mu / rn + phi_j2 + phi_j3
+
+
+def acceleration(r, mu, R, J2=0.0, J3=0.0):
+    """Gravitational acceleration, two-body plus J2 and J3.
+
+    Parameters
+    ----------
+    r : (..., 3) km
+    mu : km^3/s^2;  R : km;  J2, J3 : broadcast against ``r[..., 0]``
+
+    Returns
+    -------
+    (..., 3) km/s^2
+    """
+    r = np.asarray(r, float)
+    ax, ay, az = _acceleration_xyz(r[..., 0], r[..., 1], r[..., 2], mu, R, J2, J3)
+    return np.stack([ax, ay, az], axis=-1)
+
+
+def _acceleration_xyz(x, y, z, mu, R, J2, J3, with_j3=True):
+    """Acceleration components from position components (all km, km/s^2).
+
+    The paper's gradients, regrouped so that the x and y components share one factor:
+    a_x = x [-mu/r^3 + k2/r^5 (5 s^2 - 1) + k3/r^7 z (7 s^2 - 3)], s = z/r,
+    k2 = 3/2 J2 mu R^2, k3 = 5/2 J3 mu R^3, and
+    a_z = z [-mu/r^3 + k2/r^5 (5 s^2 - 3)] + J3 mu R^3/(2 r^5) (35 s^4 - 30 s^2 + 3).
+    """
+    ir2 = 1.0 / (x * x + y * y + z * z)
+    ir = np.sqrt(ir2)
+    ir3 = ir * ir2
+    ir5 = ir3 * ir2
+    s = z * ir
+    s2 = s * s
+    two_body = -mu * ir3
+    j2_term = (1.5 * mu * R**2) * J2 * ir5
+    f_xy = two_body + j2_term * (5.0 * s2 - 1.0)
+    f_z = two_body + j2_term * (5.0 * s2 - 3.0)
+    az = f_z * z
+    if with_j3:
+        ir7 = ir5 * ir2
+        f_xy = f_xy + (2.5 * mu * R**3) * J3 * ir7 * z * (7.0 * s2 - 3.0)
+        az = az + (0.5 * mu * R**3) * J3 * ir5 * ((35.0 * s2 - 30.0) * s2 + 3.0)
+    return f_xy * x, f_xy * y, az
+
+
+def process_noise(dt: float, sigma_a2: float, n_spacecraft: int = 2) -> np.ndarray:
+    """Discrete white-noise-acceleration covariance Q = blkdiag(Qb, Qb) (paper eq. for Q).
+
+    Parameters
+    ----------
+    dt : s;  sigma_a2 : (km/s^2)^2 / (1/s), spectral density of the unmodelled acceleration.
+
+    Returns
+    -------
+    (6 n, 6 n) with blocks [[dt^3/3 I, dt^2/2 I], [dt^2/2 I, dt I]] * sigma_a2.
+    """
+    eye = np.eye(3)
+    qb = sigma_a2 * np.block([[dt**3 / 3 * eye, dt**2 / 2 * eye], [dt**2 / 2 * eye, dt * eye]])
+    return np.kron(np.eye(n_spacecraft), qb)
+
+
+def propagate(x, dt, mu, R, J2=0.0, J3=0.0, substeps=1):
+    """Propagate single-spacecraft states over ``dt`` with the fixed-step RKN8 method.
+
+    Parameters
+    ----------
+    x : (..., 6) km, km/s
+    dt : s (may be negative)
+    mu, R : body constants; J2, J3 : broadcast against ``x[..., 0]``
+    substeps : number of equal steps inside ``dt``
+
+    Returns
+    -------
+    (..., 6) state after ``dt``.
+    """
+    x = np.asarray(x, float)
+    shape = x.shape[:-1]
+    flat = x.reshape(-1, 6).T  # (6, n) component-major for speed
+    j2 = np.broadcast_to(np.asarray(J2, float), shape).reshape(-1)
+    j3 = np.broadcast_to(np.asarray(J3, float), shape).reshape(-1)
+    r, v = propagate_components(flat[:3], flat[3:], dt, mu, R, j2, j3, substeps)
+    return np.concatenate([r, v]).T.reshape(x.shape)
+
+
+def propagate_components(r, v, dt, mu, R, J2, J3, substeps=1):
+    """Hot-path propagator on component-major arrays.
+
+    Parameters
+    ----------
+    r, v : (3, n) km and km/s, contiguous rows
+    J2, J3 : (n,) or scalars
+    substeps : int, equal RKN8 steps of dt/substeps each
+
+    Returns
+    -------
+    r, v : (3, n) after dt.
+    """
+    with_j3 = np.any(np.asarray(J3) != 0.0)
+    h = dt / substeps
+    n = r.shape[1]
+    acc = np.empty((N_STAGES, 3, n))
+    flat = acc.reshape(N_STAGES, 3 * n)  # a view: stage combinations are one BLAS gemv
+    a_h2, bbar_h2, b_h = (h * h) * RKN_A, (h * h) * RKN_BBAR, h * RKN_B
+    for _ in range(substeps):
+        for s in range(N_STAGES):
+            if s == 0:
+                rs = r
+            else:
+                rs = (a_h2[s, :s] @ flat[:s]).reshape(3, n)
+                rs += r
+                rs += (h * RKN_C[s]) * v
+            acc[s] = _acceleration_xyz(rs[0], rs[1], rs[2], mu, R, J2, J3, with_j3)
+        r = r + h * v + (bbar_h2 @ flat).reshape(3, n)
+        v = v + (b_h @ flat).reshape(3, n)
+    return r, v
+
+
+def propagate_rk4(x, dt, mu, R, J2=0.0, J3=0.0, substeps=10):
+    """Classical RK4 with fixed substeps: the FilterPy-reference propagator, for comparison.
+
+    Shapes as :func:`propagate`.
+    """
+    x = np.asarray(x, float)
+    h = dt / substeps
+
+    def f(y):
+        return np.concatenate([y[..., 3:], acceleration(y[..., :3], mu, R, J2, J3)], axis=-1)
+
+    for _ in range(substeps):
+        k1 = f(x)
+        k2 = f(x + 0.5 * h * k1)
+        k3 = f(x + 0.5 * h * k2)
+        k4 = f(x + h * k3)
+        x = x + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return x

@@ -1,0 +1,267 @@
+"""The LiAISON MMAE-UKF estimator on any range/range-rate series.
+
+:func:`estimate` runs the paper's whole method on a measurement series: a bank of UKFs,
+one per (J2, J3) hypothesis, Bayes weights, MMSE fusion, and the Psi(t) refinement. It
+works on simulated data (:mod:`liaison.simulate`) and on a user's own data (times,
+range, range-rate, with an initial state and covariance).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from liaison import mmae, ukf
+from liaison.dynamics import process_noise
+from liaison.measurements import measurement_noise
+from liaison.scenario import COEFFICIENTS, Scenario
+
+
+class Cancelled(Exception):
+    """Raised when ``should_stop()`` asks a running estimate to stop."""
+
+
+class DivergenceError(FloatingPointError):
+    """Every hypothesis of the bank produced a non-finite value."""
+
+
+@dataclass(frozen=True)
+class FilterConfig:
+    """What the estimator needs from a scenario (all SI-like units: km, s).
+
+    mu : km^3/s^2;  radius : km;  fixed : non-estimated coefficients held at known values;
+    grid : initial :class:`liaison.mmae.Grid`;  weights : UKF weights;
+    sigma_a2 : process-noise spectral density, km^2/s^3;  R : (2, 2) measurement noise;
+    psi_threshold : percent;  refinement : "paper" or "robust";  substeps : RKN8 steps per dt;
+    close_approach_gate : sigmas, 0 disables (see :func:`close_approach`)
+    """
+
+    mu: float
+    radius: float
+    fixed: dict
+    grid: mmae.Grid
+    weights: ukf.Weights
+    sigma_a2: float
+    R: np.ndarray
+    psi_threshold: float
+    refinement: str
+    substeps: int = 1
+    close_approach_gate: float = 0.0
+
+    @classmethod
+    def from_scenario(cls, s: Scenario) -> "FilterConfig":
+        return cls(
+            mu=s.body.mu, radius=s.body.radius, fixed=s.filter_fixed_coefficients(),
+            grid=mmae.grid_from_specs(s.mmae.grids),
+            weights=ukf.Weights(L=ukf.L_STATE, alpha=s.ukf.alpha, beta=s.ukf.beta, kappa=s.ukf.kappa),
+            sigma_a2=s.process_noise.spectral_density,
+            R=measurement_noise(s.measurement_noise.range_variance, s.measurement_noise.range_rate_variance),
+            psi_threshold=s.mmae.psi_threshold, refinement=s.mmae.refinement, substeps=s.propagator_substeps,
+            close_approach_gate=s.ukf.close_approach_gate,
+        )
+
+    def dynamics_coefficients(self, J: np.ndarray):
+        """(N, nJ) estimated values -> (J2, J3) arrays (N,) for the dynamics model."""
+        cols = {name: J[:, c] for c, name in enumerate(self.grid.names)}
+        n = J.shape[0]
+        return tuple(cols.get(name, np.full(n, self.fixed.get(name, 0.0))) for name in COEFFICIENTS)
+
+
+@dataclass
+class EstimateResult:
+    """Per-step history of the fused estimate (K measurements, nJ coefficients).
+
+    t : (K+1,) s;  x : (K+1, 12);  P : (K+1, 12, 12);  J, sigma_J : (K+1, nJ);
+    psi : (K+1,) percent;  nis : (K,);  innovation : (K, 2);
+    refine_steps : steps k at which the grid was refined (after measurement k);
+    gated_steps : steps whose measurement was skipped at a close approach;
+    repairs : covariance repairs plus non-finite hypotheses dropped;
+    grids : list of (step, axes) for every grid used, the initial one at step 0.
+    """
+
+    J_names: tuple[str, ...]
+    t: np.ndarray
+    x: np.ndarray
+    P: np.ndarray
+    J: np.ndarray
+    sigma_J: np.ndarray
+    psi: np.ndarray
+    nis: np.ndarray
+    innovation: np.ndarray
+    refine_steps: list = field(default_factory=list)
+    gated_steps: list = field(default_factory=list)
+    repairs: int = 0
+    grids: list = field(default_factory=list)
+    final_weights: np.ndarray | None = None
+
+
+def estimate(times, z, x0, P0, config: FilterConfig, t0: float = 0.0,
+             on_step=None, should_stop=None) -> EstimateResult:
+    """Run the MMAE-UKF bank over a measurement series.
+
+    Parameters
+    ----------
+    times : (K,) s, strictly increasing, after ``t0``
+    z : (K, 2) range km, range-rate km/s
+    x0 : (12,) initial estimate at ``t0``;  P0 : (12, 12) its covariance
+    config : :class:`FilterConfig`
+    on_step : optional callable(dict) after each step (see docs/engine-api.md)
+    should_stop : optional callable() -> bool, polled each step; True raises :class:`Cancelled`
+
+    Returns
+    -------
+    :class:`EstimateResult`
+    """
+    times, z = np.asarray(times, float), np.asarray(z, float)
+    K = times.size
+    _check_inputs(times, z, x0, P0, t0)
+    grid = config.grid
+    N = grid.size
+    bank_x = np.tile(np.asarray(x0, float), (N, 1))
+    bank_P = np.tile(np.asarray(P0, float), (N, 1, 1))
+    log_w = mmae.uniform_log_weights(N)
+    J_bank = grid.values
+    hist = _History.start(K, grid, x0, P0, t0)
+    t_prev = t0
+    for k in range(1, K + 1):
+        if should_stop is not None and should_stop():
+            raise Cancelled(f"stopped before step {k}")
+        dt = times[k - 1] - t_prev
+        t_prev = times[k - 1]
+        Q = process_noise(dt, config.sigma_a2)
+        J2, J3 = config.dynamics_coefficients(J_bank)
+        pred = ukf.predict_bank(bank_x, bank_P, dt, J2, J3, config.mu, config.radius, Q,
+                                config.weights, config.substeps)
+        post = ukf.update(pred, z[k - 1], config.R, Q, config.weights)
+        hist.repairs += pred.repairs
+        w_prior = np.exp(log_w)
+        if config.close_approach_gate > 0 and close_approach(pred, w_prior, config.close_approach_gate):
+            hist.gated_steps.append(k)  # measurement not used: keep the prediction and the weights
+            bank_x, bank_P, w = pred.x, pred.P, w_prior
+        else:
+            loglik, dropped = _finite_loglik(post)
+            hist.repairs += dropped
+            log_w = mmae.bayes_update(log_w, loglik)
+            w = np.exp(log_w)
+            bank_x, bank_P = post.x, post.P
+            if dropped:
+                bank_x, bank_P = _replace_nonfinite(bank_x, bank_P, w)
+        x_f, P_f, J_f, sJ_f = mmae.fuse(w, bank_x, bank_P, J_bank)
+        psi_k = mmae.psi(w)
+        hist.record(k, times[k - 1], x_f, P_f, J_f, sJ_f, psi_k, *_fused_innovation(w_prior, post, z[k - 1]))
+        refined = N > 1 and psi_k < config.psi_threshold
+        if refined:
+            grid = mmae.refine(grid, w, J_f, sJ_f, config.refinement)
+            J_bank = grid.values
+            log_w = mmae.uniform_log_weights(N)
+            bank_x = np.tile(x_f, (N, 1))
+            bank_P = np.tile(P_f, (N, 1, 1))
+            hist.refine_steps.append(k)
+            hist.grids.append((k, grid.axes))
+        if on_step is not None:
+            on_step({"step": k, "steps": K, "t": float(times[k - 1]), "psi": psi_k,
+                     "J": J_f.tolist(), "sigma_J": sJ_f.tolist(), "refined": bool(refined)})
+    return hist.finish(np.exp(log_w))
+
+
+def _check_inputs(times, z, x0, P0, t0):
+    if times.ndim != 1 or times.size == 0:
+        raise ValueError("times: need a non-empty 1-D series")
+    if z.shape != (times.size, 2):
+        raise ValueError(f"measurements: expected shape ({times.size}, 2), got {z.shape}")
+    if not (np.all(np.isfinite(times)) and np.all(np.isfinite(z))):
+        raise ValueError("measurements: NaN or infinite values")
+    if np.any(np.diff(np.concatenate([[t0], times])) <= 0):
+        raise ValueError("times: must be strictly increasing and after t0")
+    if np.shape(x0) != (12,) or not np.all(np.isfinite(x0)):
+        raise ValueError("x0: need 12 finite values [r1, v1, r2, v2]")
+    P0 = np.asarray(P0, float)
+    if P0.shape != (12, 12) or not np.all(np.isfinite(P0)) or np.any(np.linalg.eigvalsh(0.5 * (P0 + P0.T)) <= 0):
+        raise ValueError("P0: need a finite, symmetric positive-definite 12 x 12 matrix")
+
+
+def close_approach(pred: ukf.Prediction, w, gate: float) -> bool:
+    """True when the predicted range is within ``gate`` relative-position sigmas of zero.
+
+    Near a close approach the range is far from linear over the uncertainty (its
+    gradient, the line of sight, is itself uncertain), and an unscented update with
+    alpha = 0.01 (sigma points at +-0.035 sigma) collapses P while the error stays: a
+    trial measured here went from NEES 29 to 10845 in one such step (range 1.2 km,
+    relative sigma 4.6 km). The step is skipped when the prior-weighted majority of the
+    hypotheses has rho_hat < gate * sqrt(lambda_max(P_rel)).
+
+    pred : the bank's prediction;  w : (N,) prior weights;  gate : sigmas
+    """
+    x, P = pred.x, pred.P
+    P_rel = P[:, 0:3, 0:3] + P[:, 6:9, 6:9] - P[:, 0:3, 6:9] - P[:, 6:9, 0:3]
+    rho = np.linalg.norm(x[:, 0:3] - x[:, 6:9], axis=1)
+    sigma = np.sqrt(np.clip(np.linalg.eigvalsh(P_rel)[:, -1], 0.0, None))
+    return bool(w @ (rho < gate * sigma) > 0.5)
+
+
+def _finite_loglik(post: ukf.Update):
+    """Log-likelihoods with non-finite hypotheses set to -inf; returns (loglik, count)."""
+    ok = (np.isfinite(post.loglik) & np.all(np.isfinite(post.x), axis=1)
+          & np.all(np.isfinite(post.P), axis=(1, 2)))
+    if ok.all():
+        return post.loglik, 0
+    if not ok.any():
+        raise DivergenceError("every hypothesis produced a non-finite state or likelihood")
+    return np.where(ok, post.loglik, -np.inf), int((~ok).sum())
+
+
+def _replace_nonfinite(x, P, w):
+    """Re-seed dropped (zero-weight, non-finite) hypotheses from the fused estimate."""
+    bad = ~(np.all(np.isfinite(x), axis=1) & np.all(np.isfinite(P), axis=(1, 2)))
+    good = ~bad
+    wg = w[good] / w[good].sum()
+    x, P = x.copy(), P.copy()
+    x[bad] = wg @ x[good]
+    P[bad] = np.einsum("n,nij->ij", wg, P[good])
+    return x, P
+
+
+def _fused_innovation(w_prior, post: ukf.Update, z):
+    """NIS and innovation (2,) of the MMAE-predicted measurement (mixture moments, prior weights)."""
+    z_hat = w_prior @ post.z_pred
+    dz = post.z_pred - z_hat
+    S = np.einsum("n,nij->ij", w_prior, post.S) + np.einsum("n,ni,nj->ij", w_prior, dz, dz)
+    e = z - z_hat
+    return float(e @ np.linalg.solve(S, e)), e
+
+
+@dataclass
+class _History:
+    """Preallocated per-step arrays, filled by :func:`estimate`."""
+
+    res: EstimateResult
+    refine_steps: list
+    grids: list
+    gated_steps: list = field(default_factory=list)
+    repairs: int = 0
+
+    @classmethod
+    def start(cls, K, grid: mmae.Grid, x0, P0, t0):
+        nJ = len(grid.names)
+        w = np.full(grid.size, 1.0 / grid.size)
+        J0 = w @ grid.values
+        sJ0 = np.sqrt(w @ (grid.values - J0) ** 2)
+        res = EstimateResult(
+            J_names=grid.names, t=np.empty(K + 1), x=np.empty((K + 1, 12)), P=np.empty((K + 1, 12, 12)),
+            J=np.empty((K + 1, nJ)), sigma_J=np.empty((K + 1, nJ)), psi=np.empty(K + 1),
+            nis=np.empty(K), innovation=np.empty((K, 2)),
+        )
+        res.t[0], res.x[0], res.P[0], res.J[0], res.sigma_J[0], res.psi[0] = t0, x0, P0, J0, sJ0, 100.0
+        return cls(res=res, refine_steps=[], grids=[(0, grid.axes)])
+
+    def record(self, k, t, x, P, J, sJ, psi, nis, innovation):
+        r = self.res
+        r.t[k], r.x[k], r.P[k], r.J[k], r.sigma_J[k], r.psi[k] = t, x, P, J, sJ, psi
+        r.nis[k - 1], r.innovation[k - 1] = nis, innovation
+
+    def finish(self, final_w) -> EstimateResult:
+        r = self.res
+        r.refine_steps, r.grids, r.repairs, r.final_weights = self.refine_steps, self.grids, self.repairs, final_w
+        r.gated_steps = self.gated_steps
+        return r

@@ -1,0 +1,155 @@
+"""The paper's Figures 1 and 2 as data: the J2/J3 gravitational field and the map of alpha.
+
+Figure 1 ("Gravitational field from J2") is the acceleration magnitude with the zonal
+terms exaggerated to make the asymmetry visible; Figure 2 ("Map of alpha") is, without
+exaggeration, the relative strength (Hill 2007)
+
+    alpha_j(x, y, z) = |a_j| / sum_i |a_i|,   i over {two-body, J2, J3},
+
+evaluated on a square grid in one coordinate plane of the body frame. All
+accelerations come from :func:`liaison.dynamics.acceleration`, vectorised over the
+grid. Units: km, km/s^2.
+
+Grid layout: ``axis1`` and ``axis2`` are the two in-plane coordinates (``"xz"``: x and
+z, ``"xy"``: x and y, ``"yz"``: y and z; the third coordinate is 0). Every map is a
+list of ``n`` rows, row ``j`` at ``axis2[j]`` and column ``i`` at ``axis1[i]`` (the
+``z[row][col]`` layout of a Plotly heatmap). Points inside the body (distance below
+``radius``) are ``None`` (JSON null), never NaN.
+"""
+
+from __future__ import annotations
+
+import math
+from numbers import Integral, Real
+
+import numpy as np
+
+from liaison.dynamics import acceleration
+
+PLANES = {"xz": (0, 2), "xy": (0, 1), "yz": (1, 2)}  # plane -> indices of (axis1, axis2)
+N_MIN, N_MAX = 11, 401
+
+
+def _check_number(name: str, value, *, positive: bool = False, above: float | None = None,
+                  nonnegative: bool = False) -> float:
+    """A finite real ``value`` as float, or ValueError naming ``name``."""
+    if isinstance(value, bool) or not isinstance(value, Real) or not math.isfinite(value):
+        raise ValueError(f"{name} must be a finite number, got {value!r}")
+    value = float(value)
+    if positive and not value > 0:
+        raise ValueError(f"{name} must be > 0, got {value!r}")
+    if nonnegative and not value >= 0:
+        raise ValueError(f"{name} must be >= 0, got {value!r}")
+    if above is not None and not value > above:
+        raise ValueError(f"{name} must be > {above:g}, got {value!r}")
+    return value
+
+
+def _check_args(mu, radius, J2, J3, plane, extent_radii, n, exaggeration):
+    """Validated arguments of :func:`field_maps` (ValueError naming the bad one)."""
+    if plane not in PLANES:
+        raise ValueError(f"plane must be one of {sorted(PLANES)}, got {plane!r}")
+    if isinstance(n, bool) or not isinstance(n, Integral) or not N_MIN <= n <= N_MAX:
+        raise ValueError(f"n must be an integer between {N_MIN} and {N_MAX}, got {n!r}")
+    return (_check_number("mu", mu, positive=True), _check_number("radius", radius, positive=True),
+            _check_number("J2", J2), _check_number("J3", J3), plane,
+            _check_number("extent_radii", extent_radii, above=1.0), int(n),
+            _check_number("exaggeration", exaggeration, nonnegative=True))
+
+
+def grid_points(plane: str, extent: float, n: int):
+    """Square grid in a coordinate plane.
+
+    Parameters
+    ----------
+    plane : "xz", "xy" or "yz";  extent : half-width, km;  n : points per axis
+
+    Returns
+    -------
+    axis : (n,) km;  r : (n, n, 3) km, ``r[j, i]`` at (axis1 = axis[i], axis2 = axis[j]).
+    """
+    axis = np.linspace(-extent, extent, n)
+    axis = 0.5 * (axis - axis[::-1])  # exactly antisymmetric, so the mask is symmetric too
+    a1, a2 = np.meshgrid(axis, axis)  # (n, n): a1[j, i] = axis[i], a2[j, i] = axis[j]
+    r = np.zeros((n, n, 3))
+    i1, i2 = PLANES[plane]
+    r[..., i1] = a1
+    r[..., i2] = a2
+    return axis, r
+
+
+def contributions(r, mu, radius, J2, J3):
+    """Two-body, J2 and J3 accelerations at ``r``.
+
+    Parameters
+    ----------
+    r : (..., 3) km, nonzero;  mu km^3/s^2;  radius km;  J2, J3 dimensionless
+
+    Returns
+    -------
+    a_tb, a_j2, a_j3 : (..., 3) km/s^2. The zonal terms are linear in J, so each is
+    J times the unit-coefficient difference acceleration(J=1) - acceleration(J=0).
+    """
+    a_tb = acceleration(r, mu, radius, 0.0, 0.0)
+    a_j2 = J2 * (acceleration(r, mu, radius, 1.0, 0.0) - a_tb)
+    a_j3 = J3 * (acceleration(r, mu, radius, 0.0, 1.0) - a_tb)
+    return a_tb, a_j2, a_j3
+
+
+def _masked(values: np.ndarray, inside: np.ndarray) -> list:
+    """(n, n) float array to nested lists of floats, ``None`` where ``inside``."""
+    out = values.astype(object)
+    out[inside] = None
+    return out.tolist()
+
+
+def field_maps(mu, radius, J2, J3, plane: str = "xz", extent_radii: float = 3.0,
+               n: int = 101, exaggeration: float = 1.0) -> dict:
+    """Acceleration and alpha maps on an ``n x n`` grid (paper's Figures 1 and 2).
+
+    Parameters
+    ----------
+    mu : km^3/s^2 (> 0);  radius : km (> 0), reference radius and mask radius
+    J2, J3 : dimensionless zonal coefficients (finite)
+    plane : "xz" (default, the paper's view), "xy" or "yz"
+    extent_radii : grid half-width in body radii (> 1)
+    n : points per axis, 11..401 (odd n puts a grid line through the origin)
+    exaggeration : factor on J2 and J3 in ``g_total`` only (>= 0)
+
+    Returns
+    -------
+    JSON-ready dict:
+    ``plane``, ``axis1`` and ``axis2`` ((n,) km), ``radius`` (km), ``exaggeration``;
+    ``g_total``: |a_two-body + exaggeration (a_J2 + a_J3)|, km/s^2;
+    ``g_J2``, ``g_J3``: |a_J2|, |a_J3| (not exaggerated), km/s^2;
+    ``alpha_two_body``, ``alpha_J2``, ``alpha_J3``: |a_j| / (|a_tb| + |a_J2| + |a_J3|)
+    (not exaggerated, they sum to 1). Maps are n rows x n columns (row = axis2),
+    ``None`` inside the body.
+
+    Raises
+    ------
+    ValueError naming the argument if one is invalid.
+    """
+    mu, radius, J2, J3, plane, extent_radii, n, exaggeration = _check_args(
+        mu, radius, J2, J3, plane, extent_radii, n, exaggeration)
+    axis, r = grid_points(plane, extent_radii * radius, n)
+    dist = np.linalg.norm(r, axis=-1)
+    inside = dist < radius
+    r_eval = np.where(inside[..., None], [radius, 0.0, 0.0], r)  # finite values to mask later
+    a_tb, a_j2, a_j3 = contributions(r_eval, mu, radius, J2, J3)
+    g_tb, g_j2, g_j3 = (np.linalg.norm(a, axis=-1) for a in (a_tb, a_j2, a_j3))
+    g_total = np.linalg.norm(a_tb + exaggeration * (a_j2 + a_j3), axis=-1)
+    total = g_tb + g_j2 + g_j3
+    return {
+        "plane": plane,
+        "axis1": axis.tolist(),
+        "axis2": axis.tolist(),
+        "radius": radius,
+        "exaggeration": exaggeration,
+        "g_total": _masked(g_total, inside),
+        "g_J2": _masked(g_j2, inside),
+        "g_J3": _masked(g_j3, inside),
+        "alpha_two_body": _masked(g_tb / total, inside),
+        "alpha_J2": _masked(g_j2 / total, inside),
+        "alpha_J3": _masked(g_j3 / total, inside),
+    }

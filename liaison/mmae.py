@@ -1,0 +1,124 @@
+"""Multi-model adaptive estimation over a grid of zonal coefficients.
+
+Paper (AAS 26-685, "Multi-Model Adaptive Estimation"), after Ganganath, Servadio & Lee
+(arXiv 2601.01130): Gaussian likelihood of each UKF's innovation, Bayes weights, MMSE
+fusion of x, P and J, and the hypothesis-diversity trigger
+
+    Psi(t) = 100 A_t / N,   A_t = 1 / sum_i w_i^2     (percent; 100/N <= Psi <= 100)
+
+which, below a threshold, re-centres the grid at the weighted mean of J and spans it
++-3 sigma_J, resets the weights to uniform and re-initialises every filter from the
+fused estimate. Weights are kept as logarithms (log w += log L; log w -= logsumexp).
+
+Refinement rules
+----------------
+``paper``: exactly the paper's rule. The new grid is linear over
+[J_mean - 3 sigma_J, J_mean + 3 sigma_J] with the same count per coefficient.
+
+``robust``: the paper's rule with one change, a floor on the half-span: at least the
+local spacing of the grid being replaced, at the winning node. A discrete grid cannot
+represent a posterior narrower than its own spacing: when the weights collapse on one
+node, sigma_J computed from the weighted spread goes to ~0 while the truth can lie
+anywhere up to a cell away, and the paper's rule then builds a new grid that excludes
+it. The floor keeps the true value inside the new grid. docs/method.md measures the
+difference.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.special import logsumexp
+
+SIGMA_SPAN = 3.0  # new grid half-span in sigma_J
+
+
+@dataclass(frozen=True)
+class Grid:
+    """A hypothesis grid: one axis per estimated coefficient, Cartesian product.
+
+    names : coefficient names, e.g. ("J2", "J3");  axes : tuple of (n_c,) sorted values.
+    """
+
+    names: tuple[str, ...]
+    axes: tuple[np.ndarray, ...]
+
+    @property
+    def values(self) -> np.ndarray:
+        """(N, nJ) hypotheses, the last coefficient varying fastest."""
+        mesh = np.meshgrid(*self.axes, indexing="ij")
+        return np.stack([m.reshape(-1) for m in mesh], axis=-1)
+
+    @property
+    def size(self) -> int:
+        return int(np.prod([a.size for a in self.axes]))
+
+
+def grid_from_specs(specs: dict) -> Grid:
+    """Grid from ``{name: GridSpec}`` (see :mod:`liaison.scenario`)."""
+    return Grid(names=tuple(specs), axes=tuple(spec.values() for spec in specs.values()))
+
+
+def uniform_log_weights(n: int) -> np.ndarray:
+    """(n,) log weights, all log(1/n)."""
+    return np.full(n, -np.log(n))
+
+
+def bayes_update(log_w: np.ndarray, loglik: np.ndarray) -> np.ndarray:
+    """Bayes rule in log space: log w_k = log w_{k-1} + log L_k - logsumexp(...). (N,)."""
+    log_w = log_w + loglik
+    return log_w - logsumexp(log_w)
+
+
+def psi(w: np.ndarray) -> float:
+    """Hypothesis diversity Psi = 100 / (N sum w^2), percent (paper eq. for Psi)."""
+    return float(100.0 / (w.size * np.sum(w * w)))
+
+
+def fuse(w, x, P, J):
+    """MMSE fusion of a bank (paper eqs. for x_MMSE, P_MMSE, J_MMSE).
+
+    Parameters
+    ----------
+    w : (N,) normalised weights;  x : (N, 12);  P : (N, 12, 12);  J : (N, nJ)
+
+    Returns
+    -------
+    x_mmse (12,), P_mmse (12, 12), J_mmse (nJ,), sigma_J (nJ,) weighted spread.
+    """
+    x_mmse = w @ x
+    dx = x - x_mmse
+    P_mmse = np.einsum("n,nij->ij", w, P) + np.einsum("n,ni,nj->ij", w, dx, dx)
+    J_mmse = w @ J
+    sigma_J = np.sqrt(np.clip(w @ (J - J_mmse) ** 2, 0.0, None))
+    return x_mmse, 0.5 * (P_mmse + P_mmse.T), J_mmse, sigma_J
+
+
+def refine(grid: Grid, w: np.ndarray, J_mean: np.ndarray, sigma_J: np.ndarray, rule: str) -> Grid:
+    """New grid centred at ``J_mean`` spanning +-3 sigma_J (floored for ``robust``).
+
+    Parameters
+    ----------
+    grid : the current grid;  w : (N,) weights on it;  J_mean, sigma_J : (nJ,)
+    rule : "paper" or "robust" (module docstring)
+    """
+    axes = []
+    best = np.unravel_index(int(np.argmax(w)), tuple(a.size for a in grid.axes))
+    for c, axis in enumerate(grid.axes):
+        half = SIGMA_SPAN * sigma_J[c]
+        if rule == "robust":
+            half = max(half, local_spacing(axis, best[c]))
+        elif rule != "paper":
+            raise ValueError(f"unknown refinement rule {rule!r}")
+        axes.append(np.linspace(J_mean[c] - half, J_mean[c] + half, axis.size) if axis.size > 1 else axis.copy())
+    return Grid(names=grid.names, axes=tuple(axes))
+
+
+def local_spacing(axis: np.ndarray, index: int) -> float:
+    """Largest distance from node ``index`` to its neighbours on a sorted axis (>= 0)."""
+    if axis.size < 2:
+        return 0.0
+    left = axis[index] - axis[index - 1] if index > 0 else 0.0
+    right = axis[index + 1] - axis[index] if index < axis.size - 1 else 0.0
+    return float(max(left, right))

@@ -1,0 +1,347 @@
+"""The validated scenario model and the paper's presets (Tables 1 and 2 of AAS 26-685).
+
+A :class:`Scenario` holds everything one Monte Carlo study needs: the body, both
+orbits, the initial covariance P0, the process-noise spectral density, the measurement
+noise R, the UKF parameters, the MMAE grids and Psi threshold, the duration, which
+zonal coefficients the truth contains and which are estimated, the trial count and the
+seed. Every field has a unit and a default; bad values raise a pydantic
+``ValidationError`` naming the field.
+
+How the paper's Table 2 is read
+-------------------------------
+The table prints variances as ``3(0.2)^2 km^2``. We read the leading factor as a
+multiplier on the variance, the same way for every entry, so that each cell is one
+per-axis variance:
+
+* P0 position: 3 * 0.2^2 = 0.12 km^2 per axis (sigma 0.346 km per axis);
+* P0 velocity: 3 * (0.05e-3)^2 = 7.5e-9 km^2/s^2 per axis (sigma 0.0866 m/s);
+* R range: 0.1 * 0.01^2 = 1e-5 km^2 (sigma 3.16 m);
+* R range-rate: 0.1 * 0.001^2 = 1e-7 km^2/s^2 (sigma 0.316 m/s);
+* Q spectral density: (1e-12)^2 = 1e-24 km^2/s^3 (the table's unit is km^2/s^4, a
+  spectral density of acceleration is (km/s^2)^2 per Hz).
+
+The other reading of the P0 cell, "a 3-axis total of 3 sigma^2", would give 0.2 km
+per axis; a scenario file can set it. ``liaison crlb`` shows what either choice does
+to the information content.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from liaison.bodies import CERES, VESTA
+from liaison.orbits import orbital_period
+
+COEFFICIENTS = ("J2", "J3")
+DEFAULT_BUDGET_HYPOTHESIS_STEPS = 500_000_000  # trials x hypotheses x steps
+
+
+def _finite(v: float) -> float:
+    if v is None or not math.isfinite(v):
+        raise ValueError("must be a finite number (not NaN or infinity)")
+    return v
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, validate_assignment=True)
+
+
+class BodySpec(_Strict):
+    """Central body. ``mu`` km^3/s^2, ``radius`` km, ``J2``/``J3`` true values."""
+
+    name: str = Field("Vesta", min_length=1, max_length=64)
+    mu: float = Field(VESTA.mu, gt=0, description="gravitational parameter, km^3/s^2")
+    radius: float = Field(VESTA.radius, gt=0, description="reference radius, km")
+    J2: float = Field(VESTA.J2, description="true J2 (used by the truth model)")
+    J3: float = Field(VESTA.J3, description="true J3 (used by the truth model)")
+
+
+class OrbitSpec(_Strict):
+    """Classical elements of one spacecraft. Angles in degrees, ``a`` in km."""
+
+    a: float = Field(gt=0, description="semi-major axis, km")
+    e: float = Field(ge=0, lt=1, description="eccentricity, 0 <= e < 1")
+    i: float = Field(ge=0, le=180, description="inclination, deg")
+    raan: float = Field(0.0, ge=-360, le=360, description="right ascension of the ascending node, deg")
+    argp: float = Field(0.0, ge=-360, le=360, description="argument of periapsis, deg")
+    true_anomaly: float | None = Field(
+        None, ge=-360, le=360,
+        description="initial true anomaly, deg; null draws it uniformly in [0, 359] deg per trial",
+    )
+
+
+class InitialCovarianceSpec(_Strict):
+    """Diagonal P0, per axis, identical for both spacecraft."""
+
+    position_variance: float = Field(3 * 0.2**2, gt=0, description="km^2 per axis")
+    velocity_variance: float = Field(3 * (0.05e-3) ** 2, gt=0, description="km^2/s^2 per axis")
+
+
+class MeasurementNoiseSpec(_Strict):
+    """R = diag(range_variance, range_rate_variance)."""
+
+    range_variance: float = Field(0.1 * 0.01**2, gt=0, description="km^2")
+    range_rate_variance: float = Field(0.1 * 0.001**2, gt=0, description="km^2/s^2")
+
+
+class ProcessNoiseSpec(_Strict):
+    """Continuous white-noise acceleration; Q = blkdiag(Qb, Qb)."""
+
+    spectral_density: float = Field((1.0e-12) ** 2, gt=0, description="sigma_a^2, km^2/s^3")
+
+
+class UKFSpec(_Strict):
+    """Scaled unscented transform parameters (Wan & van der Merwe 2000)."""
+
+    alpha: float = Field(0.01, gt=0, le=1)
+    beta: float = Field(2.0, ge=0)
+    kappa: float = Field(0.0, ge=-11.0, description="must keep L + kappa > 0 (L = 12)")
+    close_approach_gate: float = Field(
+        3.0, ge=0,
+        description="skip a measurement when the predicted range is within this many relative-position "
+        "sigmas of zero (0 = never, as in the paper); see liaison.estimate.close_approach",
+    )
+
+
+class GridSpec(_Strict):
+    """Hypothesis values of one coefficient: ``count`` values from ``min`` to ``max``."""
+
+    min: float
+    max: float
+    count: int = Field(ge=1, le=10_000)
+    spacing: Literal["log", "linear"] = "log"
+
+    @model_validator(mode="after")
+    def _check(self) -> "GridSpec":
+        if self.count > 1 and not self.min < self.max:
+            raise ValueError(f"grid is empty or inverted: min ({self.min}) must be below max ({self.max})")
+        if self.count == 1 and self.min != self.max:
+            raise ValueError("a grid of one value needs min == max")
+        if self.spacing == "log" and (self.min == 0 or self.max == 0 or (self.min > 0) != (self.max > 0)):
+            raise ValueError("log spacing needs min and max of the same sign and nonzero; use spacing 'linear'")
+        return self
+
+    def values(self) -> np.ndarray:
+        """(count,) grid values, log-spaced in magnitude (sign kept) or linear."""
+        if self.count == 1:
+            return np.array([self.min])
+        if self.spacing == "linear":
+            return np.linspace(self.min, self.max, self.count)
+        sign = 1.0 if self.min > 0 else -1.0
+        lo, hi = sorted((abs(self.min), abs(self.max)))
+        mags = np.geomspace(lo, hi, self.count)
+        return np.sort(sign * mags)
+
+
+class MMAESpec(_Strict):
+    """MMAE bank: one grid per estimated coefficient, the Psi trigger and refinement rule."""
+
+    grids: dict[str, GridSpec]
+    psi_threshold: float = Field(10.0, gt=0, lt=100, description="refine when Psi(t) < this, percent")
+    refinement: Literal["paper", "robust"] = Field(
+        "robust",
+        description="'paper': re-centre at the weighted mean, span +-3 sigma_J; "
+        "'robust': the same, with the span floored at the local grid spacing (see docs/method.md)",
+    )
+
+    @field_validator("grids")
+    @classmethod
+    def _names(cls, grids: dict[str, GridSpec]) -> dict[str, GridSpec]:
+        if not grids:
+            raise ValueError("at least one coefficient grid is needed")
+        unknown = set(grids) - set(COEFFICIENTS)
+        if unknown:
+            raise ValueError(f"unknown coefficient(s) {sorted(unknown)}; known: {list(COEFFICIENTS)}")
+        return {name: grids[name] for name in COEFFICIENTS if name in grids}
+
+    @property
+    def hypothesis_count(self) -> int:
+        return int(np.prod([g.count for g in self.grids.values()]))
+
+    @model_validator(mode="after")
+    def _threshold_can_trigger(self) -> "MMAESpec":
+        """Psi >= 100/N always; a threshold at or below it never refines (N = 1: a plain UKF)."""
+        floor = 100.0 / self.hypothesis_count
+        if self.hypothesis_count > 1 and self.psi_threshold <= floor:
+            raise ValueError(
+                f"psi_threshold {self.psi_threshold}% can never trigger: Psi = 100/(N sum w^2) is at least "
+                f"100/N = {floor:.4g}% for N = {self.hypothesis_count} hypotheses; choose a threshold above it"
+            )
+        return self
+
+
+class ConvergenceSpec(_Strict):
+    """The rule that classifies a trial as converged or outlier (docs/method.md).
+
+    A trial converges when, at the final step, every estimated J is within its relative
+    tolerance of the truth, and, over the steady-state window (the last
+    ``window_fraction`` of the steps), the RMS of each of the 12 normalised state errors
+    e_i / sigma_i (sigma from the fused P) is at most ``state_sigma_bound``.
+    """
+
+    window_fraction: float = Field(0.2, gt=0, le=1)
+    J_rel_tolerance: dict[Literal["J2", "J3"], float] = Field({"J2": 0.01, "J3": 0.10})
+    state_sigma_bound: float = Field(3.0, gt=0)
+
+    @field_validator("J_rel_tolerance")
+    @classmethod
+    def _positive(cls, v: dict) -> dict:
+        for name, tol in v.items():
+            if not (tol > 0 and math.isfinite(tol)):
+                raise ValueError(f"{name}: tolerance must be a positive finite number")
+        return v
+
+
+class Scenario(_Strict):
+    """One LiAISON study. See the module docstring for units and Table 2."""
+
+    name: str = Field("custom", min_length=1, max_length=64)
+    description: str = Field("", max_length=2000)
+    body: BodySpec = BodySpec()
+    orbits: list[OrbitSpec] = Field(min_length=2, max_length=2, description="spacecraft 1 and 2")
+    initial_covariance: InitialCovarianceSpec = InitialCovarianceSpec()
+    process_noise: ProcessNoiseSpec = ProcessNoiseSpec()
+    measurement_noise: MeasurementNoiseSpec = MeasurementNoiseSpec()
+    ukf: UKFSpec = UKFSpec()
+    mmae: MMAESpec
+    duration_periods: float = Field(2.0, gt=0, le=1000, description="duration in periods of spacecraft 1")
+    steps: int = Field(100, ge=1, le=100_000, description="filter steps (measurements after t0)")
+    truth_coefficients: list[Literal["J2", "J3"]] = Field(["J2"], description="zonal terms in the truth model")
+    propagator_substeps: int = Field(1, ge=1, le=100, description="RKN8 substeps per filter step")
+    convergence: ConvergenceSpec = ConvergenceSpec()
+    trials: int = Field(100, ge=1, le=100_000)
+    seed: int = Field(0, ge=0, le=2**63 - 1)
+
+    @model_validator(mode="after")
+    def _check(self) -> "Scenario":
+        for k, orbit in enumerate(self.orbits):
+            periapsis = orbit.a * (1 - orbit.e)
+            if periapsis <= self.body.radius:
+                raise ValueError(
+                    f"orbits.{k}: periapsis a(1-e) = {periapsis:.6g} km is at or below the surface "
+                    f"(radius {self.body.radius:.6g} km)"
+                )
+        if len(set(self.truth_coefficients)) != len(self.truth_coefficients):
+            raise ValueError("truth_coefficients: duplicate entries")
+        return self
+
+    # --- derived quantities -----------------------------------------------------
+    @property
+    def estimated(self) -> list[str]:
+        """Names of the estimated coefficients, in canonical order."""
+        return list(self.mmae.grids)
+
+    @property
+    def hypothesis_count(self) -> int:
+        return self.mmae.hypothesis_count
+
+    @property
+    def period_s(self) -> float:
+        """Keplerian period of spacecraft 1, s."""
+        return orbital_period(self.body.mu, self.orbits[0].a)
+
+    @property
+    def dt(self) -> float:
+        """Filter step, s: duration_periods * T / steps."""
+        return self.duration_periods * self.period_s / self.steps
+
+    def true_coefficients(self) -> dict[str, float]:
+        """Truth-model J values; terms absent from the truth are 0."""
+        return {c: (getattr(self.body, c) if c in self.truth_coefficients else 0.0) for c in COEFFICIENTS}
+
+    def filter_fixed_coefficients(self) -> dict[str, float]:
+        """Non-estimated coefficients the filter uses: the truth value (known a priori)."""
+        truth = self.true_coefficients()
+        return {c: truth[c] for c in COEFFICIENTS if c not in self.estimated}
+
+    def hypothesis_steps(self, trials: int | None = None) -> int:
+        """Compute size, trials x hypotheses x steps."""
+        return (self.trials if trials is None else trials) * self.hypothesis_count * self.steps
+
+
+class BudgetError(ValueError):
+    """A job over the configured compute budget."""
+
+
+def check_budget(scenario: Scenario, trials: int | None = None,
+                 budget: int = DEFAULT_BUDGET_HYPOTHESIS_STEPS) -> int:
+    """Raise :class:`BudgetError` if trials x hypotheses x steps exceeds ``budget``."""
+    size = scenario.hypothesis_steps(trials)
+    if size > budget:
+        n = scenario.trials if trials is None else trials
+        raise BudgetError(
+            f"job too large: {n} trials x {scenario.hypothesis_count} hypotheses x {scenario.steps} steps "
+            f"= {size:,} hypothesis-steps exceeds the budget of {budget:,}"
+        )
+    return size
+
+
+# --- presets -------------------------------------------------------------------
+
+def _paper_orbits(a: float) -> list[OrbitSpec]:
+    """Table 1: both spacecraft at the same a and e, i = 45/135 deg, RAAN = 0/45 deg."""
+    return [OrbitSpec(a=a, e=0.2857, i=45.0, raan=0.0, argp=0.0),
+            OrbitSpec(a=a, e=0.2857, i=135.0, raan=45.0, argp=0.0)]
+
+
+_J2_GRID = GridSpec(min=1e-3, max=1e-1, count=200, spacing="log")
+
+
+def _preset_ceres_j2() -> Scenario:
+    return Scenario(
+        name="ceres-j2",
+        description="Paper scenario 1, Ceres: estimate J2 (truth J2 only), 2T, 100 steps, 200 log-spaced J2 values.",
+        body=BodySpec(name=CERES.name, mu=CERES.mu, radius=CERES.radius, J2=CERES.J2, J3=CERES.J3),
+        orbits=_paper_orbits(777.778),
+        mmae=MMAESpec(grids={"J2": _J2_GRID}),
+        duration_periods=2.0, steps=100, truth_coefficients=["J2"],
+    )
+
+
+def _preset_vesta_j2() -> Scenario:
+    return Scenario(
+        name="vesta-j2",
+        description="Paper scenario 1, Vesta: estimate J2 (truth J2 only), 2T, 100 steps, 200 log-spaced J2 values.",
+        body=BodySpec(name=VESTA.name, mu=VESTA.mu, radius=VESTA.radius, J2=VESTA.J2, J3=VESTA.J3),
+        orbits=_paper_orbits(388.889),
+        mmae=MMAESpec(grids={"J2": _J2_GRID}),
+        duration_periods=2.0, steps=100, truth_coefficients=["J2"],
+    )
+
+
+def _preset_vesta_j2j3() -> Scenario:
+    return Scenario(
+        name="vesta-j2j3",
+        description="Paper scenario 2, Vesta: estimate J2 and J3 (truth J2 + J3), 4T, 200 steps, 20 x 20 grid.",
+        body=BodySpec(name=VESTA.name, mu=VESTA.mu, radius=VESTA.radius, J2=VESTA.J2, J3=VESTA.J3),
+        orbits=_paper_orbits(388.889),
+        mmae=MMAESpec(grids={"J2": GridSpec(min=1e-3, max=1e-1, count=20, spacing="log"),
+                             "J3": GridSpec(min=-1e-2, max=-1e-4, count=20, spacing="log")}),
+        duration_periods=4.0, steps=200, truth_coefficients=["J2", "J3"],
+    )
+
+
+_PRESET_FACTORIES = {"ceres-j2": _preset_ceres_j2, "vesta-j2": _preset_vesta_j2, "vesta-j2j3": _preset_vesta_j2j3}
+PRESET_NAMES = tuple(_PRESET_FACTORIES)
+
+
+def get_preset(name: str) -> Scenario:
+    """A fresh copy of a named preset. Raises KeyError listing the known names."""
+    try:
+        return _PRESET_FACTORIES[name]()
+    except KeyError:
+        raise KeyError(f"unknown preset {name!r}; known presets: {', '.join(PRESET_NAMES)}") from None
+
+
+def format_validation_error(exc) -> str:
+    """One line per pydantic error: ``field.path: message``."""
+    lines = []
+    for err in exc.errors():
+        loc = ".".join(str(p) for p in err["loc"]) or "scenario"
+        msg = err["msg"].removeprefix("Value error, ")
+        lines.append(f"{loc}: {msg}")
+    return "\n".join(lines)

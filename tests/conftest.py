@@ -1,0 +1,24 @@
+"""Shared test configuration: small scenarios and a single BLAS thread."""
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import pytest  # noqa: E402
+
+from liaison.scenario import Scenario, get_preset  # noqa: E402
+
+
+def small_scenario(preset: str = "vesta-j2", steps: int = 20, count: int = 20, trials: int = 3, **update) -> Scenario:
+    """A preset shortened to ``steps`` steps with ``count`` values per grid axis."""
+    payload = get_preset(preset).model_dump()
+    payload.update(steps=steps, trials=trials, **update)
+    for grid in payload["mmae"]["grids"].values():
+        grid["count"] = count
+    return Scenario.model_validate(payload)
+
+
+@pytest.fixture
+def small():
+    return small_scenario()

@@ -1,0 +1,108 @@
+"""Trials and campaigns: reproducibility, callbacks, cancellation, result contract."""
+
+import io
+import json
+
+import numpy as np
+import pytest
+
+from conftest import small_scenario
+from liaison.estimate import FilterConfig, estimate
+from liaison.montecarlo import Cancelled, TrialResult, run_monte_carlo, run_trial
+from liaison.simulate import simulate, trial_rng
+
+
+def _same(a: TrialResult, b: TrialResult):
+    for k, v in a.to_arrays().items():
+        assert np.array_equal(v, b.to_arrays()[k]), k
+
+
+def test_trial_is_a_function_of_seed_and_index_only(small):
+    a = run_trial(small, 2, seed=11)
+    run_trial(small, 0, seed=11)  # other work in between changes nothing
+    b = run_trial(small, 2, seed=11)
+    _same(a, b)
+    c = run_trial(small, 2, seed=12)
+    assert not np.array_equal(a.x_true, c.x_true)
+
+
+def test_campaign_identical_for_any_worker_count(small):
+    one = run_monte_carlo(small, trials=3, seed=5, workers=1)
+    two = run_monte_carlo(small, trials=3, seed=5, workers=2)
+    for a, b in zip(one.trials, two.trials):
+        _same(a, b)
+    assert json.dumps(one.results) == json.dumps(two.results)
+
+
+def test_npz_round_trip_without_pickle(small, tmp_path):
+    tr = run_trial(small, 1)
+    buf = io.BytesIO()
+    np.savez(buf, **tr.to_arrays())
+    buf.seek(0)
+    with np.load(buf, allow_pickle=False) as d:
+        back = TrialResult.from_arrays(d)
+    _same(tr, back)
+    assert back.summary() == tr.summary()
+
+
+def test_step_callback_and_cancel(small):
+    events = []
+    run_trial(small, 0, on_step=events.append)
+    assert [e["step"] for e in events] == list(range(1, small.steps + 1))
+    assert all(e["trial"] == 0 and len(e["J"]) == 1 and 0 < e["psi"] <= 100 for e in events)
+    json.dumps(events, allow_nan=False)
+    calls = []
+
+    def stop():
+        calls.append(1)
+        return len(calls) > 3
+
+    with pytest.raises(Cancelled):
+        run_trial(small, 0, should_stop=stop)
+    assert len(calls) == 4
+
+
+def test_results_contract(small):
+    mc = run_monte_carlo(small, trials=3, seed=1)
+    r = json.loads(json.dumps(mc.results, allow_nan=False))
+    s = r["summary"]
+    assert 0 <= s["convergence_rate"] <= 1 and isinstance(s["J_true"], list) and isinstance(s["J_final_mean"], list)
+    assert s["J_true"] == [small.body.J2]
+    assert len(r["trials"]) == 3
+    for t in r["trials"]:
+        assert isinstance(t["J_final"], list) and isinstance(t["converged"], bool) and isinstance(t["refine_steps"], list)
+    m = r["metrics"]
+    K = small.steps
+    assert len(m["t"]) == K + 1 and len(m["rmse_pos"]) == 2 and len(m["rmse_pos"][0]) == K + 1
+    assert len(m["nis"]) == K and m["nees_band"][0] < 12 < m["nees_band"][1]
+    assert np.array(m["err"]).shape == (3, 12, K + 1)
+    assert np.array(m["sigma3_est"]).shape == (12, K + 1)
+
+
+def test_estimate_on_given_data_matches_the_trial(small):
+    """estimate() on a series equals the trial that simulated it (same data, same filter)."""
+    sim = simulate(small, trial_rng(small.seed, 0))
+    res = estimate(sim.t[1:], sim.z, sim.x0_est, sim.P0, FilterConfig.from_scenario(small))
+    tr = run_trial(small, 0)
+    assert np.array_equal(res.x, tr.x_est) and np.array_equal(res.J, tr.J_est)
+
+
+@pytest.mark.parametrize("bad, match", [
+    (lambda t, z: (t[::-1], z), "increasing"),
+    (lambda t, z: (t, z[:, :1]), "shape"),
+    (lambda t, z: (t, np.where(np.arange(z.size).reshape(z.shape) == 3, np.nan, z)), "NaN"),
+])
+def test_estimate_rejects_bad_series(small, bad, match):
+    sim = simulate(small, trial_rng(0, 0))
+    t, z = bad(sim.t[1:], sim.z)
+    with pytest.raises(ValueError, match=match):
+        estimate(t, z, sim.x0_est, sim.P0, FilterConfig.from_scenario(small))
+
+
+def test_j2j3_trial_has_no_nan_and_two_coefficients():
+    s = small_scenario("vesta-j2j3", steps=30, count=8)
+    tr = run_trial(s, 0)
+    assert tr.J_names == ["J2", "J3"] and tr.J_est.shape == (31, 2)
+    for k, v in tr.to_arrays().items():
+        if v.dtype.kind == "f":
+            assert np.all(np.isfinite(v)), k

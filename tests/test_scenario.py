@@ -1,0 +1,127 @@
+"""Scenario validation and the paper's presets (Tables 1 and 2)."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+from pydantic import ValidationError
+
+from liaison.scenario import (PRESET_NAMES, BudgetError, GridSpec, Scenario, check_budget,
+                              format_validation_error, get_preset)
+
+
+def _errors(payload) -> str:
+    with pytest.raises(ValidationError) as info:
+        Scenario.model_validate(payload)
+    return format_validation_error(info.value)
+
+
+def test_presets_hold_the_paper_tables():
+    ceres, vesta, vj3 = (get_preset(n) for n in ("ceres-j2", "vesta-j2", "vesta-j2j3"))
+    assert (ceres.body.mu, ceres.body.radius, ceres.body.J2, ceres.body.J3) == (62.6284, 469.7, 0.011851, -4.15241e-5)
+    assert (vesta.body.mu, vesta.body.radius, vesta.body.J2, vesta.body.J3) == (17.2883, 261.385, 0.031779, -3.31055e-3)
+    assert [o.a for o in ceres.orbits] == [777.778, 777.778] and [o.a for o in vesta.orbits] == [388.889, 388.889]
+    for s in (ceres, vesta, vj3):
+        assert [o.e for o in s.orbits] == [0.2857, 0.2857]
+        assert [(o.i, o.raan, o.argp) for o in s.orbits] == [(45, 0, 0), (135, 45, 0)]
+        assert all(o.true_anomaly is None for o in s.orbits)  # drawn per trial
+        assert (s.ukf.alpha, s.ukf.beta, s.ukf.kappa) == (0.01, 2.0, 0.0)
+        assert s.mmae.psi_threshold == 10.0 and s.trials == 100
+        assert s.initial_covariance.position_variance == pytest.approx(3 * 0.2**2)
+        assert s.initial_covariance.velocity_variance == pytest.approx(3 * 0.05e-3**2)
+        assert s.measurement_noise.range_variance == pytest.approx(0.1 * 0.01**2)
+        assert s.measurement_noise.range_rate_variance == pytest.approx(0.1 * 0.001**2)
+        assert s.process_noise.spectral_density == pytest.approx(1e-24)
+    for s in (ceres, vesta):
+        assert (s.duration_periods, s.steps, s.hypothesis_count, s.estimated) == (2.0, 100, 200, ["J2"])
+        g = s.mmae.grids["J2"].values()
+        assert g[0] == pytest.approx(1e-3) and g[-1] == pytest.approx(1e-1)
+        assert np.allclose(np.diff(np.log(g)), np.log(100) / 199)  # log-spaced
+    assert (vj3.duration_periods, vj3.steps, vj3.hypothesis_count) == (4.0, 200, 400)
+    j3 = vj3.mmae.grids["J3"].values()
+    assert j3[0] == pytest.approx(-1e-2) and j3[-1] == pytest.approx(-1e-4) and np.all(np.diff(j3) > 0)
+    assert vj3.dt == pytest.approx(4 * 2 * math.pi * math.sqrt(388.889**3 / 17.2883) / 200)
+
+
+def test_presets_round_trip_through_json():
+    for name in PRESET_NAMES:
+        s = get_preset(name)
+        again = Scenario.model_validate(json.loads(json.dumps(s.model_dump(mode="json"))))
+        assert again == s
+
+
+@pytest.mark.parametrize("path, value, expected", [
+    (("orbits", 0, "e"), 1.0, "orbits.0.e"),
+    (("orbits", 1, "a"), -5.0, "orbits.1.a"),
+    (("initial_covariance", "position_variance"), 0.0, "initial_covariance.position_variance"),
+    (("measurement_noise", "range_variance"), -1e-5, "measurement_noise.range_variance"),
+    (("process_noise", "spectral_density"), 0.0, "process_noise.spectral_density"),
+    (("body", "mu"), float("nan"), "body.mu"),
+    (("body", "J2"), float("inf"), "body.J2"),
+    (("mmae", "grids", "J2", "count"), 0, "mmae.grids.J2.count"),
+    (("steps",), 0, "steps"),
+    (("unknown_field",), 1, "unknown_field"),
+])
+def test_bad_values_name_the_field(path, value, expected):
+    payload = get_preset("vesta-j2").model_dump()
+    target = payload
+    for key in path[:-1]:
+        target = target[key]
+    target[path[-1]] = value
+    assert expected in _errors(payload)
+
+
+def test_periapsis_below_surface_is_refused():
+    payload = get_preset("vesta-j2").model_dump()
+    payload["orbits"][1]["a"] = 300.0  # periapsis 214 km < 261 km
+    msg = _errors(payload)
+    assert "orbits.1" in msg and "surface" in msg
+
+
+@pytest.mark.parametrize("grid, fragment", [
+    ({"min": 0.1, "max": 0.001, "count": 10}, "inverted"),
+    ({"min": 0.01, "max": 0.01, "count": 10}, "inverted"),
+    ({"min": -0.01, "max": 0.01, "count": 10, "spacing": "log"}, "same sign"),
+    ({"min": 0.0, "max": 0.01, "count": 10}, "same sign"),
+])
+def test_empty_inverted_or_unloggable_grids(grid, fragment):
+    payload = get_preset("vesta-j2").model_dump()
+    payload["mmae"]["grids"]["J2"] = grid
+    msg = _errors(payload)
+    assert "mmae.grids.J2" in msg and fragment in msg
+
+
+def test_linear_grid_and_sign_of_negative_log_grid():
+    assert np.allclose(GridSpec(min=-1, max=1, count=3, spacing="linear").values(), [-1, 0, 1])
+    v = GridSpec(min=-1e-2, max=-1e-4, count=3).values()
+    assert np.allclose(v, [-1e-2, -1e-3, -1e-4])
+
+
+def test_threshold_that_can_never_trigger_is_refused():
+    payload = get_preset("vesta-j2").model_dump()
+    payload["mmae"]["grids"]["J2"]["count"] = 10
+    msg = _errors(payload)  # threshold 10 % with N = 10: Psi >= 10 % always
+    assert "mmae" in msg and "never trigger" in msg and "100/N" in msg
+    payload["mmae"]["psi_threshold"] = 10.5
+    Scenario.model_validate(payload)
+
+
+def test_unknown_coefficient_and_empty_grids():
+    payload = get_preset("vesta-j2").model_dump()
+    payload["mmae"]["grids"] = {"J4": {"min": 1e-3, "max": 1e-1, "count": 5}}
+    assert "unknown coefficient" in _errors(payload)
+    payload["mmae"]["grids"] = {}
+    assert "at least one" in _errors(payload)
+
+
+def test_budget():
+    s = get_preset("vesta-j2j3")
+    assert check_budget(s) == 100 * 400 * 200
+    with pytest.raises(BudgetError, match="exceeds the budget"):
+        check_budget(s, trials=100, budget=1_000_000)
+
+
+def test_unknown_preset_lists_known_ones():
+    with pytest.raises(KeyError, match="vesta-j2j3"):
+        get_preset("pluto")
