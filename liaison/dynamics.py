@@ -27,6 +27,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.integrate._ivp import dop853_coefficients as _dop853
 
+from liaison import _kernels
+
 # --- Dormand-Prince 8 tableau in Nystrom form --------------------------------------
 N_STAGES = _dop853.N_STAGES  # 12 function evaluations per step
 _A = np.asarray(_dop853.A[:N_STAGES, :N_STAGES], dtype=float)
@@ -150,7 +152,21 @@ def propagate_components(r, v, dt, mu, R, J2, J3, substeps=1):
     Returns
     -------
     r, v : (3, n) after dt.
+
+    Uses the fused Numba kernel of :mod:`liaison._kernels` when available (set
+    ``LIAISON_NUMBA=0`` to force NumPy), else :func:`propagate_components_numpy`.
     """
+    if _kernels.AVAILABLE:
+        n = r.shape[1]
+        j2 = np.ascontiguousarray(np.broadcast_to(np.asarray(J2, float), (n,)))
+        j3 = np.ascontiguousarray(np.broadcast_to(np.asarray(J3, float), (n,)))
+        return _kernels.rkn8(np.ascontiguousarray(r, dtype=float), np.ascontiguousarray(v, dtype=float),
+                             float(dt), float(mu), float(R), j2, j3, int(substeps), RKN_A, RKN_C, RKN_B, RKN_BBAR)
+    return propagate_components_numpy(r, v, dt, mu, R, J2, J3, substeps)
+
+
+def propagate_components_numpy(r, v, dt, mu, R, J2, J3, substeps=1):
+    """The NumPy reference of :func:`propagate_components` (same arguments)."""
     with_j3 = np.any(np.asarray(J3) != 0.0)
     h = dt / substeps
     n = r.shape[1]

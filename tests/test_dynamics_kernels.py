@@ -1,0 +1,32 @@
+"""The compiled RKN8 kernel against the NumPy reference path."""
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from liaison import _kernels, dynamics
+
+
+@pytest.mark.skipif(not _kernels.AVAILABLE, reason="numba not installed")
+@pytest.mark.parametrize("substeps", [1, 3])
+def test_kernel_equals_numpy_reference(substeps):
+    rng = np.random.default_rng(4)
+    n = 64
+    r = rng.normal(size=(3, n)) * 20 + np.array([[300.0], [0.0], [50.0]])
+    v = rng.normal(size=(3, n)) * 0.01 + np.array([[0.0], [0.28], [0.0]])
+    J2, J3 = rng.uniform(0.001, 0.1, n), rng.uniform(-0.01, -1e-4, n)
+    a = dynamics.propagate_components(r, v, 231.8, 17.2883, 261.385, J2, J3, substeps)
+    b = dynamics.propagate_components_numpy(r, v, 231.8, 17.2883, 261.385, J2, J3, substeps)
+    assert np.max(np.abs(a[0] - b[0])) < 1e-11  # km, round-off of a different summation order
+    assert np.max(np.abs(a[1] - b[1])) < 1e-14  # km/s
+
+
+def test_numpy_fallback_when_disabled():
+    code = ("import numpy as np; from liaison import _kernels, dynamics; assert not _kernels.AVAILABLE;"
+            "x = dynamics.propagate(np.array([300.0, 0, 0, 0, 0.24, 0.1]), 100.0, 17.2883, 261.385, 0.03, -0.003);"
+            "print(np.all(np.isfinite(x)))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         env={"LIAISON_NUMBA": "0", "PATH": ""}).stdout
+    assert out.strip() == "True"
