@@ -102,6 +102,8 @@ def _parser() -> argparse.ArgumentParser:
     se.add_argument("--port", type=int, default=8000)
     se.add_argument("--data-dir", default=None, help="data directory (default $LIAISON_DATA_DIR or ./data)")
     se.add_argument("--workers", type=int, default=None, help="local worker processes (default: CPU count; 0 = API only)")
+    se.add_argument("--demo", action="store_true",
+                    help="on an empty database, queue the default study (vesta-j2, 20 trials) to watch live")
     se.set_defaults(func=cmd_serve)
 
     wo = sub.add_parser("worker", help="run one standalone worker against a data directory",
@@ -273,7 +275,7 @@ def cmd_bench(args) -> int:
 def cmd_serve(args) -> int:
     from app.cli import serve
 
-    return serve(host=args.host, port=args.port, data_dir=args.data_dir, workers=args.workers)
+    return serve(host=args.host, port=args.port, data_dir=args.data_dir, workers=args.workers, demo=args.demo)
 
 
 def cmd_worker(args) -> int:

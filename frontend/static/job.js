@@ -1,0 +1,584 @@
+// Job page: live view while the job runs (SSE, plots extended in place), and every
+// figure of the paper once it is done.
+import {
+  $, el, api, listOf, badge, progressBar, fmt, pct, when, showError, subscribe, setConn,
+  figure, baseLayout, axis, logAxis, stackedAxes, axisRef, joinSeries, jTrue, durationSeconds,
+  HOUR, STATUS_DONE, JLABEL, COLORS, GREEN, PINK, GRAY, BLUE,
+} from "/static/common.js";
+
+const main = document.getElementById("main");
+const params = new URLSearchParams(location.search);
+const parts = location.pathname.split("/").filter(Boolean);
+const jobId = params.get("id") || (parts[0] === "jobs" ? decodeURIComponent(parts[1] || "") : "");
+
+let job = null, scenario = null, stream = null, pollTimer = null, finished = false;
+
+// ------------------------------------------------------------------ page skeleton
+const header = el("div", { class: "row", style: "align-items:center;justify-content:space-between" },
+  el("h1", { id: "job-title", text: `Job ${jobId}` }),
+  el("div", { class: "row", style: "align-items:center" },
+    el("span", { id: "job-badge" }),
+    el("a", { class: "button", id: "results-link", href: `/api/jobs/${encodeURIComponent(jobId)}/results`, target: "_blank", text: "Results JSON" }),
+    el("a", { class: "button", id: "compare-link", href: `/compare?jobs=${encodeURIComponent(jobId)}`, text: "Compare…" }),
+    el("button", { id: "cancel-job", class: "danger hidden", type: "button", text: "Cancel job" })));
+const pageError = el("div", { id: "page-error", class: "banner error hidden", role: "alert" });
+const connBanner = el("div", { id: "conn-banner", class: "banner warn hidden", role: "status" });
+const info = el("div", { id: "job-info", class: "muted" });
+
+const progressCard = el("section", { class: "card", id: "progress-card" },
+  el("div", { class: "row", style: "align-items:center" },
+    el("div", { style: "flex:1 1 320px" }, el("h3", { text: "Trials completed" }), el("div", { id: "trials-bar" }, progressBar(0, 0))),
+    el("div", { style: "flex:1 1 320px" }, el("h3", { id: "step-title", text: "Running trial" }), el("div", { id: "step-bar" }, progressBar(0, 0))),
+    el("div", { style: "flex:0 0 auto", id: "live-counters", class: "muted" })),
+  el("h3", { text: "Per-trial progress" }),
+  el("div", { class: "legend-inline muted" },
+    el("span", {}, el("span", { class: "chip" }), "pending"),
+    el("span", {}, el("span", { class: "chip running" }), "running"),
+    el("span", {}, el("span", { class: "chip converged" }), "converged"),
+    el("span", {}, el("span", { class: "chip outlier" }), "outlier (not converged)")),
+  el("div", { class: "chips", id: "chips" }));
+
+const liveSection = el("section", { id: "live" },
+  el("h2", { id: "live-title", text: "Live: the running trial" }),
+  el("p", { class: "hint", text: "Points arrive over server-sent events and are appended to the plots as each filter step finishes." }),
+  el("div", { class: "figs", id: "live-figs" }));
+const doneSection = el("section", { id: "done", class: "hidden" });
+
+main.append(header, pageError, connBanner, info, progressCard, liveSection, doneSection);
+
+if (!jobId) showError(pageError, "No job id in the address. Open a job from the Jobs page.");
+
+// ------------------------------------------------------------------ helpers
+function jNames() {
+  if (scenario && scenario.mmae && scenario.mmae.grids) return Object.keys(scenario.mmae.grids);
+  return ["J2"];
+}
+
+async function loadScenario(j) {
+  if (j.scenario && j.scenario.orbits) return j.scenario;
+  const tries = [];
+  if (j.links && j.links.scenario) tries.push(j.links.scenario);
+  if (j.scenario_id) tries.push(`/api/scenarios/${j.scenario_id}`);
+  for (const url of tries) {
+    try {
+      const r = await api(url);
+      const s = r && r.scenario && r.scenario.orbits ? r.scenario : r;
+      if (s && s.orbits) return s;
+    } catch { /* try the next source */ }
+  }
+  if (j.preset) {
+    try {
+      const r = await api(`/api/presets/${encodeURIComponent(j.preset)}`);
+      return r && r.scenario && r.scenario.orbits ? r.scenario : r;
+    } catch { /* ignore */ }
+  }
+  return null;
+}
+
+function renderHeader() {
+  $("#job-title").textContent = `Job ${job.id} · ${job.name || (scenario && scenario.name) || ""}`;
+  document.title = `Job ${job.id} · liaison`;
+  $("#job-badge").replaceChildren(badge(job.status));
+  const p = job.progress || {};
+  $("#trials-bar").replaceChildren(progressBar(p.trials_done ?? 0, p.trials_total ?? job.trials ?? 0, job.status));
+  const bits = [
+    `scenario ${job.name || "?"}${job.preset ? ` (preset ${job.preset})` : ""}`,
+    `${job.trials ?? p.trials_total} trials`, `seed ${job.seed}`,
+    job.engine_version ? `engine ${job.engine_version}` : null,
+    `created ${when(job.created_at)}`,
+    job.finished_at ? `finished ${when(job.finished_at)}` : null,
+  ];
+  if (scenario) bits.splice(1, 0, `${scenario.body.name}, estimating ${jNames().join(" + ")}, ${scenario.steps} steps over ${scenario.duration_periods} periods`);
+  info.textContent = bits.filter(Boolean).join(" · ");
+  $("#cancel-job").classList.toggle("hidden", STATUS_DONE.has(job.status));
+  if (job.status === "failed") showError(pageError, `The job failed: ${job.error || "no message was kept"}.`);
+  else if (job.status === "cancelled") showError(pageError, "The job was cancelled; no results were aggregated.");
+}
+
+$("#cancel-job").addEventListener("click", async (ev) => {
+  ev.target.disabled = true;
+  try { await api(`/api/jobs/${encodeURIComponent(jobId)}/cancel`, { method: "POST" }); await refreshJob(); }
+  catch (e) { showError(pageError, e); }
+  ev.target.disabled = false;
+});
+
+// ------------------------------------------------------------------ per-trial chips
+const chipState = new Map();
+function ensureChips(total) {
+  const box = $("#chips");
+  if (box.children.length === total) return;
+  box.replaceChildren();
+  for (let i = 0; i < total; i++) {
+    box.append(el("div", { class: "chip", id: `chip-${i}`, title: `trial ${i}: pending`, text: String(i) }, el("i", { style: "width:0" })));
+  }
+}
+function setChip(i, state, frac = null, title = null) {
+  const c = document.getElementById(`chip-${i}`);
+  if (!c) return;
+  const prev = chipState.get(i);
+  if ((prev === "converged" || prev === "outlier") && state === "running") return;
+  chipState.set(i, state);
+  c.className = `chip ${state}`;
+  if (frac !== null) c.querySelector("i").style.width = `${(100 * frac).toFixed(0)}%`;
+  if (state === "converged" || state === "outlier") c.querySelector("i").style.width = "0";
+  c.title = title || `trial ${i}: ${state}`;
+}
+async function loadTrialStates() {
+  try {
+    const r = await api(`/api/jobs/${encodeURIComponent(jobId)}/trials`);
+    for (const t of listOf(r)) {
+      if (t.status === "succeeded" && t.summary) setChip(t.index, t.summary.converged ? "converged" : "outlier", null, trialTitle(t.summary));
+      else if (t.status === "running") setChip(t.index, "running");
+    }
+  } catch { /* optional endpoint */ }
+}
+function trialTitle(t) {
+  const J = (t.J_final || []).map((v, k) => `${jNames()[k] || "J"} = ${fmt(v)}`).join(", ");
+  return `trial ${t.index}: ${t.converged ? "converged" : `outlier (${t.outlier_reason || "not converged"})`}${J ? "; " + J : ""}`;
+}
+
+// ------------------------------------------------------------------ live plots
+let live = null;          // {trial, psi, J: [fig], tEndH}
+let pending = null, flushTimer = null, queue = Promise.resolve();
+let stepsSeen = 0, lastStepAt = 0;
+
+function liveLayoutPsi(trial, tEndH) {
+  const thr = scenario ? scenario.mmae.psi_threshold : null;
+  return baseLayout(`Ψ(t), hypothesis diversity of ${trial === null ? "the running trial" : `trial ${trial}`} (live)${thr !== null ? `, refinement when Ψ < ${thr} %` : ""}`, {
+    xaxis: axis("time since t₀ (h)", tEndH ? { range: [0, tEndH] } : {}),
+    yaxis: axis("Ψ, hypothesis diversity (%)", { range: [0, 105] }),
+  });
+}
+function liveLayoutJ(trial, name, tEndH) {
+  return baseLayout(`${JLABEL[name] || name} estimate of ${trial === null ? "the running trial" : `trial ${trial}`} vs time, with ±3σ band and true value (live)`, {
+    xaxis: axis("time since t₀ (h)", tEndH ? { range: [0, tEndH] } : {}),
+    yaxis: axis(`${JLABEL[name] || name} (dimensionless)`),
+  });
+}
+
+function startLive(trial) {
+  const figs = $("#live-figs");
+  const tEndH = scenario ? durationSeconds(scenario) / HOUR : null;
+  const thr = scenario ? scenario.mmae.psi_threshold : null;
+  if (!live) {
+    figs.replaceChildren();
+    live = { psi: figure(figs, { id: "live-psi", title: "Psi live" }), J: jNames().map((n) => figure(figs, { id: `live-${n}`, title: `${n} live` })) };
+  }
+  live.trial = trial; live.tEndH = tEndH;
+  $("#live-title").textContent = trial === null ? "Live: waiting for the first filter step…" : `Live: trial ${trial}`;
+  const psiData = [
+    { name: "Ψ(t)", x: [], y: [], mode: "lines+markers", line: { color: BLUE, width: 2 }, marker: { size: 4 } },
+    { name: "refinement", x: [], y: [], mode: "markers", marker: { symbol: "triangle-down", size: 11, color: "#d62728" } },
+    { name: thr !== null ? `threshold ${thr} %` : "threshold", x: tEndH ? [0, tEndH] : [], y: thr !== null ? [thr, thr] : [], mode: "lines", line: { color: "#d62728", dash: "dash", width: 1.5 } },
+  ];
+  queue = queue.then(() => live.psi.plot(psiData, liveLayoutPsi(trial, tEndH)));
+  jNames().forEach((name, k) => {
+    const truth = scenario ? jTrue(scenario, name) : null;
+    const data = [
+      { name: "+3σ", x: [], y: [], mode: "lines", line: { width: 0, color: "rgba(31,119,180,0.3)" }, showlegend: false, hoverinfo: "skip" },
+      { name: "±3σ band", x: [], y: [], mode: "lines", fill: "tonexty", fillcolor: "rgba(31,119,180,0.18)", line: { width: 0, color: "rgba(31,119,180,0.3)" } },
+      { name: `${JLABEL[name] || name} estimate (MMSE)`, x: [], y: [], mode: "lines", line: { color: BLUE, width: 2 } },
+      { name: "true value", x: tEndH && truth !== null ? [0, tEndH] : [], y: truth !== null ? [truth, truth] : [], mode: "lines", line: { color: "#222", dash: "dash", width: 1.5 } },
+    ];
+    queue = queue.then(() => live.J[k].plot(data, liveLayoutJ(trial, name, tEndH)));
+  });
+}
+
+function flush() {
+  flushTimer = null;
+  const p = pending; pending = null;
+  if (!p || !live) return;
+  queue = queue.then(async () => {
+    await Plotly.extendTraces(live.psi.gd, { x: [p.t], y: [p.psi] }, [0]);
+    if (p.refT.length) await Plotly.extendTraces(live.psi.gd, { x: [p.refT], y: [p.refPsi] }, [1]);
+    for (let k = 0; k < live.J.length && k < p.J.length; k++) {
+      const up = p.J[k].map((v, n) => v + 3 * p.S[k][n]), lo = p.J[k].map((v, n) => v - 3 * p.S[k][n]);
+      await Plotly.extendTraces(live.J[k].gd, { x: [p.t, p.t, p.t], y: [up, lo, p.J[k]] }, [0, 1, 2]);
+    }
+  }).catch(() => { /* a plot that was replaced mid-flight */ });
+}
+
+function onStep(d) {
+  if (!d || d.trial === undefined) return;
+  stepsSeen++; lastStepAt = Date.now();
+  const steps = d.steps || (scenario && scenario.steps) || 0;
+  setChip(d.trial, "running", steps ? d.step / steps : null, `trial ${d.trial}: step ${d.step} / ${steps}`);
+  if (!live || live.trial === null || live.trial === undefined) { if (pending) flush(); startLive(d.trial); }
+  if (d.trial !== live.trial) return;       // another worker's trial: only its chip is updated
+  $("#step-title").textContent = `Running trial ${d.trial}`;
+  $("#step-bar").replaceChildren(progressBar(d.step, steps, "running"));
+  $("#live-counters").textContent = `${stepsSeen} step events received · Ψ = ${fmt(d.psi, 3)} %`;
+  if (!pending) pending = { t: [], psi: [], refT: [], refPsi: [], J: (d.J || []).map(() => []), S: (d.J || []).map(() => []) };
+  const th = d.t / HOUR;
+  pending.t.push(th); pending.psi.push(d.psi);
+  if (d.refined) { pending.refT.push(th); pending.refPsi.push(d.psi); }
+  (d.J || []).forEach((v, k) => { if (pending.J[k]) { pending.J[k].push(v); pending.S[k].push((d.sigma_J || [])[k] || 0); } });
+  if (!flushTimer) flushTimer = setTimeout(flush, 150);
+}
+
+function onTrial(d) {
+  const t = d && d.index !== undefined ? d : (d && d.trial && typeof d.trial === "object" ? d.trial : d);
+  if (!t || t.index === undefined) return;
+  setChip(t.index, t.converged ? "converged" : "outlier", null, trialTitle(t));
+  if (live && t.index === live.trial) {
+    if (pending) flush();
+    live.trial = null;                       // follow the next trial that sends a step
+  }
+}
+
+function onProgress(d) {
+  if (!d) return;
+  if (job) {
+    job.progress = { ...(job.progress || {}), trials_done: d.trials_done, trials_total: d.trials_total };
+    if (d.status) job.status = d.status;
+    renderHeader();
+  }
+  if (d.status && STATUS_DONE.has(d.status)) finish();
+}
+
+function onStatus(d) {
+  if (d && d.status && job) { job.status = d.status; renderHeader(); }
+  if (d && STATUS_DONE.has(d.status)) finish();
+}
+
+function startStream() {
+  if (stream) return;
+  stream = subscribe(`/api/jobs/${encodeURIComponent(jobId)}/events`,
+    { step: onStep, trial: onTrial, progress: onProgress, status: onStatus },
+    (state, wasDown) => {
+      if (state === "open") {
+        connBanner.classList.add("hidden");
+        setConn("live");
+        if (wasDown) refreshJob();           // re-fetch the state after a reconnect
+      } else if (state === "reconnecting") {
+        connBanner.textContent = "Connection to the server lost: reconnecting… (the page picks up where it left off)";
+        connBanner.classList.remove("hidden");
+        setConn("reconnecting…", "warn");
+      }
+    });
+}
+
+async function refreshJob() {
+  clearTimeout(pollTimer);
+  try {
+    job = await api(`/api/jobs/${encodeURIComponent(jobId)}`);
+    showError(pageError, null);
+    renderHeader();
+    ensureChips(job.progress ? job.progress.trials_total : job.trials);
+    if (STATUS_DONE.has(job.status)) { finish(); return; }
+  } catch (e) {
+    if (e.status === 404) { showError(pageError, `There is no job ${jobId} on this server (it may have been deleted).`); return; }
+    showError(pageError, e);
+  }
+  if (!finished) pollTimer = setTimeout(refreshJob, 5000);
+}
+
+// ------------------------------------------------------------------ finished job
+async function finish() {
+  if (finished) return;
+  finished = true;
+  clearTimeout(pollTimer);
+  if (stream) { stream.close(); stream = null; }
+  setConn("");
+  connBanner.classList.add("hidden");
+  try { job = await api(`/api/jobs/${encodeURIComponent(jobId)}`); } catch { /* keep what we have */ }
+  renderHeader();
+  $("#step-title").closest("div").classList.add("hidden");
+  $("#live-counters").classList.add("hidden");
+  await loadTrialStates();
+  if (job.status !== "succeeded") { liveSection.classList.toggle("hidden", !live); return; }
+  let results;
+  try {
+    results = await api(`/api/jobs/${encodeURIComponent(jobId)}/results`);
+  } catch (e) {
+    showError(pageError, `The job finished but its results could not be loaded: ${e.message}`);
+    return;
+  }
+  if (results.scenario && results.scenario.orbits) scenario = results.scenario;
+  liveSection.remove();
+  live = null;
+  renderDone(results);
+}
+
+function tH(t) { return t.map((x) => x / HOUR); }
+
+function renderDone(R) {
+  const S = R.summary, M = R.metrics, trials = R.trials || [];
+  const names = S.J_names || jNames();
+  const t = tH(M.t);
+  const xT = "time since t₀ (h)";
+  const outliers = new Set(S.outliers || []);
+  const nConv = S.n_converged;
+  doneSection.classList.remove("hidden");
+  doneSection.replaceChildren();
+  trials.forEach((tr) => setChip(tr.index, tr.converged ? "converged" : "outlier", null, trialTitle(tr)));
+  const p = job.progress || {};
+  $("#step-bar").replaceChildren(progressBar(p.trials_done ?? trials.length, p.trials_total ?? trials.length, "succeeded"));
+
+  // ---- summary tiles
+  const tiles = el("div", { class: "tiles", id: "summary" });
+  const tile = (k, v) => tiles.append(el("div", { class: "tile" }, el("div", { class: "k", text: k }), el("div", { class: "v", text: v })));
+  tile("Convergence rate", `${pct(S.convergence_rate)} (${S.n_converged} / ${S.n_trials})`);
+  names.forEach((n, k) => {
+    tile(`${JLABEL[n] || n} final (mean ± std)`, `${fmt(S.J_final_mean[k])} ± ${fmt(S.J_final_std[k], 2)}`);
+    tile(`${JLABEL[n] || n} true · mean rel. error`, `${fmt(S.J_true[k])} · ${pct(S.J_rel_error_final_mean[k])}`);
+  });
+  tile("Final position RMSE S/C 1 · S/C 2", `${fmt(S.pos_rmse_final_km[0], 3)} · ${fmt(S.pos_rmse_final_km[1], 3)} km`);
+  tile("Final velocity RMSE S/C 1 · S/C 2", `${fmt(S.vel_rmse_final_km_s[0], 3)} · ${fmt(S.vel_rmse_final_km_s[1], 3)} km/s`);
+  tile("Refinements per trial (mean)", fmt(S.refinements_mean, 3));
+  tile("Mean NEES · mean NIS", `${fmt(S.nees_mean, 3)} · ${fmt(S.nis_mean, 3)}`);
+  tile("Covariance repairs", String(S.repairs_total ?? 0));
+  doneSection.append(el("h2", { text: "Results" }),
+    el("p", { class: "hint", text: `Metrics over the ${nConv} converged trials (as in the paper); the ${outliers.size} outlier(s) are listed in the convergence table below.` }),
+    tiles);
+
+  const sec = (title, hint) => {
+    doneSection.append(el("h2", { text: title }), hint ? el("p", { class: "hint", text: hint }) : "");
+    const g = el("div", { class: "figs" }); doneSection.append(g); return g;
+  };
+  const draw = (fig, data, layout) => fig.plot(data, layout).catch((e) => fig.error(`This figure could not be drawn: ${e.message || e}`));
+
+  // ---- RMSE
+  let g = sec("Root-mean-square error", "Over the converged trials, per spacecraft, on log axes (paper: Figures of RMSE).");
+  draw(figure(g, { id: "rmse-pos", title: "Position RMSE" }), [0, 1].map((sc) => ({ name: `S/C ${sc + 1}`, x: t, y: M.rmse_pos[sc], mode: "lines", line: { color: COLORS[sc] } })),
+    baseLayout("Position RMSE per spacecraft", { xaxis: axis(xT), yaxis: logAxis("position RMSE (km)") }));
+  draw(figure(g, { id: "rmse-vel", title: "Velocity RMSE" }), [0, 1].map((sc) => ({ name: `S/C ${sc + 1}`, x: t, y: M.rmse_vel[sc], mode: "lines", line: { color: COLORS[sc] } })),
+    baseLayout("Velocity RMSE per spacecraft", { xaxis: axis(xT), yaxis: logAxis("velocity RMSE (km/s)") }));
+  draw(figure(g, { id: "rmse-J", title: "J RMSE" }), names.map((n, k) => ({ name: `${JLABEL[n] || n} RMSE`, x: t, y: M.rmse_J[k], mode: "lines", line: { color: COLORS[k + 2] } })),
+    baseLayout(`${names.map((n) => JLABEL[n] || n).join(" and ")} RMSE over the trials`, { xaxis: axis(xT), yaxis: logAxis("RMSE (dimensionless)") }));
+
+  // ---- state consistency
+  g = sec("State estimation consistency",
+    "Errors of every converged Monte Carlo trial (gray) with the estimated ±3σ (green, mean of 3√P) and the empirical ±3σ (pink, 3 × std of the errors). Outlier trials can be shown from the legend.");
+  const comps = ["x", "y", "z"];
+  for (const [kind, off, unit] of [["position", 0, "km"], ["velocity", 3, "km/s"]]) {
+    for (const sc of [0, 1]) {
+      const rows = comps.map((c, r) => sc * 6 + off + r);
+      const data = [];
+      rows.forEach((idx, r) => {
+        const ax = axisRef(r), first = r === 0;
+        const conv = M.err.filter((_, i) => !outliers.has(trials[i] ? trials[i].index : i)).map((e) => e[idx]);
+        const outl = M.err.filter((_, i) => outliers.has(trials[i] ? trials[i].index : i)).map((e) => e[idx]);
+        data.push({ name: "Monte Carlo trials", legendgroup: "trials", showlegend: first, ...joinSeries(t, conv), mode: "lines", line: { color: GRAY, width: 1 }, hoverinfo: "skip", ...ax });
+        if (outl.length) data.push({ name: "outlier trials", legendgroup: "outl", showlegend: first, visible: "legendonly", ...joinSeries(t, outl), mode: "lines", line: { color: "rgba(214,39,40,0.5)", width: 1 }, hoverinfo: "skip", ...ax });
+        const se = M.sigma3_est[idx], sm = M.sigma3_emp[idx];
+        data.push({ name: "estimated ±3σ", legendgroup: "est", showlegend: first, x: t, y: se, mode: "lines", line: { color: GREEN, width: 2 }, ...ax });
+        data.push({ name: "estimated -3σ", legendgroup: "est", showlegend: false, x: t, y: se.map((v) => -v), mode: "lines", line: { color: GREEN, width: 2 }, ...ax });
+        data.push({ name: "empirical ±3σ", legendgroup: "emp", showlegend: first, x: t, y: sm, mode: "lines", line: { color: PINK, width: 2, dash: "dash" }, ...ax });
+        data.push({ name: "empirical -3σ", legendgroup: "emp", showlegend: false, x: t, y: sm.map((v) => -v), mode: "lines", line: { color: PINK, width: 2, dash: "dash" }, ...ax });
+      });
+      const fig = figure(g, { id: `consistency-sc${sc + 1}-${kind}`, title: `S/C ${sc + 1} ${kind} consistency`, cls: "tall" });
+      draw(fig, data, baseLayout(`S/C ${sc + 1} ${kind} error and ±3σ bounds (x, y, z)`, {
+        ...stackedAxes(3, xT, comps.map((c) => `${c} error (${unit})`)),
+      }));
+    }
+  }
+
+  // ---- J consistency
+  g = sec("Gravity coefficient consistency", "Error of the MMSE estimate of each coefficient per trial (gray) with the estimated ±3σ (blue) and empirical ±3σ (pink).");
+  {
+    const data = [];
+    names.forEach((n, r) => {
+      const ax = axisRef(r), first = r === 0;
+      const conv = M.J_err.filter((_, i) => !outliers.has(trials[i] ? trials[i].index : i)).map((e) => e[r]);
+      data.push({ name: "Monte Carlo trials", legendgroup: "trials", showlegend: first, ...joinSeries(t, conv), mode: "lines", line: { color: GRAY, width: 1 }, hoverinfo: "skip", ...ax });
+      data.push({ name: "estimated ±3σ", legendgroup: "est", showlegend: first, x: t, y: M.J_sigma3_est[r], mode: "lines", line: { color: BLUE, width: 2 }, ...ax });
+      data.push({ name: "estimated -3σ", legendgroup: "est", showlegend: false, x: t, y: M.J_sigma3_est[r].map((v) => -v), mode: "lines", line: { color: BLUE, width: 2 }, ...ax });
+      data.push({ name: "empirical ±3σ", legendgroup: "emp", showlegend: first, x: t, y: M.J_sigma3_emp[r], mode: "lines", line: { color: PINK, width: 2, dash: "dash" }, ...ax });
+      data.push({ name: "empirical -3σ", legendgroup: "emp", showlegend: false, x: t, y: M.J_sigma3_emp[r].map((v) => -v), mode: "lines", line: { color: PINK, width: 2, dash: "dash" }, ...ax });
+    });
+    const fig = figure(g, { id: "consistency-J", title: "J consistency", cls: names.length > 1 ? "tall" : "" });
+    draw(fig, data, baseLayout(`${names.map((n) => JLABEL[n] || n).join(" and ")} estimation error with ±3σ bounds`, {
+      ...stackedAxes(names.length, xT, names.map((n) => `${JLABEL[n] || n} error (dimensionless)`)),
+    }));
+  }
+  // final estimate per trial
+  {
+    const data = [];
+    names.forEach((n, r) => {
+      const ax = axisRef(r), first = r === 0;
+      for (const [label, pick, color] of [["converged trials", (tr) => tr.converged, BLUE], ["outliers", (tr) => !tr.converged, "#d62728"]]) {
+        const sel = trials.filter(pick);
+        if (!sel.length) continue;
+        data.push({
+          name: label, legendgroup: label, showlegend: first, type: "scatter", mode: "markers", ...ax,
+          x: sel.map((tr) => tr.index), y: sel.map((tr) => tr.J_final[r]),
+          error_y: { type: "data", array: sel.map((tr) => 3 * ((tr.sigma_J_final || [])[r] || 0)), visible: true, color: color, thickness: 1 },
+          marker: { color, size: 6 },
+        });
+      }
+      data.push({ name: "true value", legendgroup: "truth", showlegend: first, x: [0, Math.max(1, trials.length - 1)], y: [S.J_true[r], S.J_true[r]], mode: "lines", line: { color: "#222", dash: "dash" }, ...ax });
+    });
+    const fig = figure(g, { id: "J-final", title: "Final J per trial", cls: names.length > 1 ? "tall" : "" });
+    const axes = stackedAxes(names.length, "trial index", names.map((n) => `final ${JLABEL[n] || n} (dimensionless)`));
+    if (trials.length <= 25) for (const k of Object.keys(axes)) if (k.startsWith("xaxis")) axes[k].dtick = 1;
+    draw(fig, data, baseLayout("Final estimate per trial with ±3σ, and the true value", axes));
+  }
+
+  // ---- NEES / NIS
+  g = sec("Filter consistency tests", "Average normalised estimation error squared (NEES) and innovation squared (NIS) over the converged trials, with the 95 % χ² acceptance band for that average.");
+  {
+    const [lo, hi] = M.nees_band;
+    draw(figure(g, { id: "nees", title: "NEES" }), [
+      { name: "average NEES", x: t, y: M.nees, mode: "lines", line: { color: BLUE } },
+      { name: `χ² band (${M.nees_dof} dof)`, x: [t[0], t[t.length - 1], null, t[0], t[t.length - 1]], y: [lo, lo, null, hi, hi], mode: "lines", line: { color: "#d62728", dash: "dash" } },
+    ], baseLayout(`Average state NEES (${M.nees_dof} dof) with χ² band`, { xaxis: axis(xT), yaxis: axis("NEES (dimensionless)", { rangemode: "tozero" }) }));
+    const [nlo, nhi] = M.nis_band;
+    const tn = t.slice(1, 1 + M.nis.length);
+    draw(figure(g, { id: "nis", title: "NIS" }), [
+      { name: "average NIS", x: tn, y: M.nis, mode: "lines", line: { color: COLORS[1] } },
+      { name: `χ² band (${M.nis_dof} dof)`, x: [tn[0], tn[tn.length - 1], null, tn[0], tn[tn.length - 1]], y: [nlo, nlo, null, nhi, nhi], mode: "lines", line: { color: "#d62728", dash: "dash" } },
+    ], baseLayout(`Average measurement NIS (${M.nis_dof} dof) with χ² band`, { xaxis: axis(xT), yaxis: axis("NIS (dimensionless)", { rangemode: "tozero" }) }));
+  }
+
+  // ---- refinement
+  g = sec("Grid refinement", "When Ψ(t) falls below the threshold the hypothesis grid is re-centred and narrowed.");
+  {
+    const rt = (M.refine_times || []).map((x) => x / HOUR);
+    draw(figure(g, { id: "refine-hist", title: "Refinement time histogram" }), [
+      { name: `refinement events (${rt.length})`, type: "histogram", x: rt, marker: { color: COLORS[4], line: { color: "#fff", width: 1 } }, xbins: t.length > 1 ? { start: 0, end: t[t.length - 1], size: t[t.length - 1] / 40 } : undefined },
+    ], baseLayout(`Refinement event times over ${S.n_trials} Monte Carlo trials`, { xaxis: axis(xT, { range: [0, t[t.length - 1]] }), yaxis: axis("number of refinements", rt.length <= 12 ? { dtick: 1 } : {}), bargap: 0.05 }));
+    const ex = M.psi_example_trial;
+    const exTrial = trials.find((tr) => tr.index === ex);
+    const rs = exTrial ? (exTrial.refine_steps || []) : [];
+    const thr = scenario ? scenario.mmae.psi_threshold : null;
+    const data = [{ name: "Ψ(t)", x: t, y: M.psi_example, mode: "lines", line: { color: BLUE, width: 2 } }];
+    if (rs.length) data.push({ name: "refinement", x: rs.map((k) => t[k]), y: rs.map((k) => M.psi_example[k]), mode: "markers", marker: { symbol: "triangle-down", size: 11, color: "#d62728" } });
+    if (thr !== null) data.push({ name: `threshold ${thr} %`, x: [t[0], t[t.length - 1]], y: [thr, thr], mode: "lines", line: { color: "#d62728", dash: "dash" } });
+    draw(figure(g, { id: "psi-example", title: "Psi example" }), data,
+      baseLayout(`Example Ψ(t), hypothesis diversity of trial ${ex}, with the threshold`, { xaxis: axis(xT), yaxis: axis("Ψ, hypothesis diversity (%)", { range: [0, 105] }) }));
+  }
+
+  // ---- orbits of one trial
+  g = sec("Orbits of one trial", "True (solid) and estimated (dotted) trajectories of both spacecraft around the body. Pick a trial, or click a row of the table.");
+  const pick = el("select", { id: "orbit-trial" }, ...trials.map((tr) => el("option", { value: tr.index, text: `trial ${tr.index}${tr.converged ? "" : " (outlier)"}` })));
+  g.before(el("div", { style: "margin-bottom:0.4rem" }, el("label", { for: "orbit-trial", text: "Trial: " }), pick));
+  const orbitFig = figure(g, { id: "orbits-3d", title: "Orbits", cls: "orbit" });
+  const trialErrFig = figure(g, { id: "trial-pos-err", title: "Trial position error", cls: "orbit" });
+  orbitFig.errFig = trialErrFig;
+  pick.value = String(M.psi_example_trial ?? (trials[0] && trials[0].index) ?? 0);
+  pick.addEventListener("change", () => drawOrbits(orbitFig, Number(pick.value)));
+  drawOrbits(orbitFig, Number(pick.value));
+
+  // ---- convergence table
+  doneSection.append(el("h2", { text: "Convergence" }));
+  const olist = trials.filter((tr) => !tr.converged);
+  doneSection.append(el("p", { id: "outlier-summary", class: olist.length ? "banner warn" : "banner info",
+    text: olist.length
+      ? `${olist.length} outlier trial(s): ${olist.map((tr) => `#${tr.index} (${tr.outlier_reason || "not converged"})`).join(", ")}. They are excluded from the metrics above.`
+      : `All ${trials.length} trials converged; no outliers.` }));
+  const head = ["trial", "converged", "reason", ...names.flatMap((n) => [`final ${JLABEL[n] || n}`, `3σ ${JLABEL[n] || n}`]), "refinements", "pos. err S/C 1 (km)", "pos. err S/C 2 (km)", "vel. err S/C 1 (km/s)", "vel. err S/C 2 (km/s)", "ν₀ (deg)"];
+  const tb = el("tbody");
+  const sorted = [...trials].sort((a, b) => (a.converged - b.converged) || (a.index - b.index));
+  for (const tr of sorted) {
+    const row = el("tr", { class: tr.converged ? "" : "outlier", "data-trial": tr.index, style: "cursor:pointer", title: "show this trial's orbits" },
+      el("td", { class: "num", text: tr.index }),
+      el("td", { text: tr.converged ? "yes" : "no" }),
+      el("td", { text: tr.outlier_reason || "" }),
+      ...names.flatMap((n, k) => [el("td", { class: "num", text: fmt((tr.J_final || [])[k]) }), el("td", { class: "num", text: fmt(3 * ((tr.sigma_J_final || [])[k] ?? NaN), 2) })]),
+      el("td", { class: "num", text: tr.n_refinements ?? (tr.refine_steps || []).length }),
+      ...[0, 1].map((sc) => el("td", { class: "num", text: fmt((tr.pos_err_final_km || [])[sc], 3) })),
+      ...[0, 1].map((sc) => el("td", { class: "num", text: fmt((tr.vel_err_final_km_s || [])[sc], 3) })),
+      el("td", { class: "num", text: (tr.nu0_deg || []).map((v) => fmt(v, 4)).join(", ") }));
+    row.addEventListener("click", () => { pick.value = String(tr.index); drawOrbits(orbitFig, tr.index); orbitFig.card.scrollIntoView({ block: "start" }); });
+    tb.append(row);
+  }
+  doneSection.append(el("div", { class: "scroll" }, el("table", { class: "list", id: "convergence-table" },
+    el("thead", {}, el("tr", {}, ...head.map((h) => el("th", { text: h })))), tb)));
+}
+
+function webglOK() {
+  try { const c = document.createElement("canvas"); return !!(c.getContext("webgl2") || c.getContext("webgl")); } catch { return false; }
+}
+
+async function drawOrbits(fig, index) {
+  let tr;
+  try {
+    tr = await api(`/api/jobs/${encodeURIComponent(jobId)}/trials/${index}`);
+    if (tr && "series" in tr) {
+      if (!tr.series) throw new Error(`trial ${index} is ${tr.status || "not finished"}; its data exist once it has succeeded`);
+      tr = tr.series;
+    }
+    if (!tr.x_true && tr.links) {
+      const url = tr.links.json || tr.links.data || tr.links.series;
+      if (url) tr = await api(url);
+    }
+    if (!tr.x_true) throw new Error("the server sent no time series for this trial");
+  } catch (e) {
+    fig.error(`The orbits of trial ${index} could not be loaded: ${e.message}`);
+    return;
+  }
+  const col = (X, c) => X.map((row) => row[c]);
+  const R = scenario ? scenario.body.radius : 0;
+  const traces = [];
+  const gl = webglOK();
+  const ty = gl ? "scatter3d" : "scatter";
+  for (const sc of [0, 1]) {
+    const o = sc * 6;
+    const base = { type: ty, mode: "lines" };
+    const tru = { x: col(tr.x_true, o), y: col(tr.x_true, o + 1), z: col(tr.x_true, o + 2) };
+    const est = { x: col(tr.x_est, o), y: col(tr.x_est, o + 1), z: col(tr.x_est, o + 2) };
+    if (!gl) { delete tru.z; delete est.z; }
+    traces.push({ ...base, ...tru, name: `S/C ${sc + 1} true`, line: { color: COLORS[sc], width: 4 } });
+    traces.push({ ...base, ...est, name: `S/C ${sc + 1} estimate`, line: { color: COLORS[sc], width: 3, dash: "dot" }, opacity: 0.8 });
+    traces.push({ type: ty, mode: "markers", name: `S/C ${sc + 1} start`, x: [tru.x[0]], y: [tru.y[0]], ...(gl ? { z: [tru.z[0]] } : {}), marker: { color: COLORS[sc], size: gl ? 5 : 9, symbol: gl ? "circle" : "circle-open" } });
+  }
+  const name = scenario ? scenario.body.name : "body";
+  let layout;
+  if (gl) {
+    if (R > 0) {
+      const n = 24, xs = [], ys = [], zs = [];
+      for (let i = 0; i <= n; i++) {
+        const th = (Math.PI * i) / n; const rx = [], ry = [], rz = [];
+        for (let j = 0; j <= 2 * n; j++) { const ph = (Math.PI * j) / n; rx.push(R * Math.sin(th) * Math.cos(ph)); ry.push(R * Math.sin(th) * Math.sin(ph)); rz.push(R * Math.cos(th)); }
+        xs.push(rx); ys.push(ry); zs.push(rz);
+      }
+      traces.push({ type: "surface", name: `${name} (R = ${fmt(R)} km)`, x: xs, y: ys, z: zs, showscale: false, showlegend: true, opacity: 0.7, colorscale: [[0, "#9c8a6a"], [1, "#cdbf9e"]], hoverinfo: "skip" });
+    }
+    layout = baseLayout(`3D orbits of trial ${index} around ${name}: true and estimated`, {
+      scene: { aspectmode: "data", xaxis: { title: { text: "x (km)" } }, yaxis: { title: { text: "y (km)" } }, zaxis: { title: { text: "z (km)" } } },
+      margin: { l: 0, r: 0, t: 44, b: 70 },
+    });
+  } else {
+    layout = baseLayout(`Orbits of trial ${index} (x–y projection; WebGL unavailable)`, {
+      xaxis: axis("x (km)"), yaxis: axis("y (km)", { scaleanchor: "x" }),
+      shapes: R > 0 ? [{ type: "circle", x0: -R, x1: R, y0: -R, y1: R, fillcolor: "#cdbf9e", line: { color: "#9c8a6a" } }] : [],
+    });
+  }
+  layout.scene && (layout.scene.camera = { eye: { x: 1.45, y: 1.45, z: 0.85 } });
+  fig.plot(traces, layout).catch((e) => fig.error(`The orbit figure could not be drawn: ${e.message || e}`));
+  if (fig.errFig && tr.P_diag) {
+    const th = tr.t.map((x) => x / HOUR);
+    const data = [];
+    for (const sc of [0, 1]) {
+      const o = sc * 6;
+      const err = tr.x_est.map((row, k) => Math.hypot(row[o] - tr.x_true[k][o], row[o + 1] - tr.x_true[k][o + 1], row[o + 2] - tr.x_true[k][o + 2]));
+      const s3 = tr.P_diag.map((p) => 3 * Math.sqrt(Math.max(0, p[o] + p[o + 1] + p[o + 2])));
+      data.push({ name: `S/C ${sc + 1} |position error|`, x: th, y: err, mode: "lines", line: { color: COLORS[sc], width: 2 } });
+      data.push({ name: `S/C ${sc + 1} 3σ (from P)`, x: th, y: s3, mode: "lines", line: { color: COLORS[sc], width: 1.5, dash: "dash" } });
+    }
+    fig.errFig.plot(data, baseLayout(`Position error of trial ${index} per spacecraft, with the filter's 3σ`, {
+      xaxis: axis("time since t₀ (h)"), yaxis: logAxis("position error (km)"),
+    })).catch((e) => fig.errFig.error(`This figure could not be drawn: ${e.message || e}`));
+  }
+}
+
+// ------------------------------------------------------------------ start
+(async function init() {
+  if (!jobId) return;
+  try {
+    job = await api(`/api/jobs/${encodeURIComponent(jobId)}`);
+  } catch (e) {
+    showError(pageError, e.status === 404 ? `There is no job ${jobId} on this server (it may have been deleted).` : e);
+    if (e.status !== 404) setTimeout(init, 3000);
+    return;
+  }
+  scenario = await loadScenario(job);
+  renderHeader();
+  ensureChips(job.progress ? job.progress.trials_total : job.trials);
+  if (STATUS_DONE.has(job.status)) { finish(); return; }
+  await loadTrialStates();
+  startLive(null); live.trial = null;        // empty live plots until the first step event arrives
+  startStream();
+  pollTimer = setTimeout(refreshJob, 5000);
+})();

@@ -1,0 +1,148 @@
+"""Helpers for the dashboard browser tests: the real service as a subprocess, and a
+Chromium page that records console errors, page errors and non-local requests."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+from urllib.parse import urlparse
+
+ROOT = Path(__file__).resolve().parent.parent
+SCREENSHOTS = ROOT / "artifacts" / "screenshots"
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                 "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+LOCAL_HOSTS = {"127.0.0.1", "localhost", "::1", "[::1]"}
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Service:
+    """``python -m app.cli serve`` on a free port with its own data dir (one worker)."""
+
+    def __init__(self, data_dir: Path, port: int | None = None, log_path: Path | None = None):
+        self.data_dir, self.port = Path(data_dir), port or free_port()
+        self.base = f"http://127.0.0.1:{self.port}"
+        self.log_path = log_path or (self.data_dir.parent / f"serve-{self.port}.log")
+        self.proc: subprocess.Popen | None = None
+
+    def start(self, timeout: float = 60.0) -> "Service":
+        env = {**os.environ, "LIAISON_LEASE_S": "6", "PYTHONUNBUFFERED": "1"}
+        env.pop("LIAISON_API_TOKEN", None)
+        self._log = open(self.log_path, "ab")
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "app.cli", "serve", "--host", "127.0.0.1", "--port", str(self.port),
+             "--data-dir", str(self.data_dir), "--workers", "1"],
+            cwd=ROOT, env=env, stdout=self._log, stderr=subprocess.STDOUT, start_new_session=True)
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"service exited with {self.proc.returncode}; see {self.log_path}")
+            try:
+                if self.get("/api/health").get("status") == "ok":
+                    return self
+            except (OSError, ValueError):
+                pass
+            time.sleep(0.3)
+        raise RuntimeError(f"service did not become healthy in {timeout} s; see {self.log_path}")
+
+    def stop(self, timeout: float = 20.0) -> None:
+        """SIGTERM to the serve process (it stops its workers), SIGKILL to its group if stuck."""
+        if self.proc is None or self.proc.poll() is not None:
+            return
+        self.proc.send_signal(signal.SIGTERM)
+        try:
+            self.proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            os.killpg(self.proc.pid, signal.SIGKILL)
+            self.proc.wait(5)
+        self._log.close()
+
+    def request(self, method: str, path: str, body: dict | None = None):
+        data = None if body is None else json.dumps(body).encode()
+        req = urllib.request.Request(self.base + path, data=data, method=method,
+                                     headers={"Content-Type": "application/json"} if data else {})
+        with urllib.request.urlopen(req, timeout=10) as r:
+            return json.loads(r.read() or b"null")
+
+    def get(self, path: str):
+        return self.request("GET", path)
+
+    def wait_job(self, job_id, timeout: float = 120.0) -> dict:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            job = self.get(f"/api/jobs/{job_id}")
+            if job["status"] in ("succeeded", "failed", "cancelled"):
+                return job
+            time.sleep(0.3)
+        raise TimeoutError(f"job {job_id} did not finish in {timeout} s")
+
+
+class Guard:
+    """Collects what must never happen on a dashboard page."""
+
+    def __init__(self, page):
+        self.page = page
+        self.console_errors: list[str] = []
+        self.page_errors: list[str] = []
+        self.foreign_requests: list[str] = []
+        self.allowed: list[str] = []  # substrings of console errors expected at this moment
+        page.on("console", self._console)
+        page.on("pageerror", lambda exc: self.page_errors.append(str(exc)))
+        page.on("request", self._request)
+
+    def _console(self, msg):
+        if msg.type == "error":
+            text = msg.text
+            if not any(a in text for a in self.allowed):
+                self.console_errors.append(text)
+
+    def _request(self, req):
+        url = urlparse(req.url)
+        if url.scheme in ("data", "blob", "about"):
+            return
+        if url.hostname not in LOCAL_HOSTS:
+            self.foreign_requests.append(req.url)
+
+    def check(self):
+        assert not self.page_errors, f"uncaught page errors: {self.page_errors}"
+        assert not self.console_errors, f"console errors: {self.console_errors}"
+        assert not self.foreign_requests, f"requests that leave localhost: {self.foreign_requests}"
+
+
+def shot(page, name: str, full_page: bool = True) -> Path:
+    SCREENSHOTS.mkdir(parents=True, exist_ok=True)
+    path = SCREENSHOTS / f"{name}.png"
+    page.screenshot(path=str(path), full_page=full_page)
+    assert path.stat().st_size > 5_000, path
+    return path
+
+
+def plot_report(page) -> list[dict]:
+    """Every Plotly graph on the page: id, trace count, points, title, legend on, size."""
+    return page.evaluate(r"""() => Array.from(document.querySelectorAll('.js-plotly-plot')).map(gd => ({
+        id: gd.id,
+        traces: (gd.data || []).length,
+        points: (gd.data || []).reduce((n, t) => n + ((t.x && t.x.length) || (t.z && t.z.length) || 0), 0),
+        title: gd.layout && gd.layout.title && gd.layout.title.text,
+        legend: !!(gd.layout && gd.layout.showlegend),
+        // stacked subplots label only the bottom x axis: any labelled axis counts
+        xtitle: Object.keys(gd.layout || {}).filter(k => /^xaxis\d*$/.test(k))
+                  .map(k => gd.layout[k].title && gd.layout[k].title.text).filter(Boolean).join(' | '),
+        ytitle: Object.keys(gd.layout || {}).filter(k => /^yaxis\d*$/.test(k))
+                  .map(k => gd.layout[k].title && gd.layout[k].title.text).filter(Boolean).join(' | '),
+        scene: !!(gd.layout && gd.layout.scene && gd._fullLayout && gd._fullLayout.scene),
+        width: gd.clientWidth, height: gd.clientHeight,
+        svg: !!gd.querySelector('.main-svg'),
+    }))""")

@@ -1,0 +1,247 @@
+"""The dashboard in a real browser (issue 4).
+
+Starts the real service (``python -m app.cli serve``, one worker) and drives Debian's
+Chromium with Playwright for Python:
+
+* the new-job form shows the API's validation message beside the field at fault;
+* a job submitted from the form streams live updates (SSE step and progress events
+  extend the plots in place), then shows every figure once done;
+* the job page reconnects by itself after a server restart and finishes the job;
+* the compare and body pages render all their plots;
+* PNG and CSV downloads work;
+* any console error, uncaught page error or request leaving localhost fails the test.
+
+Screenshots go to ``artifacts/screenshots/``.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from dashboard_utils import CHROMIUM, CHROMIUM_ARGS, Guard, Service, plot_report, shot  # noqa: E402
+
+pytestmark = [pytest.mark.browser, pytest.mark.timeout(400)]
+
+playwright_sync = pytest.importorskip("playwright.sync_api")
+if not Path(CHROMIUM).exists():
+    pytest.skip(f"{CHROMIUM} is not installed", allow_module_level=True)
+
+VIEWPORT = {"width": 1366, "height": 768}  # a laptop screen
+
+# Figures the finished job page must show (ids of the plot elements).
+DONE_FIGURES = [
+    "rmse-pos", "rmse-vel", "rmse-J",
+    "consistency-sc1-position", "consistency-sc2-position", "consistency-sc1-velocity", "consistency-sc2-velocity",
+    "consistency-J", "J-final", "nees", "nis", "refine-hist", "psi-example", "orbits-3d", "trial-pos-err",
+]
+
+
+@pytest.fixture(scope="module")
+def service(tmp_path_factory):
+    root = tmp_path_factory.mktemp("dashboard")
+    svc = Service(root / "data").start()
+    yield svc
+    svc.stop()
+
+
+@pytest.fixture(scope="module")
+def browser():
+    with playwright_sync.sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        yield b
+        b.close()
+
+
+@pytest.fixture
+def page(browser):
+    ctx = browser.new_context(viewport=VIEWPORT, accept_downloads=True)
+    pg = ctx.new_page()
+    pg.set_default_timeout(30_000)
+    guard = Guard(pg)
+    pg.guard = guard
+    yield pg
+    ctx.close()
+    guard.check()
+
+
+def open_form(page, service):
+    page.goto(service.base + "/")
+    page.wait_for_function("document.querySelector('#f-steps') && document.querySelector('#f-steps').value !== ''")
+
+
+def fill_small_job(page, *, steps: int, count: int, trials: int, seed: int = 3):
+    page.fill("#f-steps", str(steps))
+    page.fill("#f-mmae-grids-J2-count", str(count))
+    page.fill("#f-trials", str(trials))
+    page.fill("#f-seed", str(seed))
+
+
+def assert_plots_ok(report, min_count):
+    assert len(report) >= min_count, report
+    for p in report:
+        assert p["traces"] > 0 and p["points"] > 0, f"empty plot {p}"
+        assert p["title"], f"plot without a title {p}"
+        assert p["legend"], f"plot without a legend {p}"
+        if not p["scene"]:
+            assert p["xtitle"] and p["ytitle"], f"plot without axis labels {p}"
+        assert p["width"] >= 300 and p["height"] >= 250, f"plot too small to read {p}"
+
+
+def test_validation_error_beside_the_field(page, service):
+    open_form(page, service)
+    assert page.input_value("#f-preset") == "vesta-j2"
+    page.fill("#f-orbits-0-e", "1.5")
+    page.guard.allowed.append("status of 422")  # the browser logs the refused POST itself
+    page.click("#submit-job")
+    page.wait_for_function("document.querySelector('#err-orbits-0-e').textContent.length > 0")
+    page.guard.allowed.clear()
+    msg = page.text_content("#err-orbits-0-e")
+    assert "less than 1" in msg, msg
+    assert "invalid" in page.get_attribute("#f-orbits-0-e", "class")
+    # the summary names the field in words; no other field is marked
+    assert "Spacecraft 1 orbit" in page.text_content("#err-form")
+    assert page.locator(".err:not(:empty)").count() == 1
+    assert page.url.rstrip("/") == service.base  # not submitted
+    shot(page, "home-validation-error", full_page=False)
+
+
+# long enough (about 8 x 40 000 hypothesis-steps) to be still running while the live checks read it
+TRIALS_LIVE = 8
+
+
+def test_job_from_form_live_then_done(page, service):
+    open_form(page, service)
+    # a few seconds per trial: long enough for step events to stream, short for CI
+    fill_small_job(page, steps=200, count=200, trials=TRIALS_LIVE)
+    page.click("#submit-job")
+    page.wait_for_url("**/jobs/*")
+    job_id = page.url.rstrip("/").split("/")[-1]
+    job = service.get(f"/api/jobs/{job_id}")
+    assert job["dashboard_url"] == f"/jobs/{job_id}"
+    assert page.url == service.base + job["dashboard_url"]
+
+    # live: SSE step events extend the Psi(t) and J plots in place
+    page.wait_for_function("(() => { const g = document.getElementById('plot-live-psi');"
+                           " return g && g.data && g.data[0].x.length >= 3; })()", timeout=60_000)
+    gd_handle = page.query_selector("#plot-live-psi")
+    n1 = page.evaluate("document.getElementById('plot-live-psi').data[0].x.length")
+    page.wait_for_function(f"document.getElementById('plot-live-psi').data[0].x.length > {n1}", timeout=30_000)
+    assert page.evaluate("(g) => g === document.getElementById('plot-live-psi')", gd_handle), "plot was replaced"
+    j_points = page.evaluate("document.getElementById('plot-live-J2').data[2].x.length")
+    assert j_points > 0
+    assert page.evaluate("document.getElementById('plot-live-J2').data[3].name") == "true value"
+    assert page.evaluate("document.getElementById('plot-live-psi').data[2].y[0]") == 10  # threshold line
+    assert page.locator("#chips .chip").count() == TRIALS_LIVE
+    assert "Running trial" in page.text_content("#step-title")
+    shot(page, "job-live", full_page=False)
+
+    # done: every figure of the paper
+    page.wait_for_selector("#convergence-table", timeout=120_000)
+    page.wait_for_function("document.getElementById('plot-orbits-3d').data !== undefined", timeout=30_000)
+    report = plot_report(page)
+    ids = {p["id"] for p in report}
+    for fig in DONE_FIGURES:
+        assert f"plot-{fig}" in ids, (fig, sorted(ids))
+    assert_plots_ok(report, len(DONE_FIGURES))
+    assert page.evaluate("document.getElementById('plot-rmse-pos').layout.yaxis.type") == "log"
+    assert page.evaluate("document.getElementById('plot-rmse-vel').layout.yaxis.type") == "log"
+    names = page.evaluate("document.getElementById('plot-consistency-sc1-position').data.map(t => t.name)")
+    assert {"Monte Carlo trials", "estimated ±3σ", "empirical ±3σ"} <= set(names)
+    rows = page.locator("#convergence-table tbody tr").count()
+    assert rows == TRIALS_LIVE
+    assert page.text_content("#outlier-summary")
+    assert "succeeded" in page.text_content("#job-badge")
+    shot(page, "job-done-top", full_page=False)
+    shot(page, "job-done")
+
+    # downloads: CSV built from the plotted data, PNG from Plotly
+    card = page.locator('[data-figure="rmse-pos"]')
+    with page.expect_download() as dl:
+        card.locator(".fig-bar button", has_text="CSV").click()
+    csv_path = dl.value.path()
+    head = Path(csv_path).read_text().splitlines()
+    assert head[0].startswith("trace,index,") and len(head) > 10
+    with page.expect_download() as dl:
+        card.locator(".fig-bar button", has_text="PNG").click()
+    assert Path(dl.value.path()).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    with page.expect_download() as dl:
+        card.locator(".fig-bar button", has_text="JSON").click()
+    assert b'"traces"' in Path(dl.value.path()).read_bytes()
+
+    # the home list shows it with its convergence rate
+    page.goto(service.base + "/")
+    row = page.locator(f'tr[data-job-id="{job_id}"]')
+    row.wait_for()
+    assert "succeeded" in row.text_content() and "%" in row.text_content()
+    shot(page, "home", full_page=False)
+
+
+def test_reconnects_after_server_restart(page, service):
+    job = service.request("POST", "/api/jobs", {"scenario": _small("vesta-j2", service, steps=200, count=200),
+                                                 "trials": 12, "seed": 11})
+    page.goto(service.base + job["dashboard_url"])
+    page.wait_for_function("(() => { const g = document.getElementById('plot-live-psi');"
+                           " return g && g.data && g.data[0].x.length >= 2; })()", timeout=60_000)
+    # the outage makes the browser log refused connections; those are expected now only
+    page.guard.allowed += ["ERR_CONNECTION_REFUSED", "ERR_EMPTY_RESPONSE", "ERR_CONNECTION_RESET",
+                           "ERR_INCOMPLETE_CHUNKED_ENCODING", "status of 503", "status of 502"]
+    service.stop()
+    page.wait_for_selector("#conn-banner:not(.hidden)", timeout=20_000)
+    assert "reconnecting" in page.text_content("#conn-banner")
+    shot(page, "job-reconnecting", full_page=False)
+    service.start()
+    page.wait_for_selector("#conn-banner.hidden", state="attached", timeout=30_000)
+    page.wait_for_selector("#convergence-table", timeout=120_000)
+    page.guard.allowed.clear()
+    assert "succeeded" in page.text_content("#job-badge")
+    shot(page, "job-after-restart", full_page=False)
+
+
+def _small(preset, service, *, steps, count):
+    s = service.get(f"/api/presets/{preset}")
+    s["steps"] = steps
+    s["mmae"]["grids"]["J2"]["count"] = count
+    return s
+
+
+def test_compare_page(page, service):
+    ids = []
+    for preset in ("ceres-j2", "vesta-j2"):
+        job = service.request("POST", "/api/jobs", {"scenario": _small(preset, service, steps=40, count=30),
+                                                     "trials": 3, "seed": 5})
+        ids.append(job["id"])
+    for i in ids:
+        assert service.wait_job(i)["status"] == "succeeded"
+    page.goto(service.base + f"/compare?jobs={ids[0]},{ids[1]}")
+    page.wait_for_selector("#compare-table")
+    page.wait_for_function("document.querySelectorAll('.js-plotly-plot').length >= 6")
+    report = plot_report(page)
+    assert_plots_ok(report, 6)
+    pos = page.evaluate("document.getElementById('plot-cmp-rmse-pos').data.map(t => t.name)")
+    assert any("ceres" in n for n in pos) and any("vesta" in n for n in pos), pos
+    assert page.locator("#compare-table tbody tr").count() == 2
+    shot(page, "compare")
+
+
+def test_body_page(page, service):
+    page.goto(service.base + "/body")
+    page.wait_for_function("document.querySelectorAll('.js-plotly-plot').length >= 4 &&"
+                           " document.getElementById('plot-field-alpha-J2').data")
+    report = plot_report(page)
+    assert_plots_ok(report, 4)
+    shot(page, "body-vesta")
+    page.select_option("#b-body", "Ceres")
+    page.wait_for_function("document.getElementById('plot-field-g').layout.title.text.includes('Ceres')")
+    shot(page, "body-ceres", full_page=False)
+    # a bad grid size: the API's message appears beside the input, in plain words
+    page.fill("#b-n", "5")
+    page.guard.allowed.append("status of 422")
+    page.click("#field-form button[type=submit]")
+    page.wait_for_function("document.getElementById('err-b-n').textContent.length > 0")
+    page.guard.allowed.clear()
+    assert "must be greater than or equal to 11" in page.text_content("#err-b-n")
+    assert not page.is_hidden("#page-error")

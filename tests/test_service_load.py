@@ -1,0 +1,29 @@
+"""Issue 3, point 9: 50 jobs submitted at once all complete; 50 SSE clients stay connected."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+
+import pytest
+
+from service_utils import ROOT
+
+pytestmark = pytest.mark.slow
+
+
+def _load_script():
+    spec = importlib.util.spec_from_file_location("load_test", ROOT / "scripts" / "load_test.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_fifty_jobs_and_fifty_sse_clients():
+    report = _load_script().run(jobs=50, clients=50, workers=2, trials=6)
+    print(json.dumps(report, indent=2))
+    sub, sse = report["submit"], report["sse"]
+    assert sub["succeeded"] == 50 and sub["results_ok"] == 50
+    assert sse["connected"] == 50 and sse["got_final_status"] == 50
+    assert sse["job_status_when_all_connected"] in ("queued", "running")  # connected while the job ran
+    assert sse["step_events_min"] > 0 and sse["trial_events_min"] == 6
