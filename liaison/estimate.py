@@ -153,9 +153,13 @@ def estimate(times, z, x0, P0, config: FilterConfig, t0: float = 0.0,
         refined = N > 1 and psi_k < config.psi_threshold
         if refined:
             grid = mmae.refine(grid, w, J_f, sJ_f, config.refinement)
-            J_bank = grid.values
+            J_new = grid.values
+            if config.refinement == "robust":
+                bank_x, _ = mmae.conditional_states(bank_x, J_bank, J_new, x_f, J_f)
+            else:
+                bank_x = np.tile(x_f, (N, 1))
+            J_bank = J_new
             log_w = mmae.uniform_log_weights(N)
-            bank_x = np.tile(x_f, (N, 1))
             bank_P = np.tile(P_f, (N, 1, 1))
             hist.refine_steps.append(k)
             hist.grids.append((k, grid.axes))

@@ -15,13 +15,18 @@ Refinement rules
 ``paper``: exactly the paper's rule. The new grid is linear over
 [J_mean - 3 sigma_J, J_mean + 3 sigma_J] with the same count per coefficient.
 
-``robust``: the paper's rule with one change, a floor on the half-span: at least the
-local spacing of the grid being replaced, at the winning node. A discrete grid cannot
-represent a posterior narrower than its own spacing: when the weights collapse on one
-node, sigma_J computed from the weighted spread goes to ~0 while the truth can lie
-anywhere up to a cell away, and the paper's rule then builds a new grid that excludes
-it. The floor keeps the true value inside the new grid. docs/method.md measures the
-difference.
+``robust``: the paper's rule with two changes, each aimed at one failure measured on
+vesta-j2j3 with coarse grids (docs/method.md):
+
+1. a floor on the half-span: at least the local spacing of the grid being replaced, at
+   the winning node. A discrete grid cannot represent a posterior narrower than its own
+   spacing: when the weights collapse on one node, sigma_J from the weighted spread goes
+   to ~0 while the truth can lie anywhere up to a cell away, and the paper's rule then
+   builds a new grid that excludes it;
+2. conditional re-initialisation (:func:`conditional_states`): every new hypothesis
+   starts from the state the old bank implies for its own J, not all from the fused
+   state. Otherwise the new filters all carry the state error of the old winner's J,
+   and their likelihoods measure that mismatch instead of J.
 """
 
 from __future__ import annotations
@@ -122,3 +127,37 @@ def local_spacing(axis: np.ndarray, index: int) -> float:
     left = axis[index] - axis[index - 1] if index > 0 else 0.0
     right = axis[index + 1] - axis[index] if index < axis.size - 1 else 0.0
     return float(max(left, right))
+
+
+def conditional_states(x_old, J_old, J_new, x_mmse, J_mmse, min_points: int | None = None):
+    """Initial states of the new hypotheses, conditioned on their J.
+
+    Each filter of the old bank is the state estimate conditioned on its own J, so the
+    bank samples the relation x(J). Fit it linearly, x ~ x_mmse + (J - J_mmse) G, by
+    least squares over the old hypotheses inside the new grid's box widened by half
+    its span each way, and start every new hypothesis at its own conditional state,
+    instead of all at x_mmse (the paper's rule). Falls back to x_mmse for all when too
+    few old hypotheses are in the box or the fit is rank-deficient.
+
+    Parameters
+    ----------
+    x_old : (N, 12);  J_old : (N, nJ);  J_new : (N', nJ);  x_mmse : (12,);  J_mmse : (nJ,)
+
+    Returns
+    -------
+    (N', 12) initial states, and the (nJ, 12) slope G (zeros on fallback).
+    """
+    nJ = J_old.shape[1]
+    lo, hi = J_new.min(axis=0), J_new.max(axis=0)
+    pad = 0.5 * (hi - lo)
+    inside = np.all((J_old >= lo - pad) & (J_old <= hi + pad), axis=1)
+    need = nJ + 2 if min_points is None else min_points
+    G = np.zeros((nJ, x_old.shape[1]))
+    if inside.sum() >= need:
+        dJ = J_old[inside] - J_mmse
+        scale = np.where(np.ptp(dJ, axis=0) > 0, np.ptp(dJ, axis=0), 1.0)
+        A = np.column_stack([np.ones(dJ.shape[0]), dJ / scale])
+        coef, _, rank, _ = np.linalg.lstsq(A, x_old[inside], rcond=None)
+        if rank == nJ + 1:
+            G = coef[1:] / scale[:, None]
+    return x_mmse + (J_new - J_mmse) @ G, G

@@ -145,7 +145,8 @@ class MMAESpec(_Strict):
     refinement: Literal["paper", "robust"] = Field(
         "robust",
         description="'paper': re-centre at the weighted mean, span +-3 sigma_J; "
-        "'robust': the same, with the span floored at the local grid spacing (see docs/method.md)",
+        "'robust': the same, with the span floored at the local grid spacing and each new "
+        "hypothesis started from the state the bank implies for its J (see docs/method.md)",
     )
 
     @field_validator("grids")

@@ -182,8 +182,8 @@ def pct(x: float, digits: int = 3) -> str:
 def study(trials: int, workers: int) -> list[dict]:
     """The refinement study on vesta-j2j3: rule x grid size, same trials and seed."""
     rows = []
-    for count in (10, 20):
-        for rule, gate in (("paper", 0.0), ("robust", 3.0)):
+    for count in (6, 10, 20):
+        for rule, gate in (("paper", 0.0), ("paper", 3.0), ("robust", 3.0)):
             s = variant("vesta-j2j3", count=count, rule=rule, gate=gate)
             t0 = time.perf_counter()
             mc = run_monte_carlo(s, trials=trials, workers=workers)
@@ -264,9 +264,10 @@ def render(results, timings, bounds, rows, args, figs) -> str:
             w(f"| `{name}` | {n} | {pct(crlb_rel)} | {pct(rmse_rel)} | {rmse_rel / crlb_rel:.1f} |")
     w("")
     w("## The refinement study (vesta-j2j3)\n")
-    w("The same trials (seed 0) with the paper's refinement rule and no close-approach gate, against the robust rule "
-      "with the gate, on the paper's 20 x 20 grid and on a 10 x 10 grid. 'J within tolerance' is J2 within 1 % and J3 "
-      "within 10 % at the end.\n")
+    w("The same trials (seed 0) with the paper's method (paper refinement, no close-approach gate), the paper's "
+      "refinement with the gate, and the robust refinement with the gate, on the paper's 20 x 20 grid and on 10 x 10 "
+      "and 6 x 6 grids. 'J within tolerance' is J2 within 1 % and J3 within 10 % at the end. docs/method.md explains "
+      "the two changes of the robust rule (span floor, conditional re-initialisation).\n")
     w("| grid | rule | converged | J within tolerance | median J2 error | median J3 error | worst J3 error | refinements |")
     w("|---|---|---|---|---|---|---|---|")
     for r in rows:
@@ -296,11 +297,12 @@ WHY = """## Where we differ from the paper, and why
 * **Convergence.** The paper reports about 80-90 % of its trials converged and drops the rest as outliers; we
   classify with an explicit rule (above) and converge on more trials. Three things differ from a literal
   reading of the paper, each switchable in the scenario so that the paper's own method stays available:
-  1. *The refinement floor* (`mmae.refinement: robust`). When the weights collapse on one grid node, the
+  1. *The robust refinement* (`mmae.refinement: robust`). When the weights collapse on one grid node, the
      weighted spread sigma_J falls to about zero even though the truth can lie up to a cell away; the paper's
-     rule (+-3 sigma_J) then builds a grid that excludes the truth, and from there each refinement walks only a
-     fraction of a cell. We floor the new half-span at the local spacing of the grid it replaces. The study
-     table above measures the effect on the grid sizes where the paper's rule is fragile.
+     rule (+-3 sigma_J) then builds a grid that excludes the truth, and re-initialising every filter from the
+     fused state makes the new hypotheses inherit the old winner's J-induced state error. We floor the new
+     half-span at the local spacing of the grid it replaces, and start each new hypothesis from the state the
+     old bank implies for its own J. The study table above measures the effect.
   2. *The close-approach gate* (`ukf.close_approach_gate`, 3 sigma). The two orbits cross, and with random
      anomalies some trials bring the spacecraft within a few km of each other. There the range is not linear
      over the uncertainty and an unscented update with alpha = 0.01 collapses P while the error stays; we

@@ -80,3 +80,23 @@ def test_local_spacing():
     axis = np.array([1.0, 2.0, 4.0, 8.0])
     assert [mmae.local_spacing(axis, i) for i in range(4)] == [1.0, 2.0, 4.0, 4.0]
     assert mmae.local_spacing(np.array([5.0]), 0) == 0.0
+
+
+def test_conditional_states_recover_a_linear_state_map():
+    rng = np.random.default_rng(5)
+    J_old = mmae.Grid(names=("J2", "J3"), axes=(np.linspace(0.02, 0.04, 5), np.linspace(-0.005, -0.001, 4))).values
+    G_true = rng.normal(size=(2, 12))
+    x0 = rng.normal(size=12)
+    x_old = x0 + (J_old - [0.03, -0.003]) @ G_true
+    J_new = mmae.Grid(names=("J2", "J3"), axes=(np.linspace(0.028, 0.032, 3), np.linspace(-0.0035, -0.0025, 3))).values
+    x_new, G = mmae.conditional_states(x_old, J_old, J_new, x0, np.array([0.03, -0.003]))
+    assert np.allclose(G, G_true, rtol=1e-8, atol=1e-10)
+    assert np.allclose(x_new, x0 + (J_new - [0.03, -0.003]) @ G_true)
+
+
+def test_conditional_states_fall_back_to_the_fused_state():
+    J_old = np.array([[0.01], [0.1]])  # no old hypothesis near the new grid
+    x_old = np.array([np.zeros(12), np.ones(12)])
+    J_new = np.linspace(0.03, 0.031, 4)[:, None]
+    x_new, G = mmae.conditional_states(x_old, J_old, J_new, np.full(12, 7.0), np.array([0.0305]))
+    assert np.all(x_new == 7.0) and np.all(G == 0)
