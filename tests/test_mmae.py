@@ -88,7 +88,8 @@ def test_conditional_states_recover_a_linear_state_map():
     G_true = rng.normal(size=(2, 12))
     x0 = rng.normal(size=12)
     x_old = x0 + (J_old - [0.03, -0.003]) @ G_true
-    J_new = mmae.Grid(names=("J2", "J3"), axes=(np.linspace(0.028, 0.032, 3), np.linspace(-0.0035, -0.0025, 3))).values
+    # as after a robust refinement: the new grid spans one old cell either side of the centre
+    J_new = mmae.Grid(names=("J2", "J3"), axes=(np.linspace(0.025, 0.035, 3), np.linspace(-0.0037, -0.0023, 3))).values
     x_new, G = mmae.conditional_states(x_old, J_old, J_new, x0, np.array([0.03, -0.003]))
     assert np.allclose(G, G_true, rtol=1e-8, atol=1e-10)
     assert np.allclose(x_new, x0 + (J_new - [0.03, -0.003]) @ G_true)
