@@ -23,59 +23,69 @@ except ImportError:  # pragma: no cover
 AVAILABLE = numba is not None
 
 
+BLOCK = 256  # points per cache block: the stage accelerations of a block fit in L1/L2
+
+
 def _rkn8(r, v, dt, mu, R, J2, J3, substeps, A2, C, B, BBAR):
-    """RKN8 over dt for n points. r, v: (3, n) km, km/s; J2, J3: (n,). Returns new (r, v)."""
+    """RKN8 over dt for n points. r, v: (3, n) km, km/s; J2, J3: (n,). Returns new (r, v).
+
+    Points are processed in blocks of ``BLOCK`` (each block's 12 stage accelerations stay
+    in cache), with the point index innermost so that LLVM vectorises the loops.
+    """
     n_stages = C.shape[0]
     n = r.shape[1]
     h = dt / substeps
-    ax = np.empty((n_stages, n))
-    ay = np.empty((n_stages, n))
-    az = np.empty((n_stages, n))
     k2 = 1.5 * mu * R * R
     k3 = 2.5 * mu * R * R * R
     k3z = 0.5 * mu * R * R * R
     ro = r.copy()
     vo = v.copy()
-    for _ in range(substeps):
-        for s in range(n_stages):
-            cs = h * C[s]
-            for p in range(n):
-                x = ro[0, p] + cs * vo[0, p]
-                y = ro[1, p] + cs * vo[1, p]
-                z = ro[2, p] + cs * vo[2, p]
+    acc = np.empty((n_stages, 3, BLOCK))
+    x = np.empty(BLOCK)
+    y = np.empty(BLOCK)
+    z = np.empty(BLOCK)
+    for start in range(0, n, BLOCK):
+        m = min(BLOCK, n - start)
+        for _ in range(substeps):
+            for s in range(n_stages):
+                cs = h * C[s]
+                for q in range(m):
+                    p = start + q
+                    x[q] = ro[0, p] + cs * vo[0, p]
+                    y[q] = ro[1, p] + cs * vo[1, p]
+                    z[q] = ro[2, p] + cs * vo[2, p]
                 for j in range(s):
                     a = h * h * A2[s, j]
-                    x += a * ax[j, p]
-                    y += a * ay[j, p]
-                    z += a * az[j, p]
-                ir2 = 1.0 / (x * x + y * y + z * z)
-                ir = np.sqrt(ir2)
-                ir3 = ir * ir2
-                ir5 = ir3 * ir2
-                sz = z * ir
-                s2 = sz * sz
-                two_body = -mu * ir3
-                j2_term = k2 * J2[p] * ir5
-                f_xy = two_body + j2_term * (5.0 * s2 - 1.0) + k3 * J3[p] * ir5 * ir2 * z * (7.0 * s2 - 3.0)
-                f_z = two_body + j2_term * (5.0 * s2 - 3.0)
-                ax[s, p] = f_xy * x
-                ay[s, p] = f_xy * y
-                az[s, p] = f_z * z + k3z * J3[p] * ir5 * ((35.0 * s2 - 30.0) * s2 + 3.0)
-        for p in range(n):
-            px = py = pz = qx = qy = qz = 0.0
+                    for q in range(m):
+                        x[q] += a * acc[j, 0, q]
+                        y[q] += a * acc[j, 1, q]
+                        z[q] += a * acc[j, 2, q]
+                for q in range(m):
+                    p = start + q
+                    xp, yp, zp = x[q], y[q], z[q]
+                    ir2 = 1.0 / (xp * xp + yp * yp + zp * zp)
+                    ir = np.sqrt(ir2)
+                    ir3 = ir * ir2
+                    ir5 = ir3 * ir2
+                    sz = zp * ir
+                    s2 = sz * sz
+                    two_body = -mu * ir3
+                    j2_term = k2 * J2[p] * ir5
+                    f_xy = two_body + j2_term * (5.0 * s2 - 1.0) + k3 * J3[p] * ir5 * ir2 * zp * (7.0 * s2 - 3.0)
+                    f_z = two_body + j2_term * (5.0 * s2 - 3.0)
+                    acc[s, 0, q] = f_xy * xp
+                    acc[s, 1, q] = f_xy * yp
+                    acc[s, 2, q] = f_z * zp + k3z * J3[p] * ir5 * ((35.0 * s2 - 30.0) * s2 + 3.0)
+            for c in range(3):
+                for q in range(m):
+                    ro[c, start + q] += h * vo[c, start + q]
             for j in range(n_stages):
-                px += BBAR[j] * ax[j, p]
-                py += BBAR[j] * ay[j, p]
-                pz += BBAR[j] * az[j, p]
-                qx += B[j] * ax[j, p]
-                qy += B[j] * ay[j, p]
-                qz += B[j] * az[j, p]
-            ro[0, p] += h * vo[0, p] + h * h * px
-            ro[1, p] += h * vo[1, p] + h * h * py
-            ro[2, p] += h * vo[2, p] + h * h * pz
-            vo[0, p] += h * qx
-            vo[1, p] += h * qy
-            vo[2, p] += h * qz
+                bb = h * h * BBAR[j]
+                b = h * B[j]
+                for c in range(3):
+                    for q in range(m):
+                        ro[c, start + q] += bb * acc[j, c, q]
+                        vo[c, start + q] += b * acc[j, c, q]
     return ro, vo
 
 

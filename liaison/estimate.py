@@ -193,14 +193,15 @@ def close_approach(pred: ukf.Prediction, w, gate: float) -> bool:
     alpha = 0.01 (sigma points at +-0.035 sigma) collapses P while the error stays: a
     trial measured here went from NEES 29 to 10845 in one such step (range 1.2 km,
     relative sigma 4.6 km). The step is skipped when the prior-weighted majority of the
-    hypotheses has rho_hat < gate * sqrt(lambda_max(P_rel)).
+    hypotheses has rho_hat < gate * sqrt(trace(P_rel)) (the trace bounds the largest
+    eigenvalue, so the test is conservative and needs no eigen-decomposition).
 
     pred : the bank's prediction;  w : (N,) prior weights;  gate : sigmas
     """
     x, P = pred.x, pred.P
     P_rel = P[:, 0:3, 0:3] + P[:, 6:9, 6:9] - P[:, 0:3, 6:9] - P[:, 6:9, 0:3]
     rho = np.linalg.norm(x[:, 0:3] - x[:, 6:9], axis=1)
-    sigma = np.sqrt(np.clip(np.linalg.eigvalsh(P_rel)[:, -1], 0.0, None))
+    sigma = np.sqrt(np.clip(np.trace(P_rel, axis1=1, axis2=2), 0.0, None))
     return bool(w @ (rho < gate * sigma) > 0.5)
 
 

@@ -212,7 +212,11 @@ class Scenario(_Strict):
     duration_periods: float = Field(2.0, gt=0, le=1000, description="duration in periods of spacecraft 1")
     steps: int = Field(100, ge=1, le=100_000, description="filter steps (measurements after t0)")
     truth_coefficients: list[Literal["J2", "J3"]] = Field(["J2"], description="zonal terms in the truth model")
-    propagator_substeps: int = Field(1, ge=1, le=100, description="RKN8 substeps per filter step")
+    propagator_substeps: int = Field(
+        2, ge=1, le=100,
+        description="RKN8 substeps per filter step; 2 keeps the integration error (3e-11 km per step) below "
+        "the paper's process noise (about 2e-9 km per step), 1 does not (3-6e-9 km) and NEES grows",
+    )
     convergence: ConvergenceSpec = ConvergenceSpec()
     trials: int = Field(100, ge=1, le=100_000)
     seed: int = Field(0, ge=0, le=2**63 - 1)
