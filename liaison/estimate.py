@@ -131,14 +131,14 @@ def estimate(times, z, x0, P0, config: FilterConfig, t0: float = 0.0,
         t_prev = times[k - 1]
         Q = process_noise(dt, config.sigma_a2)
         J2, J3 = config.dynamics_coefficients(J_bank)
-        pred = ukf.predict_bank(bank_x, bank_P, dt, J2, J3, config.mu, config.radius, Q,
-                                config.weights, config.substeps)
-        post = ukf.update(pred, z[k - 1], config.R, Q, config.weights)
-        hist.repairs += pred.repairs
+        step = ukf.bank_step(bank_x, bank_P, dt, J2, J3, config.mu, config.radius, Q, config.R, z[k - 1],
+                             config.weights, config.substeps)
+        post = step.post
+        hist.repairs += step.repairs
         w_prior = np.exp(log_w)
-        if config.close_approach_gate > 0 and close_approach(pred, w_prior, config.close_approach_gate):
+        if config.close_approach_gate > 0 and close_approach(step.x_pred, step.P_pred, w_prior, config.close_approach_gate):
             hist.gated_steps.append(k)  # measurement not used: keep the prediction and the weights
-            bank_x, bank_P, w = pred.x, pred.P, w_prior
+            bank_x, bank_P, w = step.x_pred, step.P_pred, w_prior
         else:
             loglik, dropped = _finite_loglik(post)
             hist.repairs += dropped
@@ -185,7 +185,7 @@ def _check_inputs(times, z, x0, P0, t0):
         raise ValueError("P0: need a finite, symmetric positive-definite 12 x 12 matrix")
 
 
-def close_approach(pred: ukf.Prediction, w, gate: float) -> bool:
+def close_approach(x, P, w, gate: float) -> bool:
     """True when the predicted range is within ``gate`` relative-position sigmas of zero.
 
     Near a close approach the range is far from linear over the uncertainty (its
@@ -196,9 +196,8 @@ def close_approach(pred: ukf.Prediction, w, gate: float) -> bool:
     hypotheses has rho_hat < gate * sqrt(trace(P_rel)) (the trace bounds the largest
     eigenvalue, so the test is conservative and needs no eigen-decomposition).
 
-    pred : the bank's prediction;  w : (N,) prior weights;  gate : sigmas
+    x : (N, 12) predicted states;  P : (N, 12, 12);  w : (N,) prior weights;  gate : sigmas
     """
-    x, P = pred.x, pred.P
     P_rel = P[:, 0:3, 0:3] + P[:, 6:9, 6:9] - P[:, 0:3, 6:9] - P[:, 6:9, 0:3]
     rho = np.linalg.norm(x[:, 0:3] - x[:, 6:9], axis=1)
     sigma = np.sqrt(np.clip(np.trace(P_rel, axis1=1, axis2=2), 0.0, None))

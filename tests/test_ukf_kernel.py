@@ -1,0 +1,59 @@
+"""The fused Numba bank step against the NumPy predict + update (the reference path)."""
+
+import numpy as np
+import pytest
+
+from liaison import _kernels, ukf
+from liaison.dynamics import process_noise
+from liaison.scenario import get_preset
+from liaison.simulate import simulate, trial_rng
+
+pytestmark = pytest.mark.skipif(not _kernels.AVAILABLE, reason="numba not installed")
+
+
+def _bank(preset="vesta-j2j3", M=30, steps=3):
+    s = get_preset(preset)
+    sim = simulate(s, trial_rng(0, 0))
+    rng = np.random.default_rng(8)
+    J2 = rng.uniform(0.02, 0.04, M)
+    J3 = rng.uniform(-0.005, -0.001, M)
+    W = ukf.Weights(12, s.ukf.alpha, s.ukf.beta, s.ukf.kappa)
+    Q = process_noise(s.dt, s.process_noise.spectral_density)
+    Rm = np.diag([s.measurement_noise.range_variance, s.measurement_noise.range_rate_variance])
+    x, P = np.tile(sim.x0_est, (M, 1)), np.tile(sim.P0, (M, 1, 1))
+    for k in range(steps):  # correlated, shrunk covariances, as in a running bank
+        st = ukf._bank_step_numpy(x, P, s.dt, J2, J3, s.body.mu, s.body.radius, Q, Rm, sim.z[k], W, 2)
+        x, P = st.post.x, st.post.P
+    return s, sim, x, P, J2, J3, W, Q, Rm, steps
+
+
+def _rel(a, b):
+    return np.max(np.abs(a - b)) / np.max(np.abs(b))
+
+
+def test_fused_step_equals_numpy_step():
+    s, sim, x, P, J2, J3, W, Q, Rm, k = _bank()
+    args = (x, P, s.dt, J2, J3, s.body.mu, s.body.radius, Q, Rm, sim.z[k], W, 2)
+    fused, ref = ukf.bank_step(*args), ukf._bank_step_numpy(*args)
+    assert fused.repairs == ref.repairs == 0
+    sigma = np.sqrt(np.diagonal(ref.post.P, axis1=1, axis2=2))
+    assert np.max(np.abs(fused.post.x - ref.post.x) / sigma) < 1e-7
+    assert np.max(np.abs(fused.x_pred - ref.x_pred)) < 1e-9  # km, km/s
+    corr = np.sqrt(np.einsum("mii,mjj->mij", ref.post.P, ref.post.P))
+    assert np.max(np.abs(fused.post.P - ref.post.P) / corr) < 1e-7
+    assert np.max(np.abs(fused.P_pred - ref.P_pred) / np.sqrt(np.einsum("mii,mjj->mij", ref.P_pred, ref.P_pred))) < 1e-9
+    assert _rel(fused.post.S, ref.post.S) < 1e-9 and _rel(fused.post.z_pred, ref.post.z_pred) < 1e-12
+    assert np.max(np.abs(fused.post.loglik - ref.post.loglik)) < 1e-6
+
+
+def test_failed_cholesky_goes_to_the_repairing_path():
+    s, sim, x, P, J2, J3, W, Q, Rm, k = _bank(M=6, steps=1)
+    P = P.copy()
+    P[2] -= 2 * np.outer(np.eye(12)[4], np.eye(12)[4]) * P[2, 4, 4]  # make one covariance indefinite
+    st = ukf.bank_step(x, P, s.dt, J2, J3, s.body.mu, s.body.radius, Q, Rm, sim.z[k], W, 2)
+    assert st.repairs == 1
+    for a in (st.x_pred, st.P_pred, st.post.x, st.post.P, st.post.loglik):
+        assert np.all(np.isfinite(a))
+    ok = [0, 1, 3, 4, 5]
+    ref = ukf._bank_step_numpy(x[ok], P[ok], s.dt, J2[ok], J3[ok], s.body.mu, s.body.radius, Q, Rm, sim.z[k], W, 2)
+    assert np.max(np.abs(st.post.x[ok] - ref.post.x)) < 1e-6
