@@ -1,0 +1,74 @@
+"""Statistical tier: Monte Carlo NEES and NIS inside their chi-square bands (seeded)."""
+
+import numpy as np
+from scipy.stats import chi2
+
+from conftest import small_scenario
+from liaison.metrics import chi2_band
+from liaison.montecarlo import run_monte_carlo
+from liaison.scenario import Scenario
+
+N_TRIALS = 40
+
+
+def _known_j2(steps=30, **update) -> Scenario:
+    """vesta-j2 with a single hypothesis at the true J2: a plain UKF, so NEES must be chi2(12)."""
+    p = small_scenario(steps=steps, trials=N_TRIALS, **update).model_dump()
+    j2 = p["body"]["J2"]
+    p["mmae"]["grids"]["J2"] = {"min": j2, "max": j2, "count": 1, "spacing": "linear"}
+    return Scenario.model_validate(p)
+
+
+TIGHT_P0 = {"position_variance": 0.12e-4, "velocity_variance": 7.5e-13}  # the paper's P0 / 1e4
+
+
+def test_single_filter_nees_and_nis_in_band():
+    """Near-linear regime (P0 / 1e4): the averaged NEES and NIS sit in their 95 % bands."""
+    mc = run_monte_carlo(_known_j2(initial_covariance=TIGHT_P0), workers=1)
+    nees = np.array([t.nees for t in mc.trials])  # (N, K+1)
+    nis = np.array([t.nis for t in mc.trials])  # (N, K)
+    lo, hi = chi2_band(12, N_TRIALS)
+    mean_nees = nees[:, 1:].mean(axis=0)
+    inside = np.mean((mean_nees > lo) & (mean_nees < hi))
+    assert inside >= 0.85, f"{inside:.0%} of steps have the mean NEES in [{lo:.2f}, {hi:.2f}]: {mean_nees.round(1)}"
+    lo2, hi2 = chi2_band(2, N_TRIALS)
+    assert np.mean((nis.mean(axis=0) > lo2) & (nis.mean(axis=0) < hi2)) >= 0.85
+    lo_t, hi_t = chi2.ppf([0.005, 0.995], nis.size * 2)  # every trial and step: sum ~ chi2(N K 2)
+    assert lo_t < nis.sum() < hi_t
+
+
+def test_single_filter_with_the_papers_p0():
+    """The paper's P0 (0.35 km per axis): the NIS stays in band; the NEES median stays in the
+    single-trial band while a few trials run mildly overconfident (nonlinearity), measured here."""
+    mc = run_monte_carlo(_known_j2(), workers=1)
+    nees = np.array([t.nees for t in mc.trials])
+    nis = np.array([t.nis for t in mc.trials])
+    lo_t, hi_t = chi2.ppf([0.005, 0.995], nis.size * 2)
+    assert lo_t < nis.sum() < hi_t
+    lo1, hi1 = chi2.ppf([0.025, 0.975], 12)
+    median = np.median(nees[:, 1:], axis=0)
+    assert np.all((median > lo1) & (median < hi1)), median.round(1)
+    assert nees[:, 1:].mean() < 20  # mean over trials and steps, against 12 for a perfect filter
+
+
+def test_one_rkn8_substep_is_not_enough_for_the_papers_tiny_q():
+    """Why the presets use 2 substeps: with 1, the integration error (3-6e-9 km per step)
+    exceeds the process noise (about 2e-9 km per step) and the NEES drifts out of band."""
+    p = _known_j2(steps=30).model_dump()
+    p["initial_covariance"] = TIGHT_P0
+    one = run_monte_carlo(Scenario.model_validate({**p, "propagator_substeps": 1}), workers=1)
+    two = run_monte_carlo(Scenario.model_validate({**p, "propagator_substeps": 2}), workers=1)
+    final = lambda mc: np.median([t.nees[-1] for t in mc.trials])  # noqa: E731
+    lo, hi = chi2.ppf([0.005, 0.995], 12)
+    assert lo < final(two) < hi
+    assert final(one) > 5 * hi
+
+
+def test_mmae_bank_nis_and_j2_converges():
+    """The bank's fused NIS (mixture moments) is near its 2 dof, slightly conservative."""
+    s = small_scenario(steps=60, count=40, trials=20)
+    mc = run_monte_carlo(s, workers=1)
+    nis = np.array([t.nis for t in mc.trials])
+    assert 1.6 < nis.mean() < 2.4
+    rel = [abs(t.J_est[-1, 0] / t.J_true[0] - 1) for t in mc.trials]
+    assert np.median(rel) < 0.01
