@@ -173,6 +173,10 @@ def _summary_table(results: dict, elapsed: float) -> str:
     for c, name in enumerate(s["J_names"]):
         lines.append(f"{name:<18}true {s['J_true'][c]:.6e}   estimated {s['J_final_mean'][c]:.6e} "
                      f"+- {s['J_final_std'][c]:.2e}   mean |error| {100 * s['J_rel_error_final_mean'][c]:.3f} %")
+    for c, name in enumerate(s["J_names"]):
+        ratio = s.get("J_rmse_over_crlb", [None] * len(s["J_names"]))[c]
+        if ratio is not None:
+            lines.append(f"{name} RMSE / CRLB    {ratio:.1f}  (bound {s['crlb_sigma_J'][c]:.2e}, median over random anomalies)")
     lines.append(f"refinements       {s['refinements_mean']:.2f} per trial")
     lines.append(f"NEES / NIS mean   {s['nees_mean']:.2f} (12 dof)   {s['nis_mean']:.2f} (2 dof)   repairs {s['repairs_total']}")
     return "\n".join(lines)

@@ -46,6 +46,19 @@ def assert_finite(obj, path: str = "results") -> None:
             assert_finite(v, f"{path}[{i}]")
 
 
+CRLB_SAMPLES = 8  # initial-anomaly draws for the bound reported with every campaign
+
+
+def _against_crlb(scenario: Scenario, summary: dict) -> dict:
+    """The Cramer-Rao bound of J (median over random anomalies) and the final RMSE of the
+    converged trials (the statistics set, as for every time series) as a multiple of it."""
+    from liaison.crlb import crlb_over_anomalies
+
+    bound = crlb_over_anomalies(scenario, n=CRLB_SAMPLES, seed=0)["sigma_J_median"]
+    ratio = [None if b is None or b <= 0 else r / b for r, b in zip(summary["J_rmse_final_converged"], bound)]
+    return {"crlb_sigma_J": bound, "J_rmse_over_crlb": ratio}
+
+
 def aggregate(scenario: Scenario, trials: list, seed: int | None = None) -> dict:
     """The results JSON of a campaign: ``summary``, ``metrics`` and ``trials``.
 
@@ -97,13 +110,16 @@ def aggregate(scenario: Scenario, trials: list, seed: int | None = None) -> dict
         "J_names": list(trials[0].J_names), "J_true": J_true.tolist(),
         "J_final_mean": J_final.mean(axis=0).tolist(), "J_final_std": J_final.std(axis=0).tolist(),
         "J_rmse_final": np.sqrt(np.mean((J_final - J_true) ** 2, axis=0)).tolist(),
+        "J_rmse_final_converged": np.sqrt(np.mean(J_err[:, -1] ** 2, axis=0)).tolist(),
         "J_rel_error_final_mean": (np.abs(J_final - J_true).mean(axis=0) / np.where(J_true == 0, 1, np.abs(J_true))).tolist(),
         "pos_rmse_final_km": [float(np.sqrt(np.mean(np.sum(final_err[:, s:s + 3] ** 2, -1)))) for s in (0, 6)],
         "vel_rmse_final_km_s": [float(np.sqrt(np.mean(np.sum(final_err[:, s:s + 3] ** 2, -1)))) for s in (3, 9)],
         "refinements_mean": float(np.mean([len(tr.refine_steps) for tr in trials])),
         "nees_mean": float(np.mean(metrics["nees"][1:])), "nis_mean": float(np.mean(metrics["nis"])),
         "repairs_total": int(sum(tr.repairs for tr in trials)),
+        "gated_steps_total": int(sum(len(tr.gated_steps) for tr in trials)),
     }
+    summary.update(_against_crlb(scenario, summary))
     results = {
         "engine_version": __version__, "scenario": scenario.model_dump(mode="json"),
         "seed": scenario.seed if seed is None else seed,

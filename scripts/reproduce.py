@@ -210,8 +210,11 @@ def main(argv=None) -> int:
     fig_dir = out.parent / "figures"
     fig_dir.mkdir(parents=True, exist_ok=True)
 
-    results, timings, bounds = {}, {}, {}
+    results, timings, bounds, paper_method = {}, {}, {}, {}
     for name in PRESETS:
+        faithful = variant(name, rule="paper", gate=0.0)
+        paper_method[name] = run_monte_carlo(faithful, trials=args.trials, workers=args.workers).results["summary"]
+        print(f"{name} (paper's method): convergence {paper_method[name]['convergence_rate']:.2f}", file=sys.stderr)
         s = get_preset(name)
         t0 = time.perf_counter()
         mc = run_monte_carlo(s, trials=args.trials, workers=args.workers)
@@ -223,12 +226,12 @@ def main(argv=None) -> int:
                          ("psi", fig_psi), ("nees", fig_nees)):
             fn(r, fig_dir / f"{name}-{kind}.png")
     rows = study(args.study_trials, args.workers)
-    out.write_text(render(results, timings, bounds, rows, args, fig_dir.relative_to(out.parent)))
+    out.write_text(render(results, timings, bounds, rows, args, fig_dir.relative_to(out.parent), paper_method))
     print(f"wrote {out}", file=sys.stderr)
     return 0
 
 
-def render(results, timings, bounds, rows, args, figs) -> str:
+def render(results, timings, bounds, rows, args, figs, paper_method) -> str:
     L = []
     w = L.append
     w("# Reproduction of AAS 26-685 (generated)\n")
@@ -237,31 +240,49 @@ def render(results, timings, bounds, rows, args, figs) -> str:
       f"{time.strftime('%Y-%m-%d')}. Every number below comes from that run; only the paper's own figures are typed in. "
       "Seeds: 0 for every study (trial i uses `SeedSequence(0, spawn_key=(i,))`).\n")
     w("## Summary: the paper beside us\n")
-    w("| preset | paper: converged | ours: converged | paper: refinements | ours: refinements | J estimate vs truth (ours) | campaign wall time |")
+    w("'Paper's method' is our engine with the paper's refinement rule and no close-approach gate; 'ours' is the "
+      "default (robust refinement, gate at 3 sigma). Same trials, same seed.\n")
+    w("| preset | converged: paper | paper's method | ours | refinements: paper | paper's method | ours | campaign wall time (ours) |")
+    w("|---|---|---|---|---|---|---|---|")
+    for name in PRESETS:
+        s, pm = results[name]["summary"], paper_method[name]
+        w(f"| `{name}` | {PAPER[name]['convergence']} | {pct(pm['convergence_rate'])} | **{pct(s['convergence_rate'])}** "
+          f"({s['n_converged']}/{s['n_trials']}) | {PAPER[name]['refinements']} | {pm['refinements_mean']:.1f} | "
+          f"{s['refinements_mean']:.1f} | {timings[name]:.0f} s |")
+    w("")
+    w("J estimates against truth (ours, all trials):\n")
+    w("| preset | coefficient | truth | mean estimate | std over trials | mean abs error | median abs error |")
     w("|---|---|---|---|---|---|---|")
     for name in PRESETS:
-        s = results[name]["summary"]
-        js = "; ".join(f"{n} {s['J_final_mean'][c]:.6g} vs {s['J_true'][c]:.6g} (mean abs error {pct(s['J_rel_error_final_mean'][c])})"
-                       for c, n in enumerate(s["J_names"]))
-        w(f"| `{name}` | {PAPER[name]['convergence']} | **{pct(s['convergence_rate'])}** ({s['n_converged']}/{s['n_trials']}) "
-          f"| {PAPER[name]['refinements']} | {s['refinements_mean']:.1f} | {js} | {timings[name]:.0f} s |")
+        r = results[name]
+        s = r["summary"]
+        for c, n in enumerate(s["J_names"]):
+            med = float(np.median([t["J_rel_error_final"][c] for t in r["trials"]]))
+            w(f"| `{name}` | {n} | {s['J_true'][c]:.6g} | {s['J_final_mean'][c]:.6g} | {s['J_final_std'][c]:.2g} | "
+              f"{pct(s['J_rel_error_final_mean'][c])} | {pct(med)} |")
     w("")
+    w(f"The whole campaign (3 presets x {args.trials} trials, ours) took {sum(timings.values()):.0f} s of wall time "
+      f"with {args.workers} worker processes.\n")
     w("The convergence rule (precise, the same for every preset): a trial converges when its final J2 is within 1 % "
       "of truth (J3 within 10 %) and, over the last 20 % of the steps, the RMS of each of the 12 state errors divided "
       "by its own sigma (from the fused P) is at most 3. Outliers are listed, never dropped silently; the time "
       "series statistics (RMSE, bounds, NEES/NIS) use the converged trials, as the paper does.\n")
     w("## Against the information bound\n")
     w("The Cramer-Rao bound (`liaison crlb`) is the batch Fisher information of the range and range-rate along the "
-      "true trajectory plus the P0 prior, here the median over 16 random initial anomalies. The final J RMSE of the "
-      "Monte Carlo, as a multiple of the bound, says how much of the information the estimator uses.\n")
-    w("| preset | coefficient | CRLB sigma (median, % of truth) | final RMSE (% of truth) | RMSE / CRLB |")
-    w("|---|---|---|---|---|")
+      "true trajectory plus the P0 prior, here the median over 16 random initial anomalies (the spread over anomalies "
+      "is 1.5-8x, see docs/method.md). The final J RMSE of the Monte Carlo, as a multiple of the bound, says how much "
+      "of the information the estimator uses; it is given over the converged trials (the paper's statistics set) and "
+      "over all trials.\n")
+    w("| preset | coefficient | CRLB sigma (median, % of truth) | final RMSE, converged (% of truth) | RMSE / CRLB | final RMSE, all trials | RMSE / CRLB |")
+    w("|---|---|---|---|---|---|---|")
     for name in PRESETS:
         s, b = results[name]["summary"], bounds[name]
         for c, n in enumerate(s["J_names"]):
             crlb_rel = b["sigma_J_rel_percent_median"][c] / 100
-            rmse_rel = s["J_rmse_final"][c] / abs(s["J_true"][c])
-            w(f"| `{name}` | {n} | {pct(crlb_rel)} | {pct(rmse_rel)} | {rmse_rel / crlb_rel:.1f} |")
+            conv_rel = s["J_rmse_final_converged"][c] / abs(s["J_true"][c])
+            all_rel = s["J_rmse_final"][c] / abs(s["J_true"][c])
+            w(f"| `{name}` | {n} | {pct(crlb_rel)} | {pct(conv_rel)} | {conv_rel / crlb_rel:.1f} | {pct(all_rel)} | "
+              f"{all_rel / crlb_rel:.1f} |")
     w("")
     w("## The refinement study (vesta-j2j3)\n")
     w("The same trials (seed 0) with the paper's method (paper refinement, no close-approach gate), the paper's "
