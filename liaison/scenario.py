@@ -293,44 +293,38 @@ def _paper_orbits(a: float) -> list[OrbitSpec]:
             OrbitSpec(a=a, e=0.2857, i=135.0, raan=45.0, argp=0.0)]
 
 
-_J2_GRID = GridSpec(min=1e-3, max=1e-1, count=200, spacing="log")
+def _body(b) -> BodySpec:
+    return BodySpec(name=b.name, mu=b.mu, radius=b.radius, J2=b.J2, J3=b.J3)
 
 
-def _preset_ceres_j2() -> Scenario:
+def _preset_j2(name: str, body, a: float) -> Scenario:
+    """Paper scenario 1: estimate J2 (truth J2 only), 2T, 100 steps, 200 log-spaced values."""
     return Scenario(
-        name="ceres-j2",
-        description="Paper scenario 1, Ceres: estimate J2 (truth J2 only), 2T, 100 steps, 200 log-spaced J2 values.",
-        body=BodySpec(name=CERES.name, mu=CERES.mu, radius=CERES.radius, J2=CERES.J2, J3=CERES.J3),
-        orbits=_paper_orbits(777.778),
-        mmae=MMAESpec(grids={"J2": _J2_GRID}),
-        duration_periods=2.0, steps=100, truth_coefficients=["J2"],
-    )
-
-
-def _preset_vesta_j2() -> Scenario:
-    return Scenario(
-        name="vesta-j2",
-        description="Paper scenario 1, Vesta: estimate J2 (truth J2 only), 2T, 100 steps, 200 log-spaced J2 values.",
-        body=BodySpec(name=VESTA.name, mu=VESTA.mu, radius=VESTA.radius, J2=VESTA.J2, J3=VESTA.J3),
-        orbits=_paper_orbits(388.889),
-        mmae=MMAESpec(grids={"J2": _J2_GRID}),
+        name=name,
+        description=f"Paper scenario 1, {body.name}: estimate J2 (truth J2 only), 2T, 100 steps, 200 log-spaced J2 values.",
+        body=_body(body), orbits=_paper_orbits(a),
+        mmae=MMAESpec(grids={"J2": GridSpec(min=1e-3, max=1e-1, count=200, spacing="log")}),
         duration_periods=2.0, steps=100, truth_coefficients=["J2"],
     )
 
 
 def _preset_vesta_j2j3() -> Scenario:
+    """Paper scenario 2: estimate J2 and J3 (truth J2 + J3), 4T, 200 steps, 20 x 20 grid."""
     return Scenario(
         name="vesta-j2j3",
         description="Paper scenario 2, Vesta: estimate J2 and J3 (truth J2 + J3), 4T, 200 steps, 20 x 20 grid.",
-        body=BodySpec(name=VESTA.name, mu=VESTA.mu, radius=VESTA.radius, J2=VESTA.J2, J3=VESTA.J3),
-        orbits=_paper_orbits(388.889),
+        body=_body(VESTA), orbits=_paper_orbits(388.889),
         mmae=MMAESpec(grids={"J2": GridSpec(min=1e-3, max=1e-1, count=20, spacing="log"),
                              "J3": GridSpec(min=-1e-2, max=-1e-4, count=20, spacing="log")}),
         duration_periods=4.0, steps=200, truth_coefficients=["J2", "J3"],
     )
 
 
-_PRESET_FACTORIES = {"ceres-j2": _preset_ceres_j2, "vesta-j2": _preset_vesta_j2, "vesta-j2j3": _preset_vesta_j2j3}
+_PRESET_FACTORIES = {
+    "ceres-j2": lambda: _preset_j2("ceres-j2", CERES, 777.778),
+    "vesta-j2": lambda: _preset_j2("vesta-j2", VESTA, 388.889),
+    "vesta-j2j3": _preset_vesta_j2j3,
+}
 PRESET_NAMES = tuple(_PRESET_FACTORIES)
 
 
