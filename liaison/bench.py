@@ -7,6 +7,7 @@ runs.
 
 from __future__ import annotations
 
+import math
 import resource
 import sys
 import time
@@ -55,7 +56,7 @@ def bench_filterpy_reference(scenario: Scenario, hypotheses: int = 3, steps: int
     filters = []
     for J2 in grid:
         def fx(x, dt, J2=J2):
-            return propagate_rk4(x.reshape(2, 6), dt, b.mu, b.radius, J2, 0.0, REFERENCE_RK4_SUBSTEPS).reshape(12)
+            return _rk4_reference(x, dt, b.mu, b.radius, J2, REFERENCE_RK4_SUBSTEPS)
         pts = MerweScaledSigmaPoints(12, alpha=scenario.ukf.alpha, beta=scenario.ukf.beta, kappa=scenario.ukf.kappa)
         f = UnscentedKalmanFilter(dim_x=12, dim_z=2, dt=dt, fx=fx, hx=range_rangerate, points=pts)
         f.x, f.P = sim.x0_est.copy(), sim.P0.copy()
@@ -69,6 +70,39 @@ def bench_filterpy_reference(scenario: Scenario, hypotheses: int = 3, steps: int
             f.update(sim.z[k])
     elapsed = time.perf_counter() - t0
     return {"seconds_per_hypothesis_step": elapsed / (hypotheses * steps), "hypothesis_steps": hypotheses * steps}
+
+
+def _rk4_reference(x, dt, mu, R, J2, substeps):
+    """The reference's fx: RK4 with fixed substeps on one (12,) state, lean scalar code.
+
+    Written the way a straightforward FilterPy user would, but without needless array
+    overhead, so that the measured ratio is not flattered by a slow reference.
+    """
+    k2 = 1.5 * J2 * mu * R * R
+
+    def deriv(y):
+        out = np.empty(12)
+        for o in (0, 6):
+            px, py, pz = y[o], y[o + 1], y[o + 2]
+            r2 = px * px + py * py + pz * pz
+            r = math.sqrt(r2)
+            ir3 = 1.0 / (r2 * r)
+            s2 = pz * pz / r2
+            f = -mu * ir3 + k2 * ir3 / r2 * (5.0 * s2 - 1.0)
+            out[o:o + 3] = y[o + 3:o + 6]
+            out[o + 3] = f * px
+            out[o + 4] = f * py
+            out[o + 5] = (f - 2.0 * k2 * ir3 / r2) * pz
+        return out
+
+    h = dt / substeps
+    for _ in range(substeps):
+        a = deriv(x)
+        b2 = deriv(x + 0.5 * h * a)
+        c = deriv(x + 0.5 * h * b2)
+        d = deriv(x + h * c)
+        x = x + (h / 6.0) * (a + 2.0 * b2 + 2.0 * c + d)
+    return x
 
 
 def propagation_accuracy(scenario: Scenario, steps: int | None = None) -> dict:

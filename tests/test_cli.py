@@ -105,3 +105,10 @@ def test_estimate_with_bad_csv(tmp_path):
 def test_crlb_json():
     out = json.loads(cli("crlb", "vesta-j2", "--samples", "2", "--json").stdout)
     assert out["J_names"] == ["J2"] and 0 < out["sigma_J_rel_percent_median"][0] < 0.1
+
+
+def test_bench_prints_one_json_object():
+    out = json.loads(cli("bench", "--trials", "1").stdout)
+    assert out["preset"] == "vesta-j2" and out["hypotheses"] == 200 and out["steps"] == 100
+    assert out["hypothesis_steps_per_second"] > 0 and out["seconds_per_trial"] > 0 and out["peak_memory_mb"] > 0
+    assert out["rkn8_max_step_error_km"] < out["rk4x10_max_step_error_km"] < 1e-3 * out["range_sigma_km"]
