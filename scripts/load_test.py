@@ -146,7 +146,7 @@ async def main_async(url: str, jobs: int, clients: int, trials: int) -> dict:
         return {"submit": await submit_many(client, jobs), "sse": await sse_clients(url, client, clients, trials)}
 
 
-def run(jobs: int = 50, clients: int = 50, workers: int = 2, trials: int = 6) -> dict:
+def run(jobs: int = 50, clients: int = 50, workers: int = 2, trials: int = 40) -> dict:
     with tempfile.TemporaryDirectory(prefix="liaison-load-") as tmp:
         proc, url = start_server(Path(tmp) / "data", workers)
         try:
@@ -164,6 +164,6 @@ if __name__ == "__main__":
     p.add_argument("--jobs", type=int, default=50)
     p.add_argument("--clients", type=int, default=50)
     p.add_argument("--workers", type=int, default=2)
-    p.add_argument("--trials", type=int, default=6, help="trials of the job the SSE clients watch (vesta-j2)")
+    p.add_argument("--trials", type=int, default=40, help="trials of the job the SSE clients watch (vesta-j2)")
     a = p.parse_args()
     print(json.dumps(run(a.jobs, a.clients, a.workers, a.trials), indent=2))

@@ -10,6 +10,7 @@ import pytest
 from service_utils import ROOT
 
 pytestmark = pytest.mark.slow
+LIVE_TRIALS = 40  # vesta-j2 trials of the watched job: about 8 s on 2 workers, so it is still running
 
 
 def _load_script():
@@ -20,10 +21,10 @@ def _load_script():
 
 
 def test_fifty_jobs_and_fifty_sse_clients():
-    report = _load_script().run(jobs=50, clients=50, workers=2, trials=6)
+    report = _load_script().run(jobs=50, clients=50, workers=2, trials=LIVE_TRIALS)
     print(json.dumps(report, indent=2))
     sub, sse = report["submit"], report["sse"]
     assert sub["succeeded"] == 50 and sub["results_ok"] == 50
     assert sse["connected"] == 50 and sse["got_final_status"] == 50
     assert sse["job_status_when_all_connected"] in ("queued", "running")  # connected while the job ran
-    assert sse["step_events_min"] > 0 and sse["trial_events_min"] == 6
+    assert sse["step_events_min"] > 0 and sse["trial_events_min"] == LIVE_TRIALS
