@@ -16,6 +16,7 @@ Screenshots go to ``artifacts/screenshots/``.
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
@@ -28,7 +29,9 @@ pytestmark = [pytest.mark.browser, pytest.mark.timeout(400)]
 
 playwright_sync = pytest.importorskip("playwright.sync_api")
 if not Path(CHROMIUM).exists():
-    pytest.skip(f"{CHROMIUM} is not installed", allow_module_level=True)
+    if os.environ.get("CI"):  # CI must run the browser tests: .ci/run installs Debian's chromium
+        raise RuntimeError(f"{CHROMIUM} is missing in CI; .ci/run should have installed it")
+    pytest.skip(f"{CHROMIUM} is not installed (apt-get install chromium)", allow_module_level=True)
 
 VIEWPORT = {"width": 1366, "height": 768}  # a laptop screen
 
