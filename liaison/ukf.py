@@ -24,6 +24,10 @@ P_pred - K S K^T, again a sum of positive terms. Cholesky runs on the
 correlation-normalised matrix; if it still fails, the matrix is repaired by
 eigenvalue clipping and the repair is counted (see :func:`cholesky_guarded`).
 
+Hot path: :func:`bank_step` runs predict + update for the whole bank in one fused
+Numba kernel (:mod:`liaison._kernels`); :func:`predict_bank` + :func:`update` are the
+NumPy reference of the same sums, the fallback, and the repair path.
+
 Exploited structure (exact, not an approximation): with the lower-triangular Cholesky
 factor, sigma points built from columns 6..11 leave spacecraft 1's part equal to the
 mean, so spacecraft 1 is propagated for 13 distinct states instead of 25.
