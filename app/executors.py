@@ -9,7 +9,10 @@ bit-identical arrays.
 
 from __future__ import annotations
 
+import json
 import threading
+import time
+import uuid
 from typing import Any, Callable, Protocol
 
 OnStep = Callable[[dict], None]
@@ -38,20 +41,47 @@ class LocalExecutor:
         pass
 
 
-def remote_trial(scenario_json: str, index: int, seed: int) -> dict[str, Any]:
-    """Run on a Dask worker: JSON in, arrays out (no database, no files)."""
+STEP_FLUSH_S = 0.25  # seconds between batches of live step events sent back from a Dask worker
+
+
+def remote_trial(scenario_json: str, index: int, seed: int, steps_queue: str | None = None) -> dict[str, Any]:
+    """Run on a Dask worker: JSON in, arrays out (no database, no files).
+
+    With ``steps_queue``, the trial's step events go back in batches through the
+    ``distributed.Queue`` of that name, for the dispatcher to store and stream.
+    """
     from liaison import montecarlo
     from liaison.scenario import Scenario
 
     scenario = Scenario.model_validate_json(scenario_json)
-    return montecarlo.run_trial(scenario, index, seed=seed).to_arrays()
+    if steps_queue is None:
+        return montecarlo.run_trial(scenario, index, seed=seed).to_arrays()
+    from distributed import Queue, get_client
+
+    queue = Queue(steps_queue, client=get_client())
+    pending: list[dict] = []
+    last = time.monotonic()
+
+    def on_step(event: dict) -> None:
+        nonlocal last
+        pending.append(event)
+        if time.monotonic() - last >= STEP_FLUSH_S:
+            queue.put(json.dumps(pending))  # JSON keeps lists as lists across the wire
+            pending.clear()
+            last = time.monotonic()
+
+    arrays = montecarlo.run_trial(scenario, index, seed=seed, on_step=on_step).to_arrays()
+    if pending:
+        queue.put(json.dumps(pending))
+    return arrays
 
 
 class DaskExecutor:
     """Submits trials to a ``distributed`` scheduler; polls for cancellation.
 
-    Remote trials do not stream live step events (the dashboard still gets per-trial
-    progress); ``on_step`` is unused here.
+    Live step events come back through a per-trial ``distributed.Queue`` in batches
+    (every ``STEP_FLUSH_S``) and are handed to ``on_step`` here, in the dispatcher,
+    which owns the database; the remote workers only compute.
     """
 
     POLL_S = 0.2  # seconds between cancellation checks while a future runs
@@ -65,11 +95,16 @@ class DaskExecutor:
         self._lock = threading.Lock()
 
     def run(self, scenario, index, seed, on_step=None, should_stop=None):
+        from distributed import Queue
         from distributed import TimeoutError as DaskTimeout
         from liaison.montecarlo import Cancelled, TrialResult
 
+        queue = None
         with self._lock:
-            future = self.client.submit(remote_trial, scenario.model_dump_json(), int(index), int(seed), pure=False)
+            if on_step is not None:
+                queue = Queue(f"liaison-steps-{uuid.uuid4().hex}", client=self.client)
+            future = self.client.submit(remote_trial, scenario.model_dump_json(), int(index), int(seed),
+                                        None if queue is None else queue.name, pure=False)
         try:
             while True:
                 if should_stop is not None and should_stop():
@@ -79,10 +114,23 @@ class DaskExecutor:
                     arrays = future.result(timeout=self.POLL_S)
                     break
                 except (DaskTimeout, TimeoutError):
-                    continue
+                    self._drain(queue, on_step)
+            self._drain(queue, on_step)
         finally:
             future.release()
+            if queue is not None:
+                queue.close()
         return TrialResult.from_arrays(arrays)
+
+    @staticmethod
+    def _drain(queue, on_step) -> None:
+        """Hand every step event waiting in the queue to ``on_step``."""
+        if queue is None:
+            return
+        while queue.qsize() > 0:
+            for batch in queue.get(batch=True):
+                for event in json.loads(batch):
+                    on_step(event)
 
     def close(self) -> None:
         self.client.close()

@@ -58,3 +58,17 @@ def test_dask_cancel_and_remote_error(tmp_path, cluster):
             ex.run(bad, -1, 1)  # a negative trial index fails remotely; the error comes back
     finally:
         ex.close()
+
+
+def test_dask_streams_live_step_events(cluster):
+    from liaison.scenario import get_preset
+
+    ex = DaskExecutor(cluster.scheduler_address)
+    events = []
+    try:
+        tr = ex.run(get_preset("vesta-j2"), 0, 1, on_step=events.append)
+    finally:
+        ex.close()
+    assert [e["step"] for e in events] == list(range(1, 101))  # every step, in order
+    assert all(e["trial"] == 0 for e in events)
+    assert events[-1]["J"] == tr.J_est[-1].tolist() and events[-1]["psi"] == float(tr.psi[-1])
