@@ -322,6 +322,10 @@ function renderDone(R) {
   names.forEach((n, k) => {
     tile(`${JLABEL[n] || n} final (mean ± std)`, `${fmt(S.J_final_mean[k])} ± ${fmt(S.J_final_std[k], 2)}`);
     tile(`${JLABEL[n] || n} true · mean rel. error`, `${fmt(S.J_true[k])} · ${pct(S.J_rel_error_final_mean[k])}`);
+    const ratio = (S.J_rmse_over_crlb || [])[k];
+    if (ratio != null) {
+      tile(`${JLABEL[n] || n} RMSE / Cramér-Rao bound`, `${fmt(ratio, 3)} × (bound ${fmt(S.crlb_sigma_J[k], 2)})`);
+    }
   });
   tile("Final position RMSE S/C 1 · S/C 2", `${fmt(S.pos_rmse_final_km[0], 3)} · ${fmt(S.pos_rmse_final_km[1], 3)} km`);
   tile("Final velocity RMSE S/C 1 · S/C 2", `${fmt(S.vel_rmse_final_km_s[0], 3)} · ${fmt(S.vel_rmse_final_km_s[1], 3)} km/s`);
