@@ -123,6 +123,7 @@ def cmd_run(args) -> int:
     if args.workers < 1:
         raise InputError("--workers must be at least 1")
     check_budget(scenario, budget=args.budget)
+    _check_writable(args.out)
     from liaison.montecarlo import run_monte_carlo
 
     bar = None if args.quiet else _ProgressBar(scenario.trials)
@@ -139,6 +140,12 @@ def cmd_run(args) -> int:
         write_json(args.out, results)
         print(f"results written to {args.out}")
     return 0
+
+
+def _check_writable(path: str | None) -> None:
+    """Refuse an --out path whose folder does not exist before any work is done."""
+    if path and not os.path.isdir(os.path.dirname(os.path.abspath(path))):
+        raise InputError(f"--out {path}: folder {os.path.dirname(os.path.abspath(path))} does not exist")
 
 
 class _ProgressBar:
@@ -219,6 +226,7 @@ def cmd_estimate(args) -> int:
     from liaison.estimate import FilterConfig, estimate
 
     scenario = load_scenario(args.scenario)
+    _check_writable(args.out)
     times, z = read_measurements_csv(args.measurements)
     x0, P0, t0 = _initial_from(args, scenario)
     res = estimate(times, z, x0, P0, FilterConfig.from_scenario(scenario), t0=t0)

@@ -73,6 +73,7 @@ def test_simulate_then_estimate_from_csv(tmp_path):
     (["run", "vesta-j2j3", "--trials", "100", "--budget", "1000"], "exceeds the budget"),
     (["run", "vesta-j2", "--trials", "0"], "trials"),
     (["run", "vesta-j2", "--workers", "0"], "--workers"),
+    (["run", "vesta-j2", "--trials", "1", "--out", "/no/such/folder/r.json"], "does not exist"),
 ])
 def test_bad_input_is_a_message_not_a_traceback(args, fragment):
     proc = cli(*args, check=False)
