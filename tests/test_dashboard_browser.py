@@ -112,8 +112,9 @@ def test_validation_error_beside_the_field(page, service):
     shot(page, "home-validation-error", full_page=False)
 
 
-# long enough (about 8 x 40 000 hypothesis-steps) to be still running while the live checks read it
-TRIALS_LIVE = 8
+# long enough (30 x 40 000 hypothesis-steps, about 20 s on one worker) to be still running while the
+# live checks read it, however fast the engine gets
+TRIALS_LIVE = 30
 
 
 def test_job_from_form_live_then_done(page, service):
@@ -185,7 +186,7 @@ def test_job_from_form_live_then_done(page, service):
 
 def test_reconnects_after_server_restart(page, service):
     job = service.request("POST", "/api/jobs", {"scenario": _small("vesta-j2", service, steps=200, count=200),
-                                                 "trials": 12, "seed": 11})
+                                                 "trials": TRIALS_LIVE, "seed": 11})
     page.goto(service.base + job["dashboard_url"])
     page.wait_for_function("(() => { const g = document.getElementById('plot-live-psi');"
                            " return g && g.data && g.data[0].x.length >= 2; })()", timeout=60_000)
