@@ -46,7 +46,7 @@ def trial_hashes(data_dir, job_id):
 def test_sigkilled_worker_is_reclaimed_with_identical_results(tmp_path):
     d = tmp_path / "data"
     run_migrate(d)
-    body = {"preset": "vesta-j2", "trials": 4, "seed": 3}
+    body = {"preset": "vesta-j2", "trials": 10, "seed": 3}  # several seconds: the kill lands mid-job
     with api(d) as c:
         jid = submit(c, body)
         w1 = start_worker(d)
@@ -77,7 +77,8 @@ def test_sigkilled_worker_is_reclaimed_with_identical_results(tmp_path):
 
 def test_server_restart_loses_nothing(tmp_path):
     d = tmp_path / "data"
-    body = {"preset": "vesta-j2", "trials": 3, "seed": 5}
+    n_trials = 10  # long enough that the first job is still running when the server stops
+    body = {"preset": "vesta-j2", "trials": n_trials, "seed": 5}
     with running_server(d, workers=1) as server:
         with server.client() as c:
             ids = [c.post("/api/jobs", json=body).json()["id"] for _ in range(3)]
@@ -87,13 +88,13 @@ def test_server_restart_loses_nothing(tmp_path):
     statuses = dict(query(d, "SELECT id, status FROM job"))
     assert statuses[ids[0]] == "running" and statuses[ids[2]] == "queued"
     assert query(d, "SELECT COUNT(*) FROM task WHERE status = 'running'")[0][0] == 0
-    assert query(d, "SELECT COUNT(*) FROM task")[0][0] == 3 * 4
+    assert query(d, "SELECT COUNT(*) FROM task")[0][0] == 3 * (n_trials + 1)  # trials + one aggregate task each
     with running_server(d, workers=2) as server, server.client() as c:
         wait_for(lambda: all(c.get(f"/api/jobs/{i}").json()["status"] == "succeeded" for i in ids), timeout=120,
                  period=0.5, what="all jobs to finish after the restart")
         for i in ids:
             res = c.get(f"/api/jobs/{i}/results").json()
-            assert res["summary"]["n_trials"] == 3 and [t["index"] for t in res["trials"]] == [0, 1, 2]
+            assert res["summary"]["n_trials"] == n_trials and [t["index"] for t in res["trials"]] == list(range(n_trials))
         first, second = (c.get(f"/api/jobs/{i}/results").json() for i in ids[:2])
         assert first["summary"] == second["summary"]  # same seed, one interrupted: same numbers
 
@@ -157,7 +158,7 @@ def test_serve_restarts_a_killed_worker(tmp_path):
 
     d = tmp_path / "data"
     with running_server(d, workers=1) as server, server.client() as c:
-        jid = c.post("/api/jobs", json={"preset": "vesta-j2", "trials": 3, "seed": 2}).json()["id"]
+        jid = c.post("/api/jobs", json={"preset": "vesta-j2", "trials": 10, "seed": 2}).json()["id"]  # seconds long
         row = wait_for(lambda: query(d, "SELECT worker_id FROM task WHERE job_id = ? AND status = 'running'", (jid,)),
                        timeout=60, what="a running trial")
         pid = int(row[0][0].split(":")[1])
