@@ -13,7 +13,6 @@ in the report comes from this run; nothing is typed in except the paper's own fi
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import sys
