@@ -122,7 +122,8 @@ def estimate(times, z, x0, P0, config: FilterConfig, t0: float = 0.0,
     bank_P = np.tile(np.asarray(P0, float), (N, 1, 1))
     log_w = mmae.uniform_log_weights(N)
     J_bank = grid.values
-    hist = _History.start(K, grid, x0, P0, t0)
+    res = _start_result(K, grid, x0, P0, t0)
+    J2, J3 = config.dynamics_coefficients(J_bank)
     t_prev = t0
     for k in range(1, K + 1):
         if should_stop is not None and should_stop():
@@ -130,18 +131,17 @@ def estimate(times, z, x0, P0, config: FilterConfig, t0: float = 0.0,
         dt = times[k - 1] - t_prev
         t_prev = times[k - 1]
         Q = process_noise(dt, config.sigma_a2)
-        J2, J3 = config.dynamics_coefficients(J_bank)
         step = ukf.bank_step(bank_x, bank_P, dt, J2, J3, config.mu, config.radius, Q, config.R, z[k - 1],
                              config.weights, config.substeps)
         post = step.post
-        hist.repairs += step.repairs
+        res.repairs += step.repairs
         w_prior = np.exp(log_w)
         if config.close_approach_gate > 0 and close_approach(step.x_pred, step.P_pred, w_prior, config.close_approach_gate):
-            hist.gated_steps.append(k)  # measurement not used: keep the prediction and the weights
+            res.gated_steps.append(k)  # measurement not used: keep the prediction and the weights
             bank_x, bank_P, w = step.x_pred, step.P_pred, w_prior
         else:
             loglik, dropped = _finite_loglik(post)
-            hist.repairs += dropped
+            res.repairs += dropped
             log_w = mmae.bayes_update(log_w, loglik)
             w = np.exp(log_w)
             bank_x, bank_P = post.x, post.P
@@ -149,7 +149,7 @@ def estimate(times, z, x0, P0, config: FilterConfig, t0: float = 0.0,
                 bank_x, bank_P = _replace_nonfinite(bank_x, bank_P, w)
         x_f, P_f, J_f, sJ_f = mmae.fuse(w, bank_x, bank_P, J_bank)
         psi_k = mmae.psi(w)
-        hist.record(k, times[k - 1], x_f, P_f, J_f, sJ_f, psi_k, *_fused_innovation(w_prior, post, z[k - 1]))
+        _record(res, k, times[k - 1], x_f, P_f, J_f, sJ_f, psi_k, *_fused_innovation(w_prior, post, z[k - 1]))
         refined = N > 1 and psi_k < config.psi_threshold
         if refined:
             grid = mmae.refine(grid, w, J_f, sJ_f, config.refinement)
@@ -159,14 +159,16 @@ def estimate(times, z, x0, P0, config: FilterConfig, t0: float = 0.0,
             else:
                 bank_x = np.tile(x_f, (N, 1))
             J_bank = J_new
+            J2, J3 = config.dynamics_coefficients(J_bank)
             log_w = mmae.uniform_log_weights(N)
             bank_P = np.tile(P_f, (N, 1, 1))
-            hist.refine_steps.append(k)
-            hist.grids.append((k, grid.axes))
+            res.refine_steps.append(k)
+            res.grids.append((k, grid.axes))
         if on_step is not None:
             on_step({"step": k, "steps": K, "t": float(times[k - 1]), "psi": psi_k,
                      "J": J_f.tolist(), "sigma_J": sJ_f.tolist(), "refined": bool(refined)})
-    return hist.finish(np.exp(log_w))
+    res.final_weights = np.exp(log_w)
+    return res
 
 
 def _check_inputs(times, z, x0, P0, t0):
@@ -235,37 +237,22 @@ def _fused_innovation(w_prior, post: ukf.Update, z):
     return float(e @ np.linalg.solve(S, e)), e
 
 
-@dataclass
-class _History:
-    """Preallocated per-step arrays, filled by :func:`estimate`."""
+def _start_result(K, grid: mmae.Grid, x0, P0, t0) -> EstimateResult:
+    """An :class:`EstimateResult` with preallocated per-step arrays and step 0 filled in."""
+    nJ = len(grid.names)
+    w = np.full(grid.size, 1.0 / grid.size)
+    J0 = w @ grid.values
+    sJ0 = np.sqrt(w @ (grid.values - J0) ** 2)
+    res = EstimateResult(
+        J_names=grid.names, t=np.empty(K + 1), x=np.empty((K + 1, 12)), P=np.empty((K + 1, 12, 12)),
+        J=np.empty((K + 1, nJ)), sigma_J=np.empty((K + 1, nJ)), psi=np.empty(K + 1),
+        nis=np.empty(K), innovation=np.empty((K, 2)), grids=[(0, grid.axes)],
+    )
+    res.t[0], res.x[0], res.P[0], res.J[0], res.sigma_J[0], res.psi[0] = t0, x0, P0, J0, sJ0, 100.0
+    return res
 
-    res: EstimateResult
-    refine_steps: list
-    grids: list
-    gated_steps: list = field(default_factory=list)
-    repairs: int = 0
 
-    @classmethod
-    def start(cls, K, grid: mmae.Grid, x0, P0, t0):
-        nJ = len(grid.names)
-        w = np.full(grid.size, 1.0 / grid.size)
-        J0 = w @ grid.values
-        sJ0 = np.sqrt(w @ (grid.values - J0) ** 2)
-        res = EstimateResult(
-            J_names=grid.names, t=np.empty(K + 1), x=np.empty((K + 1, 12)), P=np.empty((K + 1, 12, 12)),
-            J=np.empty((K + 1, nJ)), sigma_J=np.empty((K + 1, nJ)), psi=np.empty(K + 1),
-            nis=np.empty(K), innovation=np.empty((K, 2)),
-        )
-        res.t[0], res.x[0], res.P[0], res.J[0], res.sigma_J[0], res.psi[0] = t0, x0, P0, J0, sJ0, 100.0
-        return cls(res=res, refine_steps=[], grids=[(0, grid.axes)])
-
-    def record(self, k, t, x, P, J, sJ, psi, nis, innovation):
-        r = self.res
-        r.t[k], r.x[k], r.P[k], r.J[k], r.sigma_J[k], r.psi[k] = t, x, P, J, sJ, psi
-        r.nis[k - 1], r.innovation[k - 1] = nis, innovation
-
-    def finish(self, final_w) -> EstimateResult:
-        r = self.res
-        r.refine_steps, r.grids, r.repairs, r.final_weights = self.refine_steps, self.grids, self.repairs, final_w
-        r.gated_steps = self.gated_steps
-        return r
+def _record(res: EstimateResult, k, t, x, P, J, sJ, psi, nis, innovation) -> None:
+    """Store the fused estimate of step k (and the innovation of measurement k)."""
+    res.t[k], res.x[k], res.P[k], res.J[k], res.sigma_J[k], res.psi[k] = t, x, P, J, sJ, psi
+    res.nis[k - 1], res.innovation[k - 1] = nis, innovation
