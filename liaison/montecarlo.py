@@ -7,13 +7,11 @@ number of worker processes or the order the trials run in.
 
 from __future__ import annotations
 
-import os
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field, fields
 
 import numpy as np
 
-from liaison import __version__
 from liaison.estimate import Cancelled, EstimateResult, FilterConfig, estimate
 from liaison.scenario import Scenario
 from liaison.simulate import simulate, trial_rng
@@ -154,7 +152,6 @@ class MonteCarloResult:
 
 def _trial_job(args):
     scenario_json, index, seed = args
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
     return run_trial(Scenario.model_validate(scenario_json), index, seed)
 
 
@@ -185,5 +182,3 @@ def run_monte_carlo(scenario: Scenario, trials: int | None = None, seed: int | N
     results.sort(key=lambda r: r.index)
     return MonteCarloResult(trials=results, results=aggregate(scenario, results, seed=seed))
 
-
-ENGINE_VERSION = __version__
