@@ -56,6 +56,12 @@ def variant(name: str, count: int | None = None, rule: str | None = None, gate: 
 
 # --- figures ---------------------------------------------------------------------
 
+def _save(fig, path: Path, dpi: int = 90) -> None:
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+
+
 def fig_rmse(r: dict, path: Path) -> None:
     m, s = r["metrics"], r["summary"]
     t = np.array(m["t"]) / 3600
@@ -73,9 +79,7 @@ def fig_rmse(r: dict, path: Path) -> None:
         a.legend(loc="upper right")
         a.grid(alpha=0.3)
     ax[0].set_title(f"{r['scenario']['name']}: RMSE over {s['n_converged']} converged trials")
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    _save(fig, path)
 
 
 def fig_consistency(r: dict, path: Path) -> None:
@@ -105,9 +109,7 @@ def fig_consistency(r: dict, path: Path) -> None:
     for a in axes[-1]:
         a.set_xlabel("time (h)")
     fig.suptitle(f"{r['scenario']['name']}: state errors of the converged trials (gray)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=80)
-    plt.close(fig)
+    _save(fig, path, dpi=80)
 
 
 def fig_j_consistency(r: dict, path: Path) -> None:
@@ -129,9 +131,7 @@ def fig_j_consistency(r: dict, path: Path) -> None:
         a.grid(alpha=0.3)
     ax[-1, 0].set_xlabel("time (h)")
     ax[0, 0].set_title(f"{r['scenario']['name']}: J estimation consistency")
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    _save(fig, path)
 
 
 def fig_psi(r: dict, path: Path) -> None:
@@ -147,9 +147,7 @@ def fig_psi(r: dict, path: Path) -> None:
     ax[1].set_xlabel("time (h)")
     ax[1].set_ylabel("Psi (%)")
     ax[1].legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    _save(fig, path)
 
 
 def fig_nees(r: dict, path: Path) -> None:
@@ -167,9 +165,7 @@ def fig_nees(r: dict, path: Path) -> None:
     for a in ax:
         a.legend(loc="upper right")
     ax[0].set_title(f"{r['scenario']['name']}: consistency over the converged trials")
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    _save(fig, path)
 
 
 # --- report ----------------------------------------------------------------------
