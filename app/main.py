@@ -6,7 +6,6 @@ schema (``liaison serve`` applies the Alembic migrations first).
 
 from __future__ import annotations
 
-import re
 from pathlib import Path
 
 from fastapi import FastAPI, Request
@@ -20,29 +19,24 @@ import app as app_pkg
 from app.api.routes import bodies, events, health, jobs, presets, scenarios
 from app.core.config import Settings, get_settings
 from app.db import make_engine, write_engine
+from liaison.scenario import describe_error
 
 FRONTEND = Path(app_pkg.__file__).resolve().parent.parent / "frontend"
 PAGES = {"/": "index.html", "/compare": "compare.html", "/body": "body.html"}
-_LOC_IN_MSG = re.compile(r"^([A-Za-z_][\w]*(?:\.\w+)*): ")
 
 
-def field_name(loc) -> str:
-    """``("body", "scenario", "orbits", 0, "e")`` -> ``"scenario.orbits.0.e"``."""
+def field_loc(loc) -> list:
+    """``("body", "scenario", "orbits", 0, "e")`` -> ``["scenario", "orbits", 0, "e"]``."""
     parts = list(loc)
     if parts and parts[0] in ("body", "query", "path", "header", "cookie") and len(parts) > 1:
         parts = parts[1:]
-    return ".".join(str(p) for p in parts)
+    return parts
 
 
 def _validation_payload(exc: RequestValidationError) -> dict:
     detail = []
     for err in exc.errors():
-        field = field_name(err.get("loc", ()))
-        msg = str(err.get("msg", "invalid value")).removeprefix("Value error, ")
-        m = _LOC_IN_MSG.match(msg)  # model-level checks name the field in their message
-        if m and not field.endswith(m.group(1)):
-            field = f"{field}.{m.group(1)}" if field else m.group(1)
-            msg = msg[m.end():]
+        field, msg = describe_error(field_loc(err.get("loc", ())), err.get("msg", "invalid value"))
         detail.append({"loc": list(err.get("loc", ())), "field": field, "msg": msg, "type": err.get("type", "")})
     message = "; ".join(f"{d['field']}: {d['msg']}" if d["field"] else d["msg"] for d in detail)
     return {"detail": jsonable_encoder(detail), "message": message}

@@ -28,6 +28,7 @@ to the information content.
 from __future__ import annotations
 
 import math
+import re
 from typing import Literal
 
 import numpy as np
@@ -336,11 +337,29 @@ def get_preset(name: str) -> Scenario:
         raise KeyError(f"unknown preset {name!r}; known presets: {', '.join(PRESET_NAMES)}") from None
 
 
+_FIELD_IN_MESSAGE = re.compile(r"^([A-Za-z_]\w*(?:\.\w+)*): ")
+
+
+def describe_error(loc, msg: str) -> tuple[str, str]:
+    """The field path and plain message of one pydantic error.
+
+    ``loc`` is the error's location tuple, ``msg`` its message. Model-level checks (a
+    periapsis below the surface) name their field at the start of the message
+    ("orbits.1: ..."); that name is moved into the path.
+    """
+    field = ".".join(str(p) for p in loc)
+    msg = str(msg).removeprefix("Value error, ")
+    m = _FIELD_IN_MESSAGE.match(msg)
+    if m and not field.endswith(m.group(1)):
+        field = f"{field}.{m.group(1)}" if field else m.group(1)
+        msg = msg[m.end():]
+    return field, msg
+
+
 def format_validation_error(exc) -> str:
     """One line per pydantic error: ``field.path: message``."""
     lines = []
     for err in exc.errors():
-        loc = ".".join(str(p) for p in err["loc"]) or "scenario"
-        msg = err["msg"].removeprefix("Value error, ")
-        lines.append(f"{loc}: {msg}")
+        field, msg = describe_error(err["loc"], err["msg"])
+        lines.append(f"{field or 'scenario'}: {msg}")
     return "\n".join(lines)
