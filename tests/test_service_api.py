@@ -379,3 +379,12 @@ def test_empty_token_means_no_token(monkeypatch, tmp_path):
     monkeypatch.setenv("LIAISON_CORS_ORIGINS", "http://a.example, http://b.example")
     s = get_settings(data_dir=tmp_path)
     assert s.api_token is None and s.cors_origins == ["http://a.example", "http://b.example"]
+
+
+def test_csv_rows_keep_one_column_per_event_list():
+    from app.api.routes.jobs import _flatten
+
+    gated = _flatten({"index": 0, "gated_steps": [29, 30], "refine_steps": [3, 40], "refine_times": [695.3]})
+    quiet = _flatten({"index": 1, "gated_steps": [], "refine_steps": [], "refine_times": []})
+    assert list(gated) == list(quiet) == ["index", "gated_steps", "refine_steps", "refine_times"]
+    assert gated["gated_steps"] == "29;30" and quiet["gated_steps"] == ""

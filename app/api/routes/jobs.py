@@ -277,10 +277,13 @@ def _finite(v):
     return v if isinstance(v, float) and math.isfinite(v) else (None if isinstance(v, float) else v)
 
 
+EVENT_LISTS = ("refine_steps", "refine_times", "gated_steps")  # per-trial lists of any length
+
+
 def _flatten(d: dict, prefix: str = "") -> dict:
     out = {}
     for k, v in d.items():
-        if k.startswith("refine_") and isinstance(v, list):  # variable length: one cell
+        if k in EVENT_LISTS and isinstance(v, list):  # variable length: one cell
             out[f"{prefix}{k}"] = ";".join(repr(x) for x in v)
         elif isinstance(v, list) and all(not isinstance(x, (list, dict)) for x in v) and len(v) <= 64:
             for i, x in enumerate(v):
