@@ -133,7 +133,12 @@ def test_job_from_form_live_then_done(page, service):
                            " return g && g.data && g.data[0].x.length >= 3; })()", timeout=60_000)
     gd_handle = page.query_selector("#plot-live-psi")
     n1 = page.evaluate("document.getElementById('plot-live-psi').data[0].x.length")
-    page.wait_for_function(f"document.getElementById('plot-live-psi').data[0].x.length > {n1}", timeout=30_000)
+    # the trace grows; if n1 was a trial's last step, the next trial's trace grows in the same element
+    title1 = page.text_content("#live-title")
+    page.wait_for_function(
+        "([n1, title1]) => { const n = document.getElementById('plot-live-psi').data[0].x.length;"
+        " return n > n1 || (document.getElementById('live-title').textContent !== title1 && n > 0); }",
+        arg=[n1, title1], timeout=30_000)
     assert page.evaluate("(g) => g === document.getElementById('plot-live-psi')", gd_handle), "plot was replaced"
     j_points = page.evaluate("document.getElementById('plot-live-J2').data[2].x.length")
     assert j_points > 0
