@@ -239,8 +239,9 @@ def cmd_estimate(args) -> int:
         write_json(args.out, {
             "J_names": list(res.J_names), "t": res.t.tolist(), "x": res.x.tolist(),
             "P_diag": np.diagonal(res.P, axis1=1, axis2=2).tolist(), "J": res.J.tolist(),
-            "sigma_J": res.sigma_J.tolist(), "psi": res.psi.tolist(), "nis": res.nis.tolist(),
-            "refine_steps": res.refine_steps, "repairs": res.repairs,
+            "sigma_J": res.sigma_J.tolist(), "nis": res.nis.tolist(),
+            "psi": [float(v) if np.isfinite(v) else None for v in res.psi],  # null after the hand-over
+            "refine_steps": res.refine_steps, "repairs": res.repairs, "handover_step": res.handover_step,
         })
         print(f"estimate written to {args.out}")
     return 0

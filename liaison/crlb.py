@@ -273,6 +273,28 @@ def crlb(scenario, nu0_deg=None, rel_step: float = DEFAULT_REL_STEP) -> dict:
     return _summary(scenario, F, nu0)
 
 
+def trial_bound(scenario, nu0_deg, rel_step: float = DEFAULT_REL_STEP) -> np.ndarray:
+    """The Cramer-Rao sigma of each estimated coefficient along one trial's own geometry.
+
+    The same prior P0 and data as the trial's filter; the truth trajectory from the trial's
+    initial true anomalies (its process-noise sample, far below the measurement noise, is
+    not modelled). Costs one finite-difference batch of ``1 + 2 (6 + nJ)`` trajectories
+    per spacecraft: about 10-20 ms on the paper's presets, 1-5 % of a trial.
+
+    Parameters
+    ----------
+    scenario : Scenario;  nu0_deg : (2,) deg, the trial's initial true anomalies
+
+    Returns
+    -------
+    (nJ,) dimensionless sigma_J, NaN where the Fisher matrix is numerically singular
+    """
+    cov, _ = bound_from_fisher(fisher_information(scenario, np.asarray(nu0_deg, float).reshape(2), rel_step))
+    if cov is None:
+        return np.full(len(scenario.estimated), np.nan)
+    return np.sqrt(np.clip(np.diag(cov)[12:], 0.0, None))
+
+
 def draw_anomalies(scenario, n: int, seed: int = 0) -> np.ndarray:
     """(n, 2) deg: free anomalies drawn uniformly in [0, 359] deg (as the trials do),
     fixed ones repeated. Uses ``numpy.random.default_rng(seed)``."""

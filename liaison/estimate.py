@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from liaison import mmae, ukf
+from liaison import augmented, mmae, ukf
 from liaison.dynamics import process_noise
 from liaison.measurements import measurement_noise
 from liaison.scenario import COEFFICIENTS, Scenario
@@ -48,6 +48,7 @@ class FilterConfig:
     refinement: str
     substeps: int = 1
     close_approach_gate: float = 0.0
+    handover: object = None  # None, or a liaison.scenario.HandoverSpec
 
     @classmethod
     def from_scenario(cls, s: Scenario) -> "FilterConfig":
@@ -59,6 +60,7 @@ class FilterConfig:
             R=measurement_noise(s.measurement_noise.range_variance, s.measurement_noise.range_rate_variance),
             psi_threshold=s.mmae.psi_threshold, refinement=s.mmae.refinement, substeps=s.propagator_substeps,
             close_approach_gate=s.ukf.close_approach_gate,
+            handover=None if s.estimator.handover == "none" else s.estimator.handover,
         )
 
     def dynamics_coefficients(self, J: np.ndarray):
@@ -75,6 +77,10 @@ class EstimateResult:
     t : (K+1,) s;  x : (K+1, 12);  P : (K+1, 12, 12);  J, sigma_J : (K+1, nJ);
     psi : (K+1,) percent;  nis : (K,);  innovation : (K, 2);
     refine_steps : steps k at which the grid was refined (after measurement k);
+    handover_step : step after which the augmented filter took over (None: never);
+      from then on ``psi`` is NaN and J, sigma_J come from the augmented state;
+    stages : stage name ("bank", "handover") -> {"J", "sigma_J", "step"}: each stage's
+      own final answer (the bank's at hand-over, or at the end if it never hands over);
     gated_steps : steps whose measurement was skipped at a close approach;
     repairs : covariance repairs plus non-finite hypotheses dropped;
     grids : list of (step, axes) for every grid used, the initial one at step 0.
@@ -94,6 +100,8 @@ class EstimateResult:
     repairs: int = 0
     grids: list = field(default_factory=list)
     final_weights: np.ndarray | None = None
+    handover_step: int | None = None
+    stages: dict = field(default_factory=dict)
 
 
 def estimate(times, z, x0, P0, config: FilterConfig, t0: float = 0.0,
@@ -125,12 +133,18 @@ def estimate(times, z, x0, P0, config: FilterConfig, t0: float = 0.0,
     res = _start_result(K, grid, x0, P0, t0)
     J2, J3 = config.dynamics_coefficients(J_bank)
     t_prev = t0
+    handed = None  # (a, P, AugmentedConfig) once the bank has handed over
+    dt_Q = None  # the step of the cached process noise Q
     for k in range(1, K + 1):
         if should_stop is not None and should_stop():
             raise Cancelled(f"stopped before step {k}")
         dt = times[k - 1] - t_prev
         t_prev = times[k - 1]
-        Q = process_noise(dt, config.sigma_a2)
+        if dt != dt_Q:
+            Q, dt_Q = process_noise(dt, config.sigma_a2), dt
+        if handed is not None:
+            handed = _augmented_step(res, k, times[k - 1], handed, dt, Q, z[k - 1], config, on_step)
+            continue
         step = ukf.bank_step(bank_x, bank_P, dt, J2, J3, config.mu, config.radius, Q, config.R, z[k - 1],
                              config.weights, config.substeps)
         post = step.post
@@ -150,6 +164,14 @@ def estimate(times, z, x0, P0, config: FilterConfig, t0: float = 0.0,
         x_f, P_f, J_f, sJ_f = mmae.fuse(w, bank_x, bank_P, J_bank)
         psi_k = mmae.psi(w)
         _record(res, k, times[k - 1], x_f, P_f, J_f, sJ_f, psi_k, *_fused_innovation(w_prior, post, z[k - 1]))
+        if config.handover is not None and augmented.handover_due(config.handover, grid, w, J_f, sJ_f,
+                                                                  len(res.refine_steps)):
+            handed = _hand_over(res, k, w, bank_x, bank_P, J_bank, grid, config)
+            res.final_weights = w
+            if on_step is not None:
+                on_step({"step": k, "steps": K, "t": float(times[k - 1]), "psi": psi_k, "J": J_f.tolist(),
+                         "sigma_J": sJ_f.tolist(), "refined": False, "stage": "handover"})
+            continue
         refined = N > 1 and psi_k < config.psi_threshold
         if refined:
             grid = mmae.refine(grid, w, J_f, sJ_f, config.refinement)
@@ -166,9 +188,45 @@ def estimate(times, z, x0, P0, config: FilterConfig, t0: float = 0.0,
             res.grids.append((k, grid.axes))
         if on_step is not None:
             on_step({"step": k, "steps": K, "t": float(times[k - 1]), "psi": psi_k,
-                     "J": J_f.tolist(), "sigma_J": sJ_f.tolist(), "refined": bool(refined)})
-    res.final_weights = np.exp(log_w)
+                     "J": J_f.tolist(), "sigma_J": sJ_f.tolist(), "refined": bool(refined), "stage": "bank"})
+    if handed is None:
+        res.final_weights = np.exp(log_w)
+        res.stages["bank"] = {"J": res.J[-1].copy(), "sigma_J": res.sigma_J[-1].copy(), "step": K}
+    else:
+        res.stages["handover"] = {"J": res.J[-1].copy(), "sigma_J": res.sigma_J[-1].copy(), "step": K}
     return res
+
+
+def _hand_over(res: EstimateResult, k, w, bank_x, bank_P, J_bank, grid, config: FilterConfig):
+    """Start the augmented filter from the bank at step k (:mod:`liaison.augmented`)."""
+    rule = config.handover
+    a, P, sigma = augmented.initial_augmented(w, bank_x, bank_P, J_bank, grid, rule.inflation)
+    aug_config = augmented.AugmentedConfig(
+        names=grid.names, fixed=config.fixed,
+        weights=augmented.augmented_weights(len(grid.names), rule.alpha, rule.beta, rule.kappa))
+    res.handover_step = k
+    res.stages["bank"] = {"J": res.J[k].copy(), "sigma_J": res.sigma_J[k].copy(), "step": k}
+    return a, P, aug_config
+
+
+def _augmented_step(res: EstimateResult, k, t, handed, dt, Q, z, config: FilterConfig, on_step):
+    """One step of the augmented filter; records step k like the bank does."""
+    a, P, aug_config = handed
+    a, P, _, post, gated, repairs = augmented.augmented_step(
+        a, P, dt, config.mu, config.radius, Q, config.R, z, aug_config, config.substeps,
+        config.close_approach_gate, config.handover.nis_gate, config.handover.update_iterations)
+    if not (np.all(np.isfinite(a)) and np.all(np.isfinite(P))):
+        raise DivergenceError(f"the augmented filter produced a non-finite state at step {k}")
+    res.repairs += repairs
+    if gated:
+        res.gated_steps.append(k)
+    e, S = post.innovation[0], post.S[0]
+    J, sJ = a[12:], np.sqrt(np.clip(np.diag(P)[12:], 0.0, None))
+    _record(res, k, t, a[:12], P[:12, :12], J, sJ, np.nan, float(e @ np.linalg.solve(S, e)), e)
+    if on_step is not None:
+        on_step({"step": k, "steps": res.t.size - 1, "t": float(t), "psi": None, "J": J.tolist(),
+                 "sigma_J": sJ.tolist(), "refined": False, "stage": "handover"})
+    return a, P, aug_config
 
 
 def _check_inputs(times, z, x0, P0, t0):

@@ -7,16 +7,22 @@ number of worker processes or the order the trials run in.
 
 from __future__ import annotations
 
+import json
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field, fields
 
 import numpy as np
 
+from liaison import protocol
+from liaison.crlb import trial_bound
 from liaison.estimate import Cancelled, EstimateResult, FilterConfig, estimate
 from liaison.scenario import Scenario
 from liaison.simulate import simulate, trial_rng
 
-__all__ = ["Cancelled", "TrialResult", "MonteCarloResult", "run_trial", "run_monte_carlo", "classify"]
+__all__ = ["Cancelled", "TrialResult", "MonteCarloResult", "run_trial", "run_monte_carlo", "judge_trial"]
+
+
+_UNJUDGED = protocol.Verdict(False, "not judged (stored before the evaluation protocol)")
 
 
 @dataclass
@@ -40,27 +46,60 @@ class TrialResult:
     refine_steps: list = field(default_factory=list)
     gated_steps: list = field(default_factory=list)
     repairs: int = 0
-    converged: bool = False
-    outlier_reason: str | None = None
+    crlb_sigma_J: np.ndarray | None = None  # (nJ,) trial-matched Cramer-Rao bound (NaN if singular)
+    criteria: dict = field(default_factory=dict)  # protocol name -> protocol.Verdict
+    handover_step: int = -1  # step after which the augmented filter took over, -1: never
+    stages: dict = field(default_factory=dict)  # "bank"/"handover" -> {"J", "sigma_J", "step"}
+
+    @property
+    def converged(self) -> bool:
+        """The protocol's headline verdict (``nees`` and ``crlb5``)."""
+        return bool(self.criteria.get(protocol.HEADLINE, _UNJUDGED).passed)
+
+    @property
+    def outlier_reason(self) -> str | None:
+        """Why the headline verdict failed, or None."""
+        return None if self.converged else self.criteria.get(protocol.HEADLINE, _UNJUDGED).reason
+
+    @property
+    def crlb_z(self) -> np.ndarray:
+        """(nJ,) final J error in trial-matched Cramer-Rao sigmas."""
+        return protocol.crlb_z(self.J_est[-1], self.J_true, self.crlb_sigma_J)
+
+    def stages_json(self) -> dict:
+        """Each stage's own final J, sigma_J, step, and J error in trial-matched sigmas."""
+        return {name: {"J": [float(v) for v in st["J"]], "sigma_J": [float(v) for v in st["sigma_J"]],
+                       "step": int(st["step"]),
+                       "crlb_z": [float(v) if np.isfinite(v) else None
+                                  for v in protocol.crlb_z(st["J"], self.J_true, self.crlb_sigma_J)]}
+                for name, st in self.stages.items()}
 
     def to_arrays(self) -> dict[str, np.ndarray]:
         """Plain arrays (no objects) for ``np.savez``; inverse of :meth:`from_arrays`."""
         out = {}
         for f in fields(self):
             v = getattr(self, f.name)
-            if f.name == "outlier_reason":
-                v = "" if v is None else v
+            if f.name == "criteria":
+                v = json.dumps({k: c.to_json() for k, c in v.items()})
+            elif f.name == "stages":
+                v = json.dumps(self.stages_json())
             out[f.name] = np.asarray(v, dtype=np.int64 if f.name in ("refine_steps", "gated_steps") else None)
         return out
 
     @classmethod
     def from_arrays(cls, d) -> "TrialResult":
-        kw = {f.name: np.asarray(d[f.name]) for f in fields(cls)}
-        kw["index"], kw["repairs"], kw["converged"] = int(kw["index"]), int(kw["repairs"]), bool(kw["converged"])
+        kw = {f.name: np.asarray(d[f.name]) for f in fields(cls) if f.name in d}
+        kw["index"], kw["repairs"] = int(kw["index"]), int(kw["repairs"])
         kw["J_names"] = [str(n) for n in kw["J_names"]]
         kw["refine_steps"] = [int(k) for k in kw["refine_steps"]]
         kw["gated_steps"] = [int(k) for k in kw["gated_steps"]]
-        kw["outlier_reason"] = str(kw["outlier_reason"]) or None
+        kw["criteria"] = {k: protocol.Verdict(v["pass"], v["reason"])
+                          for k, v in json.loads(str(kw.get("criteria", "{}"))).items()}
+        kw["handover_step"] = int(kw.get("handover_step", -1))
+        kw["stages"] = {k: {"J": np.asarray(v["J"], float), "sigma_J": np.asarray(v["sigma_J"], float), "step": v["step"]}
+                        for k, v in json.loads(str(kw.get("stages", "{}"))).items()}
+        if "crlb_sigma_J" not in kw:
+            kw["crlb_sigma_J"] = np.full(len(kw["J_names"]), np.nan)
         return cls(**kw)
 
     @property
@@ -81,6 +120,12 @@ class TrialResult:
             "pos_err_final_km": [float(np.linalg.norm(err[0:3])), float(np.linalg.norm(err[6:9]))],
             "vel_err_final_km_s": [float(np.linalg.norm(err[3:6])), float(np.linalg.norm(err[9:12]))],
             "nees_final": float(self.nees[-1]), "repairs": int(self.repairs), "nu0_deg": self.nu0_deg.tolist(),
+            "nees": self.nees.tolist(),
+            "crlb_sigma_J": [float(v) if np.isfinite(v) else None for v in self.crlb_sigma_J],
+            "crlb_z": [float(v) if np.isfinite(v) else None for v in self.crlb_z],
+            "criteria": {name: v.to_json() for name, v in self.criteria.items()},
+            "handover_step": None if self.handover_step < 0 else int(self.handover_step),
+            "stages": self.stages_json(),
         }
 
 
@@ -107,8 +152,10 @@ def run_trial(scenario: Scenario, trial_index: int, seed: int | None = None,
         J_true=np.array([truth[n] for n in est.J_names]), J_est=est.J, sigma_J=est.sigma_J, psi=est.psi,
         nees=_nees(est, sim.x_true), nis=est.nis, z=sim.z, nu0_deg=sim.nu0_deg,
         refine_steps=list(est.refine_steps), gated_steps=list(est.gated_steps), repairs=est.repairs,
+        crlb_sigma_J=trial_bound(scenario, sim.nu0_deg),
+        handover_step=-1 if est.handover_step is None else int(est.handover_step), stages=est.stages,
     )
-    result.converged, result.outlier_reason = classify(result, scenario)
+    result.criteria = judge_trial(result, scenario)
     return result
 
 
@@ -118,28 +165,11 @@ def _nees(est: EstimateResult, x_true) -> np.ndarray:
     return np.einsum("ki,ki->k", e, np.linalg.solve(est.P, e[..., None])[..., 0])
 
 
-def classify(tr: TrialResult, scenario: Scenario) -> tuple[bool, str | None]:
-    """Apply the convergence rule of :class:`liaison.scenario.ConvergenceSpec`.
-
-    Returns (converged, reason) where reason says which criterion failed.
-    """
-    rule = scenario.convergence
-    reasons = []
-    for c, name in enumerate(tr.J_names):
-        err, truth = tr.J_est[-1, c] - tr.J_true[c], tr.J_true[c]
-        tol = rule.J_rel_tolerance.get(name, 0.1)
-        if truth != 0 and abs(err) > tol * abs(truth):
-            reasons.append(f"{name} off by {100 * abs(err / truth):.3g}% (tolerance {100 * tol:.3g}%)")
-        elif truth == 0 and abs(err) > 3 * tr.sigma_J[-1, c]:
-            reasons.append(f"{name} error {abs(err):.3g} exceeds 3 sigma_J")
-    K = tr.t.size - 1
-    window = max(1, int(np.ceil(rule.window_fraction * K)))
-    z = tr.error[-window:] / np.sqrt(tr.P_diag[-window:])
-    rms = np.sqrt(np.mean(z * z, axis=0))
-    worst = int(np.argmax(rms))
-    if rms[worst] > rule.state_sigma_bound:
-        reasons.append(f"state {worst} steady-state RMS error {rms[worst]:.3g} sigma > {rule.state_sigma_bound:g}")
-    return (not reasons), ("; ".join(reasons) or None)
+def judge_trial(tr: TrialResult, scenario: Scenario) -> dict:
+    """Every protocol criterion's verdict on a trial (:func:`liaison.protocol.judge`)."""
+    return protocol.judge(J_names=tr.J_names, J_final=tr.J_est[-1], J_true=tr.J_true,
+                          sigma_J_final=tr.sigma_J[-1], crlb_sigma_J=tr.crlb_sigma_J, err=tr.error,
+                          P_diag=tr.P_diag, nees=tr.nees, spec=scenario.convergence)
 
 
 @dataclass

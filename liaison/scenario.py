@@ -98,7 +98,11 @@ class ProcessNoiseSpec(_Strict):
 class UKFSpec(_Strict):
     """Scaled unscented transform parameters (Wan & van der Merwe 2000)."""
 
-    alpha: float = Field(0.01, gt=0, le=1)
+    alpha: float = Field(
+        1.0, gt=0, le=1,
+        description="sigma-point spread; the paper uses 0.01 (points 0.035 sigma from the centre, which samples "
+        "almost none of the measurement's nonlinearity); 1.0 is the default (docs/method.md)",
+    )
     beta: float = Field(2.0, ge=0)
     kappa: float = Field(0.0, ge=-11.0, description="must keep L + kappa > 0 (L = 12)")
     close_approach_gate: float = Field(
@@ -176,6 +180,35 @@ class MMAESpec(_Strict):
         return self
 
 
+class HandoverSpec(_Strict):
+    """Hand-over from the MMAE bank to one augmented-state UKF (docs/method.md, "Hand-over").
+
+    After at least ``min_refinements`` grid refinements, the bank hands over once every
+    coefficient's in-flight sigma_J (its weighted spread, floored at the grid's local
+    spacing) is at most ``sigma_rel`` of |J|. The augmented filter starts with that
+    sigma_J times ``inflation`` and uses its own unscented parameters.
+    """
+
+    rule: Literal["sigma"] = "sigma"
+    sigma_rel: float = Field(0.1, gt=0, le=10, description="hand over when sigma_J <= sigma_rel |J|")
+    min_refinements: int = Field(1, ge=0, le=1000)
+    inflation: float = Field(3.0, ge=1, le=100, description="factor on the hand-over sigma_J")
+    alpha: float = Field(1.0, gt=0, le=1, description="unscented alpha of the augmented filter")
+    beta: float = Field(2.0, ge=0)
+    kappa: float = Field(0.0, ge=-13.0, description="must keep L + kappa > 0 (L = 12 + nJ)")
+    nis_gate: float = Field(0.0, ge=0, description="skip a measurement whose NIS exceeds this (0 = never)")
+    update_iterations: int = Field(3, ge=0, le=20, description="0: the unscented update; n >= 1: n iterations "
+                                   "of the iterated posterior-linearisation update (IPLF)")
+
+
+class EstimatorSpec(_Strict):
+    """The estimation pipeline after (or instead of) the bank: ``handover`` is "none"
+    (the paper: the bank runs to the end) or a :class:`HandoverSpec`."""
+
+    filter: Literal["ukf"] = "ukf"
+    handover: Literal["none"] | HandoverSpec = HandoverSpec()
+
+
 class ConvergenceSpec(_Strict):
     """The rule that classifies a trial as converged or outlier (docs/method.md).
 
@@ -210,6 +243,7 @@ class Scenario(_Strict):
     measurement_noise: MeasurementNoiseSpec = MeasurementNoiseSpec()
     ukf: UKFSpec = UKFSpec()
     mmae: MMAESpec
+    estimator: EstimatorSpec = EstimatorSpec()
     duration_periods: float = Field(2.0, gt=0, le=1000, description="duration in periods of spacecraft 1")
     steps: int = Field(100, ge=1, le=100_000, description="filter steps (measurements after t0)")
     truth_coefficients: list[Literal["J2", "J3"]] = Field(["J2"], description="zonal terms in the truth model")
@@ -327,6 +361,16 @@ _PRESET_FACTORIES = {
     "vesta-j2j3": _preset_vesta_j2j3,
 }
 PRESET_NAMES = tuple(_PRESET_FACTORIES)
+
+
+def paper_method(scenario: Scenario) -> Scenario:
+    """The same study with the paper's exact method: alpha = 0.01, the paper's refinement
+    rule, no close-approach gate, no hand-over (the bank runs to the end)."""
+    d = scenario.model_dump()
+    d["ukf"].update(alpha=0.01, close_approach_gate=0.0)
+    d["mmae"]["refinement"] = "paper"
+    d["estimator"]["handover"] = "none"
+    return Scenario.model_validate(d)
 
 
 def get_preset(name: str) -> Scenario:

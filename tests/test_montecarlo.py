@@ -14,7 +14,9 @@ from liaison.simulate import simulate, trial_rng
 
 def _same(a: TrialResult, b: TrialResult):
     for k, v in a.to_arrays().items():
-        assert np.array_equal(v, b.to_arrays()[k]), k
+        w = b.to_arrays()[k]
+        nan_ok = v.dtype.kind == "f"  # Psi is NaN once the augmented filter has taken over
+        assert np.array_equal(v, w, equal_nan=nan_ok), k
 
 
 def test_trial_is_a_function_of_seed_and_index_only(small):
@@ -49,7 +51,10 @@ def test_step_callback_and_cancel(small):
     events = []
     run_trial(small, 0, on_step=events.append)
     assert [e["step"] for e in events] == list(range(1, small.steps + 1))
-    assert all(e["trial"] == 0 and len(e["J"]) == 1 and 0 < e["psi"] <= 100 for e in events)
+    assert all(e["trial"] == 0 and len(e["J"]) == 1 for e in events)
+    bank = [e for e in events if e["stage"] == "bank"]
+    assert bank and all(0 < e["psi"] <= 100 for e in bank)
+    assert all(e["psi"] is None for e in events[len(bank) + 1:])  # the augmented filter has no Psi
     json.dumps(events, allow_nan=False)
     calls = []
 
@@ -105,4 +110,6 @@ def test_j2j3_trial_has_no_nan_and_two_coefficients():
     assert tr.J_names == ["J2", "J3"] and tr.J_est.shape == (31, 2)
     for k, v in tr.to_arrays().items():
         if v.dtype.kind == "f":
-            assert np.all(np.isfinite(v)), k
+            finite = v[: tr.handover_step + 1] if k == "psi" and tr.handover_step >= 0 else v
+            assert np.all(np.isfinite(finite)), k
+    assert tr.handover_step < 0 or np.all(np.isnan(tr.psi[tr.handover_step + 1:]))  # no Psi after hand-over

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from liaison.scenario import (PRESET_NAMES, BudgetError, GridSpec, Scenario, check_budget,
+from liaison.scenario import (PRESET_NAMES, paper_method, BudgetError, GridSpec, Scenario, check_budget,
                               format_validation_error, get_preset)
 
 
@@ -26,7 +26,9 @@ def test_presets_hold_the_paper_tables():
         assert [o.e for o in s.orbits] == [0.2857, 0.2857]
         assert [(o.i, o.raan, o.argp) for o in s.orbits] == [(45, 0, 0), (135, 45, 0)]
         assert all(o.true_anomaly is None for o in s.orbits)  # drawn per trial
-        assert (s.ukf.alpha, s.ukf.beta, s.ukf.kappa) == (0.01, 2.0, 0.0)
+        paper = paper_method(s)  # the paper's exact method stays selectable; the default differs (docs/method.md)
+        assert (paper.ukf.alpha, paper.ukf.beta, paper.ukf.kappa) == (0.01, 2.0, 0.0)
+        assert (paper.mmae.refinement, paper.ukf.close_approach_gate, paper.estimator.handover) == ("paper", 0.0, "none")
         assert s.mmae.psi_threshold == 10.0 and s.trials == 100
         assert s.initial_covariance.position_variance == pytest.approx(3 * 0.2**2)
         assert s.initial_covariance.velocity_variance == pytest.approx(3 * 0.05e-3**2)

@@ -295,7 +295,8 @@ def test_job_results_downloads_and_events(svc):
     assert len(trial["series"]["psi"]) == 11 and len(trial["series"]["x_est"][0]) == 12
     npz = c.get(f"/api/jobs/{jid}/trials/1.npz")
     arrays = np.load(io.BytesIO(npz.content), allow_pickle=False)
-    assert np.array_equal(arrays["psi"], np.array(trial["series"]["psi"]))
+    psi_json = np.array([np.nan if v is None else v for v in trial["series"]["psi"]])  # null after the hand-over
+    assert np.array_equal(arrays["psi"], psi_json, equal_nan=True)
     from liaison.montecarlo import TrialResult, run_trial
     from liaison.scenario import Scenario
     again = run_trial(Scenario.model_validate(small_scenario(trials=3, seed=11)), 1, seed=11)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
@@ -71,4 +72,7 @@ def test_dask_streams_live_step_events(cluster):
         ex.close()
     assert [e["step"] for e in events] == list(range(1, 101))  # every step, in order
     assert all(e["trial"] == 0 for e in events)
-    assert events[-1]["J"] == tr.J_est[-1].tolist() and events[-1]["psi"] == float(tr.psi[-1])
+    assert events[-1]["J"] == tr.J_est[-1].tolist()
+    k = tr.handover_step  # Psi is null in the events (NaN in the arrays) after the hand-over
+    assert [e["psi"] for e in events[:k]] == tr.psi[1:k + 1].tolist()
+    assert all(e["psi"] is None for e in events[k:]) and np.all(np.isnan(tr.psi[k + 1:]))

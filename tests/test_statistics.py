@@ -12,8 +12,10 @@ N_TRIALS = 40
 
 
 def _known_j2(steps=30, **update) -> Scenario:
-    """vesta-j2 with a single hypothesis at the true J2: a plain UKF, so NEES must be chi2(12)."""
+    """vesta-j2 with a single hypothesis at the true J2: a plain UKF with the paper's alpha,
+    so NEES must be chi2(12)."""
     p = small_scenario(steps=steps, trials=N_TRIALS, **update).model_dump()
+    p["ukf"]["alpha"] = 0.01
     j2 = p["body"]["J2"]
     p["mmae"]["grids"]["J2"] = {"min": j2, "max": j2, "count": 1, "spacing": "linear"}
     return Scenario.model_validate(p)

@@ -14,7 +14,7 @@ from scipy.stats import multivariate_normal
 from liaison import ukf
 from liaison.dynamics import process_noise, propagate
 from liaison.measurements import measurement_noise, range_rangerate
-from liaison.scenario import Scenario, get_preset
+from liaison.scenario import Scenario, get_preset, paper_method
 from liaison.simulate import initial_true_state, simulate, trial_rng
 
 
@@ -398,7 +398,7 @@ def test_rangerate_is_time_derivative_of_range():
 def test_paper_alpha_run_has_no_nan_and_no_repairs():
     from liaison.montecarlo import run_trial
 
-    d = get_preset("vesta-j2j3").model_dump()
+    d = paper_method(get_preset("vesta-j2j3")).model_dump()
     d.update(steps=40, duration_periods=0.8)  # same dt as the full preset (4 T / 200)
     s = Scenario.model_validate(d)
     assert s.ukf.alpha == 0.01

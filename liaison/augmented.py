@@ -1,0 +1,209 @@
+"""The hand-over stage: one UKF on the augmented state [x (12), J (nJ)].
+
+Once the MMAE bank has localised the coefficients (:func:`handover_due`), the bank is
+replaced by a single unscented filter whose state carries J as constant parameters
+(docs/method.md, "Hand-over"). It moves J continuously instead of on a grid, carries
+the state-J cross-covariance the bank cannot represent, and costs one filter instead
+of N.
+
+Initialisation from the bank (:func:`initial_augmented`): the MMSE state and the
+weighted covariance of J, with the cross-covariance from the bank's x(J) relation
+``x ~ x_mmse + (J - J_mmse) G`` (:func:`liaison.mmae.conditional_states` fits G):
+
+    P_JJ = C_J (floored, see below),   P_xJ = G^T P_JJ,
+    P_xx = P_within + R_res + G^T P_JJ G,
+
+where P_within is the weighted mean of the bank's covariances and R_res the weighted
+spread of the residuals ``dx - G dJ``. The block matrix is positive definite by
+construction. The spread of J is floored at the grid's local spacing at the winning
+node (the bank cannot resolve J below its spacing, and its weighted spread goes to 0
+when the weights collapse), then multiplied by ``inflation``.
+
+Units: km, km/s, s; J dimensionless. Shapes: ``L = 12 + nJ``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from liaison import mmae, ukf
+from liaison.dynamics import propagate_components
+from liaison.measurements import range_rangerate
+from liaison.scenario import COEFFICIENTS
+
+
+@dataclass(frozen=True)
+class AugmentedConfig:
+    """What the augmented filter needs. ``names``: estimated coefficients in state order
+    (columns 12..); ``fixed``: the other coefficients' known values; ``weights``: the
+    unscented weights for L = 12 + nJ."""
+
+    names: tuple[str, ...]
+    fixed: dict
+    weights: ukf.Weights
+
+
+def augmented_weights(n_coefficients: int, alpha: float, beta: float, kappa: float) -> ukf.Weights:
+    """Unscented weights for the augmented dimension 12 + nJ."""
+    return ukf.Weights(L=ukf.L_STATE + n_coefficients, alpha=alpha, beta=beta, kappa=kappa)
+
+
+def coefficient_columns(chi: np.ndarray, config: AugmentedConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(J2, J3) of each sigma point: chi (..., 12 + nJ) -> two (...,) arrays."""
+    shape = chi.shape[:-1]
+    cols = {name: chi[..., ukf.L_STATE + c] for c, name in enumerate(config.names)}
+    return tuple(cols.get(n, np.full(shape, config.fixed.get(n, 0.0))) for n in COEFFICIENTS)
+
+
+def propagate_points(chi: np.ndarray, dt: float, mu: float, radius: float, config: AugmentedConfig,
+                     substeps: int) -> np.ndarray:
+    """Propagate augmented points, each spacecraft with the point's own J (J is constant).
+
+    chi : (M, S, 12 + nJ) km, km/s, dimensionless -> the same shape after ``dt`` s.
+    """
+    M, S, L = chi.shape
+    J2, J3 = coefficient_columns(chi, config)  # (M, S)
+    sc = np.concatenate([chi[..., 0:6], chi[..., 6:12]], axis=1).reshape(-1, 6)  # (M*2S, 6)
+    j2 = np.concatenate([J2, J2], axis=1).reshape(-1)
+    j3 = np.concatenate([J3, J3], axis=1).reshape(-1)
+    flat = np.ascontiguousarray(sc.T)
+    r, v = propagate_components(flat[:3], flat[3:], dt, mu, radius, j2, j3, substeps)
+    moved = np.concatenate([r, v]).T.reshape(M, 2 * S, 6)
+    out = chi.copy()
+    out[..., 0:6], out[..., 6:12] = moved[:, :S], moved[:, S:]
+    return out
+
+
+def statistical_linearisation(x, P, spread: float, h=range_rangerate):
+    """Statistical linear regression of ``h`` over N(x, P), cubature points (no centre).
+
+    x : (L,);  P : (L, L);  spread : point offset in sigmas (sqrt(L) for the cubature rule)
+
+    Returns
+    -------
+    A : (m, L), b : (m,), Omega : (m, m) with h(X) ~ A X + b + e, e ~ N(0, Omega) the
+    linearisation error over the distribution (Garcia-Fernandez et al. 2015, IPLF).
+    """
+    L = x.size
+    Lf, _ = ukf.cholesky_guarded(P[None])
+    off = spread * Lf[0].T  # rows: the L columns of the factor
+    chi = np.concatenate([x + off, x - off])  # (2L, L)
+    Z = h(chi)
+    zbar = Z.mean(axis=0)
+    dX, dZ = chi - x, Z - zbar
+    Pxz = dX.T @ dZ / (2 * L)
+    Pzz = dZ.T @ dZ / (2 * L)
+    A = np.linalg.solve(P, Pxz).T
+    Om = Pzz - A @ P @ A.T
+    return A, zbar - A @ x, 0.5 * (Om + Om.T)
+
+
+def iterated_update(x, P, z, Rm, iterations: int, h=range_rangerate):
+    """Iterated posterior linearisation update (IPLF): re-linearise ``h`` over the current
+    posterior iterate, then update the prior (x, P) with that linear model and R + Omega.
+
+    x : (L,) predicted mean;  P : (L, L) predicted covariance;  z : (m,);  Rm : (m, m)
+
+    Returns
+    -------
+    x_post, P_post, innovation (m,) and S (m, m) of the last iteration
+    """
+    spread = np.sqrt(x.size)
+    xj, Pj = x, P
+    for _ in range(iterations):
+        A, b, Om = statistical_linearisation(xj, Pj, spread, h)
+        Rj = Rm + Om
+        S = A @ P @ A.T + Rj
+        K = np.linalg.solve(S, A @ P).T
+        e = z - (A @ x + b)
+        IKA = np.eye(x.size) - K @ A
+        xj = x + K @ e
+        Pj = IKA @ P @ IKA.T + K @ Rj @ K.T
+        Pj = 0.5 * (Pj + Pj.T)
+    return xj, Pj, e, S
+
+
+def augmented_step(a, P, dt, mu, radius, Q, Rm, z, config: AugmentedConfig, substeps: int,
+                   gate: float = 0.0, nis_gate: float = 0.0, iterations: int = 0):
+    """Predict over ``dt`` and update with ``z`` (skipped when the close-approach gate fires).
+
+    Parameters
+    ----------
+    a : (12 + nJ,) state;  P : (12 + nJ, 12 + nJ);  Q : (12, 12) process noise over dt
+    Rm : (2, 2);  z : (2,) km, km/s;  gate : sigmas (0 = never), see
+    :func:`liaison.estimate.close_approach`
+
+    Returns
+    -------
+    a_post, P_post, prediction (:class:`liaison.ukf.Prediction`), update
+    (:class:`liaison.ukf.Update`), gated (bool), repairs (int)
+    """
+    from liaison.estimate import close_approach
+
+    L = a.size
+    Qa = np.zeros((L, L))
+    Qa[:12, :12] = Q
+    pred = ukf.predict(a[None], P[None], lambda chi: propagate_points(chi, dt, mu, radius, config, substeps),
+                       Qa, config.weights)
+    if iterations > 0:
+        x_i, P_i, e_i, S_i = iterated_update(pred.x[0], pred.P[0], np.asarray(z, float), Rm, iterations)
+        post = ukf.Update(x=x_i[None], P=P_i[None], innovation=e_i[None], S=S_i[None],
+                          z_pred=(np.asarray(z, float) - e_i)[None], loglik=np.zeros(1))
+    else:
+        post = ukf.update(pred, z, Rm, Qa, config.weights)
+    gated = gate > 0 and close_approach(pred.x[:, :12], pred.P[:, :12, :12], np.ones(1), gate)
+    if nis_gate > 0 and not gated:
+        e = post.innovation[0]
+        gated = bool(e @ np.linalg.solve(post.S[0], e) > nis_gate)
+    if gated:
+        return pred.x[0], pred.P[0], pred, post, True, pred.repairs
+    return post.x[0], 0.5 * (post.P[0] + post.P[0].T), pred, post, False, pred.repairs
+
+
+def initial_augmented(w, x_bank, P_bank, J_bank, grid: mmae.Grid, inflation: float = 1.0):
+    """Augmented mean and covariance from the bank (module docstring).
+
+    Parameters
+    ----------
+    w : (N,) weights;  x_bank : (N, 12);  P_bank : (N, 12, 12);  J_bank : (N, nJ)
+    grid : the bank's grid (for the local-spacing floor);  inflation : factor on sigma_J
+
+    Returns
+    -------
+    a : (12 + nJ,), P : (12 + nJ, 12 + nJ), sigma_J : (nJ,) the floored spread used
+    """
+    x_m, J_m = w @ x_bank, w @ J_bank
+    dJ = J_bank - J_m
+    C_J = np.einsum("n,ni,nj->ij", w, dJ, dJ)
+    sigma = np.sqrt(np.clip(np.diag(C_J), 0.0, None))
+    best = np.unravel_index(int(np.argmax(w)), tuple(ax.size for ax in grid.axes))
+    floor = np.array([mmae.local_spacing(ax, best[c]) for c, ax in enumerate(grid.axes)])
+    target = inflation * np.maximum(sigma, floor)
+    scale = np.where(sigma > 0, target / np.where(sigma > 0, sigma, 1.0), 0.0)
+    C_J = C_J * np.outer(scale, scale) + np.diag(np.where(sigma > 0, 0.0, target ** 2))
+    _, G = mmae.conditional_states(x_bank, J_bank, J_bank, x_m, J_m)  # (nJ, 12)
+    resid = (x_bank - x_m) - dJ @ G
+    P_xx = np.einsum("n,nij->ij", w, P_bank) + np.einsum("n,ni,nj->ij", w, resid, resid) + G.T @ C_J @ G
+    P_xJ = G.T @ C_J
+    P = np.block([[P_xx, P_xJ], [P_xJ.T, C_J]])
+    return np.concatenate([x_m, J_m]), 0.5 * (P + P.T), target
+
+
+def handover_due(rule, grid: mmae.Grid, w, J_mmse, sigma_J, n_refinements: int) -> bool:
+    """Whether the bank has localised J enough to hand over (never uses the truth).
+
+    ``rule`` is a :class:`liaison.scenario.HandoverSpec`: after at least
+    ``min_refinements`` refinements, hand over when every coefficient's in-flight
+    sigma_J (the bank's weighted spread, floored at the grid's local spacing at the
+    winning node) is at most ``sigma_rel`` of |J_mmse|.
+    """
+    if n_refinements < rule.min_refinements:
+        return False
+    best = np.unravel_index(int(np.argmax(w)), tuple(ax.size for ax in grid.axes))
+    for c, ax in enumerate(grid.axes):
+        in_flight = max(float(sigma_J[c]), mmae.local_spacing(ax, best[c]))
+        if not in_flight <= rule.sigma_rel * abs(float(J_mmse[c])):
+            return False
+    return True
