@@ -1,22 +1,28 @@
 #!/usr/bin/env python
 """Regenerate docs/reproduction.md: the paper's three Monte Carlo studies, and ours.
 
-    python scripts/reproduce.py                     # 100 trials per preset (a few minutes on 2 cores)
-    python scripts/reproduce.py --trials 10 --study-trials 6 --out /tmp/repro.md   # a quick look
+    python scripts/reproduce.py                     # 300 trials per preset and arm (about 30 min on 2 cores)
+    python scripts/reproduce.py --trials 10 --out /tmp/repro.md   # a quick look
 
-It runs the three presets, the Cramer-Rao bound of each, and the refinement study on
-vesta-j2j3 (the paper's refinement rule against the robust one, on 10 x 10 and 20 x 20
-grids), then writes the report and its figures (PNG, matplotlib) beside it. Every number
-in the report comes from this run; nothing is typed in except the paper's own figures.
+For each preset it runs, on the same seeds and trials, the paper's exact method, the
+previous default (the bank alone, alpha = 0.01), and the 2 x 2 paired study of the default
+pipeline (refinement rule x close-approach gate); every trial is judged by the evaluation
+protocol (liaison.protocol) against its own trial-matched Cramer-Rao bound. Then it writes
+the report and its figures (PNG, matplotlib) beside it. Every number in the report comes
+from this run; nothing is typed in except the paper's own figures. Each arm's results are
+cached under build/repro/ (keyed by preset, arm, trials and seed), so re-rendering costs
+nothing; delete the folder to recompute.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import platform
 import sys
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
@@ -27,10 +33,14 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from liaison import __version__  # noqa: E402
-from liaison.crlb import crlb_over_anomalies  # noqa: E402
-from liaison.montecarlo import run_monte_carlo  # noqa: E402
-from liaison.scenario import Scenario, get_preset  # noqa: E402
+from scipy.stats import binomtest  # noqa: E402
+
+from liaison import __version__, protocol  # noqa: E402
+from liaison.calibration import (false_alarm_and_power, known_j_scenario, scaled_chi2_quantile,  # noqa: E402
+                                 window_statistics)
+from liaison.metrics import aggregate  # noqa: E402
+from liaison.montecarlo import _trial_job  # noqa: E402
+from liaison.scenario import Scenario, get_preset, paper_method  # noqa: E402
 
 PAPER = {  # what the paper reports (AAS 26-685, "Numerical Simulation")
     "ceres-j2": {"convergence": "about 80 %", "refinements": "about 4"},
@@ -39,19 +49,6 @@ PAPER = {  # what the paper reports (AAS 26-685, "Numerical Simulation")
 }
 PRESETS = ("ceres-j2", "vesta-j2", "vesta-j2j3")
 COLORS = {"sc1": "tab:blue", "sc2": "tab:orange"}
-
-
-def variant(name: str, count: int | None = None, rule: str | None = None, gate: float | None = None) -> Scenario:
-    """A preset with its grid count per axis, refinement rule or close-approach gate changed."""
-    p = get_preset(name).model_dump()
-    if count is not None:
-        for g in p["mmae"]["grids"].values():
-            g["count"] = count
-    if rule is not None:
-        p["mmae"]["refinement"] = rule
-    if gate is not None:
-        p["ukf"]["close_approach_gate"] = gate
-    return Scenario.model_validate(p)
 
 
 # --- figures ---------------------------------------------------------------------
@@ -142,11 +139,31 @@ def fig_psi(r: dict, path: Path) -> None:
     ax[0].set_xlabel("refinement time (h)")
     ax[0].set_ylabel("refinements")
     ax[0].set_title(f"{r['scenario']['name']}: refinement events over {r['summary']['n_trials']} trials")
-    ax[1].plot(t, m["psi_example"], label=f"Psi(t), trial {m['psi_example_trial']}")
+    psi = np.array([np.nan if v is None else v for v in m["psi_example"]], float)  # NaN after the hand-over
+    ax[1].plot(t, psi, label=f"Psi(t), trial {m['psi_example_trial']} (ends at the hand-over)")
     ax[1].axhline(m["psi_threshold"], color="red", ls="--", label="threshold")
     ax[1].set_xlabel("time (h)")
     ax[1].set_ylabel("Psi (%)")
     ax[1].legend()
+    _save(fig, path)
+
+
+def fig_anees(r: dict, path: Path) -> None:
+    """Per-step ANEES / 12 with the 95 % band, over the crlb5 trials and over all trials."""
+    t = np.array(r["metrics"]["t"]) / 3600
+    fig, ax = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
+    for a, key, label in ((ax[0], "crlb5", "trials passing crlb5"), (ax[1], "all", "all trials")):
+        m = r["metrics"]["sets"][key]
+        if m is None:
+            continue
+        a.semilogy(t, np.array(m["nees"]) / 12, label=f"ANEES / 12 over {m['n']} {label}")
+        a.axhspan(*(np.array(m["nees_band"]) / 12), color="green", alpha=0.2, label="95 % χ² band")
+        a.axhline(1.0, color="green", lw=0.8)
+        a.axvspan(t[len(t) // 2], t[-1], color="0.9", zorder=-1, label="second half (the target's window)")
+        a.set_ylabel("ANEES / 12")
+        a.legend(loc="upper right", fontsize=8)
+    ax[1].set_xlabel("time (h)")
+    ax[0].set_title(f"{r['scenario']['name']}: per-step ANEES of the default pipeline")
     _save(fig, path)
 
 
@@ -168,176 +185,363 @@ def fig_nees(r: dict, path: Path) -> None:
     _save(fig, path)
 
 
-# --- report ----------------------------------------------------------------------
+# --- the runs ----------------------------------------------------------------------
+
+def edited(base: Scenario, **changes) -> Scenario:
+    """``base`` with dotted fields changed, e.g. edited(s, **{"ukf.alpha": 0.01})."""
+    d = base.model_dump()
+    for path, value in changes.items():
+        node = d
+        *parents, leaf = path.split(".")
+        for p in parents:
+            node = node[p]
+        node[leaf] = value
+    return Scenario.model_validate(d)
+
+
+GATE_PAIRS = {"robust": "robust+gate", "paper-rule": "paper-rule+gate"}  # gate-off arm -> its gate-on twin
+ARM_LABELS = {
+    "paper": "paper's method (alpha 0.01, paper's rule, no gate, bank to the end)",
+    "previous": "previous default (alpha 0.01, robust rule, gate 3, bank to the end)",
+    "robust+gate": "default pipeline: robust rule, gate 3 (alpha 1, hand-over to the augmented filter)",
+    "robust": "default pipeline, robust rule, no gate",
+    "paper-rule+gate": "default pipeline, paper's rule, gate 3",
+    "paper-rule": "default pipeline, paper's rule, no gate",
+}
+DEFAULT_ARM = "robust+gate"
+
+
+def arm_scenarios(name: str) -> dict[str, Scenario]:
+    base = get_preset(name)
+    return {
+        "paper": paper_method(base),
+        "previous": edited(base, **{"ukf.alpha": 0.01, "estimator.handover": "none"}),
+        "robust+gate": base,
+        "robust": edited(base, **{"ukf.close_approach_gate": 0.0}),
+        "paper-rule+gate": edited(base, **{"mmae.refinement": "paper"}),
+        "paper-rule": edited(base, **{"mmae.refinement": "paper", "ukf.close_approach_gate": 0.0}),
+    }
+
+
+def run_trials(scenario: Scenario, indices, seed: int, workers: int) -> list:
+    payload = scenario.model_dump(mode="json")
+    jobs = [(payload, int(i), seed) for i in indices]
+    if workers <= 1:
+        return [_trial_job(j) for j in jobs]
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        return list(pool.map(_trial_job, jobs, chunksize=1))
+
+
+def run_arm(name: str, arm: str, scenario: Scenario, trials: int, seed: int, workers: int, twins: dict) -> dict:
+    """One arm's results. A gate-off arm re-runs only the trials its gate-on twin gated:
+    where the gate never fired, the two runs are the same computation (the gate is a test
+    that changes nothing when it does not fire; tests/test_reproduce_pairing.py checks it)."""
+    t0 = time.perf_counter()
+    rerun = None
+    if arm in GATE_PAIRS and GATE_PAIRS[arm] in twins:
+        twin = twins[GATE_PAIRS[arm]]
+        rerun = [tr.index for tr in twin if tr.gated_steps]
+        fresh = {tr.index: tr for tr in run_trials(scenario, rerun, seed, workers)}
+        trs = [fresh.get(tr.index, tr) for tr in twin]
+    else:
+        trs = run_trials(scenario, range(trials), seed, workers)
+    seconds = time.perf_counter() - t0
+    twins[arm] = trs
+    results = aggregate(scenario, trs, seed=seed)
+    return {"results": results, "seconds": seconds, "rerun": rerun}
+
+
+def cached_arms(name: str, trials: int, seed: int, workers: int, cache: Path) -> dict:
+    out, twins = {}, {}
+    for arm, scenario in arm_scenarios(name).items():
+        path = cache / f"{name}__{arm}__n{trials}__s{seed}.json"
+        if path.exists() and not (arm in GATE_PAIRS.values() and any(
+                not (cache / f"{name}__{a}__n{trials}__s{seed}.json").exists() for a, b in GATE_PAIRS.items() if b == arm)):
+            out[arm] = json.loads(path.read_text())
+            print(f"{name} {arm}: cached", file=sys.stderr)
+            continue
+        out[arm] = run_arm(name, arm, scenario, trials, seed, workers, twins)
+        if arm != DEFAULT_ARM:  # only the default arm's per-trial error series feed figures
+            for key in ("err", "J_err"):
+                out[arm]["results"]["metrics"].pop(key, None)
+        path.write_text(json.dumps(out[arm]))
+        su = out[arm]["results"]["summary"]
+        print(f"{name} {arm}: {out[arm]['seconds']:.0f} s, converged {su['criteria']['converged']['rate']:.3f}",
+              file=sys.stderr)
+    return out
+
+
+def cached_calibration(trials: int, seed: int, cache: Path) -> list[dict]:
+    path = cache / f"calibration__n{trials}__s{seed}.json"
+    if path.exists():
+        return json.loads(path.read_text())
+    rows = []
+    for name in PRESETS:
+        T = window_statistics(known_j_scenario(get_preset(name)), trials, seed)
+        fa, power = false_alarm_and_power(T, protocol.NEES_WINDOW_THRESHOLD)
+        rows.append({"geometry": name, "mean": float(T.mean()), "sd": float(T.std(ddof=1)),
+                     "q999_empirical": float(np.quantile(T, 0.999)), "q999_fitted": scaled_chi2_quantile(T, 0.999),
+                     "false_alarms": int(np.sum(T > protocol.NEES_WINDOW_THRESHOLD)), "n": trials, "power_1p5": power})
+    path.write_text(json.dumps(rows))
+    return rows
+
+
+# --- paired statistics -------------------------------------------------------------
+
+def verdicts(res: dict, criterion: str = "converged") -> np.ndarray:
+    return np.array([t["criteria"][criterion]["pass"] for t in res["results"]["trials"]], bool)
+
+
+def mcnemar(a: np.ndarray, b: np.ndarray) -> dict:
+    """Exact McNemar test on paired verdicts: b01 = a fails and b passes, b10 the reverse."""
+    n01, n10 = int(np.sum(~a & b)), int(np.sum(a & ~b))
+    p = binomtest(n01, n01 + n10, 0.5).pvalue if n01 + n10 else 1.0
+    return {"a_only": n10, "b_only": n01, "p": float(p)}
+
+
+def holm(pvalues: list[float]) -> list[float]:
+    """Holm-Bonferroni adjusted p-values, in the input order."""
+    order = np.argsort(pvalues)
+    m = len(pvalues)
+    adj = np.empty(m)
+    running = 0.0
+    for rank, i in enumerate(order):
+        running = max(running, min(1.0, (m - rank) * pvalues[i]))
+        adj[i] = running
+    return adj.tolist()
+
+
+def z_matrix(res: dict) -> np.ndarray:
+    return np.array([[np.nan if v is None else v for v in t["crlb_z"]] for t in res["results"]["trials"]], float)
+
+
+def efficiency_ratio_ci(za: np.ndarray, zb: np.ndarray, seed: int = 0, n_boot: int = 2000) -> list:
+    """Per coefficient: RMS(z_b) / RMS(z_a) over the same trials, with a paired bootstrap
+    95 % interval (trials resampled together)."""
+    rng = np.random.default_rng(seed)
+    ok = np.all(np.isfinite(za) & np.isfinite(zb), axis=1)
+    za, zb = za[ok], zb[ok]
+    n = len(za)
+    out = []
+    for c in range(za.shape[1]):
+        ratio = np.sqrt(np.mean(zb[:, c] ** 2) / np.mean(za[:, c] ** 2))
+        idx = rng.integers(0, n, size=(n_boot, n))
+        boot = np.sqrt(np.mean(zb[idx, c] ** 2, axis=1) / np.mean(za[idx, c] ** 2, axis=1))
+        out.append((float(ratio), float(np.quantile(boot, 0.025)), float(np.quantile(boot, 0.975))))
+    return out
+
+
+# --- report --------------------------------------------------------------------------
 
 def pct(x: float, digits: int = 3) -> str:
     return f"{100 * x:.{digits}g} %"
 
 
-def study(trials: int, workers: int) -> list[dict]:
-    """The refinement study on vesta-j2j3: rule x grid size, same trials and seed."""
-    rows = []
-    for count in (6, 10, 20):
-        for rule, gate in (("paper", 0.0), ("paper", 3.0), ("robust", 3.0)):
-            s = variant("vesta-j2j3", count=count, rule=rule, gate=gate)
-            t0 = time.perf_counter()
-            mc = run_monte_carlo(s, trials=trials, workers=workers)
-            su = mc.results["summary"]
-            j_ok = [all(t["J_rel_error_final"][c] <= tol for c, tol in enumerate((0.01, 0.10))) for t in mc.results["trials"]]
-            rows.append({"grid": f"{count} x {count}", "rule": rule, "gate": gate, "convergence": su["convergence_rate"],
-                         "j_within_tol": float(np.mean(j_ok)),
-                         "J2_err_median": float(np.median([t["J_rel_error_final"][0] for t in mc.results["trials"]])),
-                         "J3_err_median": float(np.median([t["J_rel_error_final"][1] for t in mc.results["trials"]])),
-                         "J3_err_max": float(np.max([t["J_rel_error_final"][1] for t in mc.results["trials"]])),
-                         "refinements": su["refinements_mean"], "seconds": time.perf_counter() - t0})
-            print(f"study {rows[-1]}", file=sys.stderr)
-    return rows
+def rate(c: dict) -> str:
+    return f"{pct(c['rate'])} [{pct(c['ci_low'])}, {pct(c['ci_high'])}]"
+
+
+def fnum(v, digits: int = 3) -> str:
+    return "n/a" if v is None else f"{v:.{digits}g}"
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--trials", type=int, default=100)
-    ap.add_argument("--study-trials", type=int, default=30)
+    ap.add_argument("--trials", type=int, default=300)
+    ap.add_argument("--seed", type=int, default=1, help="campaign seed of every arm (the tuning used seed 100)")
+    ap.add_argument("--calibration-trials", type=int, default=1000)
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    ap.add_argument("--cache", default="build/repro")
     ap.add_argument("--out", default="docs/reproduction.md")
     args = ap.parse_args(argv)
-    out = Path(args.out)
+    out, cache = Path(args.out), Path(args.cache)
     fig_dir = out.parent / "figures"
     fig_dir.mkdir(parents=True, exist_ok=True)
-
-    results, timings, bounds, paper_method = {}, {}, {}, {}
+    cache.mkdir(parents=True, exist_ok=True)
+    runs = {name: cached_arms(name, args.trials, args.seed, args.workers, cache) for name in PRESETS}
+    calibration = cached_calibration(args.calibration_trials, 20261214, cache)
     for name in PRESETS:
-        faithful = variant(name, rule="paper", gate=0.0)
-        paper_method[name] = run_monte_carlo(faithful, trials=args.trials, workers=args.workers).results["summary"]
-        print(f"{name} (paper's method): convergence {paper_method[name]['convergence_rate']:.2f}", file=sys.stderr)
-        s = get_preset(name)
-        t0 = time.perf_counter()
-        mc = run_monte_carlo(s, trials=args.trials, workers=args.workers)
-        timings[name] = time.perf_counter() - t0
-        results[name] = r = mc.results
-        bounds[name] = crlb_over_anomalies(s, n=16, seed=1)
-        print(f"{name}: {timings[name]:.1f} s, convergence {r['summary']['convergence_rate']:.2f}", file=sys.stderr)
+        r = runs[name][DEFAULT_ARM]["results"]
         for kind, fn in (("rmse", fig_rmse), ("consistency", fig_consistency), ("jconsistency", fig_j_consistency),
-                         ("psi", fig_psi), ("nees", fig_nees)):
+                         ("psi", fig_psi), ("nees", fig_nees), ("anees", fig_anees)):
             fn(r, fig_dir / f"{name}-{kind}.png")
-    rows = study(args.study_trials, args.workers)
-    out.write_text(render(results, timings, bounds, rows, args, fig_dir.relative_to(out.parent), paper_method))
+    out.write_text(render(runs, calibration, args, fig_dir.relative_to(out.parent)))
     print(f"wrote {out}", file=sys.stderr)
     return 0
 
 
-def render(results, timings, bounds, rows, args, figs, paper_method) -> str:
+def render(runs, calibration, args, figs) -> str:
     L = []
     w = L.append
-    w("# Reproduction of AAS 26-685 (generated)\n")
-    w(f"Generated by `python scripts/reproduce.py --trials {args.trials} --study-trials {args.study_trials}` "
-      f"with liaison {__version__} on {platform.machine()} ({os.cpu_count()} cores, {args.workers} worker processes), "
-      f"{time.strftime('%Y-%m-%d')}. Every number below comes from that run; only the paper's own figures are typed in. "
-      "Seeds: 0 for every study (trial i uses `SeedSequence(0, spawn_key=(i,))`).\n")
+    n = args.trials
+    w("# Reproduction of AAS 26-685, judged by the evaluation protocol (generated)\n")
+    w(f"Generated by `python scripts/reproduce.py --trials {n} --seed {args.seed}` with liaison {__version__} on "
+      f"{platform.machine()} ({os.cpu_count()} cores, {args.workers} worker processes), {time.strftime('%Y-%m-%d')}. "
+      f"Every number below comes from that run; only the paper's own figures are typed in. **Seeds**: every arm of "
+      f"every preset runs trials 0..{n - 1} of campaign seed {args.seed} (trial i draws from "
+      f"`SeedSequence({args.seed}, spawn_key=(i,))`), so the arms are paired trial by trial. The defaults were "
+      "tuned on seed 100 (docs/method.md, \"Consistency\"); seed "
+      f"{args.seed} was not used for tuning. Every figure is over all {n} trials unless it says otherwise, and "
+      "every rate has its 95 % Wilson interval.\n")
+    w("## The protocol\n")
+    w("Fixed in `liaison/protocol.py` before any tuning (docs/method.md, \"The evaluation protocol\"). Each trial is judged on:\n")
+    w("- `rule`: the earlier rule (J within 1 % / 10 %, per-state RMS of e/sigma <= 3 over the last 20 % of steps);")
+    w("- `paper_3sigma`: the paper's own, every state error inside its own 3 sigma at every step of the last 20 %;")
+    w(f"- `nees`: the steady-window mean of NEES/12 at most {protocol.NEES_WINDOW_THRESHOLD} (calibrated below);")
+    w(f"- `crlb5`: every coefficient within {protocol.CRLB_SIGMAS:g} trial-matched Cramer-Rao sigmas of the truth;")
+    w("- the headline **`converged` = `nees` and `crlb5`**.\n")
+    w("Efficiency per coefficient is sqrt(mean z^2), z = (J_final - J_true) / sigma_CRLB of the trial's own geometry "
+      f"(same prior P0); an efficient estimator gives 1. A trial with any |z| > {protocol.CATASTROPHIC_Z:g} is catastrophic.\n")
+    w("**Calibration of the `nees` threshold** (known-J UKF, P0 / 1e4, seed 20261214): the statistic of a consistent "
+      "filter, its 99.9 % points, the false alarms of the threshold and its power against a covariance 1.5x too small.\n")
+    w("| geometry | trials | mean | sd | 99.9 % (empirical) | 99.9 % (moment-matched chi-square) | false alarms | power vs 1.5x |")
+    w("|---|---|---|---|---|---|---|---|")
+    for c in calibration:
+        w(f"| {c['geometry']} | {c['n']} | {c['mean']:.3f} | {c['sd']:.3f} | {c['q999_empirical']:.2f} | "
+          f"{c['q999_fitted']:.2f} | {c['false_alarms']} ({pct(c['false_alarms'] / c['n'], 2)}) | {pct(c['power_1p5'], 2)} |")
+    w("\nThe sd of about 0.40 is that of chi2(12)/12: the 20-40 steps of a window hold about one independent NEES "
+      "sample, so a per-trial test cannot see a covariance 1.5x too small (power about 2 %); only the campaign's "
+      "ANEES can, and the consistency target below is stated on it.\n")
+
     w("## Summary: the paper beside us\n")
-    w("'Paper's method' is our engine with the paper's refinement rule and no close-approach gate; 'ours' is the "
-      "default (robust refinement, gate at 3 sigma). Same trials, same seed.\n")
-    w("| preset | converged: paper | paper's method | ours | refinements: paper | paper's method | ours | campaign wall time (ours) |")
+    w(f"Convergence in the paper's sense (`paper_3sigma`) and under the headline, and efficiency over all {n} trials. "
+      "The paper's own definition of an outlier is qualitative (\"steady-state errors slightly exceed the 3 sigma "
+      "range\"); `paper_3sigma` is our closest reading of it.\n")
+    w("| preset | arm | paper_3sigma | converged (headline) | efficiency J (all trials) | catastrophic | refinements | s / trial |")
     w("|---|---|---|---|---|---|---|---|")
     for name in PRESETS:
-        s, pm = results[name]["summary"], paper_method[name]
-        w(f"| `{name}` | {PAPER[name]['convergence']} | {pct(pm['convergence_rate'])} | **{pct(s['convergence_rate'])}** "
-          f"({s['n_converged']}/{s['n_trials']}) | {PAPER[name]['refinements']} | {pm['refinements_mean']:.1f} | "
-          f"{s['refinements_mean']:.1f} | {timings[name]:.0f} s |")
-    w("")
-    w("J estimates against truth (ours, all trials):\n")
-    w("| preset | coefficient | truth | mean estimate | std over trials | mean abs error | median abs error |")
+        w(f"| `{name}` | **the paper** | {PAPER[name]['convergence']} | not reported | not reported | not reported | "
+          f"{PAPER[name]['refinements']} | |")
+        for arm in ("paper", "previous", DEFAULT_ARM):
+            a = runs[name][arm]
+            su = a["results"]["summary"]
+            eff = ", ".join(f"{j} {fnum(e['all'])}" for j, e in su["efficiency"].items())
+            cat = ", ".join(f"{e['catastrophic']}" for e in su["efficiency"].values())
+            w(f"| `{name}` | {arm} | {rate(su['criteria']['paper_3sigma'])} | {rate(su['criteria']['converged'])} | "
+              f"{eff} | {cat} | {su['refinements_mean']:.1f} | {a['seconds'] / n * args.workers:.2f} |")
+    w("\n's / trial' is the arm's wall time times the worker count over the trials (CPU-seconds per trial; "
+      "the machine was shared, so compare arms within this run only).\n")
+
+    w("## Every criterion, every arm\n")
+    for name in PRESETS:
+        w(f"### `{name}`\n")
+        w("| arm | rule | paper_3sigma | nees | crlb5 | converged |")
+        w("|---|---|---|---|---|---|")
+        for arm, a in runs[name].items():
+            cr = a["results"]["summary"]["criteria"]
+            w(f"| {arm} | " + " | ".join(rate(cr[c]) for c in protocol.CRITERIA) + " |")
+        d = runs[name][DEFAULT_ARM]["results"]["summary"]
+        w(f"\nDefault pipeline's outliers under the headline ({len(d['outliers'])}): " + (", ".join(
+            f"trial {i}: {d['outlier_reasons'][str(i)]}" for i in d["outliers"][:12]) or "none")
+          + (" ..." if len(d["outliers"]) > 12 else "") + "\n")
+
+    w("## Efficiency against the trial-matched bound\n")
+    w("RMS of z over all trials, over the converged trials, and over the non-catastrophic trials, with the count of "
+      "catastrophic trials. For the default pipeline, the bank's own answer at the hand-over and the augmented "
+      "filter's final answer are shown too (`stages`).\n")
+    w("| preset | arm | coefficient | all | converged | without catastrophic | catastrophic |")
     w("|---|---|---|---|---|---|---|")
     for name in PRESETS:
-        r = results[name]
-        s = r["summary"]
-        for c, n in enumerate(s["J_names"]):
-            med = float(np.median([t["J_rel_error_final"][c] for t in r["trials"]]))
-            w(f"| `{name}` | {n} | {s['J_true'][c]:.6g} | {s['J_final_mean'][c]:.6g} | {s['J_final_std'][c]:.2g} | "
-              f"{pct(s['J_rel_error_final_mean'][c])} | {pct(med)} |")
+        for arm in ("paper", "previous", DEFAULT_ARM):
+            for j, e in runs[name][arm]["results"]["summary"]["efficiency"].items():
+                w(f"| `{name}` | {arm} | {j} | {fnum(e['all'])} | {fnum(e['converged'])} | "
+                  f"{fnum(e['without_catastrophic'])} | {e['catastrophic']} |")
     w("")
-    w(f"The whole campaign (3 presets x {args.trials} trials, ours) took {sum(timings.values()):.0f} s of wall time "
-      f"with {args.workers} worker processes.\n")
-    w("The convergence rule (precise, the same for every preset): a trial converges when its final J2 is within 1 % "
-      "of truth (J3 within 10 %) and, over the last 20 % of the steps, the RMS of each of the 12 state errors divided "
-      "by its own sigma (from the fused P) is at most 3. Outliers are listed, never dropped silently; the time "
-      "series statistics (RMSE, bounds, NEES/NIS) use the converged trials, as the paper does.\n")
-    w("## Against the information bound\n")
-    w("The Cramer-Rao bound (`liaison crlb`) is the batch Fisher information of the range and range-rate along the "
-      "true trajectory plus the P0 prior, here the median over 16 random initial anomalies (the spread over anomalies "
-      "is 1.5-8x, see docs/method.md). The final J RMSE of the Monte Carlo, as a multiple of the bound, says how much "
-      "of the information the estimator uses; it is given over the converged trials (the paper's statistics set) and "
-      "over all trials.\n")
-    w("| preset | coefficient | CRLB sigma (median, % of truth) | final RMSE, converged (% of truth) | RMSE / CRLB | final RMSE, all trials | RMSE / CRLB |")
+    w("| preset | stage | coefficient | RMS z (all trials) | trials with this stage | median step reached |")
+    w("|---|---|---|---|---|---|")
+    for name in PRESETS:
+        trials = runs[name][DEFAULT_ARM]["results"]["trials"]
+        for stage in ("bank", "handover"):
+            have = [t for t in trials if stage in t["stages"]]
+            if not have:
+                continue
+            z = np.array([[np.nan if v is None else v for v in t["stages"][stage]["crlb_z"]] for t in have])
+            steps = np.median([t["stages"][stage]["step"] for t in have])
+            for c, j in enumerate(trials[0]["J_names"]):
+                zc = z[:, c][np.isfinite(z[:, c])]
+                w(f"| `{name}` | {stage} | {j} | {np.sqrt(np.mean(zc ** 2)):.3g} | {len(have)} | {steps:.0f} |")
+    w("\nThe bank's row is its answer at the hand-over (or at the end when it never hands over): what the grid alone "
+      "had extracted by then.\n")
+
+    w("## Consistency\n")
+    w("The target (issue \"Honest verdicts\", item 4): over the trials passing `crlb5` (a selection blind to the "
+      "filter's covariance), the mean of each trial's mean NEES over the second half of the steps, / 12, in "
+      "[0.85, 1.15], with at most 1 % of the trials failing `crlb5`.\n")
+    w("| preset | arm | ANEES/12, crlb5 trials | ANEES/12, all trials | ANIS/2, all trials | crlb5 failures | target met |")
     w("|---|---|---|---|---|---|---|")
     for name in PRESETS:
-        s, b = results[name]["summary"], bounds[name]
-        for c, n in enumerate(s["J_names"]):
-            crlb_rel = b["sigma_J_rel_percent_median"][c] / 100
-            conv_rel = s["J_rmse_final_converged"][c] / abs(s["J_true"][c])
-            all_rel = s["J_rmse_final"][c] / abs(s["J_true"][c])
-            w(f"| `{name}` | {n} | {pct(crlb_rel)} | {pct(conv_rel)} | {conv_rel / crlb_rel:.1f} | {pct(all_rel)} | "
-              f"{all_rel / crlb_rel:.1f} |")
+        for arm in ("paper", "previous", DEFAULT_ARM):
+            st = runs[name][arm]["results"]["summary"]["statistics"]
+            cr = runs[name][arm]["results"]["summary"]["criteria"]["crlb5"]
+            val = st["crlb5"]["anees_second_half_per_dof"] if st["crlb5"] else None
+            fails = len(cr["outliers"])
+            met = val is not None and 0.85 <= val <= 1.15 and fails <= 0.01 * n
+            w(f"| `{name}` | {arm} | {fnum(val)} | {fnum(st['all']['anees_second_half_per_dof'])} | "
+              f"{st['all']['anis'] / 2:.3g} | {fails} ({pct(fails / n, 2)}) | {'yes' if met else 'no'} |")
     w("")
-    w("## The refinement study (vesta-j2j3)\n")
-    w("The same trials (seed 0) with the paper's method (paper refinement, no close-approach gate), the paper's "
-      "refinement with the gate, and the robust refinement with the gate, on the paper's 20 x 20 grid and on 10 x 10 "
-      "and 6 x 6 grids. 'J within tolerance' is J2 within 1 % and J3 within 10 % at the end. docs/method.md explains "
-      "the two changes of the robust rule (span floor, conditional re-initialisation).\n")
-    w("| grid | rule | converged | J within tolerance | median J2 error | median J3 error | worst J3 error | refinements |")
-    w("|---|---|---|---|---|---|---|---|")
-    for r in rows:
-        w(f"| {r['grid']} | {r['rule']}{' + gate' if r['gate'] else ''} | {pct(r['convergence'])} | {pct(r['j_within_tol'])} | "
-          f"{pct(r['J2_err_median'])} | {pct(r['J3_err_median'])} | {pct(r['J3_err_max'])} | {r['refinements']:.1f} |")
-    w("")
-    w(WHY)
     for name in PRESETS:
-        s = results[name]["summary"]
-        w(f"## `{name}`\n")
-        w(f"Final position RMSE S/C 1 {1e3 * s['pos_rmse_final_km'][0]:.1f} m, S/C 2 {1e3 * s['pos_rmse_final_km'][1]:.1f} m; "
-          f"velocity {1e6 * s['vel_rmse_final_km_s'][0]:.1f} and {1e6 * s['vel_rmse_final_km_s'][1]:.1f} mm/s. "
-          f"Mean NEES {s['nees_mean']:.2f} (12 dof), mean NIS {s['nis_mean']:.2f} (2 dof). Covariance repairs: "
-          f"{s['repairs_total']}. Outliers: {', '.join(map(str, s['outliers'])) or 'none'}.\n")
-        for tid, why in s["outlier_reasons"].items():
-            w(f"- trial {tid}: {why}")
-        w("")
-        for kind, title in (("rmse", "RMSE (paper's RMSE figure)"), ("consistency", "State consistency (paper's consistency figures)"),
-                            ("jconsistency", "J consistency"), ("psi", "Refinement times and Psi(t) (paper's Psi figure)"),
-                            ("nees", "NEES and NIS")):
-            w(f"![{name} {title}]({figs}/{name}-{kind}.png)\n")
+        w(f"![{name} ANEES]({figs}/{name}-anees.png)\n")
+
+    w("## Decide the gate: the 2 x 2 paired study\n")
+    w("Refinement rule x close-approach gate, within the default pipeline, on the same trials. Exact McNemar tests "
+      "on the paired headline verdicts (discordant counts: first arm only / second arm only), Holm-corrected over "
+      "the three comparisons of a preset. A gate-off arm re-runs only the trials its gate-on twin gated; elsewhere "
+      "the two are the same computation.\n")
+    w("| preset | comparison | converged (first) | converged (second) | discordant | p | p (Holm) | efficiency J (first / second) | ANEES/12 all (first / second) |")
+    w("|---|---|---|---|---|---|---|---|---|")
+    pairs = (("robust+gate", "robust"), ("paper-rule+gate", "paper-rule"), ("robust", "paper-rule"))
+    for name in PRESETS:
+        R = runs[name]
+        tests = [mcnemar(verdicts(R[a]), verdicts(R[b])) for a, b in pairs]
+        adj = holm([t["p"] for t in tests])
+        for (a, b), t, pa in zip(pairs, tests, adj):
+            sa, sb = R[a]["results"]["summary"], R[b]["results"]["summary"]
+            ea = "/".join(fnum(e["all"]) for e in sa["efficiency"].values())
+            eb = "/".join(fnum(e["all"]) for e in sb["efficiency"].values())
+            w(f"| `{name}` | {a} vs {b} | {rate(sa['criteria']['converged'])} | {rate(sb['criteria']['converged'])} | "
+              f"{t['a_only']} / {t['b_only']} | {t['p']:.3g} | {pa:.3g} | {ea} / {eb} | "
+              f"{fnum(sa['statistics']['all']['anees_second_half_per_dof'])} / "
+              f"{fnum(sb['statistics']['all']['anees_second_half_per_dof'])} |")
+        gated = [len(R[a]["rerun"] or []) for a in GATE_PAIRS]
+        w(f"| `{name}` | trials the gate fired on (robust / paper's rule) | {gated[0]} / {gated[1]} of {n} | | | | | | |")
+    w("")
+    w("## The default against the earlier methods, paired\n")
+    w("McNemar on the headline verdicts and the ratio of efficiencies (default / other, < 1 means the default is "
+      "closer to the bound) with a paired bootstrap 95 % interval, over the trials where both have a bound.\n")
+    w("| preset | other arm | converged: other / default | discordant (other only / default only) | p | efficiency ratio per J [95 % CI] |")
+    w("|---|---|---|---|---|---|")
+    for name in PRESETS:
+        R = runs[name]
+        for other in ("paper", "previous"):
+            t = mcnemar(verdicts(R[other]), verdicts(R[DEFAULT_ARM]))
+            ratios = efficiency_ratio_ci(z_matrix(R[other]), z_matrix(R[DEFAULT_ARM]))
+            js = R[DEFAULT_ARM]["results"]["summary"]["J_names"]
+            rtxt = "; ".join(f"{j} {r:.3g} [{lo:.3g}, {hi:.3g}]" for j, (r, lo, hi) in zip(js, ratios))
+            w(f"| `{name}` | {other} | {pct(R[other]['results']['summary']['criteria']['converged']['rate'])} / "
+              f"{pct(R[DEFAULT_ARM]['results']['summary']['criteria']['converged']['rate'])} | "
+              f"{t['a_only']} / {t['b_only']} | {t['p']:.3g} | {rtxt} |")
+    w("")
+    w("## Navigation accuracy, over all trials and over the converged ones\n")
+    w("| preset | arm | set | trials | final position RMSE S/C 1, 2 (km) | final velocity RMSE S/C 1, 2 (km/s) |")
+    w("|---|---|---|---|---|---|")
+    for name in PRESETS:
+        for arm in ("paper", DEFAULT_ARM):
+            for key in ("all", "converged"):
+                st = runs[name][arm]["results"]["summary"]["statistics"][key]
+                if st is None:
+                    continue
+                w(f"| `{name}` | {arm} | {key} | {st['n']} | {st['pos_rmse_final_km'][0]:.3g}, {st['pos_rmse_final_km'][1]:.3g} | "
+                  f"{st['vel_rmse_final_km_s'][0]:.3g}, {st['vel_rmse_final_km_s'][1]:.3g} |")
+    w("")
+    w("## Figures of the default pipeline\n")
+    w("Time series over the converged trials, as the paper plots them (the same series over all trials are in each "
+      "results file's `metrics.sets.all`).\n")
+    for name in PRESETS:
+        w(f"### `{name}`\n")
+        for kind in ("rmse", "consistency", "jconsistency", "psi", "nees"):
+            w(f"![{name} {kind}]({figs}/{name}-{kind}.png)\n")
     return "\n".join(L) + "\n"
 
 
-WHY = """## Where we differ from the paper, and why
-
-* **Convergence.** The paper reports about 80-90 % of its trials converged and drops the rest as outliers; we
-  classify with an explicit rule (above) and converge on more trials. Three things differ from a literal
-  reading of the paper, each switchable in the scenario so that the paper's own method stays available:
-  1. *The robust refinement* (`mmae.refinement: robust`). When the weights collapse on one grid node, the
-     weighted spread sigma_J falls to about zero even though the truth can lie up to a cell away; the paper's
-     rule (+-3 sigma_J) then builds a grid that excludes the truth, and re-initialising every filter from the
-     fused state makes the new hypotheses inherit the old winner's J-induced state error. We floor the new
-     half-span at the local spacing of the grid it replaces, and start each new hypothesis from the state the
-     old bank implies for its own J. The study table above measures the effect.
-  2. *The close-approach gate* (`ukf.close_approach_gate`, 3 sigma). The two orbits cross, and with random
-     anomalies some trials bring the spacecraft within a few km of each other. There the range is not linear
-     over the uncertainty and an unscented update with alpha = 0.01 collapses P while the error stays; we
-     measured one such step take a trial's NEES from 29 to 10845. The filter skips a measurement whose
-     predicted range is within 3 sigma of zero.
-  3. *Numerics.* The sums of the unscented transform are evaluated in deviation form (all weights positive,
-     algebraically identical), so alpha = 0.01 (central weight -9999) never breaks Cholesky; the repair counter
-     stays at zero across every campaign in this report.
-* **Table 2's variances** are read as per-axis variances with the leading factor as a multiplier
-  (`3(0.2)^2 km^2` is 0.12 km^2 per axis); see `liaison/scenario.py`.
-* **Truth propagation.** The truth uses the same 8th-order propagator with 4x the substeps (about 1e-12 km per
-  step), so the filter's own integration error (about 3e-9 km per step, against a 3.16 m range noise) is not
-  hidden by an identical truth.
-* **Refinement grids** after the first are linear (a +-3 sigma span around the mean can cross zero, where a log
-  grid cannot go); the paper does not say.
-* **The paper's Psi never settles** (its own remark): both rules keep refining while the estimate improves,
-  because Psi measures the spread of the weights relative to the grid, which shrinks with it.
-"""
-
-
 if __name__ == "__main__":
-    sys.exit(main())
+    raise SystemExit(main())

@@ -5,6 +5,7 @@ import {
   figure, baseLayout, axis, logAxis, stackedAxes, axisRef, joinSeries, jTrue, durationSeconds,
   HOUR, STATUS_DONE, JLABEL, COLORS, GREEN, PINK, GRAY, BLUE,
 } from "/static/common.js";
+import { renderProtocol, setSwitch, withSet, SETS as SETS_WORDS } from "/static/protocol.js";
 
 const main = document.getElementById("main");
 const params = new URLSearchParams(location.search);
@@ -302,7 +303,8 @@ async function finish() {
 
 function tH(t) { return t.map((x) => x / HOUR); }
 
-function renderDone(R) {
+function renderDone(R0, setName = "converged") {
+  const R = withSet(R0, setName) || withSet(R0, "all");
   const S = R.summary, M = R.metrics, trials = R.trials || [];
   const names = S.J_names || jNames();
   const t = tH(M.t);
@@ -318,14 +320,14 @@ function renderDone(R) {
   // ---- summary tiles
   const tiles = el("div", { class: "tiles", id: "summary" });
   const tile = (k, v) => tiles.append(el("div", { class: "tile" }, el("div", { class: "k", text: k }), el("div", { class: "v", text: v })));
-  tile("Convergence rate", `${pct(S.convergence_rate)} (${S.n_converged} / ${S.n_trials})`);
+  const C = S.criteria.converged;
+  tile("Converged (nees and crlb5)", `${pct(C.rate)} [${pct(C.ci_low)}, ${pct(C.ci_high)}] (${S.n_converged} / ${S.n_trials})`);
+  tile("Paper's 3σ criterion", `${pct(S.criteria.paper_3sigma.rate)} [${pct(S.criteria.paper_3sigma.ci_low)}, ${pct(S.criteria.paper_3sigma.ci_high)}]`);
   names.forEach((n, k) => {
     tile(`${JLABEL[n] || n} final (mean ± std)`, `${fmt(S.J_final_mean[k])} ± ${fmt(S.J_final_std[k], 2)}`);
     tile(`${JLABEL[n] || n} true · mean rel. error`, `${fmt(S.J_true[k])} · ${pct(S.J_rel_error_final_mean[k])}`);
-    const ratio = (S.J_rmse_over_crlb || [])[k];
-    if (ratio != null) {
-      tile(`${JLABEL[n] || n} RMSE / Cramér-Rao bound`, `${fmt(ratio, 3)} × (bound ${fmt(S.crlb_sigma_J[k], 2)})`);
-    }
+    const e = S.efficiency[n];
+    tile(`${JLABEL[n] || n} error / Cramér-Rao bound (RMS z, all trials)`, `${fmt(e.all, 3)} (median bound ${fmt(S.crlb_sigma_J_median[k], 2)})`);
   });
   tile("Final position RMSE S/C 1 · S/C 2", `${fmt(S.pos_rmse_final_km[0], 3)} · ${fmt(S.pos_rmse_final_km[1], 3)} km`);
   tile("Final velocity RMSE S/C 1 · S/C 2", `${fmt(S.vel_rmse_final_km_s[0], 3)} · ${fmt(S.vel_rmse_final_km_s[1], 3)} km/s`);
@@ -333,8 +335,9 @@ function renderDone(R) {
   tile("Mean NEES · mean NIS", `${fmt(S.nees_mean, 3)} · ${fmt(S.nis_mean, 3)}`);
   tile("Covariance repairs", String(S.repairs_total ?? 0));
   doneSection.append(el("h2", { text: "Results" }),
-    el("p", { class: "hint", text: `Metrics over the ${nConv} converged trials (as in the paper); the ${outliers.size} outlier(s) are listed in the convergence table below.` }),
-    tiles);
+    setSwitch(R0, S.set_name, (name) => renderDone(R0, name)),
+    el("p", { class: "hint", text: `Statistics over ${SETS_WORDS[S.set_name]}: ${S.set_size} of ${S.n_trials} trials; ${nConv} converged, the ${outliers.size} outlier(s) are listed in the convergence table below.` }),
+    tiles, renderProtocol(R0));
 
   const sec = (title, hint) => {
     doneSection.append(el("h2", { text: title }), hint ? el("p", { class: "hint", text: hint }) : "");
@@ -343,7 +346,7 @@ function renderDone(R) {
   const draw = (fig, data, layout) => fig.plot(data, layout).catch((e) => fig.error(`This figure could not be drawn: ${e.message || e}`));
 
   // ---- RMSE
-  let g = sec("Root-mean-square error", "Over the converged trials, per spacecraft, on log axes (paper: Figures of RMSE).");
+  let g = sec("Root-mean-square error", `Over ${SETS_WORDS[S.set_name]}, per spacecraft, on log axes (paper: Figures of RMSE).`);
   draw(figure(g, { id: "rmse-pos", title: "Position RMSE" }), [0, 1].map((sc) => ({ name: `S/C ${sc + 1}`, x: t, y: M.rmse_pos[sc], mode: "lines", line: { color: COLORS[sc] } })),
     baseLayout("Position RMSE per spacecraft", { xaxis: axis(xT), yaxis: logAxis("position RMSE (km)") }));
   draw(figure(g, { id: "rmse-vel", title: "Velocity RMSE" }), [0, 1].map((sc) => ({ name: `S/C ${sc + 1}`, x: t, y: M.rmse_vel[sc], mode: "lines", line: { color: COLORS[sc] } })),
@@ -420,7 +423,7 @@ function renderDone(R) {
   }
 
   // ---- NEES / NIS
-  g = sec("Filter consistency tests", "Average normalised estimation error squared (NEES) and innovation squared (NIS) over the converged trials, with the 95 % χ² acceptance band for that average.");
+  g = sec("Filter consistency tests", `Average normalised estimation error squared (NEES) and innovation squared (NIS) over ${SETS_WORDS[S.set_name]}, with the 95 % χ² acceptance band for that average.`);
   {
     const [lo, hi] = M.nees_band;
     draw(figure(g, { id: "nees", title: "NEES" }), [
@@ -469,7 +472,7 @@ function renderDone(R) {
   const olist = trials.filter((tr) => !tr.converged);
   doneSection.append(el("p", { id: "outlier-summary", class: olist.length ? "banner warn" : "banner info",
     text: olist.length
-      ? `${olist.length} outlier trial(s): ${olist.map((tr) => `#${tr.index} (${tr.outlier_reason || "not converged"})`).join(", ")}. They are excluded from the metrics above.`
+      ? `${olist.length} outlier trial(s): ${olist.map((tr) => `#${tr.index} (${tr.outlier_reason || "not converged"})`).join(", ")}. Choose "all trials" above to include them in the statistics.`
       : `All ${trials.length} trials converged; no outliers.` }));
   const head = ["trial", "converged", "reason", ...names.flatMap((n) => [`final ${JLABEL[n] || n}`, `3σ ${JLABEL[n] || n}`]), "refinements", "pos. err S/C 1 (km)", "pos. err S/C 2 (km)", "vel. err S/C 1 (km/s)", "vel. err S/C 2 (km/s)", "ν₀ (deg)"];
   const tb = el("tbody");

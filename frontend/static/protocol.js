@@ -1,0 +1,119 @@
+// The evaluation protocol on the job page: every criterion's rate with its 95 % interval,
+// the efficiency against the trial-matched Cramér-Rao bound (per stage of the pipeline),
+// the per-step ANEES over the crlb5 trials and over all trials, and the switch that
+// redraws the statistics figures over another set of trials (results.metrics.sets).
+import { el, fmt, pct, figure, baseLayout, axis, logAxis, HOUR, JLABEL, COLORS, BLUE } from "/static/common.js";
+
+export const SETS = {
+  converged: "the converged trials (headline verdict, as the paper plots them)",
+  all: "all trials",
+  crlb5: "the trials passing crlb5 (a selection blind to the filter's covariance)",
+};
+const CRITERIA = {
+  rule: "earlier rule (J within 1 % / 10 %, RMS e/σ ≤ 3)",
+  paper_3sigma: "paper's own: every state error inside its 3σ over the last 20 %",
+  nees: "calibrated NEES test (window mean NEES/12 ≤ 2.9)",
+  crlb5: "J within 5 trial-matched Cramér-Rao σ",
+  converged: "headline: nees and crlb5",
+};
+const SERIES = ["rmse_pos", "rmse_vel", "rmse_J", "sigma3_est", "sigma3_emp", "J_sigma3_est", "J_sigma3_emp",
+  "nees", "nees_band", "nis", "nis_band"];
+
+/** The results with the top-level time series and final figures taken over set `name`. */
+export function withSet(R, name) {
+  const series = R.metrics.sets[name];
+  const stats = R.summary.statistics[name];
+  if (!series || !stats) return null;
+  const metrics = { ...R.metrics };
+  for (const k of SERIES) metrics[k] = series[k];
+  const summary = { ...R.summary, pos_rmse_final_km: stats.pos_rmse_final_km, vel_rmse_final_km_s: stats.vel_rmse_final_km_s,
+    nees_mean: stats.anees, nis_mean: stats.anis, set_name: name, set_size: stats.n };
+  return { ...R, metrics, summary };
+}
+
+/** A labelled select of the statistics sets; calls onChange(name) when it changes. */
+export function setSwitch(R, current, onChange) {
+  const select = el("select", { id: "stats-set", "aria-label": "Statistics over" });
+  for (const [name, label] of Object.entries(SETS)) {
+    const n = R.summary.statistics[name] ? R.summary.statistics[name].n : 0;
+    const opt = el("option", { value: name, text: `${label} — ${n} trial(s)` });
+    if (!n) opt.disabled = true;
+    if (name === current) opt.selected = true;
+    select.append(opt);
+  }
+  select.addEventListener("change", () => onChange(select.value));
+  return el("div", { class: "row", style: "align-items:center;gap:0.5em" },
+    el("label", { for: "stats-set", text: "Statistics over" }), select);
+}
+
+function table(head, rows, id) {
+  return el("div", { class: "scroll" }, el("table", { class: "list", id },
+    el("thead", {}, el("tr", {}, ...head.map((h) => el("th", { text: h })))),
+    el("tbody", {}, ...rows.map((r) => el("tr", {}, ...r.map((c, i) => el("td", { class: i ? "num" : "", text: c })))))));
+}
+
+function criteriaTable(S) {
+  const rows = Object.entries(CRITERIA).map(([name, what]) => {
+    const c = S.criteria[name];
+    const out = c.outliers.length ? `${c.outliers.length}: trial ${c.outliers.slice(0, 15).join(", ")}${c.outliers.length > 15 ? " …" : ""}` : "none";
+    return [`${name} — ${what}`, pct(c.rate), `[${pct(c.ci_low)}, ${pct(c.ci_high)}]`, out];
+  });
+  return table(["criterion", "pass rate", "95 % Wilson interval", "failing trials"], rows, "criteria-table");
+}
+
+function rms(zs) {
+  const v = zs.filter((z) => z !== null && Number.isFinite(z));
+  return v.length ? Math.sqrt(v.reduce((a, z) => a + z * z, 0) / v.length) : null;
+}
+
+function efficiencyTable(R) {
+  const S = R.summary, rows = [];
+  for (const [n, e] of Object.entries(S.efficiency)) {
+    rows.push([`${JLABEL[n] || n}: pipeline's final answer`, fmt(e.all, 3), fmt(e.converged, 3), fmt(e.without_catastrophic, 3), String(e.catastrophic)]);
+  }
+  for (const stage of ["bank", "handover"]) {
+    const have = R.trials.filter((t) => t.stages && t.stages[stage]);
+    if (!have.length) continue;
+    S.J_names.forEach((n, k) => {
+      const z = have.map((t) => t.stages[stage].crlb_z[k]);
+      rows.push([`${JLABEL[n] || n}: ${stage === "bank" ? "bank (at the hand-over)" : "augmented filter"} stage, ${have.length} trial(s)`,
+        fmt(rms(z), 3), "", "", String(z.filter((v) => v === null || Math.abs(v) > 10).length)]);
+    });
+  }
+  return table(["estimate", "RMS z, all trials", "converged", "without catastrophic", "catastrophic (|z| > 10)"], rows, "efficiency-table");
+}
+
+function aneesFigure(parent, R) {
+  const t = R.metrics.t.map((x) => x / HOUR);
+  const fig = figure(parent, { id: "anees", title: "ANEES / 12 over the crlb5 trials and over all trials" });
+  const data = [];
+  [["crlb5", COLORS[0]], ["all", COLORS[1]]].forEach(([name, color]) => {
+    const m = R.metrics.sets[name];
+    if (!m) return;
+    data.push({ name: `ANEES/12, ${name} (${m.n} trials)`, x: t, y: m.nees.map((v) => v / 12), mode: "lines", line: { color } });
+    const [lo, hi] = m.nees_band.map((v) => v / 12);
+    data.push({ name: `95 % χ² band, ${name}`, x: [t[0], t[t.length - 1], null, t[0], t[t.length - 1]], y: [lo, lo, null, hi, hi],
+      mode: "lines", line: { color, dash: "dash", width: 1 } });
+  });
+  return fig.plot(data, baseLayout("Per-step ANEES / 12 with 95 % bands", {
+    xaxis: axis("time since t₀ (h)"), yaxis: logAxis("ANEES / 12 (1 = consistent)"),
+  })).catch((e) => fig.error(`This figure could not be drawn: ${e.message || e}`));
+}
+
+/** The protocol section of a finished job: tables and the ANEES figure. */
+export function renderProtocol(R) {
+  const S = R.summary;
+  const anees = (name) => (S.statistics[name] ? fmt(S.statistics[name].anees_second_half_per_dof, 3) : "—");
+  const sec = el("section", { id: "protocol" },
+    el("h2", { text: "Verdicts of the evaluation protocol" }),
+    el("p", { class: "hint", text: "Every trial judged on fixed criteria (docs/method.md, \"The evaluation protocol\"). " +
+      "Efficiency is the RMS over trials of z = (J − J_true) / σ_CRLB with each trial's own Cramér-Rao bound: 1 is the information limit." }),
+    criteriaTable(S),
+    el("h3", { text: "J error against the trial-matched Cramér-Rao bound" }),
+    efficiencyTable(R),
+    el("p", { class: "hint", text: `Second-half ANEES / 12 (1 = consistent): ${anees("crlb5")} over the crlb5 trials, ${anees("all")} over all trials.` }));
+  const g = el("div", { class: "figs" });
+  sec.append(g);
+  aneesFigure(g, R);
+  return sec;
+}
