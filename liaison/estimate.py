@@ -49,6 +49,7 @@ class FilterConfig:
     substeps: int = 1
     close_approach_gate: float = 0.0
     handover: object = None  # None, or a liaison.scenario.HandoverSpec
+    stop_rule: object = None  # None, or a liaison.scenario.StopRuleSpec
 
     @classmethod
     def from_scenario(cls, s: Scenario) -> "FilterConfig":
@@ -61,6 +62,7 @@ class FilterConfig:
             psi_threshold=s.mmae.psi_threshold, refinement=s.mmae.refinement, substeps=s.propagator_substeps,
             close_approach_gate=s.ukf.close_approach_gate,
             handover=None if s.estimator.handover == "none" else s.estimator.handover,
+            stop_rule=None if s.mmae.stop_rule == "none" else s.mmae.stop_rule,
         )
 
     def dynamics_coefficients(self, J: np.ndarray):
@@ -77,6 +79,7 @@ class EstimateResult:
     t : (K+1,) s;  x : (K+1, 12);  P : (K+1, 12, 12);  J, sigma_J : (K+1, nJ);
     psi : (K+1,) percent;  nis : (K,);  innovation : (K, 2);
     refine_steps : steps k at which the grid was refined (after measurement k);
+    stop_step : step at which the stop rule ended the refinements (None: never);
     handover_step : step after which the augmented filter took over (None: never);
       from then on ``psi`` is NaN and J, sigma_J come from the augmented state;
     stages : stage name ("bank", "handover") -> {"J", "sigma_J", "step"}: each stage's
@@ -101,6 +104,7 @@ class EstimateResult:
     grids: list = field(default_factory=list)
     final_weights: np.ndarray | None = None
     handover_step: int | None = None
+    stop_step: int | None = None
     stages: dict = field(default_factory=dict)
 
 
@@ -135,6 +139,7 @@ def estimate(times, z, x0, P0, config: FilterConfig, t0: float = 0.0,
     t_prev = t0
     handed = None  # (a, P, AugmentedConfig) once the bank has handed over
     dt_Q = None  # the step of the cached process noise Q
+    held = 0  # steps in a row with Psi at or above the threshold
     for k in range(1, K + 1):
         if should_stop is not None and should_stop():
             raise Cancelled(f"stopped before step {k}")
@@ -172,9 +177,16 @@ def estimate(times, z, x0, P0, config: FilterConfig, t0: float = 0.0,
                 on_step({"step": k, "steps": K, "t": float(times[k - 1]), "psi": psi_k, "J": J_f.tolist(),
                          "sigma_J": sJ_f.tolist(), "refined": False, "stage": "handover"})
             continue
-        refined = N > 1 and psi_k < config.psi_threshold
+        held = held + 1 if psi_k >= config.psi_threshold else 0
+        if res.stop_step is None and _stop_refining(config.stop_rule, held):
+            res.stop_step = k
+        refined = N > 1 and psi_k < config.psi_threshold and res.stop_step is None
         if refined:
-            grid = mmae.refine(grid, w, J_f, sJ_f, config.refinement)
+            new_grid = mmae.refine(grid, w, J_f, sJ_f, config.refinement)
+            if _stop_refining(config.stop_rule, held, grid, new_grid):
+                res.stop_step, refined = k, False
+        if refined:
+            grid = new_grid
             J_new = grid.values
             if config.refinement == "robust":
                 bank_x, _ = mmae.conditional_states(bank_x, J_bank, J_new, x_f, J_f)
@@ -195,6 +207,20 @@ def estimate(times, z, x0, P0, config: FilterConfig, t0: float = 0.0,
     else:
         res.stages["handover"] = {"J": res.J[-1].copy(), "sigma_J": res.sigma_J[-1].copy(), "step": K}
     return res
+
+
+def _stop_refining(rule, held: int, grid=None, new_grid=None) -> bool:
+    """The stop rule (:class:`liaison.scenario.StopRuleSpec`): Psi has held at or above
+    the threshold for ``hold_steps`` steps, or the refinement from ``grid`` to
+    ``new_grid`` shrinks no coefficient's span by ``min_shrink`` or more."""
+    if rule is None:
+        return False
+    if rule.hold_steps and held >= rule.hold_steps:
+        return True
+    if new_grid is None or not rule.min_shrink:
+        return False
+    shrink = [np.ptp(a) / np.ptp(b) if np.ptp(b) > 0 else np.inf for a, b in zip(grid.axes, new_grid.axes)]
+    return max(shrink) < rule.min_shrink
 
 
 def _hand_over(res: EstimateResult, k, w, bank_x, bank_P, J_bank, grid, config: FilterConfig):

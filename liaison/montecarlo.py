@@ -49,6 +49,7 @@ class TrialResult:
     crlb_sigma_J: np.ndarray | None = None  # (nJ,) trial-matched Cramer-Rao bound (NaN if singular)
     criteria: dict = field(default_factory=dict)  # protocol name -> protocol.Verdict
     handover_step: int = -1  # step after which the augmented filter took over, -1: never
+    stop_step: int = -1  # step at which the stop rule ended the refinements, -1: never
     stages: dict = field(default_factory=dict)  # "bank"/"handover" -> {"J", "sigma_J", "step"}
 
     @property
@@ -96,6 +97,7 @@ class TrialResult:
         kw["criteria"] = {k: protocol.Verdict(v["pass"], v["reason"])
                           for k, v in json.loads(str(kw.get("criteria", "{}"))).items()}
         kw["handover_step"] = int(kw.get("handover_step", -1))
+        kw["stop_step"] = int(kw.get("stop_step", -1))
         kw["stages"] = {k: {"J": np.asarray(v["J"], float), "sigma_J": np.asarray(v["sigma_J"], float), "step": v["step"]}
                         for k, v in json.loads(str(kw.get("stages", "{}"))).items()}
         if "crlb_sigma_J" not in kw:
@@ -125,6 +127,7 @@ class TrialResult:
             "crlb_z": [float(v) if np.isfinite(v) else None for v in self.crlb_z],
             "criteria": {name: v.to_json() for name, v in self.criteria.items()},
             "handover_step": None if self.handover_step < 0 else int(self.handover_step),
+            "stop_step": None if self.stop_step < 0 else int(self.stop_step),
             "stages": self.stages_json(),
         }
 
@@ -154,6 +157,7 @@ def run_trial(scenario: Scenario, trial_index: int, seed: int | None = None,
         refine_steps=list(est.refine_steps), gated_steps=list(est.gated_steps), repairs=est.repairs,
         crlb_sigma_J=trial_bound(scenario, sim.nu0_deg),
         handover_step=-1 if est.handover_step is None else int(est.handover_step), stages=est.stages,
+        stop_step=-1 if est.stop_step is None else int(est.stop_step),
     )
     result.criteria = judge_trial(result, scenario)
     return result

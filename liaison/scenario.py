@@ -142,6 +142,19 @@ class GridSpec(_Strict):
         return np.sort(sign * mags)
 
 
+class StopRuleSpec(_Strict):
+    """When the bank stops refining its grid for good (docs/method.md, "Stop rule").
+
+    ``min_shrink``: skip, and stop refining, when a refinement would shrink the grid's
+    span by less than this factor on every coefficient (0 = never). ``hold_steps``: stop
+    refining once Psi has held at or above the threshold for this many steps in a row
+    (0 = never). Both use only what the filter knows.
+    """
+
+    min_shrink: float = Field(0.0, ge=0, le=1000, description="factor; 0 disables")
+    hold_steps: int = Field(0, ge=0, le=100_000, description="steps; 0 disables")
+
+
 class MMAESpec(_Strict):
     """MMAE bank: one grid per estimated coefficient, the Psi trigger and refinement rule."""
 
@@ -153,6 +166,7 @@ class MMAESpec(_Strict):
         "'robust': the same, with the span floored at the local grid spacing and each new "
         "hypothesis started from the state the bank implies for its J (see docs/method.md)",
     )
+    stop_rule: Literal["none"] | StopRuleSpec = "none"
 
     @field_validator("grids")
     @classmethod

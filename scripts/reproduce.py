@@ -235,7 +235,7 @@ def run_trials(scenario: Scenario, indices, seed: int, workers: int) -> list:
 def run_arm(name: str, arm: str, scenario: Scenario, trials: int, seed: int, workers: int, twins: dict) -> dict:
     """One arm's results. A gate-off arm re-runs only the trials its gate-on twin gated:
     where the gate never fired, the two runs are the same computation (the gate is a test
-    that changes nothing when it does not fire; tests/test_reproduce_pairing.py checks it)."""
+    that changes nothing when it does not fire; tests/test_augmented.py::test_a_gate_that_never_fires_changes_nothing checks it)."""
     t0 = time.perf_counter()
     rerun = None
     if arm in GATE_PAIRS and GATE_PAIRS[arm] in twins:
@@ -353,6 +353,7 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--cache", default="build/repro")
     ap.add_argument("--out", default="docs/reproduction.md")
+    ap.add_argument("--readme", default="README.md", help="README whose results block is rewritten ('' = none)")
     args = ap.parse_args(argv)
     out, cache = Path(args.out), Path(args.cache)
     fig_dir = out.parent / "figures"
@@ -367,7 +368,37 @@ def main(argv=None) -> int:
             fn(r, fig_dir / f"{name}-{kind}.png")
     out.write_text(render(runs, calibration, args, fig_dir.relative_to(out.parent)))
     print(f"wrote {out}", file=sys.stderr)
+    if args.readme:
+        update_readme(Path(args.readme), readme_block(runs, args))
+        print(f"updated {args.readme}", file=sys.stderr)
     return 0
+
+
+README_START, README_END = "<!-- results:start (written by scripts/reproduce.py) -->", "<!-- results:end -->"
+
+
+def update_readme(path: Path, block: str) -> None:
+    """Replace the README's results block (between the markers) with ``block``."""
+    text = path.read_text()
+    i, j = text.index(README_START), text.index(README_END)
+    path.write_text(text[:i + len(README_START)] + "\n" + block + text[j:])
+
+
+def readme_block(runs, args) -> str:
+    """The README's "What it achieves" table: protocol figures only, beside the paper's."""
+    n = args.trials
+    L = [f"From `docs/reproduction.md` ({n} trials per preset and arm, seed {args.seed}, every trial judged by the "
+         "evaluation protocol against its own Cramer-Rao bound; 95 % Wilson intervals):\n",
+         "| preset | paper's 3-sigma criterion: the paper | paper's method in liaison | liaison default | "
+         "converged (NEES test and J within 5 bound sigmas), default | J error / Cramer-Rao bound (RMS over all trials): paper's method -> default |",
+         "|---|---|---|---|---|---|"]
+    for name in PRESETS:
+        P, D = runs[name]["paper"]["results"]["summary"], runs[name][DEFAULT_ARM]["results"]["summary"]
+        eff = "; ".join(f"{j} {fnum(P['efficiency'][j]['all'])} -> {fnum(D['efficiency'][j]['all'])}" for j in D["J_names"])
+        L.append(f"| `{name}` | {PAPER[name]['convergence']} | {rate(P['criteria']['paper_3sigma'])} | "
+                 f"{rate(D['criteria']['paper_3sigma'])} | {rate(D['criteria']['converged'])} | {eff} |")
+    L.append("")
+    return "\n".join(L) + "\n"
 
 
 def render(runs, calibration, args, figs) -> str:
