@@ -100,7 +100,48 @@ def statistical_linearisation(x, P, spread: float, h=range_rangerate):
     return A, zbar - A @ x, 0.5 * (Om + Om.T)
 
 
-def iterated_update(x, P, z, Rm, iterations: int, h=range_rangerate):
+GH_NODES, GH_WEIGHTS = np.polynomial.hermite_e.hermegauss(3)  # probabilists' Gauss-Hermite, 3 nodes
+GH_WEIGHTS = GH_WEIGHTS / GH_WEIGHTS.sum()
+
+
+def relative_linearisation(x, P):
+    """Statistical linear regression of range and range-rate over N(x, P), exact to degree 5.
+
+    The measurement depends on the state only through the relative state y = T x
+    (r1 - r2, v1 - v2; 6 dimensions), so the regression on x is the regression on y,
+    A = A_y T. Over N(T x, T P T^T) the 3-point Gauss-Hermite product rule (3^6 = 729
+    points, all weights positive) integrates polynomials up to degree 5 in each direction
+    exactly, where the cubature rule of :func:`statistical_linearisation` stops at 3 and
+    sees no curvature along its own axes. Cost: 729 evaluations of h, no propagation.
+
+    x : (L,) with L >= 12 ([r1, v1, r2, v2, ...]);  P : (L, L)
+
+    Returns
+    -------
+    A : (2, L), b : (2,), Omega : (2, 2), as :func:`statistical_linearisation`
+    """
+    L = x.size
+    T = np.zeros((6, L))
+    T[:, 0:6] = np.eye(6)
+    T[:, 6:12] = -np.eye(6)
+    y, Py = T @ x, T @ P @ T.T
+    Lf, _ = ukf.cholesky_guarded(Py[None])
+    grid = np.stack(np.meshgrid(*([GH_NODES] * 6), indexing="ij"), -1).reshape(-1, 6)
+    wts = np.prod(np.stack(np.meshgrid(*([GH_WEIGHTS] * 6), indexing="ij"), -1).reshape(-1, 6), axis=1)
+    pts = y + grid @ Lf[0].T  # (729, 6)
+    rho = np.linalg.norm(pts[:, 0:3], axis=1)
+    Z = np.stack([rho, np.sum(pts[:, 0:3] * pts[:, 3:6], axis=1) / rho], axis=1)
+    zbar = wts @ Z
+    dY, dZ = pts - y, Z - zbar
+    Pyz = (dY * wts[:, None]).T @ dZ
+    Pzz = (dZ * wts[:, None]).T @ dZ
+    Ay = np.linalg.solve(Py, Pyz).T
+    Om = Pzz - Ay @ Py @ Ay.T
+    A = Ay @ T
+    return A, zbar - A @ x, 0.5 * (Om + Om.T)
+
+
+def iterated_update(x, P, z, Rm, iterations: int, h=range_rangerate, rule: str = "cubature"):
     """Iterated posterior linearisation update (IPLF): re-linearise ``h`` over the current
     posterior iterate, then update the prior (x, P) with that linear model and R + Omega.
 
@@ -113,7 +154,10 @@ def iterated_update(x, P, z, Rm, iterations: int, h=range_rangerate):
     spread = np.sqrt(x.size)
     xj, Pj = x, P
     for _ in range(iterations):
-        A, b, Om = statistical_linearisation(xj, Pj, spread, h)
+        if rule == "gauss-hermite":
+            A, b, Om = relative_linearisation(xj, Pj)
+        else:
+            A, b, Om = statistical_linearisation(xj, Pj, spread, h)
         Rj = Rm + Om
         S = A @ P @ A.T + Rj
         K = np.linalg.solve(S, A @ P).T
@@ -126,7 +170,7 @@ def iterated_update(x, P, z, Rm, iterations: int, h=range_rangerate):
 
 
 def augmented_step(a, P, dt, mu, radius, Q, Rm, z, config: AugmentedConfig, substeps: int,
-                   gate: float = 0.0, nis_gate: float = 0.0, iterations: int = 0):
+                   gate: float = 0.0, nis_gate: float = 0.0, iterations: int = 0, rule: str = "cubature"):
     """Predict over ``dt`` and update with ``z`` (skipped when the close-approach gate fires).
 
     Parameters
@@ -148,7 +192,7 @@ def augmented_step(a, P, dt, mu, radius, Q, Rm, z, config: AugmentedConfig, subs
     pred = ukf.predict(a[None], P[None], lambda chi: propagate_points(chi, dt, mu, radius, config, substeps),
                        Qa, config.weights)
     if iterations > 0:
-        x_i, P_i, e_i, S_i = iterated_update(pred.x[0], pred.P[0], np.asarray(z, float), Rm, iterations)
+        x_i, P_i, e_i, S_i = iterated_update(pred.x[0], pred.P[0], np.asarray(z, float), Rm, iterations, rule=rule)
         post = ukf.Update(x=x_i[None], P=P_i[None], innovation=e_i[None], S=S_i[None],
                           z_pred=(np.asarray(z, float) - e_i)[None], loglik=np.zeros(1))
     else:

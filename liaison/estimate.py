@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from liaison import augmented, mmae, ukf
+from liaison import augmented, mmae, smoother, ukf
 from liaison.dynamics import process_noise
 from liaison.measurements import measurement_noise
 from liaison.scenario import COEFFICIENTS, Scenario
@@ -50,6 +50,7 @@ class FilterConfig:
     close_approach_gate: float = 0.0
     handover: object = None  # None, or a liaison.scenario.HandoverSpec
     stop_rule: object = None  # None, or a liaison.scenario.StopRuleSpec
+    smoother: bool = False
 
     @classmethod
     def from_scenario(cls, s: Scenario) -> "FilterConfig":
@@ -63,6 +64,7 @@ class FilterConfig:
             close_approach_gate=s.ukf.close_approach_gate,
             handover=None if s.estimator.handover == "none" else s.estimator.handover,
             stop_rule=None if s.mmae.stop_rule == "none" else s.mmae.stop_rule,
+            smoother=s.estimator.smoother,
         )
 
     def dynamics_coefficients(self, J: np.ndarray):
@@ -82,8 +84,10 @@ class EstimateResult:
     stop_step : step at which the stop rule ended the refinements (None: never);
     handover_step : step after which the augmented filter took over (None: never);
       from then on ``psi`` is NaN and J, sigma_J come from the augmented state;
-    stages : stage name ("bank", "handover") -> {"J", "sigma_J", "step"}: each stage's
-      own final answer (the bank's at hand-over, or at the end if it never hands over);
+    stages : stage name ("bank", "handover", "smoother") -> {"J", "sigma_J", "step"}: each
+      stage's own final answer (the bank's at hand-over, or at the end if it never hands over);
+    J_final, sigma_J_final : (nJ,) the pipeline's answer: the smoother's when it runs,
+      else the filter's last step;
     gated_steps : steps whose measurement was skipped at a close approach;
     repairs : covariance repairs plus non-finite hypotheses dropped;
     grids : list of (step, axes) for every grid used, the initial one at step 0.
@@ -106,6 +110,8 @@ class EstimateResult:
     handover_step: int | None = None
     stop_step: int | None = None
     stages: dict = field(default_factory=dict)
+    J_final: np.ndarray | None = None
+    sigma_J_final: np.ndarray | None = None
 
 
 def estimate(times, z, x0, P0, config: FilterConfig, t0: float = 0.0,
@@ -206,7 +212,22 @@ def estimate(times, z, x0, P0, config: FilterConfig, t0: float = 0.0,
         res.stages["bank"] = {"J": res.J[-1].copy(), "sigma_J": res.sigma_J[-1].copy(), "step": K}
     else:
         res.stages["handover"] = {"J": res.J[-1].copy(), "sigma_J": res.sigma_J[-1].copy(), "step": K}
+    res.J_final, res.sigma_J_final = res.J[-1].copy(), res.sigma_J[-1].copy()
+    if config.smoother:
+        _smooth(res, times, z, x0, P0, t0, config)
     return res
+
+
+def _smooth(res: EstimateResult, times, z, x0, P0, t0, config: FilterConfig) -> None:
+    """The batch smoother from the filter's final answer (:mod:`liaison.smoother`)."""
+    dts = np.diff(np.concatenate([[t0], times]))
+    names = res.J_names
+    start = smoother.back_propagate(res.x[-1], res.J[-1], names, config.fixed, dts, config.mu, config.radius,
+                                    config.substeps)
+    fit = smoother.smooth(z, dts, x0, P0, start, res.J[-1], names, config.fixed, config.mu, config.radius,
+                          config.R, config.substeps)
+    res.stages["smoother"] = {"J": fit.J.copy(), "sigma_J": fit.sigma_J.copy(), "step": times.size}
+    res.J_final, res.sigma_J_final = fit.J.copy(), fit.sigma_J.copy()
 
 
 def _stop_refining(rule, held: int, grid=None, new_grid=None) -> bool:
@@ -240,7 +261,8 @@ def _augmented_step(res: EstimateResult, k, t, handed, dt, Q, z, config: FilterC
     a, P, aug_config = handed
     a, P, _, post, gated, repairs = augmented.augmented_step(
         a, P, dt, config.mu, config.radius, Q, config.R, z, aug_config, config.substeps,
-        config.close_approach_gate, config.handover.nis_gate, config.handover.update_iterations)
+        config.close_approach_gate, config.handover.nis_gate, config.handover.update_iterations,
+        config.handover.linearisation)
     if not (np.all(np.isfinite(a)) and np.all(np.isfinite(P))):
         raise DivergenceError(f"the augmented filter produced a non-finite state at step {k}")
     res.repairs += repairs

@@ -104,7 +104,7 @@ def statistics(used: list) -> dict | None:
     if not used:
         return None
     final_err = np.stack([tr.error[-1] for tr in used])
-    J_err = np.stack([tr.J_est[-1] - tr.J_true for tr in used])
+    J_err = np.stack([tr.J_final - tr.J_true for tr in used])
     nees = np.mean([tr.nees for tr in used], axis=0)
     return {
         "n": len(used),
@@ -135,7 +135,7 @@ def aggregate(scenario: Scenario, trials: list, seed: int | None = None) -> dict
     sets = trial_sets(trials)
     conv = sets["converged"]
     used = conv or trials  # if nothing converged, statistics over all trials (flagged)
-    J_final = np.stack([tr.J_est[-1] for tr in trials])
+    J_final = np.stack([tr.J_final for tr in trials])
     J_true = trials[0].J_true
     by_set = {name: series(members) for name, members in sets.items()}
     metrics = {

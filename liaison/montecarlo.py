@@ -50,6 +50,8 @@ class TrialResult:
     criteria: dict = field(default_factory=dict)  # protocol name -> protocol.Verdict
     handover_step: int = -1  # step after which the augmented filter took over, -1: never
     stop_step: int = -1  # step at which the stop rule ended the refinements, -1: never
+    J_final: np.ndarray | None = None  # (nJ,) the pipeline's answer (the smoother's when it runs)
+    sigma_J_final: np.ndarray | None = None  # (nJ,)
     stages: dict = field(default_factory=dict)  # "bank"/"handover" -> {"J", "sigma_J", "step"}
 
     @property
@@ -65,7 +67,7 @@ class TrialResult:
     @property
     def crlb_z(self) -> np.ndarray:
         """(nJ,) final J error in trial-matched Cramer-Rao sigmas."""
-        return protocol.crlb_z(self.J_est[-1], self.J_true, self.crlb_sigma_J)
+        return protocol.crlb_z(self.J_final, self.J_true, self.crlb_sigma_J)
 
     def stages_json(self) -> dict:
         """Each stage's own final J, sigma_J, step, and J error in trial-matched sigmas."""
@@ -100,6 +102,8 @@ class TrialResult:
         kw["stop_step"] = int(kw.get("stop_step", -1))
         kw["stages"] = {k: {"J": np.asarray(v["J"], float), "sigma_J": np.asarray(v["sigma_J"], float), "step": v["step"]}
                         for k, v in json.loads(str(kw.get("stages", "{}"))).items()}
+        kw.setdefault("J_final", kw["J_est"][-1])
+        kw.setdefault("sigma_J_final", kw["sigma_J"][-1])
         if "crlb_sigma_J" not in kw:
             kw["crlb_sigma_J"] = np.full(len(kw["J_names"]), np.nan)
         return cls(**kw)
@@ -114,9 +118,9 @@ class TrialResult:
         err = self.error[-1]
         return {
             "index": self.index, "converged": self.converged, "outlier_reason": self.outlier_reason,
-            "J_names": list(self.J_names), "J_final": self.J_est[-1].tolist(), "J_true": self.J_true.tolist(),
-            "sigma_J_final": self.sigma_J[-1].tolist(),
-            "J_rel_error_final": (np.abs(self.J_est[-1] - self.J_true) / np.where(self.J_true == 0, 1.0, np.abs(self.J_true))).tolist(),
+            "J_names": list(self.J_names), "J_final": self.J_final.tolist(), "J_true": self.J_true.tolist(),
+            "sigma_J_final": self.sigma_J_final.tolist(),
+            "J_rel_error_final": (np.abs(self.J_final - self.J_true) / np.where(self.J_true == 0, 1.0, np.abs(self.J_true))).tolist(),
             "refine_steps": list(self.refine_steps), "refine_times": [float(self.t[k]) for k in self.refine_steps],
             "n_refinements": len(self.refine_steps), "gated_steps": list(self.gated_steps),
             "pos_err_final_km": [float(np.linalg.norm(err[0:3])), float(np.linalg.norm(err[6:9]))],
@@ -158,6 +162,7 @@ def run_trial(scenario: Scenario, trial_index: int, seed: int | None = None,
         crlb_sigma_J=trial_bound(scenario, sim.nu0_deg),
         handover_step=-1 if est.handover_step is None else int(est.handover_step), stages=est.stages,
         stop_step=-1 if est.stop_step is None else int(est.stop_step),
+        J_final=est.J_final, sigma_J_final=est.sigma_J_final,
     )
     result.criteria = judge_trial(result, scenario)
     return result
@@ -171,8 +176,8 @@ def _nees(est: EstimateResult, x_true) -> np.ndarray:
 
 def judge_trial(tr: TrialResult, scenario: Scenario) -> dict:
     """Every protocol criterion's verdict on a trial (:func:`liaison.protocol.judge`)."""
-    return protocol.judge(J_names=tr.J_names, J_final=tr.J_est[-1], J_true=tr.J_true,
-                          sigma_J_final=tr.sigma_J[-1], crlb_sigma_J=tr.crlb_sigma_J, err=tr.error,
+    return protocol.judge(J_names=tr.J_names, J_final=tr.J_final, J_true=tr.J_true,
+                          sigma_J_final=tr.sigma_J_final, crlb_sigma_J=tr.crlb_sigma_J, err=tr.error,
                           P_diag=tr.P_diag, nees=tr.nees, spec=scenario.convergence)
 
 

@@ -211,16 +211,22 @@ class HandoverSpec(_Strict):
     beta: float = Field(2.0, ge=0)
     kappa: float = Field(0.0, ge=-13.0, description="must keep L + kappa > 0 (L = 12 + nJ)")
     nis_gate: float = Field(0.0, ge=0, description="skip a measurement whose NIS exceeds this (0 = never)")
+    linearisation: Literal["cubature", "gauss-hermite"] = Field(
+        "cubature", description="quadrature of the iterated update's statistical linearisation: the 2L-point "
+        "cubature rule over the whole state, or the 3^6-point Gauss-Hermite rule over the relative state")
     update_iterations: int = Field(3, ge=0, le=20, description="0: the unscented update; n >= 1: n iterations "
                                    "of the iterated posterior-linearisation update (IPLF)")
 
 
 class EstimatorSpec(_Strict):
     """The estimation pipeline after (or instead of) the bank: ``handover`` is "none"
-    (the paper: the bank runs to the end) or a :class:`HandoverSpec`."""
+    (the paper: the bank runs to the end) or a :class:`HandoverSpec`; ``smoother`` adds
+    the batch smoother after the pass."""
 
     filter: Literal["ukf"] = "ukf"
     handover: Literal["none"] | HandoverSpec = HandoverSpec()
+    smoother: bool = Field(False, description="after the pass, a batch least-squares fit of (x0, J) started from "
+                           "the filter's answer (liaison.smoother); its J becomes the pipeline's answer")
 
 
 class ConvergenceSpec(_Strict):

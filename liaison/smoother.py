@@ -1,0 +1,113 @@
+"""Batch least-squares smoother over (x0, J): what a navigator runs on the ground after the pass.
+
+Minimises, over theta = [x0 (12), J (nJ)],
+
+    sum_k (z_k - h(x_k(theta)))^T R^-1 (z_k - h(x_k(theta))) + (x0 - x0_prior)^T P0^-1 (x0 - x0_prior)
+
+with the P0 prior on the initial state only (the filter's own prior; no prior on J), by
+Levenberg-Marquardt on the Gauss-Newton normal equations. The sensitivities dx_k/dtheta
+come from the variational equations (:mod:`liaison.variational`), exact for the discrete
+propagator; no finite differences. It starts from the filter's answer: the filter's final
+state propagated back to t0 with its final J. Its covariance is the inverse of the
+Gauss-Newton information at the solution, F = sum_k H_k^T R^-1 H_k + blkdiag(P0^-1, 0),
+which is the Cramer-Rao bound of :mod:`liaison.crlb` evaluated at the estimate instead
+of the truth (``tests/test_smoother.py`` checks it against finite differences through
+SciPy's DOP853). Process noise is not modelled (with the paper's Q it is ~1e-9 km per
+step, far below the measurement noise).
+
+Units: km, s, km/s; J dimensionless.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from liaison.crlb import bound_from_fisher
+from liaison.dynamics import propagate
+from liaison.measurements import range_rangerate
+from liaison.variational import measurement_jacobian, trajectory_sensitivities
+
+MAX_ITERATIONS = 20
+DECREMENT_TOLERANCE = 1e-6  # converged when a step could lower the chi-square by less than this
+# (the Gauss-Newton decrement g^T F^-1 g; a test on each parameter's marginal sigma would not do:
+# the parameters are strongly correlated, so a step small against every marginal sigma can still
+# move the chi-square by several units along a well-determined combination)
+
+
+@dataclass(frozen=True)
+class SmootherResult:
+    """x0 : (12,) and J : (nJ,) at the minimum;  cov : (12 + nJ, 12 + nJ) inverse information;
+    sigma_J : (nJ,);  cost : final chi-square (data + prior);  iterations;  converged."""
+
+    x0: np.ndarray
+    J: np.ndarray
+    cov: np.ndarray
+    sigma_J: np.ndarray
+    cost: float
+    iterations: int
+    converged: bool
+
+
+def back_propagate(x_final, J, names, fixed, dts, mu, R, substeps) -> np.ndarray:
+    """(12,) state at t0 from the state after the steps ``dts`` (K,) s (same propagator)."""
+    values = {**fixed, **dict(zip(names, J))}
+    x = np.asarray(x_final, float).reshape(2, 6)
+    for dt in np.asarray(dts, float)[::-1]:
+        x = propagate(x, -dt, mu, R, values.get("J2", 0.0), values.get("J3", 0.0), substeps)
+    return x.reshape(12)
+
+
+def _normal_equations(theta, z, x0_prior, P0_inv, R_inv, names, fixed, dts, mu, R, substeps):
+    """Cost, information F and gradient g at theta (all over the K measurements)."""
+    X, D = trajectory_sensitivities(theta[:12], theta[12:], names, fixed, dts, mu, R, substeps)
+    H = measurement_jacobian(X) @ D  # (K, 2, 12 + nJ)
+    res = z - range_rangerate(X)  # (K, 2)
+    d0 = theta[:12] - x0_prior
+    cost = float(np.einsum("ka,a,ka->", res, R_inv, res) + d0 @ P0_inv @ d0)
+    F = np.einsum("kai,a,kaj->ij", H, R_inv, H)
+    F[:12, :12] += P0_inv
+    g = np.einsum("kai,a,ka->i", H, R_inv, res)
+    g[:12] -= P0_inv @ d0
+    return cost, 0.5 * (F + F.T), g
+
+
+def smooth(z, dts, x0_prior, P0, x0_start, J_start, names, fixed, mu, R, R_meas, substeps,
+           max_iterations: int = MAX_ITERATIONS) -> SmootherResult:
+    """Levenberg-Marquardt batch fit of (x0, J) to the measurements after the steps ``dts``.
+
+    Parameters
+    ----------
+    z : (K, 2) km, km/s;  dts : (K,) s, t_k - t_(k-1) with t_0 the prior's epoch;  x0_prior : (12,) and P0 : (12, 12), the prior at t0
+    x0_start : (12,), J_start : (nJ,) the starting point;  names : estimated coefficients
+    fixed : the other coefficients' values;  R_meas : (2, 2) diagonal measurement noise
+    """
+    P0_inv = np.linalg.inv(P0)
+    R_inv = 1.0 / np.diag(R_meas)
+    args = (z, np.asarray(x0_prior, float), P0_inv, R_inv, list(names), fixed, dts, mu, R, substeps)
+    theta = np.concatenate([x0_start, J_start]).astype(float)
+    cost, F, g = _normal_equations(theta, *args)
+    lam, converged, it = 0.0, False, 0  # pure Gauss-Newton until a step fails to lower the cost
+    for it in range(1, max_iterations + 1):
+        scale = np.sqrt(np.diag(F))
+        A = F / np.outer(scale, scale) + lam * np.eye(F.shape[0])
+        step = np.linalg.solve(A, g / scale) / scale
+        if step @ g < DECREMENT_TOLERANCE:  # the chi-square this step could still gain
+            converged = True
+            break
+        trial = theta + step
+        t_cost, t_F, t_g = _normal_equations(trial, *args)
+        if np.isfinite(t_cost) and t_cost <= cost + 1e-9 * abs(cost):
+            theta, cost, F, g = trial, t_cost, t_F, t_g
+            lam = lam / 10.0 if lam > 1e-9 else 0.0
+        else:
+            lam = max(10.0 * lam, 1e-6)
+            if lam > 1e8:
+                break
+    cov, _ = bound_from_fisher(F)
+    if cov is None:
+        cov = np.full_like(F, np.nan)
+    return SmootherResult(x0=theta[:12], J=theta[12:], cov=cov,
+                          sigma_J=np.sqrt(np.clip(np.diag(cov)[12:], 0.0, None)), cost=cost,
+                          iterations=it, converged=converged)

@@ -1,0 +1,144 @@
+"""The batch smoother and its variational equations: the gravity-gradient tensor against
+central differences, the sensitivities and the smoother's covariance against finite
+differences through SciPy's adaptive DOP853 (independent of the variational code), and
+the fit itself on simulated data."""
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from conftest import small_scenario
+from liaison.dynamics import acceleration
+from liaison.estimate import FilterConfig, estimate
+from liaison.measurements import range_rangerate
+from liaison.scenario import Scenario, get_preset
+from liaison.simulate import initial_true_state, simulate, trial_rng
+from liaison.smoother import back_propagate, smooth
+from liaison.variational import gravity, measurement_jacobian, trajectory_sensitivities
+
+VESTA = get_preset("vesta-j2j3")
+MU, RADIUS, J2, J3 = VESTA.body.mu, VESTA.body.radius, VESTA.body.J2, VESTA.body.J3
+
+
+@pytest.mark.parametrize("r", [[300.0, -120.0, 210.0], [0.0, 0.0, 400.0], [-280.0, 310.0, -90.0]])
+def test_gravity_gradient_and_coefficient_partials(r):
+    r = np.array(r)
+    a, G, d2, d3 = gravity(r, MU, RADIUS, J2, J3)
+    np.testing.assert_allclose(a, acceleration(r, MU, RADIUS, J2, J3), rtol=1e-14, atol=1e-20)
+    h = 1e-3
+    G_fd = np.stack([(acceleration(r + h * e, MU, RADIUS, J2, J3) - acceleration(r - h * e, MU, RADIUS, J2, J3)) / (2 * h)
+                     for e in np.eye(3)], axis=1)
+    np.testing.assert_allclose(G, G_fd, rtol=0, atol=1e-9 * np.abs(G).max())
+    np.testing.assert_allclose(G, G.T, atol=1e-14 * np.abs(G).max())  # a gradient field: symmetric
+    base = acceleration(r, MU, RADIUS, 0.0, 0.0)
+    np.testing.assert_allclose(d2, acceleration(r, MU, RADIUS, 1.0, 0.0) - base, rtol=1e-12)
+    np.testing.assert_allclose(d3, acceleration(r, MU, RADIUS, 0.0, 1.0) - base, rtol=1e-12)
+
+
+def _dop853_measurements(theta, names, dts, tol=1e-12):
+    """z_k of both spacecraft from theta = [x0, J] with SciPy's adaptive DOP853."""
+    values = {"J2": J2, "J3": 0.0, **dict(zip(names, theta[12:]))}
+    t_eval = np.cumsum(dts)
+
+    def rhs(t, y):
+        out = np.empty(12)
+        for s in (0, 6):
+            out[s:s + 3] = y[s + 3:s + 6]
+            out[s + 3:s + 6] = acceleration(y[s:s + 3], MU, RADIUS, values["J2"], values["J3"])
+        return out
+
+    sol = solve_ivp(rhs, (0.0, t_eval[-1]), theta[:12], method="DOP853", rtol=tol, atol=tol, t_eval=t_eval)
+    return range_rangerate(sol.y.T)
+
+
+def _fd_information(theta, names, dts, P0, R):
+    """F = sum_k H^T R^-1 H + blkdiag(P0^-1, 0) with H by central differences through DOP853."""
+    scale = np.r_[np.full(3, 1.0), np.full(3, 1e-3), np.full(3, 1.0), np.full(3, 1e-3), np.abs(theta[12:])]
+    cols = []
+    for i in range(theta.size):
+        h = 1e-5 * scale[i]
+        e = np.zeros(theta.size)
+        e[i] = h
+        cols.append((_dop853_measurements(theta + e, names, dts) - _dop853_measurements(theta - e, names, dts)) / (2 * h))
+    H = np.stack(cols, axis=-1)  # (K, 2, p)
+    F = np.einsum("kai,a,kaj->ij", H, 1.0 / np.diag(R), H)
+    F[:12, :12] += np.linalg.inv(P0)
+    return F, H
+
+
+def _short(preset="vesta-j2j3", steps=25):
+    d = get_preset(preset).model_dump()
+    d.update(steps=steps, duration_periods=get_preset(preset).duration_periods * steps / get_preset(preset).steps)
+    return Scenario.model_validate(d)
+
+
+def test_sensitivities_match_finite_differences_through_dop853():
+    s = _short(steps=15)
+    x0 = initial_true_state(s, [30.0, 200.0])
+    theta = np.r_[x0, J2, J3]
+    dts = np.full(s.steps, s.dt)
+    X, D = trajectory_sensitivities(x0, np.array([J2, J3]), ["J2", "J3"], {}, dts, MU, RADIUS, s.propagator_substeps)
+    H_var = measurement_jacobian(X) @ D
+    P0 = np.diag([0.12] * 3 + [7.5e-9] * 3 + [0.12] * 3 + [7.5e-9] * 3)
+    _, H_fd = _fd_information(theta, ["J2", "J3"], dts, P0, np.diag([1e-5, 1e-7]))
+    z_ref = _dop853_measurements(theta, ["J2", "J3"], dts)
+    np.testing.assert_allclose(range_rangerate(X), z_ref, rtol=0, atol=1e-9)  # RKN8 vs DOP853 states
+    for i in range(14):
+        col_fd, col = H_fd[..., i], H_var[..., i]
+        assert np.max(np.abs(col - col_fd)) <= 1e-5 * np.max(np.abs(col_fd)) + 1e-12, i
+
+
+def test_smoother_covariance_is_the_independent_inverse_information():
+    s = _short(steps=25)
+    sim = simulate(s, trial_rng(3, 0))
+    cfg = FilterConfig.from_scenario(s)
+    dts = np.diff(sim.t)
+    start = np.r_[sim.x0_est, 0.9 * J2, 1.1 * J3]
+    fit = smooth(sim.z, dts, sim.x0_est, sim.P0, start[:12], start[12:], ["J2", "J3"], {}, MU, RADIUS, cfg.R,
+                 s.propagator_substeps)
+    assert fit.converged and fit.iterations <= 10
+    theta = np.r_[fit.x0, fit.J]
+    F_fd, _ = _fd_information(theta, ["J2", "J3"], dts, sim.P0, cfg.R)
+    sigma_fd = np.sqrt(np.diag(np.linalg.inv(F_fd)))
+    np.testing.assert_allclose(np.sqrt(np.diag(fit.cov)), sigma_fd, rtol=2e-3)
+    np.testing.assert_allclose(fit.sigma_J, sigma_fd[12:], rtol=2e-3)
+    # the fit explains the data: chi-square of the residuals near its K m dof
+    assert 0.5 * 2 * s.steps < fit.cost < 2.0 * 2 * s.steps
+
+
+def test_smoother_recovers_the_truth_from_noise_free_data():
+    s = _short("vesta-j2", steps=40)
+    x0 = initial_true_state(s, [10.0, 100.0])
+    dts = np.full(s.steps, s.dt)
+    X, _ = trajectory_sensitivities(x0, np.array([J2]), ["J2"], {"J3": 0.0}, dts, MU, RADIUS, 2)
+    z = range_rangerate(X)
+    P0 = np.diag([0.12] * 3 + [7.5e-9] * 3 + [0.12] * 3 + [7.5e-9] * 3)
+    rng = np.random.default_rng(1)
+    start = x0 + rng.standard_normal(12) * np.sqrt(np.diag(P0)) * 0.3
+    fit = smooth(z, dts, x0, P0, start, np.array([1.02 * J2]), ["J2"], {"J3": 0.0}, MU, RADIUS,
+                 np.diag([1e-5, 1e-7]), 2)
+    assert fit.converged
+    assert abs(fit.J[0] - J2) < 1e-3 * fit.sigma_J[0]  # the prior is centred on the truth: exact recovery
+    np.testing.assert_allclose(fit.x0, x0, atol=1e-6)
+
+
+def test_back_propagation_inverts_the_forward_run():
+    s = _short("vesta-j2", steps=30)
+    x0 = initial_true_state(s, [10.0, 100.0])
+    dts = np.full(s.steps, s.dt)
+    X, _ = trajectory_sensitivities(x0, np.array([J2]), ["J2"], {"J3": 0.0}, dts, MU, RADIUS, 2)
+    back = back_propagate(X[-1], np.array([J2]), ["J2"], {"J3": 0.0}, dts, MU, RADIUS, 2)
+    np.testing.assert_allclose(back, x0, atol=1e-8)
+
+
+def test_pipeline_with_the_smoother_reports_it_as_the_final_answer():
+    d = small_scenario(steps=30, count=30).model_dump()
+    d["estimator"]["smoother"] = True
+    s = Scenario.model_validate(d)
+    from liaison.montecarlo import run_trial
+
+    tr = run_trial(s, 0, seed=2)
+    assert set(tr.stages) == {"bank", "handover", "smoother"}
+    np.testing.assert_array_equal(tr.J_final, tr.stages["smoother"]["J"])
+    assert tr.summary()["J_final"] == tr.J_final.tolist()
+    assert abs(tr.crlb_z[0]) < 5 and tr.sigma_J_final[0] == pytest.approx(tr.crlb_sigma_J[0], rel=0.05)
