@@ -41,10 +41,9 @@ import numpy as np
 
 from liaison import _kernels
 from liaison.dynamics import RKN_A, RKN_B, RKN_BBAR, RKN_C, propagate_components
+from liaison.layout import L_STATE, N_SC1_COLUMNS  # re-exported: other modules use ukf.L_STATE
 from liaison.measurements import range_rangerate
 
-L_STATE = 12
-N_SC1_COLUMNS = 6  # columns of the lower Cholesky factor that touch spacecraft 1
 EIG_FLOOR = 1e-12  # relative eigenvalue floor used by a covariance repair
 
 
