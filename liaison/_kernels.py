@@ -1,10 +1,14 @@
-"""Compiled hot-path kernel: the RKN8 step fused over stages and points (Numba).
+"""Compiled hot-path kernels (Numba): the RKN8 step, and the whole bank step.
 
 Numba is an optional accelerator. :func:`liaison.dynamics.propagate_components` uses
-this kernel when Numba imports and ``LIAISON_NUMBA=0`` is not set; otherwise it runs
+the RKN8 kernel when Numba imports and ``LIAISON_NUMBA=0`` is not set; otherwise it runs
 the NumPy path, which is the reference (``tests/test_dynamics_kernels.py`` checks they
 agree to round-off). The arithmetic is the same as ``liaison.dynamics`` line for line;
 fusing it removes NumPy's temporaries, about 4x faster on the bank's arrays.
+
+:func:`bank_step` is :func:`liaison.ukf.bank_step`'s fast path: sigma points, RKN8
+propagation, deviation-form moments and the Joseph-like update of every hypothesis in
+one call, with the same sums as ``liaison.ukf`` (``tests/test_ukf_kernel.py``).
 """
 
 from __future__ import annotations
@@ -12,6 +16,8 @@ from __future__ import annotations
 import os
 
 import numpy as np
+
+from liaison.layout import L_STATE, N_POINTS, N_SC1_COLUMNS, N_SC1_POINTS, N_SIGMA, R1, R2, V1, V2
 
 try:  # pragma: no cover - exercised when numba is installed
     if os.environ.get("LIAISON_NUMBA", "1") == "0":
@@ -92,9 +98,13 @@ def _rkn8(r, v, dt, mu, R, J2, J3, substeps, A2, C, B, BBAR):
 rkn8 = numba.njit(cache=True, error_model="numpy")(_rkn8) if AVAILABLE else None
 
 
-N_SC1 = 13  # spacecraft-1 sigma states per hypothesis: centre, +-6 columns (see liaison.ukf)
-N_SC2 = 25  # spacecraft-2 sigma states: centre, +-12 columns
-N_PTS = N_SC1 + N_SC2
+# The bank step: one unscented predict + update of every hypothesis, as small compiled
+# pieces called per hypothesis from :func:`_bank_step`. The per-hypothesis pieces are
+# compiled with ``inline="always"``: Numba inlines them into the caller, so the split costs
+# no calls (as separate calls the kernel measured about 2.5 % slower). Scratch arrays are
+# allocated once per call by the caller and passed in, so no piece allocates inside the
+# loop. Sizes come from liaison.layout (compile-time constants to Numba). Deviations are
+# held state-major, ``Dt[state, sigma]``, so that the sums over sigma points are contiguous.
 
 
 def _cholesky_lower(C, L):
@@ -119,187 +129,295 @@ def _cholesky_lower(C, L):
 
 
 def _range_rangerate(s, out):
-    """rho, rhodot of one 12-state into out[0:2] (see liaison.measurements)."""
-    dx, dy, dz = s[0] - s[6], s[1] - s[7], s[2] - s[8]
-    du, dv, dw = s[3] - s[9], s[4] - s[10], s[5] - s[11]
+    """rho (km), rhodot (km/s) of one (12,) state into out[0:2] (see liaison.measurements)."""
+    dx, dy, dz = s[R1] - s[R2], s[R1 + 1] - s[R2 + 1], s[R1 + 2] - s[R2 + 2]
+    du, dv, dw = s[V1] - s[V2], s[V1 + 1] - s[V2 + 1], s[V1 + 2] - s[V2 + 2]
     rho = np.sqrt(dx * dx + dy * dy + dz * dz)
     out[0] = rho
     out[1] = (dx * du + dy * dv + dz * dw) / rho
 
 
-def _bank_step(x, P, J2, J3, z, dt, mu, R, Q, Rm, spread, w, extra, substeps, A2, C, B, BBAR):
-    """One unscented predict + update of every hypothesis, fused (same sums as liaison.ukf).
+def _correlation_cholesky(P, d, Cm, Lc):
+    """Cholesky factor of one covariance through its correlation matrix: P = (d Lc)(d Lc)^T.
 
-    x : (M, 12);  P : (M, 12, 12);  J2, J3 : (M,);  z : (2,);  Q : (12, 12);  Rm : (2, 2)
-    Returns x_pred, P_pred, x_post, P_post, z_pred (M, 2), S (M, 2, 2), innovation (M, 2),
-    loglik (M,), ok (M,) False where the Cholesky factor failed (the caller repairs those).
+    P : (12, 12) km^2, km^2/s, km^2/s^2, symmetrised here. Writes d : (12,) km, km/s,
+    the standard deviations (floored at 1e-150), and Lc : (12, 12) the lower Cholesky
+    factor of the correlation matrix Cm : (12, 12) (scratch). If a pivot is not positive,
+    returns False and leaves Lc = identity, a placeholder: the caller recomputes that
+    hypothesis with the repairing NumPy path (liaison.ukf.cholesky_guarded).
+    """
+    for i in range(L_STATE):
+        d[i] = np.sqrt(max(P[i, i], 1e-300))
+    for i in range(L_STATE):
+        for j in range(L_STATE):
+            Cm[i, j] = 0.5 * (P[i, j] + P[j, i]) / (d[i] * d[j])
+    if _cholesky_lower(Cm, Lc):
+        return True
+    for i in range(L_STATE):
+        for j in range(L_STATE):
+            Lc[i, j] = 1.0 if i == j else 0.0
+    return False
+
+
+def _spacecraft_sigma_states(x, d, Lc, r0, v0, n_cols, spread, pr, pv, start):
+    """One spacecraft's sigma states of one hypothesis, written from point ``start`` on.
+
+    x : (12,) km, km/s mean;  d, Lc : from :func:`_correlation_cholesky`;  r0, v0 : where
+    this spacecraft's position and velocity start in the state (layout R1, V1 or R2, V2);
+    n_cols : the Cholesky columns that move it (N_SC1_COLUMNS for spacecraft 1, L_STATE
+    for spacecraft 2);  spread : sqrt(L + lambda). Writes 1 + 2 n_cols states into
+    pr (3, n) km and pv (3, n) km/s: the centre at ``start``, x + spread (d Lc)_j at
+    ``start + 1 + j`` and x - spread (d Lc)_j at ``start + 1 + n_cols + j``.
+    """
+    for c in range(3):
+        pr[c, start] = x[r0 + c]
+        pv[c, start] = x[v0 + c]
+    for j in range(n_cols):
+        for c in range(3):
+            off_r = spread * d[r0 + c] * Lc[r0 + c, j]
+            off_v = spread * d[v0 + c] * Lc[v0 + c, j]
+            pr[c, start + 1 + j] = x[r0 + c] + off_r
+            pv[c, start + 1 + j] = x[v0 + c] + off_v
+            pr[c, start + 1 + n_cols + j] = x[r0 + c] - off_r
+            pv[c, start + 1 + n_cols + j] = x[v0 + c] - off_v
+
+
+def _sigma_inputs(x, P, J2, J3, spread):
+    """The propagator's inputs: every distinct sigma state of every hypothesis.
+
+    x : (M, 12) km, km/s;  P : (M, 12, 12);  J2, J3 : (M,);  spread : sqrt(L + lambda).
+    Returns pr (3, 38 M) km and pv (3, 38 M) km/s, component-major; pj2, pj3 (38 M,) the
+    coefficients of each point's hypothesis; ok (M,) False where the Cholesky factor
+    failed (that hypothesis' points are placeholders). Hypothesis m owns points
+    38 m .. 38 m + 37: 13 spacecraft-1 states (centre, +-columns 0..5: columns 6..11
+    leave spacecraft 1 at the mean, see liaison.layout), then 25 spacecraft-2 states
+    (centre, +-columns 0..11).
     """
     M = x.shape[0]
-    n = M * N_PTS
+    n = M * N_POINTS
     pr = np.empty((3, n))
     pv = np.empty((3, n))
     pj2 = np.empty(n)
     pj3 = np.empty(n)
     ok = np.ones(M, dtype=np.bool_)
-    Cm = np.empty((12, 12))
-    Lm = np.empty((12, 12))
-    d = np.empty(12)
+    d = np.empty(L_STATE)
+    Cm = np.empty((L_STATE, L_STATE))
+    Lc = np.empty((L_STATE, L_STATE))
     for m in range(M):
-        for i in range(12):
-            d[i] = np.sqrt(max(P[m, i, i], 1e-300))
-        for i in range(12):
-            for j in range(12):
-                Cm[i, j] = 0.5 * (P[m, i, j] + P[m, j, i]) / (d[i] * d[j])
-        if not _cholesky_lower(Cm, Lm):
-            ok[m] = False
-            for i in range(12):
-                for j in range(12):
-                    Lm[i, j] = 1.0 if i == j else 0.0
-        base = m * N_PTS
-        for q in range(N_PTS):
+        ok[m] = _correlation_cholesky(P[m], d, Cm, Lc)
+        base = m * N_POINTS
+        _spacecraft_sigma_states(x[m], d, Lc, R1, V1, N_SC1_COLUMNS, spread, pr, pv, base)
+        _spacecraft_sigma_states(x[m], d, Lc, R2, V2, L_STATE, spread, pr, pv, base + N_SC1_POINTS)
+        for q in range(N_POINTS):
             pj2[base + q] = J2[m]
             pj3[base + q] = J3[m]
-        for c in range(3):  # centres
-            pr[c, base] = x[m, c]
-            pv[c, base] = x[m, 3 + c]
-            pr[c, base + N_SC1] = x[m, 6 + c]
-            pv[c, base + N_SC1] = x[m, 9 + c]
-        for j in range(6):  # spacecraft 1: columns 0..5 only
-            for c in range(3):
-                off_r = spread * d[c] * Lm[c, j]
-                off_v = spread * d[3 + c] * Lm[3 + c, j]
-                pr[c, base + 1 + j] = x[m, c] + off_r
-                pv[c, base + 1 + j] = x[m, 3 + c] + off_v
-                pr[c, base + 7 + j] = x[m, c] - off_r
-                pv[c, base + 7 + j] = x[m, 3 + c] - off_v
-        for j in range(12):  # spacecraft 2: every column
-            for c in range(3):
-                off_r = spread * d[6 + c] * Lm[6 + c, j]
-                off_v = spread * d[9 + c] * Lm[9 + c, j]
-                pr[c, base + N_SC1 + 1 + j] = x[m, 6 + c] + off_r
-                pv[c, base + N_SC1 + 1 + j] = x[m, 9 + c] + off_v
-                pr[c, base + N_SC1 + 13 + j] = x[m, 6 + c] - off_r
-                pv[c, base + N_SC1 + 13 + j] = x[m, 9 + c] - off_v
-    mr, mv = _rkn8(pr, pv, dt, mu, R, pj2, pj3, substeps, A2, C, B, BBAR)
+    return pr, pv, pj2, pj3, ok
 
-    x_pred = np.empty((M, 12))
-    P_pred = np.empty((M, 12, 12))
-    x_post = np.empty((M, 12))
-    P_post = np.empty((M, 12, 12))
+
+def _propagated_deviations(mr, mv, base, chi0, Dt):
+    """The propagated centre and the deviations D_i = chi_i - chi_0 of one hypothesis.
+
+    mr (3, n) km, mv (3, n) km/s : propagated points, laid out as in :func:`_sigma_inputs`;
+    base : the hypothesis' first point. Writes chi0 (12,) km, km/s and Dt (12, 24), sigma
+    order +column 0..11, -column 0..11 as in liaison.ukf; spacecraft 1's deviation is
+    exactly zero for columns 6..11.
+    """
+    for c in range(3):
+        chi0[R1 + c] = mr[c, base]
+        chi0[V1 + c] = mv[c, base]
+        chi0[R2 + c] = mr[c, base + N_SC1_POINTS]
+        chi0[V2 + c] = mv[c, base + N_SC1_POINTS]
+    for i in range(N_SIGMA):
+        col = i % L_STATE
+        sign = i // L_STATE  # 0: +column, 1: -column
+        sc1 = base + 1 + sign * N_SC1_COLUMNS + col  # plus at 1 + j, minus at 7 + j (j < 6)
+        sc2 = base + N_SC1_POINTS + 1 + sign * L_STATE + col
+        for c in range(3):
+            if col < N_SC1_COLUMNS:
+                Dt[R1 + c, i] = mr[c, sc1] - chi0[R1 + c]
+                Dt[V1 + c, i] = mv[c, sc1] - chi0[V1 + c]
+            else:
+                Dt[R1 + c, i] = 0.0
+                Dt[V1 + c, i] = 0.0
+            Dt[R2 + c, i] = mr[c, sc2] - chi0[R2 + c]
+            Dt[V2 + c, i] = mv[c, sc2] - chi0[V2 + c]
+
+
+def _predicted_moments(chi0, Dt, w, extra, Q, dbar, x_pred, P_pred):
+    """Predicted mean and covariance of one hypothesis, in deviation form (liaison.ukf).
+
+    x_pred = chi0 + dbar with dbar = w sum_i D_i;  P_pred = w sum_i D_i D_i^T
+    + extra dbar dbar^T + Q. chi0 : (12,) km, km/s;  Dt : (12, 24);  w : Wi;
+    extra : beta - alpha^2;  Q : (12, 12). Writes dbar (12,), x_pred (12,), P_pred (12, 12).
+    """
+    for a in range(L_STATE):
+        s = 0.0
+        for i in range(N_SIGMA):
+            s += Dt[a, i]
+        dbar[a] = w * s
+        x_pred[a] = chi0[a] + dbar[a]
+    for a in range(L_STATE):
+        for b in range(a, L_STATE):
+            s = 0.0
+            for i in range(N_SIGMA):
+                s += Dt[a, i] * Dt[b, i]
+            v = w * s + extra * dbar[a] * dbar[b] + Q[a, b]
+            P_pred[a, b] = v
+            P_pred[b, a] = v
+
+
+def _measurement_deviations(chi0, Dt, g0, Et, pt, gi):
+    """Range and range-rate of the centre, and the sigma points' deviations from it.
+
+    chi0 : (12,) km, km/s;  Dt : (12, 24). Writes g0 (2,) = h(chi0) (km, km/s) and
+    Et (2, 24), Et[:, i] = h(chi0 + D_i) - g0;  pt (12,) and gi (2,) are scratch.
+    """
+    _range_rangerate(chi0, g0)
+    for i in range(N_SIGMA):
+        for a in range(L_STATE):
+            pt[a] = chi0[a] + Dt[a, i]
+        _range_rangerate(pt, gi)
+        Et[0, i] = gi[0] - g0[0]
+        Et[1, i] = gi[1] - g0[1]
+
+
+def _innovation_moments(Et, w, extra, Rm, ebar, S):
+    """Mean measurement deviation and innovation covariance of one hypothesis.
+
+    Et : (2, 24) km, km/s;  Rm : (2, 2) km^2, km^2/s^2. Writes ebar (2,) = w sum_i E_i
+    and S (2, 2) = w sum_i E_i E_i^T + extra ebar ebar^T + Rm.
+    """
+    ebar0 = ebar1 = s00 = s01 = s11 = 0.0
+    for i in range(N_SIGMA):
+        ebar0 += Et[0, i]
+        ebar1 += Et[1, i]
+        s00 += Et[0, i] * Et[0, i]
+        s01 += Et[0, i] * Et[1, i]
+        s11 += Et[1, i] * Et[1, i]
+    ebar0 *= w
+    ebar1 *= w
+    ebar[0] = ebar0
+    ebar[1] = ebar1
+    S[0, 0] = w * s00 + extra * ebar0 * ebar0 + Rm[0, 0]
+    S[0, 1] = w * s01 + extra * ebar0 * ebar1 + Rm[0, 1]
+    S[1, 0] = w * s01 + extra * ebar1 * ebar0 + Rm[1, 0]
+    S[1, 1] = w * s11 + extra * ebar1 * ebar1 + Rm[1, 1]
+
+
+def _inverse2(S):
+    """det(S) and the entries i00, i01, i10, i11 of S^-1 for one (2, 2) matrix."""
+    det = S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0]
+    return det, S[1, 1] / det, -S[0, 1] / det, -S[1, 0] / det, S[0, 0] / det
+
+
+def _kalman_gain(Dt, Et, dbar, ebar, S, w, extra, K):
+    """Gain K = T S^-1 of one hypothesis into K (12, 2), T = w sum_i D_i E_i^T + extra dbar ebar^T.
+
+    Dt : (12, 24) km, km/s;  Et : (2, 24) km, km/s;  dbar (12,), ebar (2,), S (2, 2) from
+    :func:`_predicted_moments` and :func:`_innovation_moments`.
+    """
+    _, i00, i01, i10, i11 = _inverse2(S)
+    for a in range(L_STATE):
+        t0 = 0.0
+        t1 = 0.0
+        for i in range(N_SIGMA):
+            t0 += Dt[a, i] * Et[0, i]
+            t1 += Dt[a, i] * Et[1, i]
+        T0 = w * t0 + extra * dbar[a] * ebar[0]
+        T1 = w * t1 + extra * dbar[a] * ebar[1]
+        K[a, 0] = T0 * i00 + T1 * i10
+        K[a, 1] = T0 * i01 + T1 * i11
+
+
+def _joseph_update(x_pred, Dt, Et, dbar, ebar, K, e, w, extra, Q, Rm, Gt, g, x_post, P_post):
+    """Posterior mean and Joseph-like covariance of one hypothesis (liaison.ukf docstring).
+
+    x_post = x_pred + K e;  with G_i = D_i - K E_i and g = dbar - K ebar,
+    P_post = w sum_i G_i G_i^T + extra g g^T + Q + K Rm K^T, which equals
+    P_pred - K S K^T as a sum of positive terms. x_pred (12,) km, km/s;  e (2,) km, km/s
+    innovation;  other inputs as :func:`_kalman_gain`;  Gt (12, 24), g (12,) scratch.
+    Writes x_post (12,) and P_post (12, 12).
+    """
+    for a in range(L_STATE):
+        x_post[a] = x_pred[a] + K[a, 0] * e[0] + K[a, 1] * e[1]
+        for i in range(N_SIGMA):
+            Gt[a, i] = Dt[a, i] - (K[a, 0] * Et[0, i] + K[a, 1] * Et[1, i])
+        g[a] = dbar[a] - (K[a, 0] * ebar[0] + K[a, 1] * ebar[1])
+    for a in range(L_STATE):
+        for b in range(a, L_STATE):
+            s = 0.0
+            for i in range(N_SIGMA):
+                s += Gt[a, i] * Gt[b, i]
+            krk = (K[a, 0] * (Rm[0, 0] * K[b, 0] + Rm[0, 1] * K[b, 1])
+                   + K[a, 1] * (Rm[1, 0] * K[b, 0] + Rm[1, 1] * K[b, 1]))
+            v = w * s + extra * g[a] * g[b] + Q[a, b] + krk
+            P_post[a, b] = v
+            P_post[b, a] = v
+
+
+def _gaussian_loglik2(e, S):
+    """log N(e; 0, S) of one innovation e (2,) km, km/s with S (2, 2). Paper eq. for L_i,k."""
+    det, i00, i01, i10, i11 = _inverse2(S)
+    maha = e[0] * (i00 * e[0] + i01 * e[1]) + e[1] * (i10 * e[0] + i11 * e[1])
+    return -0.5 * (maha + np.log(det) + 2.0 * np.log(2.0 * np.pi))
+
+
+def _bank_step(x, P, J2, J3, z, dt, mu, R, Q, Rm, spread, w, extra, substeps, A2, C, B, BBAR):
+    """One unscented predict + update of every hypothesis, compiled (same sums as liaison.ukf).
+
+    x : (M, 12) km, km/s;  P : (M, 12, 12) km^2, km^2/s, km^2/s^2;  J2, J3 : (M,);
+    z : (2,) km, km/s;  dt : s;  mu : km^3/s^2;  R : km;  Q : (12, 12) as P;
+    Rm : (2, 2) km^2, km^2/s^2;  spread, w, extra : see liaison.ukf.Weights;
+    substeps, A2, C, B, BBAR : the RKN8 step (:func:`_rkn8`).
+    Returns x_pred, P_pred, x_post, P_post, z_pred (M, 2), S (M, 2, 2), innovation (M, 2),
+    loglik (M,), ok (M,) False where the Cholesky factor failed (the caller repairs those).
+    """
+    M = x.shape[0]
+    pr, pv, pj2, pj3, ok = _sigma_inputs(x, P, J2, J3, spread)
+    mr, mv = _rkn8(pr, pv, dt, mu, R, pj2, pj3, substeps, A2, C, B, BBAR)
+    x_pred = np.empty((M, L_STATE))
+    P_pred = np.empty((M, L_STATE, L_STATE))
+    x_post = np.empty((M, L_STATE))
+    P_post = np.empty((M, L_STATE, L_STATE))
     z_pred = np.empty((M, 2))
-    S_out = np.empty((M, 2, 2))
+    S = np.empty((M, 2, 2))
     innov = np.empty((M, 2))
     loglik = np.empty(M)
-    Dt = np.empty((12, 24))  # deviations, state-major so the sums over sigma points are contiguous
-    Et = np.empty((2, 24))
-    Gt = np.empty((12, 24))
-    K = np.empty((12, 2))
-    dbar = np.empty(12)
-    g = np.empty(12)
-    chi0 = np.empty(12)
-    pt = np.empty(12)
-    g0 = np.empty(2)
-    gi = np.empty(2)
-    log2pi = np.log(2.0 * np.pi)
+    chi0, dbar, pt, g = np.empty(L_STATE), np.empty(L_STATE), np.empty(L_STATE), np.empty(L_STATE)
+    Dt, Gt = np.empty((L_STATE, N_SIGMA)), np.empty((L_STATE, N_SIGMA))
+    Et, K = np.empty((2, N_SIGMA)), np.empty((L_STATE, 2))
+    g0, gi, ebar = np.empty(2), np.empty(2), np.empty(2)
     for m in range(M):
-        base = m * N_PTS
-        for c in range(3):
-            chi0[c] = mr[c, base]
-            chi0[3 + c] = mv[c, base]
-            chi0[6 + c] = mr[c, base + N_SC1]
-            chi0[9 + c] = mv[c, base + N_SC1]
-        for i in range(24):
-            col = i % 12
-            sc1 = base + 1 + (i // 12) * 6 + col  # sc1: plus at 1+j, minus at 7+j (j < 6)
-            sc2 = base + N_SC1 + 1 + (i // 12) * 12 + col
-            for c in range(3):
-                if col < 6:
-                    Dt[c, i] = mr[c, sc1] - chi0[c]
-                    Dt[3 + c, i] = mv[c, sc1] - chi0[3 + c]
-                else:
-                    Dt[c, i] = 0.0
-                    Dt[3 + c, i] = 0.0
-                Dt[6 + c, i] = mr[c, sc2] - chi0[6 + c]
-                Dt[9 + c, i] = mv[c, sc2] - chi0[9 + c]
-        for a in range(12):
-            s = 0.0
-            for i in range(24):
-                s += Dt[a, i]
-            dbar[a] = w * s
-            x_pred[m, a] = chi0[a] + dbar[a]
-        for a in range(12):
-            for b in range(a, 12):
-                s = 0.0
-                for i in range(24):
-                    s += Dt[a, i] * Dt[b, i]
-                v = w * s + extra * dbar[a] * dbar[b] + Q[a, b]
-                P_pred[m, a, b] = v
-                P_pred[m, b, a] = v
-        _range_rangerate(chi0, g0)
-        for i in range(24):
-            for a in range(12):
-                pt[a] = chi0[a] + Dt[a, i]
-            _range_rangerate(pt, gi)
-            Et[0, i] = gi[0] - g0[0]
-            Et[1, i] = gi[1] - g0[1]
-        ebar0 = ebar1 = s00 = s01 = s11 = 0.0
-        for i in range(24):
-            ebar0 += Et[0, i]
-            ebar1 += Et[1, i]
-            s00 += Et[0, i] * Et[0, i]
-            s01 += Et[0, i] * Et[1, i]
-            s11 += Et[1, i] * Et[1, i]
-        ebar0 *= w
-        ebar1 *= w
-        S00 = w * s00 + extra * ebar0 * ebar0 + Rm[0, 0]
-        S01 = w * s01 + extra * ebar0 * ebar1 + Rm[0, 1]
-        S10 = w * s01 + extra * ebar1 * ebar0 + Rm[1, 0]
-        S11 = w * s11 + extra * ebar1 * ebar1 + Rm[1, 1]
-        det = S00 * S11 - S01 * S10
-        i00, i01, i10, i11 = S11 / det, -S01 / det, -S10 / det, S00 / det
-        zp0, zp1 = g0[0] + ebar0, g0[1] + ebar1
-        e0, e1 = z[0] - zp0, z[1] - zp1
-        for a in range(12):
-            t0 = 0.0
-            t1 = 0.0
-            for i in range(24):
-                t0 += Dt[a, i] * Et[0, i]
-                t1 += Dt[a, i] * Et[1, i]
-            T0 = w * t0 + extra * dbar[a] * ebar0
-            T1 = w * t1 + extra * dbar[a] * ebar1
-            K[a, 0] = T0 * i00 + T1 * i10
-            K[a, 1] = T0 * i01 + T1 * i11
-            x_post[m, a] = x_pred[m, a] + K[a, 0] * e0 + K[a, 1] * e1
-            for i in range(24):
-                Gt[a, i] = Dt[a, i] - (K[a, 0] * Et[0, i] + K[a, 1] * Et[1, i])
-            g[a] = dbar[a] - (K[a, 0] * ebar0 + K[a, 1] * ebar1)
-        for a in range(12):
-            for b in range(a, 12):
-                s = 0.0
-                for i in range(24):
-                    s += Gt[a, i] * Gt[b, i]
-                krk = (K[a, 0] * (Rm[0, 0] * K[b, 0] + Rm[0, 1] * K[b, 1])
-                       + K[a, 1] * (Rm[1, 0] * K[b, 0] + Rm[1, 1] * K[b, 1]))
-                v = w * s + extra * g[a] * g[b] + Q[a, b] + krk
-                P_post[m, a, b] = v
-                P_post[m, b, a] = v
-        z_pred[m, 0] = zp0
-        z_pred[m, 1] = zp1
-        S_out[m, 0, 0] = S00
-        S_out[m, 0, 1] = S01
-        S_out[m, 1, 0] = S10
-        S_out[m, 1, 1] = S11
-        innov[m, 0] = e0
-        innov[m, 1] = e1
-        maha = e0 * (i00 * e0 + i01 * e1) + e1 * (i10 * e0 + i11 * e1)
-        loglik[m] = -0.5 * (maha + np.log(det) + 2.0 * log2pi)
-    return x_pred, P_pred, x_post, P_post, z_pred, S_out, innov, loglik, ok
+        _propagated_deviations(mr, mv, m * N_POINTS, chi0, Dt)
+        _predicted_moments(chi0, Dt, w, extra, Q, dbar, x_pred[m], P_pred[m])
+        _measurement_deviations(chi0, Dt, g0, Et, pt, gi)
+        _innovation_moments(Et, w, extra, Rm, ebar, S[m])
+        for k in range(2):
+            z_pred[m, k] = g0[k] + ebar[k]
+            innov[m, k] = z[k] - z_pred[m, k]
+        _kalman_gain(Dt, Et, dbar, ebar, S[m], w, extra, K)
+        _joseph_update(x_pred[m], Dt, Et, dbar, ebar, K, innov[m], w, extra, Q, Rm, Gt, g, x_post[m], P_post[m])
+        loglik[m] = _gaussian_loglik2(innov[m], S[m])
+    return x_pred, P_pred, x_post, P_post, z_pred, S, innov, loglik, ok
 
 
-if AVAILABLE:  # rebind the helpers to their compiled versions before bank_step is compiled
+if AVAILABLE:  # compile the pieces and rebind their names before bank_step is compiled
+    _jit = numba.njit(cache=True, error_model="numpy")
+    _inl = numba.njit(cache=True, error_model="numpy", inline="always")  # inlined into the caller
     _rkn8 = rkn8
-    _cholesky_lower = numba.njit(cache=True, error_model="numpy")(_cholesky_lower)
-    _range_rangerate = numba.njit(cache=True, error_model="numpy")(_range_rangerate)
-    bank_step = numba.njit(cache=True, error_model="numpy")(_bank_step)
+    _cholesky_lower = _inl(_cholesky_lower)
+    _range_rangerate = _inl(_range_rangerate)
+    _correlation_cholesky = _inl(_correlation_cholesky)
+    _spacecraft_sigma_states = _inl(_spacecraft_sigma_states)
+    _sigma_inputs = _jit(_sigma_inputs)
+    _propagated_deviations = _inl(_propagated_deviations)
+    _predicted_moments = _inl(_predicted_moments)
+    _measurement_deviations = _inl(_measurement_deviations)
+    _innovation_moments = _inl(_innovation_moments)
+    _inverse2 = _inl(_inverse2)
+    _kalman_gain = _inl(_kalman_gain)
+    _joseph_update = _inl(_joseph_update)
+    _gaussian_loglik2 = _inl(_gaussian_loglik2)
+    bank_step = _jit(_bank_step)
 else:  # pragma: no cover
     bank_step = None
