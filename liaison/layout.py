@@ -1,8 +1,8 @@
 """The filter's state layout, defined once: sizes and offsets of the two-spacecraft state.
 
 State order ``[r1, v1, r2, v2]``: position (km) and velocity (km/s) of spacecraft 1,
-then of spacecraft 2, each in the body-centred inertial frame, so a state is
-``x : (12,) km, km/s`` and a bank of them ``(model, state) = (M, 12)``.
+then of spacecraft 2, in the body-centred inertial frame of ``liaison.orbits``, so a
+state is ``x : (12,) km, km/s`` and a bank of them ``(model, state) = (M, 12)``.
 
 Sigma points (``liaison.ukf``): the ``N_SIGMA = 2 L_STATE`` non-central points are
 ordered +column 0..11, -column 0..11 of the lower Cholesky factor. Because that factor
@@ -12,7 +12,9 @@ distinct spacecraft-1 states to propagate but ``N_SC2_POINTS`` spacecraft-2 stat
 
 Pure constants, no imports: ``liaison.ukf`` and the Numba kernels of
 ``liaison._kernels`` read them (Numba freezes module-level integers as compile-time
-constants, so loops over them are unrolled as if they were literals).
+constants, so loops over them are unrolled as if they were literals). Numba's on-disk
+cache keys on ``_kernels.py`` alone: after editing a value here, delete
+``liaison/__pycache__`` or the cached kernels keep the old one.
 """
 
 L_STATE = 12  # states per hypothesis: r1, v1, r2, v2 (km, km/s)
