@@ -15,13 +15,13 @@ from fastapi.middleware.cors import CORSMiddleware
 from fastapi.responses import FileResponse, JSONResponse, PlainTextResponse
 from fastapi.staticfiles import StaticFiles
 
-import app as app_pkg
 from app.api.routes import bodies, events, health, jobs, presets, scenarios
 from app.core.config import Settings, get_settings
 from app.db import make_engine, write_engine
+from app.paths import frontend_dir
 from liaison.scenario import describe_error
 
-FRONTEND = Path(app_pkg.__file__).resolve().parent.parent / "frontend"
+FRONTEND = frontend_dir()
 PAGES = {"/": "index.html", "/compare": "compare.html", "/body": "body.html"}
 
 
@@ -126,12 +126,12 @@ def _version() -> str:
 
 
 def _swagger_assets() -> Path | None:
-    """Swagger UI files from the ``swagger-ui-bundle-v2`` package, if installed (offline /docs)."""
+    """Swagger UI 5 files shipped by the ``fastapi-offline`` package (offline /docs)."""
     try:
-        from swagger_ui_bundle import swagger_ui_path
+        import fastapi_offline
     except ImportError:
         return None
-    path = Path(swagger_ui_path)
+    path = Path(fastapi_offline.__file__).resolve().parent / "static"
     return path if (path / "swagger-ui-bundle.js").is_file() else None
 
 
@@ -145,7 +145,7 @@ def _docs(api: FastAPI, assets: Path) -> None:
         return get_swagger_ui_html(openapi_url=api.openapi_url, title="liaison API",
                                    swagger_js_url="/docs-assets/swagger-ui-bundle.js",
                                    swagger_css_url="/docs-assets/swagger-ui.css",
-                                   swagger_favicon_url="/docs-assets/favicon-32x32.png")
+                                   swagger_favicon_url="/docs-assets/favicon.png")
 
 
 def _page(name: str):

@@ -2,20 +2,18 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 from alembic import command
 from alembic.config import Config
 
 from app.core.config import Settings
-
-ROOT = Path(__file__).resolve().parent.parent
-ALEMBIC_INI = ROOT / "alembic.ini"
+from app.paths import alembic_ini, migrations_dir
 
 
 def alembic_config(settings: Settings) -> Config:
-    cfg = Config(str(ALEMBIC_INI))
-    cfg.set_main_option("script_location", str(ROOT / "migrations"))
+    ini = alembic_ini()  # None in an installed wheel: every option is set here
+    cfg = Config(str(ini) if ini else None)
+    cfg.set_main_option("script_location", str(migrations_dir()))
+    cfg.set_main_option("path_separator", "os")
     cfg.attributes["data_dir"] = str(settings.data_dir)
     cfg.attributes["configure_logging"] = False
     return cfg
