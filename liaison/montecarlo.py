@@ -19,6 +19,9 @@ from liaison.simulate import simulate, trial_rng
 __all__ = ["Cancelled", "TrialResult", "MonteCarloResult", "run_trial", "run_monte_carlo", "classify"]
 
 
+OPTIONAL_ARRAYS = ("P", "innovation")  # absent from trial files written by older versions
+
+
 @dataclass
 class TrialResult:
     """Arrays of one trial (K steps, nJ estimated coefficients); see docs/engine-api.md."""
@@ -42,12 +45,16 @@ class TrialResult:
     repairs: int = 0
     converged: bool = False
     outlier_reason: str | None = None
+    P: np.ndarray | None = None  # (K+1, 12, 12) full fused covariance, km^2 .. km^2/s^2
+    innovation: np.ndarray | None = None  # (K, 2) fused innovation z - z_hat, km and km/s
 
     def to_arrays(self) -> dict[str, np.ndarray]:
         """Plain arrays (no objects) for ``np.savez``; inverse of :meth:`from_arrays`."""
         out = {}
         for f in fields(self):
             v = getattr(self, f.name)
+            if v is None and f.name in OPTIONAL_ARRAYS:
+                continue
             if f.name == "outlier_reason":
                 v = "" if v is None else v
             out[f.name] = np.asarray(v, dtype=np.int64 if f.name in ("refine_steps", "gated_steps") else None)
@@ -55,7 +62,8 @@ class TrialResult:
 
     @classmethod
     def from_arrays(cls, d) -> "TrialResult":
-        kw = {f.name: np.asarray(d[f.name]) for f in fields(cls)}
+        """Rebuild from :meth:`to_arrays`; files written before ``P`` existed give ``P=None``."""
+        kw = {f.name: np.asarray(d[f.name]) for f in fields(cls) if f.name in d or f.name not in OPTIONAL_ARRAYS}
         kw["index"], kw["repairs"], kw["converged"] = int(kw["index"]), int(kw["repairs"]), bool(kw["converged"])
         kw["J_names"] = [str(n) for n in kw["J_names"]]
         kw["refine_steps"] = [int(k) for k in kw["refine_steps"]]
@@ -107,6 +115,7 @@ def run_trial(scenario: Scenario, trial_index: int, seed: int | None = None,
         J_true=np.array([truth[n] for n in est.J_names]), J_est=est.J, sigma_J=est.sigma_J, psi=est.psi,
         nees=_nees(est, sim.x_true), nis=est.nis, z=sim.z, nu0_deg=sim.nu0_deg,
         refine_steps=list(est.refine_steps), gated_steps=list(est.gated_steps), repairs=est.repairs,
+        P=est.P, innovation=est.innovation,
     )
     result.converged, result.outlier_reason = classify(result, scenario)
     return result

@@ -27,7 +27,8 @@ ID_MAX = 2**62  # larger ids cannot exist (SQLite integers are 64-bit)
 def job_links(job_id: int) -> dict[str, str]:
     base = f"/api/jobs/{job_id}"
     return {"self": base, "events": f"{base}/events", "results": f"{base}/results", "trials": f"{base}/trials",
-            "results_csv": f"{base}/results.csv", "results_npz": f"{base}/results.npz", "cancel": f"{base}/cancel",
+            "results_csv": f"{base}/results.csv", "results_npz": f"{base}/results.npz",
+            "results_nc": f"{base}/results.nc", "cancel": f"{base}/cancel",
             "dashboard": f"/jobs/{job_id}"}
 
 
@@ -183,6 +184,20 @@ def results_npz(job_id: int, session: SessionDep, settings: SettingsDep) -> Resp
         for k, v in _load_trial(settings, rel, sha).items():
             merged[f"trial{index}/{k}"] = v
     return _download(storage.npz_bytes(merged), "application/octet-stream", f"job_{job_id}.npz")
+
+
+@router.get("/{job_id}/results.nc", response_class=Response,
+            responses={200: {"content": {"application/x-netcdf": {}}}, 409: {"description": "job has not succeeded"}})
+def results_nc(job_id: int, session: SessionDep, settings: SettingsDep) -> Response:
+    """The campaign as NetCDF-3 (``liaison.dataset``: dims trial, step, state, coefficient; CF units),
+    the same file as ``liaison run --out FILE.nc``. Open with ``xarray.open_dataset``."""
+    from liaison.dataset import campaign_dataset, netcdf_bytes
+    from liaison.montecarlo import TrialResult
+
+    results = _results(session, settings, job_id)
+    trials = [TrialResult.from_arrays(_load_trial(settings, rel, sha)) for _, rel, sha in _trial_files(session, job_id)]
+    data = netcdf_bytes(campaign_dataset(trials, results=results))
+    return _download(data, "application/x-netcdf", f"job_{job_id}.nc")
 
 
 # --- trials -----------------------------------------------------------------------------
