@@ -45,61 +45,70 @@ def _parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(title="commands", metavar="COMMAND")
 
     run = sub.add_parser("run", help="run a Monte Carlo study of a preset or scenario file",
-                         description="Run N trials of a scenario, print a summary table, optionally save the results JSON.")
+                         description="Run N trials of a scenario, print a summary table (km, km/s), optionally save "
+                                     "the results JSON and/or the campaign NetCDF.")
     run.add_argument("scenario", metavar="PRESET_OR_FILE.json", help=f"a preset ({', '.join(PRESET_NAMES)}) or a scenario JSON file")
     run.add_argument("--trials", type=int, help="number of trials (default: the scenario's)")
     run.add_argument("--seed", type=int, help="campaign seed (default: the scenario's)")
     run.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
-    run.add_argument("--out", metavar="RESULT.json", help="write the results JSON here")
+    run.add_argument("--out", metavar="FILE.json|FILE.nc", action="append", default=[],
+                     help="write the results JSON (.json) or the campaign NetCDF (.nc, xarray Dataset with units); "
+                          "repeat for both")
     run.add_argument("--budget", type=int, default=DEFAULT_BUDGET_HYPOTHESIS_STEPS,
                      help="refuse jobs above this many trials x hypotheses x steps")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     run.set_defaults(func=cmd_run)
 
     pr = sub.add_parser("presets", help="list presets, or print one as JSON",
-                        description="Without NAME, list the presets. With NAME, print it as a scenario JSON to edit.")
+                        description="Without NAME, list the presets as a table. With NAME, print it as a scenario "
+                                    "JSON to edit (floats rounded to 15 significant digits).")
     pr.add_argument("name", nargs="?", help="preset name")
+    pr.add_argument("--json", action="store_true", help="the list as JSON")
     pr.set_defaults(func=cmd_presets)
 
     est = sub.add_parser("estimate", help="run the filter bank on your own measurements",
                          description="Run the MMAE-UKF bank on a CSV of t,range,range_rate (s, km, km/s). "
                                      "x0 comes from the scenario's orbits (fixed true anomalies needed) "
                                      "or from --initial FILE.json {\"x0\": [12], \"P0\": [[12x12]], \"t0\": 0}.")
-    est.add_argument("scenario", metavar="PRESET_OR_FILE.json")
-    est.add_argument("--measurements", required=True, metavar="FILE.csv")
+    est.add_argument("scenario", metavar="PRESET_OR_FILE.json", help="a preset name or a scenario JSON file")
+    est.add_argument("--measurements", required=True, metavar="FILE.csv", help="t,range,range_rate (s, km, km/s)")
     est.add_argument("--initial", metavar="FILE.json", help="initial state x0 (12), optional P0 (12x12) and t0 (s)")
     est.add_argument("--out", metavar="ESTIMATE.json", help="write the per-step history here")
+    est.add_argument("--json", action="store_true", help="print the final estimate as JSON")
     est.set_defaults(func=cmd_estimate)
 
     sim = sub.add_parser("simulate", help="write one simulated trial's measurements as CSV",
-                         description="Simulate trial INDEX of a scenario and write its measurements (t,range,range_rate) "
-                                     "and, beside them, the truth and initial estimate as JSON.")
-    sim.add_argument("scenario", metavar="PRESET_OR_FILE.json")
-    sim.add_argument("--trial", type=int, default=0)
-    sim.add_argument("--seed", type=int)
-    sim.add_argument("--out", required=True, metavar="FILE.csv")
+                         description="Simulate one trial of a scenario (--trial, --seed) and write its measurements "
+                                     "to FILE.csv (t,range,range_rate in s, km, km/s) and, beside it as "
+                                     "FILE.truth.json, the initial estimate x0/P0/t0, the true states and J "
+                                     "(the initial-state file that `liaison estimate` reads).")
+    sim.add_argument("scenario", metavar="PRESET_OR_FILE.json", help="a preset name or a scenario JSON file")
+    sim.add_argument("--trial", type=int, default=0, help="trial index (default 0)")
+    sim.add_argument("--seed", type=int, help="campaign seed (default: the scenario's)")
+    sim.add_argument("--out", required=True, metavar="FILE.csv", help="measurements CSV to write")
     sim.set_defaults(func=cmd_simulate)
 
     cr = sub.add_parser("crlb", help="Cramer-Rao bound on J (observability diagnostic)",
                         description="Batch Fisher information of range and range-rate along the true trajectory, "
                                     "with the P0 prior; the bound over random initial anomalies.")
-    cr.add_argument("scenario", metavar="PRESET_OR_FILE.json")
+    cr.add_argument("scenario", metavar="PRESET_OR_FILE.json", help="a preset name or a scenario JSON file")
     cr.add_argument("--samples", type=int, default=8, help="initial-anomaly draws (default 8)")
-    cr.add_argument("--seed", type=int, default=0)
-    cr.add_argument("--json", action="store_true", help="print JSON")
+    cr.add_argument("--seed", type=int, default=0, help="seed of the anomaly draws (default 0)")
+    cr.add_argument("--json", action="store_true", help="print JSON instead of the table")
     cr.set_defaults(func=cmd_crlb)
 
-    be = sub.add_parser("bench", help="benchmark the bank (prints one JSON object)",
+    be = sub.add_parser("bench", help="benchmark the bank (a table; --json for one JSON object)",
                         description="Time full trials of a preset (default vesta-j2 at the paper's settings).")
-    be.add_argument("--preset", default="vesta-j2", choices=PRESET_NAMES)
-    be.add_argument("--trials", type=int, default=2)
+    be.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
+    be.add_argument("--preset", default="vesta-j2", choices=PRESET_NAMES, help="preset to time (default vesta-j2)")
+    be.add_argument("--trials", type=int, default=2, help="timed trials (default 2; the median is reported)")
     be.add_argument("--reference", action="store_true", help="also time the FilterPy reference (needs filterpy)")
     be.set_defaults(func=cmd_bench)
 
     se = sub.add_parser("serve", help="start the API, dashboard and local workers",
                         description="Apply migrations, then serve the API and dashboard with N local worker processes.")
-    se.add_argument("--host", default="127.0.0.1")
-    se.add_argument("--port", type=int, default=8000)
+    se.add_argument("--host", default="127.0.0.1", help="interface to listen on (default 127.0.0.1)")
+    se.add_argument("--port", type=int, default=8000, help="TCP port (default 8000)")
     se.add_argument("--data-dir", default=None, help="data directory (default $LIAISON_DATA_DIR or ./data)")
     se.add_argument("--workers", type=int, default=None, help="local worker processes (default: CPU count; 0 = API only)")
     se.add_argument("--demo", action="store_true",
@@ -123,7 +132,11 @@ def cmd_run(args) -> int:
     if args.workers < 1:
         raise InputError("--workers must be at least 1")
     check_budget(scenario, budget=args.budget)
-    _check_writable(args.out)
+    for out in args.out:
+        if not out.endswith((".json", ".nc")):
+            raise InputError(f"--out {out}: the name must end in .json (results JSON) or .nc (NetCDF)")
+        _check_writable(out)
+    from liaison.api import Campaign
     from liaison.montecarlo import run_monte_carlo
 
     bar = None if args.quiet else _ProgressBar(scenario.trials)
@@ -135,10 +148,15 @@ def cmd_run(args) -> int:
     elapsed = time.perf_counter() - t0
     results = mc.results
     results["summary"]["elapsed_s"] = elapsed
-    print(_summary_table(results, elapsed))
-    if args.out:
-        write_json(args.out, results)
-        print(f"results written to {args.out}")
+    print(summary_table(results, elapsed))
+    campaign = Campaign(scenario=scenario, trials=mc.trials, results=results)
+    for out in args.out:
+        if out.endswith(".nc"):
+            campaign.to_netcdf(out)
+            print(f"campaign NetCDF written to {out} (open with xarray.open_dataset or liaison.open_results)")
+        else:
+            write_json(out, results)
+            print(f"results JSON written to {out}")
     return 0
 
 
@@ -168,52 +186,136 @@ class _ProgressBar:
         sys.stderr.write("\n")
 
 
-def _summary_table(results: dict, elapsed: float) -> str:
+# --- tables -------------------------------------------------------------------------------
+
+def table(headers: list[str], rows: list[list], indent: str = "  ") -> str:
+    """A plain-text table: text left-aligned, numbers (already formatted) right-aligned."""
+    cells = [[str(c) for c in headers]] + [[str(c) for c in r] for r in rows]
+    widths = [max(len(r[i]) for r in cells) for i in range(len(headers))]
+    numeric = [all(_looks_numeric(r[i]) for r in cells[1:]) and len(cells) > 1 for i in range(len(headers))]
+
+    def line(r):
+        return indent + "  ".join(c.rjust(w) if num else c.ljust(w) for c, w, num in zip(r, widths, numeric)).rstrip()
+
+    return "\n".join([line(cells[0]), indent + "  ".join("-" * w for w in widths)] + [line(r) for r in cells[1:]])
+
+
+def _looks_numeric(text: str) -> bool:
+    try:
+        float(text.split()[0].rstrip("%"))
+        return True
+    except (ValueError, IndexError):
+        return text in ("-", "")
+
+
+def _g(v, digits: int = 4) -> str:
+    return "-" if v is None else f"{v:.{digits}g}"
+
+
+def _e(v, digits: int = 2) -> str:
+    return "-" if v is None else f"{v:.{digits}e}"
+
+
+def _indices(ix: list) -> str:
+    return ", ".join(map(str, ix)) if ix else "none"
+
+
+def summary_table(results: dict, elapsed: float | None = None) -> str:
+    """The ``liaison run`` summary: km and km/s (as the JSON and the dashboard)."""
     s = results["summary"]
+    took = f", {elapsed:.1f} s" if elapsed is not None else ""
     lines = [
-        f"scenario          {results['scenario']['name']}  (seed {results['seed']}, {s['n_trials']} trials, {elapsed:.1f} s)",
-        f"convergence rate  {100 * s['convergence_rate']:.1f} %  ({s['n_converged']}/{s['n_trials']})",
-        f"outliers          {', '.join(map(str, s['outliers'])) or 'none'}",
-        f"final pos RMSE    S/C1 {1e3 * s['pos_rmse_final_km'][0]:.2f} m   S/C2 {1e3 * s['pos_rmse_final_km'][1]:.2f} m",
-        f"final vel RMSE    S/C1 {1e6 * s['vel_rmse_final_km_s'][0]:.3f} mm/s   S/C2 {1e6 * s['vel_rmse_final_km_s'][1]:.3f} mm/s",
+        f"scenario        {results['scenario']['name']}  (seed {results['seed']}, {s['n_trials']} trials{took})",
+        f"converged       {s['n_converged']}/{s['n_trials']} = {100 * s['convergence_rate']:.1f} %",
+        f"outliers        {len(s['outliers'])}" + (f"  (trial indices: {_indices(s['outliers'])})" if s["outliers"] else ""),
     ]
+    for i in s["outliers"][:10]:
+        reason = s.get("outlier_reasons", {}).get(str(i))
+        if reason:
+            lines.append(f"  trial {i}: {reason}")
+    if len(s["outliers"]) > 10:
+        lines.append(f"  ... {len(s['outliers']) - 10} more in the results file")
+    crit = s.get("criteria")
+    if isinstance(crit, dict) and crit:
+        lines += ["", "criteria (pass rate, 95 % Wilson interval, failing trials by index)"]
+        lines.append(table(["criterion", "pass rate", "95 % interval", "failing trials"],
+                           [[name, f"{100 * c['rate']:.1f} %", f"{100 * c['ci_low']:.1f}-{100 * c['ci_high']:.1f} %",
+                             _indices(c.get("outliers", []))] for name, c in crit.items()], indent=""))
+    lines += ["", "final estimates (mean and std over all trials; RMSE / CRLB over the converged ones)"]
+    rows = []
     for c, name in enumerate(s["J_names"]):
-        lines.append(f"{name:<18}true {s['J_true'][c]:.6e}   estimated {s['J_final_mean'][c]:.6e} "
-                     f"+- {s['J_final_std'][c]:.2e}   mean |error| {100 * s['J_rel_error_final_mean'][c]:.3f} %")
-    for c, name in enumerate(s["J_names"]):
-        ratio = s.get("J_rmse_over_crlb", [None] * len(s["J_names"]))[c]
-        if ratio is not None:
-            lines.append(f"{name} RMSE / CRLB    {ratio:.1f}  (bound {s['crlb_sigma_J'][c]:.2e}, median over random anomalies)")
-    lines.append(f"refinements       {s['refinements_mean']:.2f} per trial")
-    lines.append(f"NEES / NIS mean   {s['nees_mean']:.2f} (12 dof)   {s['nis_mean']:.2f} (2 dof)   repairs {s['repairs_total']}")
+        ratio = (s.get("J_rmse_over_crlb") or [None] * len(s["J_names"]))[c]
+        bound = (s.get("crlb_sigma_J") or [None] * len(s["J_names"]))[c]
+        rows.append([name, f"{s['J_true'][c]:.6e}", f"{s['J_final_mean'][c]:.6e}", f"{s['J_final_std'][c]:.2e}",
+                     f"{100 * s['J_rel_error_final_mean'][c]:.3f} %", _e(bound), _g(ratio, 3)])
+    lines.append(table(["coefficient", "true", "mean estimate", "std over trials", "mean |error|",
+                        "CRLB (1 sigma)", "RMSE / CRLB"], rows, indent=""))
+    eff = s.get("efficiency")
+    if isinstance(eff, dict) and eff:
+        lines += ["", "efficiency sqrt(mean z^2), z = (J_final - J_true) / trial-matched CRLB sigma"]
+        lines.append(table(["coefficient", "all trials", "converged", "without catastrophic", "catastrophic (|z|>10)"],
+                           [[n, _g(e.get("all"), 3), _g(e.get("converged"), 3), _g(e.get("without_catastrophic"), 3),
+                             str(e.get("catastrophic", "-"))] for n, e in eff.items()], indent=""))
+    over = results.get("metrics", {}).get("statistics_over", "converged")
+    lines += ["", f"final state RMSE ({over} trials)" if over == "converged" else f"final state RMSE ({over})",
+              table(["", "S/C1", "S/C2"], [
+        ["position", f"{s['pos_rmse_final_km'][0]:.3e} km", f"{s['pos_rmse_final_km'][1]:.3e} km"],
+        ["velocity", f"{s['vel_rmse_final_km_s'][0]:.3e} km/s", f"{s['vel_rmse_final_km_s'][1]:.3e} km/s"]], indent="")]
+    lines.append(f"refinements     {s['refinements_mean']:.2f} per trial")
+    lines.append(f"mean NEES       {s['nees_mean']:.2f} (12 dof)   mean NIS {s['nis_mean']:.2f} (2 dof)   ({over} trials)")
+    lines.append(f"repairs         {s['repairs_total']}   gated steps {s.get('gated_steps_total', 0)}")
     return "\n".join(lines)
+
+
+def _round_floats(obj, digits: int = 15):
+    """Floats to ``digits`` significant digits (3 * 0.2**2 prints as 0.12, not 0.12000000000000002)."""
+    if isinstance(obj, float):
+        return float(f"{obj:.{digits}g}")
+    if isinstance(obj, dict):
+        return {k: _round_floats(v, digits) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_round_floats(v, digits) for v in obj]
+    return obj
 
 
 def cmd_presets(args) -> int:
     from liaison.scenario import get_preset
 
     if args.name:
-        print(json.dumps(get_preset(args.name).model_dump(mode="json"), indent=2))
+        print(json.dumps(_round_floats(get_preset(args.name).model_dump(mode="json")), indent=2))
         return 0
+    rows = []
     for name in PRESET_NAMES:
         s = get_preset(name)
-        print(f"{name:<12} {s.hypothesis_count:>4} hypotheses x {s.steps} steps   {s.description}")
+        rows.append({"name": name, "body": s.body.name, "estimated": s.estimated, "hypotheses": s.hypothesis_count,
+                     "steps": s.steps, "step_s": s.dt, "trials": s.trials, "description": s.description})
+    if args.json:
+        print(json.dumps(rows, indent=2))
+        return 0
+    print(table(["preset", "body", "estimates", "hypotheses", "steps", "step (s)", "trials", "description"],
+                [[r["name"], r["body"], ", ".join(r["estimated"]), r["hypotheses"], r["steps"], f"{r['step_s']:.0f}",
+                  r["trials"], r["description"]] for r in rows], indent=""))
+    print("\n`liaison presets NAME > my.json` writes one as a scenario file to edit.")
     return 0
 
 
-def _initial_from(args, scenario):
+def _read_initial(path: str) -> dict:
+    try:
+        init = json.loads(open(path).read())
+    except json.JSONDecodeError as exc:
+        raise InputError(f"{path}: not valid JSON ({exc.msg})") from None
+    if not isinstance(init, dict) or "x0" not in init:
+        raise InputError(f"{path}: needs an 'x0' list of 12 numbers")
+    return init
+
+
+def _initial_from(args, scenario, init: dict | None):
     from liaison.simulate import initial_covariance, initial_true_state
 
     P0, t0 = initial_covariance(scenario), 0.0
-    if args.initial:
-        try:
-            init = json.loads(open(args.initial).read())
-        except json.JSONDecodeError as exc:
-            raise InputError(f"{args.initial}: not valid JSON ({exc.msg})") from None
-        if "x0" not in init:
-            raise InputError(f"{args.initial}: needs an 'x0' list of 12 numbers")
-        x0 = np.asarray(init["x0"], float)
-        P0 = np.asarray(init.get("P0", P0), float)
+    if init is not None:
+        x0 = _array(init["x0"], (12,), f"{args.initial}: x0")
+        P0 = _array(init["P0"], (12, 12), f"{args.initial}: P0") if "P0" in init else P0
         t0 = float(init.get("t0", 0.0))
     else:
         if any(o.true_anomaly is None for o in scenario.orbits):
@@ -222,19 +324,74 @@ def _initial_from(args, scenario):
     return x0, P0, t0
 
 
+def _array(value, shape, what: str) -> np.ndarray:
+    try:
+        a = np.asarray(value, float)
+    except (TypeError, ValueError):
+        raise InputError(f"{what}: expected numbers") from None
+    if a.shape != shape:
+        raise InputError(f"{what}: expected shape {shape}, got {a.shape}")
+    return a
+
+
+def estimate_report(res, truth: dict | None) -> dict:
+    """JSON-ready final estimate of ``liaison estimate``; truth (``J_true``, ``x_true``) when known."""
+    sig = np.sqrt(np.diagonal(res.P[-1]))
+    out = {"measurements": int(res.t.size - 1), "t_final_s": float(res.t[-1]), "refinements": len(res.refine_steps),
+           "refine_steps": list(res.refine_steps), "gated_steps": list(res.gated_steps), "repairs": int(res.repairs),
+           "sigma_kind": "1 sigma", "coefficients": []}
+    J_true = (truth or {}).get("J_true") or {}
+    for c, name in enumerate(res.J_names):
+        item = {"name": name, "estimate": float(res.J[-1, c]), "sigma": float(res.sigma_J[-1, c])}
+        if name in J_true:
+            err = item["estimate"] - float(J_true[name])
+            item.update(true=float(J_true[name]), error=err, error_over_sigma=err / item["sigma"] if item["sigma"] > 0 else None)
+        out["coefficients"].append(item)
+    out["position_sigma_km"] = [float(np.linalg.norm(sig[0:3])), float(np.linalg.norm(sig[6:9]))]
+    out["velocity_sigma_km_s"] = [float(np.linalg.norm(sig[3:6])), float(np.linalg.norm(sig[9:12]))]
+    x_true = (truth or {}).get("x_true")
+    if x_true is not None and np.shape(x_true) == res.x.shape:
+        e = res.x[-1] - np.asarray(x_true, float)[-1]
+        out["position_error_km"] = [float(np.linalg.norm(e[0:3])), float(np.linalg.norm(e[6:9]))]
+        out["velocity_error_km_s"] = [float(np.linalg.norm(e[3:6])), float(np.linalg.norm(e[9:12]))]
+    return out
+
+
+def _estimate_text(r: dict) -> str:
+    lines = [f"{r['measurements']} measurements up to t = {r['t_final_s']:.6g} s; {r['refinements']} grid refinements, "
+             f"{len(r['gated_steps'])} gated steps, {r['repairs']} covariance repairs", ""]
+    known = any("true" in c for c in r["coefficients"])
+    headers = ["coefficient", "estimate", "1 sigma"] + (["true", "error", "error / sigma"] if known else [])
+    rows = []
+    for c in r["coefficients"]:
+        row = [c["name"], f"{c['estimate']:.6e}", f"{c['sigma']:.2e}"]
+        if known:
+            row += [f"{c['true']:.6e}", f"{c['error']:+.2e}", _g(c["error_over_sigma"], 3)] if "true" in c else ["-"] * 3
+        rows.append(row)
+    lines.append(table(headers, rows, indent=""))
+    lines.append("(1 sigma: the weighted spread of the bank's hypotheses about the estimate)")
+    state_rows = [["position 1 sigma (rss)", f"{r['position_sigma_km'][0]:.3e} km", f"{r['position_sigma_km'][1]:.3e} km"],
+                  ["velocity 1 sigma (rss)", f"{r['velocity_sigma_km_s'][0]:.3e} km/s", f"{r['velocity_sigma_km_s'][1]:.3e} km/s"]]
+    if "position_error_km" in r:
+        state_rows += [["position error (norm)", f"{r['position_error_km'][0]:.3e} km", f"{r['position_error_km'][1]:.3e} km"],
+                       ["velocity error (norm)", f"{r['velocity_error_km_s'][0]:.3e} km/s", f"{r['velocity_error_km_s'][1]:.3e} km/s"]]
+    lines += ["", table(["final state", "S/C1", "S/C2"], state_rows, indent="")]
+    if not known:
+        lines.append("(no truth given: --initial FILE.json with J_true, as `liaison simulate` writes, adds the errors)")
+    return "\n".join(lines)
+
+
 def cmd_estimate(args) -> int:
     from liaison.estimate import FilterConfig, estimate
 
     scenario = load_scenario(args.scenario)
     _check_writable(args.out)
     times, z = read_measurements_csv(args.measurements)
-    x0, P0, t0 = _initial_from(args, scenario)
+    init = _read_initial(args.initial) if args.initial else None
+    x0, P0, t0 = _initial_from(args, scenario, init)
     res = estimate(times, z, x0, P0, FilterConfig.from_scenario(scenario), t0=t0)
-    sig = np.sqrt(np.diagonal(res.P[-1]))
-    print(f"{times.size} measurements, {len(res.refine_steps)} refinements, repairs {res.repairs}")
-    for c, name in enumerate(res.J_names):
-        print(f"{name}: {res.J[-1, c]:.6e} +- {res.sigma_J[-1, c]:.2e}")
-    print(f"final 1-sigma position S/C1 {1e3 * np.linalg.norm(sig[0:3]):.2f} m, S/C2 {1e3 * np.linalg.norm(sig[6:9]):.2f} m")
+    report = estimate_report(res, init)
+    print(json.dumps(report, indent=2) if args.json else _estimate_text(report))
     if args.out:
         write_json(args.out, {
             "J_names": list(res.J_names), "t": res.t.tolist(), "x": res.x.tolist(),
@@ -242,7 +399,8 @@ def cmd_estimate(args) -> int:
             "sigma_J": res.sigma_J.tolist(), "psi": res.psi.tolist(), "nis": res.nis.tolist(),
             "refine_steps": res.refine_steps, "repairs": res.repairs,
         })
-        print(f"estimate written to {args.out}")
+        if not args.json:
+            print(f"estimate written to {args.out}")
     return 0
 
 
@@ -250,14 +408,18 @@ def cmd_simulate(args) -> int:
     from liaison.simulate import simulate, trial_rng
 
     scenario = load_scenario(args.scenario)
+    _check_writable(args.out)
     seed = scenario.seed if args.seed is None else args.seed
+    if args.trial < 0:
+        raise InputError("--trial must be >= 0")
     sim = simulate(scenario, trial_rng(seed, args.trial))
     write_measurements_csv(args.out, sim.t[1:], sim.z)
     side = os.path.splitext(args.out)[0] + ".truth.json"
     write_json(side, {"x0": sim.x0_est.tolist(), "P0": sim.P0.tolist(), "t0": 0.0,
                       "x_true": sim.x_true.tolist(), "nu0_deg": sim.nu0_deg.tolist(),
                       "J_true": scenario.true_coefficients()})
-    print(f"{sim.z.shape[0]} measurements written to {args.out}; initial estimate and truth in {side}")
+    print(f"{sim.z.shape[0]} measurements (t, range km, range-rate km/s) of trial {args.trial}, seed {seed}, "
+          f"written to {args.out}\ninitial estimate and truth in {side}")
     return 0
 
 
@@ -272,15 +434,48 @@ def cmd_crlb(args) -> int:
     if args.json:
         print(json.dumps(out, indent=2))
         return 0
-    print(f"Cramer-Rao bound for {scenario.name}: {out['n']} initial-anomaly draws, {out['steps']} steps")
-    print(json.dumps({k: v for k, v in out.items() if k not in ("n", "steps", "seed")}, indent=2))
+    print(f"Cramer-Rao bound (1 sigma) for {scenario.name}: {out['n']} random initial-anomaly draws "
+          f"(seed {out['seed']}), {out['steps']} steps"
+          + (f", {out['n_singular']} draws singular" if out["n_singular"] else ""))
+    rows = []
+    for c, name in enumerate(out["J_names"]):
+        rel = [out[f"sigma_J_rel_percent_{k}"][c] for k in ("median", "min", "max")]
+        rows.append([name, f"{out['J_true'][c]:.6e}"] + [_e(out[f"sigma_J_{k}"][c]) for k in ("median", "min", "max")]
+                    + [("-" if v is None else f"{v:.3g} %") for v in rel])
+    print(table(["coefficient", "true", "sigma median", "sigma min", "sigma max", "relative median", "relative min",
+                 "relative max"], rows, indent=""))
+    print("(sigma: 1-sigma bound on the coefficient; relative: 100 sigma / |true|)")
     return 0
+
+
+BENCH_ROWS = [  # key, label, unit, format
+    ("hypotheses", "hypotheses", "", "d"), ("steps", "steps", "", "d"),
+    ("seconds_per_trial", "time per trial (median)", "s", ".3g"),
+    ("hypothesis_steps_per_second", "throughput", "hypothesis-steps/s", ",.0f"),
+    ("microseconds_per_hypothesis_step", "time per hypothesis-step", "us", ".3g"),
+    ("peak_memory_mb", "peak memory (RSS)", "MB", ".0f"),
+    ("rkn8_max_step_error_km", "propagator error per step (RKN8)", "km", ".2e"),
+    ("rk4x10_max_step_error_km", "reference RK4 x 10 error per step", "km", ".2e"),
+    ("range_sigma_km", "range noise (1 sigma)", "km", ".2e"),
+    ("filterpy_seconds_per_hypothesis_step", "FilterPy reference per hypothesis-step", "s", ".3g"),
+    ("speedup_vs_filterpy", "speed-up over FilterPy (same run)", "x", ".0f"),
+]
+
+
+def bench_table(out: dict) -> str:
+    rows = [[label, format(out[key], fmt), unit] for key, label, unit, fmt in BENCH_ROWS if key in out]
+    return (f"bench: preset {out['preset']}, timed trials "
+            f"({', '.join(f'{t:.2f}' for t in out['trial_seconds'])} s)\n"
+            + table(["measure", "value", "unit"], rows, indent=""))
 
 
 def cmd_bench(args) -> int:
     from liaison.bench import run_bench
 
-    print(json.dumps(run_bench(args.preset, trials=args.trials, reference=args.reference)))
+    if args.trials < 1:
+        raise InputError("--trials must be at least 1")
+    out = run_bench(args.preset, trials=args.trials, reference=args.reference)
+    print(json.dumps(out) if args.json else bench_table(out))
     return 0
 
 

@@ -1,6 +1,7 @@
 """The ``liaison`` command line, through the installed entry point."""
 
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -31,11 +32,41 @@ def test_help_everywhere(command):
 
 def test_presets_list_and_one_as_json():
     out = cli("presets").stdout
+    header = out.splitlines()[0].split()
+    assert header[:3] == ["preset", "body", "estimates"] and "hypotheses" in header
     for name in ("ceres-j2", "vesta-j2", "vesta-j2j3"):
-        assert name in out
+        assert any(line.startswith(name + " ") for line in out.splitlines())
+    listed = json.loads(cli("presets", "--json").stdout)
+    assert [p["name"] for p in listed] == ["ceres-j2", "vesta-j2", "vesta-j2j3"] and listed[2]["hypotheses"] == 400
     preset = json.loads(cli("presets", "vesta-j2j3").stdout)
     assert preset["mmae"]["grids"]["J3"]["count"] == 20
 
+
+def test_preset_files_have_no_float_noise():
+    from liaison.scenario import get_preset
+
+    text = cli("presets", "vesta-j2").stdout
+    assert not re.search(r"\d\.\d*(0000000|9999999)\d", text), text
+    printed = json.loads(text)
+    assert printed["initial_covariance"]["position_variance"] == 0.12
+    exact = get_preset("vesta-j2").model_dump(mode="json")
+    assert printed["initial_covariance"]["velocity_variance"] == pytest.approx(
+        exact["initial_covariance"]["velocity_variance"], rel=1e-14)
+
+
+@pytest.mark.parametrize("command", ["run", "presets", "estimate", "simulate", "crlb", "bench", "serve", "worker"])
+def test_help_names_only_options_that_exist(command):
+    from liaison.cli import _parser
+
+    sub = next(a for a in _parser()._actions if a.dest == "==SUPPRESS==" or hasattr(a, "choices") and a.choices
+               and command in a.choices).choices[command]
+    options = {o for a in sub._actions for o in a.option_strings}
+    text = (sub.description or "") + " ".join(a.help or "" for a in sub._actions)
+    named = set(re.findall(r"(?<![\w-])--[a-z][a-z-]*", text))
+    assert named <= options, named - options
+    assert "INDEX" not in sub.format_help()
+    undocumented = [a.option_strings for a in sub._actions if a.option_strings and not a.help]
+    assert not undocumented
 
 def test_run_an_edited_preset_file(tmp_path):
     preset = json.loads(cli("presets", "vesta-j2").stdout)
@@ -45,7 +76,7 @@ def test_run_an_edited_preset_file(tmp_path):
     scen.write_text(json.dumps(preset))
     out = tmp_path / "result.json"
     proc = cli("run", str(scen), "--trials", "2", "--seed", "3", "--workers", "2", "--out", str(out))
-    assert "convergence rate" in proc.stdout and "J2" in proc.stdout and "refinements" in proc.stdout
+    assert "converged       " in proc.stdout and "J2" in proc.stdout and "refinements" in proc.stdout
     assert "2/2 trials" in proc.stderr  # progress bar
     r = json.loads(out.read_text())
     assert r["seed"] == 3 and len(r["trials"]) == 2
@@ -61,10 +92,20 @@ def test_simulate_then_estimate_from_csv(tmp_path):
     cli("simulate", str(scen), "--trial", "1", "--out", str(csv))
     assert csv.read_text().splitlines()[0] == "t,range,range_rate"
     out = tmp_path / "est.json"
-    proc = cli("estimate", str(scen), "--measurements", str(csv), "--initial", str(tmp_path / "meas.truth.json"), "--out", str(out))
-    assert "J2:" in proc.stdout
+    truth = tmp_path / "meas.truth.json"
+    proc = cli("estimate", str(scen), "--measurements", str(csv), "--initial", str(truth), "--out", str(out))
+    table = proc.stdout
+    assert "coefficient" in table and "1 sigma" in table and "error / sigma" in table and " m " not in table
+    row = next(line.split() for line in table.splitlines() if line.startswith("J2 "))
     est = json.loads(out.read_text())
     assert len(est["t"]) == 16 and len(est["J"]) == 16
+    assert float(row[1]) == pytest.approx(est["J"][-1][0], rel=1e-6)
+    assert float(row[3]) == pytest.approx(json.loads(truth.read_text())["J_true"]["J2"], rel=1e-6)
+    assert "position error (norm)" in table and "km/s" in table
+    report = json.loads(cli("estimate", str(scen), "--measurements", str(csv), "--initial", str(truth), "--json").stdout)
+    (c,) = report["coefficients"]
+    assert report["sigma_kind"] == "1 sigma" and c["error"] == pytest.approx(c["estimate"] - c["true"])
+    assert c["error_over_sigma"] == pytest.approx(c["error"] / c["sigma"])
 
 
 @pytest.mark.parametrize("args, fragment", [
@@ -74,6 +115,10 @@ def test_simulate_then_estimate_from_csv(tmp_path):
     (["run", "vesta-j2", "--trials", "0"], "trials"),
     (["run", "vesta-j2", "--workers", "0"], "--workers"),
     (["run", "vesta-j2", "--trials", "1", "--out", "/no/such/folder/r.json"], "does not exist"),
+    (["run", "vesta-j2", "--trials", "1", "--out", "r.txt"], "must end in .json"),
+    (["bench", "--trials", "0"], "--trials"),
+    (["crlb", "vesta-j2", "--samples", "0"], "--samples"),
+    (["simulate", "vesta-j2", "--trial", "-1", "--out", "/tmp/x.csv"], "--trial"),
 ])
 def test_bad_input_is_a_message_not_a_traceback(args, fragment):
     proc = cli(*args, check=False)
@@ -101,15 +146,62 @@ def test_estimate_with_bad_csv(tmp_path):
     scen.write_text(s.model_dump_json())
     proc = cli("estimate", str(scen), "--measurements", str(csv), check=False)
     assert proc.returncode == 2 and "line 2" in proc.stderr
+    csv.write_text("t,range,range_rate\n1,2,3\n")
+    init = tmp_path / "init.json"
+    init.write_text(json.dumps({"x0": [1, 2, 3]}))
+    proc = cli("estimate", str(scen), "--measurements", str(csv), "--initial", str(init), check=False)
+    assert proc.returncode == 2 and "x0: expected shape (12,)" in proc.stderr and "Traceback" not in proc.stderr
 
 
-def test_crlb_json():
+def test_crlb_table_and_json():
     out = json.loads(cli("crlb", "vesta-j2", "--samples", "2", "--json").stdout)
     assert out["J_names"] == ["J2"] and 0 < out["sigma_J_rel_percent_median"][0] < 0.1
+    text = cli("crlb", "vesta-j2", "--samples", "2").stdout
+    assert "1 sigma" in text and "{" not in text
+    row = next(line.split() for line in text.splitlines() if line.startswith("J2 "))
+    assert float(row[2]) == pytest.approx(out["sigma_J_median"][0], rel=1e-2)
 
 
-def test_bench_prints_one_json_object():
-    out = json.loads(cli("bench", "--trials", "1").stdout)
+def test_bench_json_and_table():
+    from liaison.cli import bench_table
+
+    out = json.loads(cli("bench", "--trials", "1", "--json").stdout)
     assert out["preset"] == "vesta-j2" and out["hypotheses"] == 200 and out["steps"] == 100
     assert out["hypothesis_steps_per_second"] > 0 and out["seconds_per_trial"] > 0 and out["peak_memory_mb"] > 0
     assert out["rkn8_max_step_error_km"] < out["rk4x10_max_step_error_km"] < 1e-3 * out["range_sigma_km"]
+    text = bench_table(out)
+    rows = {line[:34].strip(): line[34:].split() for line in text.splitlines()[3:]}
+    assert rows["time per trial (median)"][1] == "s" and rows["throughput"][1] == "hypothesis-steps/s"
+    assert float(rows["time per trial (median)"][0]) == pytest.approx(out["seconds_per_trial"], rel=1e-2)
+    assert "{" not in text
+
+
+def test_run_summary_labels_outlier_trials_and_uses_km(tmp_path):
+    s = small_scenario(steps=12, count=12, trials=4)
+    d = s.model_dump(mode="json")
+    d["convergence"]["J_rel_tolerance"] = {"J2": 1e-9}  # nothing is that close: every trial is an outlier
+    f = tmp_path / "tight.json"
+    f.write_text(json.dumps(d))
+    out = cli("run", str(f), "--quiet").stdout
+    assert "outliers        4  (trial indices: 0, 1, 2, 3)" in out
+    assert "trial 2: J2 off by" in out
+    assert " km" in out and " km/s" in out and " m " not in out and "mm/s" not in out
+
+
+def test_run_summary_shows_protocol_criteria_and_efficiency():
+    """The contract of issue 7 (summary.criteria, summary.efficiency) as the run table shows it."""
+    from liaison.cli import summary_table
+
+    summary = {"n_trials": 10, "n_converged": 9, "convergence_rate": 0.9, "outliers": [7], "outlier_reasons": {"7": "x"},
+               "J_names": ["J2"], "J_true": [0.03], "J_final_mean": [0.03], "J_final_std": [1e-5],
+               "J_rel_error_final_mean": [1e-4], "crlb_sigma_J": [1e-5], "J_rmse_over_crlb": [1.2],
+               "pos_rmse_final_km": [0.1, 0.2], "vel_rmse_final_km_s": [1e-4, 2e-4], "refinements_mean": 4.0,
+               "nees_mean": 12.0, "nis_mean": 2.0, "repairs_total": 0,
+               "criteria": {"nees": {"rate": 0.8, "ci_low": 0.49, "ci_high": 0.94, "outliers": [3, 7]},
+                            "crlb5": {"rate": 1.0, "ci_low": 0.72, "ci_high": 1.0, "outliers": []}},
+               "efficiency": {"J2": {"all": 1.31, "converged": 1.2, "without_catastrophic": 1.1, "catastrophic": 1}}}
+    text = summary_table({"scenario": {"name": "x"}, "seed": 0, "summary": summary, "metrics": {}})
+    lines = text.splitlines()
+    assert next(line for line in lines if line.startswith("nees ")).split() == ["nees", "80.0", "%", "49.0-94.0", "%", "3,", "7"]
+    assert next(line for line in lines if line.startswith("crlb5 ")).split()[-1] == "none"
+    assert next(line for line in lines if line.startswith("J2 ") and "1.31" in line).split() == ["J2", "1.31", "1.2", "1.1", "1"]
