@@ -152,9 +152,10 @@ def main() -> int:
             worker = subprocess.Popen([str(liaison), "worker"], cwd=cwd, env=env)  # default data dir: ./data
             check_service(base, cwd / "data")
         finally:
-            for p in (worker, serve):
+            for name, p in (("worker", worker), ("serve", serve)):
                 if p is not None:
                     stop(p)
+                    step(f"liaison {name} stopped ({p.returncode})")
     step(f"passed in {time.monotonic() - t0:.0f} s")
     return 0
 

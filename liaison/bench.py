@@ -1,6 +1,6 @@
 """Benchmarks: throughput of the bank, and the FilterPy reference it is compared with.
 
-``liaison bench`` prints one JSON object. Figures are wall-clock on a shared machine:
+``liaison bench`` prints a table (``--json``: one JSON object). Figures are wall-clock on a shared machine:
 compare ratios measured in the same run (``--reference``), not absolute numbers across
 runs.
 """
