@@ -81,3 +81,15 @@ def test_docs_are_served_offline(tmp_path):
         js = c.get("/docs-assets/swagger-ui-bundle.js")
         assert js.status_code == 200 and b"SwaggerUIBundle" in js.content
         assert c.get("/docs-assets/swagger-ui.css").status_code == 200
+
+
+def test_dockerfile_installs_the_wheel_not_the_tree():
+    text = (ROOT / "Dockerfile").read_text()
+    assert "pip install -e" not in text and "python -m build --wheel" in text
+    assert 'pip install "${WHEEL}[dask]"' in text
+    runtime = text.split("FROM python:3.11-slim\n", 1)[1]  # the final stage copies only the wheel
+    assert [line for line in runtime.splitlines() if line.startswith("COPY")] == ["COPY --from=build /dist /dist"]
+    for line in text.splitlines():
+        if line.startswith("COPY ") and "--from" not in line:
+            for src in line.split()[1:-1]:
+                assert list(ROOT.glob(src.rstrip("*"))) or (ROOT / src).exists(), src
