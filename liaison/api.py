@@ -125,7 +125,8 @@ def read_measurements(path) -> tuple[np.ndarray, np.ndarray]:
 @dataclass
 class Fit:
     """The filter bank run on one series: the :class:`liaison.estimate.EstimateResult`
-    and views of it. ``sigma_J`` is the 1-sigma weighted spread of the hypotheses."""
+    and views of it. ``sigma_J`` is 1 sigma: the weighted spread of the bank's hypotheses, or
+    the augmented filter's standard deviation after a hand-over (``result.handover_step``)."""
 
     scenario: Scenario
     result: object  # liaison.estimate.EstimateResult
@@ -157,7 +158,7 @@ class Fit:
             "P": _var(("step", "state", "state2"), r.P, "products of state units (km2, km2 s-1, km2 s-2)",
                       "fused state covariance"),
             "J_est": _var(("step", "coefficient"), r.J, "1", "MMSE estimate of the zonal coefficient"),
-            "sigma_J": _var(("step", "coefficient"), r.sigma_J, "1", "weighted spread of the hypotheses (1 sigma)"),
+            "sigma_J": _var(("step", "coefficient"), r.sigma_J, "1", "1-sigma uncertainty (bank spread, or augmented filter after a hand-over)"),
             "psi": _var(("step",), r.psi, "percent", "hypothesis diversity Psi(t)"),
             "nis": _var(("step",), _with_nan_first(r.nis), "1", "normalised innovation squared (NaN at step 0)"),
             "innovation": _var(("step", "measurement"), _with_nan_first(r.innovation),

@@ -212,8 +212,16 @@ def _g(v, digits: int = 4) -> str:
     return "-" if v is None else f"{v:.{digits}g}"
 
 
+def _f2(v) -> str:
+    return "-" if v is None else (f"{v:.2f}" if abs(v) < 1e4 else f"{v:.2e}")
+
+
 def _e(v, digits: int = 2) -> str:
     return "-" if v is None else f"{v:.{digits}e}"
+
+
+def _n(count: int, noun: str) -> str:
+    return f"{count} {noun}{'' if count == 1 else 's'}"
 
 
 def _indices(ix: list) -> str:
@@ -241,29 +249,45 @@ def summary_table(results: dict, elapsed: float | None = None) -> str:
         lines.append(table(["criterion", "pass rate", "95 % interval", "failing trials"],
                            [[name, f"{100 * c['rate']:.1f} %", f"{100 * c['ci_low']:.1f}-{100 * c['ci_high']:.1f} %",
                              _indices(c.get("outliers", []))] for name, c in crit.items()], indent=""))
-    lines += ["", "final estimates (mean and std over all trials; RMSE / CRLB over the converged ones)"]
-    rows = []
-    for c, name in enumerate(s["J_names"]):
-        ratio = (s.get("J_rmse_over_crlb") or [None] * len(s["J_names"]))[c]
-        bound = (s.get("crlb_sigma_J") or [None] * len(s["J_names"]))[c]
-        rows.append([name, f"{s['J_true'][c]:.6e}", f"{s['J_final_mean'][c]:.6e}", f"{s['J_final_std'][c]:.2e}",
-                     f"{100 * s['J_rel_error_final_mean'][c]:.3f} %", _e(bound), _g(ratio, 3)])
-    lines.append(table(["coefficient", "true", "mean estimate", "std over trials", "mean |error|",
-                        "CRLB (1 sigma)", "RMSE / CRLB"], rows, indent=""))
+    bounds = s.get("crlb_sigma_J_median") or s.get("crlb_sigma_J") or [None] * len(s["J_names"])
+    lines += ["", "final estimates (over all trials; CRLB: 1 sigma, median of the trial-matched bounds)"]
+    lines.append(table(["coefficient", "true", "mean estimate", "std over trials", "mean |error|", "CRLB (1 sigma)"],
+                       [[name, f"{s['J_true'][c]:.6e}", f"{s['J_final_mean'][c]:.6e}", f"{s['J_final_std'][c]:.2e}",
+                         f"{100 * s['J_rel_error_final_mean'][c]:.3f} %", _e(bounds[c])]
+                        for c, name in enumerate(s["J_names"])], indent=""))
     eff = s.get("efficiency")
     if isinstance(eff, dict) and eff:
-        lines += ["", "efficiency sqrt(mean z^2), z = (J_final - J_true) / trial-matched CRLB sigma"]
+        lines += ["", "efficiency sqrt(mean z^2), z = (J_final - J_true) / trial-matched CRLB sigma (1 = efficient)"]
         lines.append(table(["coefficient", "all trials", "converged", "without catastrophic", "catastrophic (|z|>10)"],
-                           [[n, _g(e.get("all"), 3), _g(e.get("converged"), 3), _g(e.get("without_catastrophic"), 3),
+                           [[n, _f2(e.get("all")), _f2(e.get("converged")), _f2(e.get("without_catastrophic")),
                              str(e.get("catastrophic", "-"))] for n, e in eff.items()], indent=""))
-    over = results.get("metrics", {}).get("statistics_over", "converged")
-    lines += ["", f"final state RMSE ({over} trials)" if over == "converged" else f"final state RMSE ({over})",
-              table(["", "S/C1", "S/C2"], [
-        ["position", f"{s['pos_rmse_final_km'][0]:.3e} km", f"{s['pos_rmse_final_km'][1]:.3e} km"],
-        ["velocity", f"{s['vel_rmse_final_km_s'][0]:.3e} km/s", f"{s['vel_rmse_final_km_s'][1]:.3e} km/s"]], indent="")]
+    stats = s.get("statistics")
+    if isinstance(stats, dict) and stats:
+        lines += ["", "final state RMSE and mean NEES / NIS per set of trials (km, km/s; NEES 12 dof, NIS 2 dof)"]
+        rows = []
+        for name, st in stats.items():
+            if st is None:
+                rows.append([name, "0"] + ["-"] * 6)
+                continue
+            rows.append([name, str(st["n"])] + [f"{v:.3e}" for v in st["pos_rmse_final_km"]]
+                        + [f"{v:.3e}" for v in st["vel_rmse_final_km_s"]] + [_g(st["anees"], 4), _g(st["anis"], 3)])
+        lines.append(table(["trials", "n", "pos S/C1 km", "pos S/C2 km", "vel S/C1 km/s", "vel S/C2 km/s",
+                            "mean NEES", "mean NIS"], rows, indent=""))
+    else:
+        over = results.get("metrics", {}).get("statistics_over", "converged")
+        lines += ["", f"final state RMSE ({over})", table(["", "S/C1", "S/C2"], [
+            ["position", f"{s['pos_rmse_final_km'][0]:.3e} km", f"{s['pos_rmse_final_km'][1]:.3e} km"],
+            ["velocity", f"{s['vel_rmse_final_km_s'][0]:.3e} km/s", f"{s['vel_rmse_final_km_s'][1]:.3e} km/s"]],
+            indent="")]
+        lines.append(f"mean NEES       {s['nees_mean']:.2f} (12 dof)   mean NIS {s['nis_mean']:.2f} (2 dof)")
     lines.append(f"refinements     {s['refinements_mean']:.2f} per trial")
-    lines.append(f"mean NEES       {s['nees_mean']:.2f} (12 dof)   mean NIS {s['nis_mean']:.2f} (2 dof)   ({over} trials)")
-    lines.append(f"repairs         {s['repairs_total']}   gated steps {s.get('gated_steps_total', 0)}")
+    handed = [t["handover_step"] for t in results.get("trials", []) if t.get("handover_step") is not None]
+    if handed:
+        lines.append(f"hand-over       {len(handed)}/{s['n_trials']} trials to the augmented-state filter "
+                     f"(median step {int(np.median(handed))})")
+    gated = s.get("gated_trials")
+    lines.append(f"repairs         {s['repairs_total']}   gated steps {s.get('gated_steps_total', 0)}"
+                 + (f" (trial indices: {_indices(gated)})" if gated else ""))
     return "\n".join(lines)
 
 
@@ -339,6 +363,7 @@ def estimate_report(res, truth: dict | None) -> dict:
     sig = np.sqrt(np.diagonal(res.P[-1]))
     out = {"measurements": int(res.t.size - 1), "t_final_s": float(res.t[-1]), "refinements": len(res.refine_steps),
            "refine_steps": list(res.refine_steps), "gated_steps": list(res.gated_steps), "repairs": int(res.repairs),
+           "handover_step": getattr(res, "handover_step", None),
            "sigma_kind": "1 sigma", "coefficients": []}
     J_true = (truth or {}).get("J_true") or {}
     for c, name in enumerate(res.J_names):
@@ -358,8 +383,10 @@ def estimate_report(res, truth: dict | None) -> dict:
 
 
 def _estimate_text(r: dict) -> str:
-    lines = [f"{r['measurements']} measurements up to t = {r['t_final_s']:.6g} s; {r['refinements']} grid refinements, "
-             f"{len(r['gated_steps'])} gated steps, {r['repairs']} covariance repairs", ""]
+    lines = [f"{r['measurements']} measurements up to t = {r['t_final_s']:.6g} s; {_n(r['refinements'], 'grid refinement')}, "
+             f"{_n(len(r['gated_steps']), 'gated step')}, {_n(r['repairs'], 'covariance repair')}"
+             + ("" if r.get("handover_step") is None else f"; hand-over to the augmented-state filter after step "
+                                                          f"{r['handover_step']}"), ""]
     known = any("true" in c for c in r["coefficients"])
     headers = ["coefficient", "estimate", "1 sigma"] + (["true", "error", "error / sigma"] if known else [])
     rows = []
@@ -369,7 +396,8 @@ def _estimate_text(r: dict) -> str:
             row += [f"{c['true']:.6e}", f"{c['error']:+.2e}", _g(c["error_over_sigma"], 3)] if "true" in c else ["-"] * 3
         rows.append(row)
     lines.append(table(headers, rows, indent=""))
-    lines.append("(1 sigma: the weighted spread of the bank's hypotheses about the estimate)")
+    lines.append("(1 sigma: the augmented filter's J standard deviation after a hand-over, else the weighted "
+                 "spread of the bank's hypotheses)")
     state_rows = [["position 1 sigma (rss)", f"{r['position_sigma_km'][0]:.3e} km", f"{r['position_sigma_km'][1]:.3e} km"],
                   ["velocity 1 sigma (rss)", f"{r['velocity_sigma_km_s'][0]:.3e} km/s", f"{r['velocity_sigma_km_s'][1]:.3e} km/s"]]
     if "position_error_km" in r:

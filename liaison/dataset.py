@@ -68,29 +68,34 @@ def _flags(trials, K1: int, attr: str) -> np.ndarray:
     return flags
 
 
-def _verdicts(results: dict | None, trials) -> dict[str, xr.Variable]:
-    """Per-trial verdicts: ``converged``/``outlier_reason``, and every protocol criterion
-    (``criteria`` in the results JSON) on the ``criterion`` dimension when present."""
+def _verdicts(trials) -> dict[str, xr.Variable]:
+    """Per-trial verdicts: the headline ``converged``/``outlier_reason``, every protocol
+    criterion (``TrialResult.criteria``) on the ``criterion`` dimension, and the
+    trial-matched Cramer-Rao bound with the final J error in its sigmas."""
     out = {
         "converged": _var(("trial",), np.array([bool(tr.converged) for tr in trials]), "1",
-                          "trial converged (headline verdict)"),
+                          "trial converged (headline verdict of the evaluation protocol)"),
         "outlier_reason": _var(("trial",), np.array([tr.outlier_reason or "" for tr in trials], dtype=str), "1",
                                "why the trial is an outlier (empty when it converged)"),
     }
-    items = (results or {}).get("trials") or []
-    criteria = [it.get("criteria") for it in items]
-    if items and all(isinstance(c, dict) and c for c in criteria):
-        names = list(criteria[0])
-        out["verdict"] = _var(("trial", "criterion"),
-                              np.array([[bool(c[n]["pass"]) for n in names] for c in criteria]), "1",
-                              "trial passes the criterion")
+    criteria = [getattr(tr, "criteria", None) or {} for tr in trials]
+    names = list(criteria[0])
+    if names and all(list(c) == names for c in criteria):
+        out["verdict"] = _var(("trial", "criterion"), np.array([[bool(c[n].passed) for n in names] for c in criteria]),
+                              "1", "trial passes the criterion")
         out["verdict_reason"] = _var(("trial", "criterion"),
-                                     np.array([[c[n].get("reason") or "" for n in names] for c in criteria], dtype=str),
+                                     np.array([[c[n].reason or "" if not c[n].passed else "" for n in names]
+                                               for c in criteria], dtype=str),
                                      "1", "why the criterion failed (empty when it passed)")
         out["_criterion_names"] = names
-    if items and all(it.get("crlb_sigma_J") is not None for it in items):
-        out["crlb_sigma_J"] = _var(("trial", "coefficient"), np.array([it["crlb_sigma_J"] for it in items], float),
-                                   "1", "trial-matched Cramer-Rao bound on the coefficient (1 sigma)")
+    if all(getattr(tr, "crlb_sigma_J", None) is not None for tr in trials):
+        out["crlb_sigma_J"] = _var(("trial", "coefficient"), np.stack([np.asarray(tr.crlb_sigma_J, float) for tr in trials]),
+                                   "1", "trial-matched Cramer-Rao bound on the coefficient (1 sigma; NaN if singular)")
+        out["crlb_z"] = _var(("trial", "coefficient"), np.stack([np.asarray(tr.crlb_z, float) for tr in trials]), "1",
+                             "final J error in trial-matched Cramer-Rao sigmas")
+    if all(hasattr(tr, "handover_step") for tr in trials):
+        out["handover_step"] = _var(("trial",), np.array([int(tr.handover_step) for tr in trials], np.int32), "1",
+                                    "step after which the augmented-state filter took over (-1: never)")
     return out
 
 
@@ -115,7 +120,7 @@ def campaign_dataset(trials, scenario=None, results: dict | None = None, seed: i
     scen_json = (results or {}).get("scenario") or (scenario.model_dump(mode="json") if scenario is not None else None)
     if seed is None:
         seed = (results or {}).get("seed", scen_json.get("seed") if scen_json else None)
-    verdicts = _verdicts(results, trials)
+    verdicts = _verdicts(trials)
     criterion_names = verdicts.pop("_criterion_names", None)
     stack = lambda attr: np.stack([np.asarray(getattr(tr, attr), float) for tr in trials])  # noqa: E731
     data = {
@@ -126,8 +131,10 @@ def campaign_dataset(trials, scenario=None, results: dict | None = None, seed: i
         "J_true": _var(("coefficient",), np.asarray(first.J_true, float), "1", "true zonal coefficient"),
         "J_est": _var(("trial", "step", "coefficient"), stack("J_est"), "1", "MMSE estimate of the zonal coefficient"),
         "sigma_J": _var(("trial", "step", "coefficient"), stack("sigma_J"), "1",
-                        "weighted spread of the hypotheses about the estimate (1 sigma)"),
-        "psi": _var(("trial", "step"), stack("psi"), "percent", "hypothesis diversity Psi(t) = 100 / (N sum w^2)"),
+                        "1-sigma uncertainty (bank: weighted spread of the hypotheses; after a hand-over: the augmented "
+                        "filter's standard deviation)"),
+        "psi": _var(("trial", "step"), stack("psi"), "percent",
+                    "hypothesis diversity Psi(t) = 100 / (N sum w^2) (NaN after a hand-over: no bank)"),
         "nees": _var(("trial", "step"), stack("nees"), "1", "normalised estimation error squared of the fused state",
                      degrees_of_freedom=12),
         "nis": _var(("trial", "step"), np.stack([_with_nan_first(tr.nis) for tr in trials]), "1",

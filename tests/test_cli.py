@@ -179,13 +179,18 @@ def test_bench_json_and_table():
 def test_run_summary_labels_outlier_trials_and_uses_km(tmp_path):
     s = small_scenario(steps=12, count=12, trials=4)
     d = s.model_dump(mode="json")
-    d["convergence"]["J_rel_tolerance"] = {"J2": 1e-9}  # nothing is that close: every trial is an outlier
-    f = tmp_path / "tight.json"
+    d["estimator"]["handover"] = "none"
+    d["mmae"]["grids"]["J2"].update(min=0.05, max=0.08)  # the truth (0.0318) is off the grid: every trial fails
+    f = tmp_path / "off-grid.json"
     f.write_text(json.dumps(d))
     out = cli("run", str(f), "--quiet").stdout
     assert "outliers        4  (trial indices: 0, 1, 2, 3)" in out
-    assert "trial 2: J2 off by" in out
+    assert "trial 2: nees: " in out and "crlb5: J2 off by" in out
+    crlb5 = next(line for line in out.splitlines() if line.startswith("crlb5 "))
+    assert crlb5.split()[1:3] == ["0.0", "%"] and crlb5.endswith("0, 1, 2, 3")
     assert " km" in out and " km/s" in out and " m " not in out and "mm/s" not in out
+    stats = {line.split()[0]: line.split() for line in out.splitlines() if line.startswith(("all ", "converged "))}
+    assert stats["all"][1] == "4" and stats["converged"][1:3] == ["0", "-"]
 
 
 def test_run_summary_shows_protocol_criteria_and_efficiency():
@@ -199,9 +204,14 @@ def test_run_summary_shows_protocol_criteria_and_efficiency():
                "nees_mean": 12.0, "nis_mean": 2.0, "repairs_total": 0,
                "criteria": {"nees": {"rate": 0.8, "ci_low": 0.49, "ci_high": 0.94, "outliers": [3, 7]},
                             "crlb5": {"rate": 1.0, "ci_low": 0.72, "ci_high": 1.0, "outliers": []}},
-               "efficiency": {"J2": {"all": 1.31, "converged": 1.2, "without_catastrophic": 1.1, "catastrophic": 1}}}
+               "efficiency": {"J2": {"all": 1.31, "converged": 1.2, "without_catastrophic": 1.1, "catastrophic": 1}},
+               "statistics": {"all": {"n": 10, "pos_rmse_final_km": [0.1, 0.2], "vel_rmse_final_km_s": [1e-4, 2e-4],
+                                      "anees": 12.5, "anis": 2.01}, "crlb5": None}}
     text = summary_table({"scenario": {"name": "x"}, "seed": 0, "summary": summary, "metrics": {}})
     lines = text.splitlines()
     assert next(line for line in lines if line.startswith("nees ")).split() == ["nees", "80.0", "%", "49.0-94.0", "%", "3,", "7"]
     assert next(line for line in lines if line.startswith("crlb5 ")).split()[-1] == "none"
-    assert next(line for line in lines if line.startswith("J2 ") and "1.31" in line).split() == ["J2", "1.31", "1.2", "1.1", "1"]
+    assert next(line for line in lines if line.startswith("J2 ") and "1.31" in line).split() == ["J2", "1.31", "1.20", "1.10", "1"]
+    assert next(line for line in lines if line.startswith("all ")).split() == [
+        "all", "10", "1.000e-01", "2.000e-01", "1.000e-04", "2.000e-04", "12.5", "2.01"]
+    assert any(line.split()[:3] == ["crlb5", "0", "-"] for line in lines)  # an empty set

@@ -38,6 +38,9 @@ def test_dims_coords_and_units_everywhere(campaign):
         assert var.attrs.get("units") and var.attrs.get("long_name"), name
     assert json.loads(ds.attrs["scenario_json"]) == campaign.scenario.model_dump(mode="json")
     assert ds.attrs["seed"] == 4 and ds.attrs["engine_version"] == liaison.__version__
+    assert list(ds["criterion"].values) == ["rule", "paper_3sigma", "nees", "crlb5", "converged"]
+    np.testing.assert_array_equal(ds["verdict"].sel(criterion="converged").values, ds["converged"].values)
+    assert ds["crlb_sigma_J"].dims == ("trial", "coefficient") and (ds["crlb_sigma_J"].values > 0).all()
 
 
 def test_dataset_holds_the_trials_numbers(campaign):
@@ -89,6 +92,15 @@ def _check_same_numbers(ds: xr.Dataset, results: dict) -> None:
         assert int(ds["n_refinements"].values[i]) == item["n_refinements"]
         err = ds["x_est"].values[i, -1] - ds["x_true"].values[i, -1]
         assert [float(np.linalg.norm(err[0:3])), float(np.linalg.norm(err[6:9]))] == item["pos_err_final_km"]
+        assert ds["nees"].values[i].tolist() == item["nees"]
+        assert [None if np.isnan(v) else v for v in ds["crlb_sigma_J"].values[i].tolist()] == item["crlb_sigma_J"]
+        names = [str(n) for n in ds["criterion"].values]
+        assert names == list(item["criteria"])
+        for k, name in enumerate(names):
+            assert bool(ds["verdict"].values[i, k]) == item["criteria"][name]["pass"]
+            if not item["criteria"][name]["pass"]:
+                assert str(ds["verdict_reason"].values[i, k]) == item["criteria"][name]["reason"]
+        assert int(ds["handover_step"].values[i]) == (-1 if item["handover_step"] is None else item["handover_step"])
     assert ds["t"].values.tolist() == results["metrics"]["t"]
     assert json.loads(ds.attrs["summary_json"])["J_final_mean"] == results["summary"]["J_final_mean"]
     assert json.loads(ds.attrs["scenario_json"]) == results["scenario"] and ds.attrs["seed"] == results["seed"]

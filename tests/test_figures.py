@@ -15,7 +15,7 @@ from liaison import figures
 def campaign():
     s = small_scenario(steps=10, count=12, trials=4)
     d = s.model_dump()
-    d["convergence"].update(J_rel_tolerance={"J2": 2e-3}, state_sigma_bound=10.0)  # trial 2 is an outlier
+    d["convergence"].update(J_rel_tolerance={"J2": 2e-3}, state_sigma_bound=10.0)
     return liaison.run(d, seed=3)
 
 
@@ -30,7 +30,7 @@ def _y(fig, name):
 
 def test_the_campaign_has_both_verdicts(campaign):
     conv = [t.converged for t in campaign.trials]
-    assert any(conv) and not all(conv)  # so the selection below is exercised
+    assert any(conv) and not all(conv)  # (seeded) so the converged-trials selection below is exercised
 
 
 def test_rmse_and_bounds_equal_the_json_metrics(campaign, ds):
