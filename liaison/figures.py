@@ -57,10 +57,24 @@ def _hours(ds) -> np.ndarray:
     return ds["t"].values / HOUR_S
 
 
-def statistics_trials(ds):
-    """The trials the time-series statistics use: the converged ones, else all."""
-    conv = ds["converged"].values.astype(bool)
-    return ds.isel(trial=np.flatnonzero(conv)) if conv.any() else ds
+SETS = ("converged", "all", "crlb5")  # as liaison.metrics.SETS
+
+
+def statistics_trials(ds, over: str = "converged"):
+    """The trials a figure's statistics use: ``over`` = "converged" (the headline verdict,
+    as the paper; all trials if none converged), "all", or "crlb5" (J within 5
+    trial-matched sigmas: a selection blind to the filter's covariance)."""
+    if over == "all":
+        return ds
+    if over == "converged":
+        keep = ds["converged"].values.astype(bool)
+        return ds.isel(trial=np.flatnonzero(keep)) if keep.any() else ds
+    if over == "crlb5":
+        keep = ds["verdict"].sel(criterion="crlb5").values.astype(bool)
+        if not keep.any():
+            raise ValueError("no trial passes crlb5")
+        return ds.isel(trial=np.flatnonzero(keep))
+    raise ValueError(f"over must be one of {', '.join(SETS)}, got {over!r}")
 
 
 def _rmse(err: np.ndarray) -> np.ndarray:
@@ -76,19 +90,19 @@ def _jname(n) -> str:
     return JLABEL.get(str(n), str(n))
 
 
-def rmse_state(ds, kind: str = "position") -> go.Figure:
+def rmse_state(ds, kind: str = "position", over: str = "converged") -> go.Figure:
     """Position (km) or velocity (km/s) RMSE per spacecraft over the trials, log axis."""
     off, unit = {"position": (0, "km"), "velocity": (3, "km/s")}[kind]
-    err, t = _err(statistics_trials(ds)), _hours(ds)
+    err, t = _err(statistics_trials(ds, over)), _hours(ds)
     fig = go.Figure([go.Scatter(x=t, y=_rmse(err[..., sc * 6 + off:sc * 6 + off + 3]), name=f"S/C {sc + 1}",
                                 mode="lines", line={"color": COLORS[sc]}) for sc in (0, 1)])
     return _layout(fig, f"{kind.capitalize()} RMSE per spacecraft", xaxis=_axis(TIME_AXIS),
                    yaxis=_log_axis(f"{kind} RMSE ({unit})"))
 
 
-def rmse_J(ds) -> go.Figure:
+def rmse_J(ds, over: str = "converged") -> go.Figure:
     """RMSE of each estimated coefficient over the trials, log axis."""
-    s, t = statistics_trials(ds), _hours(ds)
+    s, t = statistics_trials(ds, over), _hours(ds)
     err = s["J_est"].values - s["J_true"].values
     names = [str(n) for n in ds["coefficient"].values]
     fig = go.Figure([go.Scatter(x=t, y=_rmse(err[..., c:c + 1]), name=f"{_jname(n)} RMSE", mode="lines",
@@ -111,11 +125,11 @@ def _bounds_traces(fig, t, trials_err, est3, emp3, row, first, est_color=GREEN):
                                  line={"color": PINK, "width": 2, "dash": "dash"}), row=row, col=1)
 
 
-def state_consistency(ds, spacecraft: int = 1, kind: str = "position") -> go.Figure:
+def state_consistency(ds, spacecraft: int = 1, kind: str = "position", over: str = "converged") -> go.Figure:
     """Errors of every statistics trial (gray) with the estimated ±3σ (mean over trials of
     3 sqrt(P_ii)) and the empirical ±3σ (3 x std over trials of the error), x, y, z."""
     off, unit = {"position": (0, "km"), "velocity": (3, "km/s")}[kind]
-    s, t = statistics_trials(ds), _hours(ds)
+    s, t = statistics_trials(ds, over), _hours(ds)
     err = _err(s)
     sig = np.sqrt(np.diagonal(s["P"].values, axis1=-2, axis2=-1))
     fig = make_subplots(rows=3, cols=1, shared_xaxes=True, vertical_spacing=0.04)
@@ -129,10 +143,10 @@ def state_consistency(ds, spacecraft: int = 1, kind: str = "position") -> go.Fig
     return _layout(fig, f"S/C {spacecraft} {kind} error and ±3σ bounds (x, y, z)", height=720)
 
 
-def J_consistency(ds) -> go.Figure:
+def J_consistency(ds, over: str = "converged") -> go.Figure:
     """Error of the MMSE estimate of each coefficient per trial with estimated (mean of
     3 sigma_J) and empirical ±3σ bounds."""
-    s, t = statistics_trials(ds), _hours(ds)
+    s, t = statistics_trials(ds, over), _hours(ds)
     names = [str(n) for n in ds["coefficient"].values]
     err = s["J_est"].values - s["J_true"].values
     sig = s["sigma_J"].values
@@ -165,19 +179,19 @@ def _band_figure(t, mean, band, dof, label, title) -> go.Figure:
     return _layout(fig, title, xaxis=_axis(TIME_AXIS), yaxis=_log_axis(label))
 
 
-def nees(ds) -> go.Figure:
+def nees(ds, over: str = "converged") -> go.Figure:
     """Average NEES of the fused state over the statistics trials with its 95 % chi-square band."""
-    s = statistics_trials(ds)
+    s = statistics_trials(ds, over)
     return _band_figure(_hours(ds), s["nees"].values.mean(axis=0), _chi2_band(12, s.sizes["trial"]), 12, "NEES",
-                        f"Average NEES over {s.sizes['trial']} trials (12 dof) and its 95 % band")
+                        f"Average NEES over {s.sizes['trial']} {over} trials (12 dof) and its 95 % band")
 
 
-def nis(ds) -> go.Figure:
+def nis(ds, over: str = "converged") -> go.Figure:
     """Average NIS of the fused innovation over the statistics trials (steps 1..K) with its band."""
-    s = statistics_trials(ds)
+    s = statistics_trials(ds, over)
     t = _hours(ds)[1:]
     return _band_figure(t, s["nis"].values[:, 1:].mean(axis=0), _chi2_band(2, s.sizes["trial"]), 2, "NIS",
-                        f"Average NIS over {s.sizes['trial']} trials (2 dof) and its 95 % band")
+                        f"Average NIS over {s.sizes['trial']} {over} trials (2 dof) and its 95 % band")
 
 
 def psi(ds, trial: int | None = None) -> go.Figure:
@@ -222,13 +236,14 @@ def orbits(ds, trial: int | None = None) -> go.Figure:
                           "zaxis": _scene_axis("z (km)"), "aspectmode": "data"})
 
 
-def all_figures(ds) -> dict[str, go.Figure]:
-    """Every figure, keyed by name (the order of the dashboard's job page)."""
-    figs = {"rmse_position": rmse_state(ds, "position"), "rmse_velocity": rmse_state(ds, "velocity"),
-            "rmse_J": rmse_J(ds)}
+def all_figures(ds, over: str = "converged") -> dict[str, go.Figure]:
+    """Every figure, keyed by name (the order of the dashboard's job page); the statistics
+    over the ``over`` set of trials (see :func:`statistics_trials`)."""
+    figs = {"rmse_position": rmse_state(ds, "position", over), "rmse_velocity": rmse_state(ds, "velocity", over),
+            "rmse_J": rmse_J(ds, over)}
     for sc in (1, 2):
         for kind in ("position", "velocity"):
-            figs[f"consistency_sc{sc}_{kind}"] = state_consistency(ds, sc, kind)
-    figs.update(consistency_J=J_consistency(ds), nees=nees(ds), nis=nis(ds), psi=psi(ds),
+            figs[f"consistency_sc{sc}_{kind}"] = state_consistency(ds, sc, kind, over)
+    figs.update(consistency_J=J_consistency(ds, over), nees=nees(ds, over), nis=nis(ds, over), psi=psi(ds),
                 refinements=refinement_histogram(ds), orbits=orbits(ds))
     return figs

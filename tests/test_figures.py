@@ -73,10 +73,24 @@ def test_psi_refinements_orbits_and_all(campaign, ds):
     figs = figures.all_figures(ds)
     assert len(figs) == 13 and all(isinstance(f, go.Figure) for f in figs.values())
     assert all(f.layout.title.text for f in figs.values())
-    figs["nees"].to_json()  # serialisable (what write_html / the dashboard would take)
+    for f in figs.values():
+        assert "NaN" not in f.to_json()  # serialisable to strict JSON (Psi is NaN after a hand-over)
 
 
 def test_figures_from_a_netcdf_file(campaign, tmp_path):
     path = campaign.to_netcdf(tmp_path / "c.nc")
     ds = liaison.open_results(path)
     np.testing.assert_allclose(_y(figures.nees(ds), "average NEES"), campaign.results["metrics"]["nees"], rtol=1e-12)
+
+
+@pytest.mark.parametrize("over", ["all", "crlb5"])
+def test_every_statistics_set_matches_the_json(campaign, ds, over):
+    M = campaign.results["metrics"]["sets"][over]
+    np.testing.assert_allclose(_y(figures.nees(ds, over), "average NEES"), M["nees"], rtol=1e-12)
+    np.testing.assert_allclose(_y(figures.rmse_state(ds, "position", over), "S/C 2"), M["rmse_pos"][1], rtol=1e-12)
+    assert over in figures.nees(ds, over).layout.title.text
+
+
+def test_unknown_set_is_refused(ds):
+    with pytest.raises(ValueError, match="over must be one of"):
+        figures.nees(ds, "best")
