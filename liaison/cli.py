@@ -509,6 +509,10 @@ def cmd_bench(args) -> int:
 
 
 def cmd_serve(args) -> int:
+    if args.workers is not None and args.workers < 0:
+        raise InputError("--workers must be >= 0 (0 = API only)")
+    if not 1 <= args.port <= 65535:
+        raise InputError(f"--port {args.port}: must be in 1-65535")
     from app.cli import serve
 
     return serve(host=args.host, port=args.port, data_dir=args.data_dir, workers=args.workers, demo=args.demo)

@@ -119,6 +119,8 @@ def test_simulate_then_estimate_from_csv(tmp_path):
     (["bench", "--trials", "0"], "--trials"),
     (["crlb", "vesta-j2", "--samples", "0"], "--samples"),
     (["simulate", "vesta-j2", "--trial", "-1", "--out", "/tmp/x.csv"], "--trial"),
+    (["serve", "--workers", "-1"], "--workers"),
+    (["serve", "--port", "70000"], "--port"),
 ])
 def test_bad_input_is_a_message_not_a_traceback(args, fragment):
     proc = cli(*args, check=False)
