@@ -2,7 +2,8 @@
 
 1. build the wheel from this checkout;
 2. install it into a fresh venv outside the checkout (no extras);
-3. from an empty folder there: ``liaison serve --workers 0`` and one ``liaison worker``
+3. from an empty folder there: ``python -m app.cli migrate`` (compose's one-shot service),
+   ``liaison serve --workers 0`` and one ``liaison worker``
    (so the job succeeds only if the worker joined the server's database);
 4. over HTTP: the dashboard page, a static asset, plotly.js, the offline /docs assets;
    a small job, until it succeeds; its results.nc, opened with plain xarray.
@@ -143,6 +144,9 @@ def main() -> int:
         port = free_port()
         env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "LIAISON_DATA_DIR")}
         env.update(LIAISON_LEASE_S="5", LIAISON_POLL_S="0.2", LIAISON_LOG_LEVEL="WARNING")
+        # docker-compose's one-shot `migrate` service, then `liaison serve` (which finds the schema at head)
+        run([str(work / "venv" / "bin" / "python"), "-m", "app.cli", "migrate"], cwd=cwd, env=env)
+        step("python -m app.cli migrate applied the packaged migrations")
         serve = subprocess.Popen([str(liaison), "serve", "--port", str(port), "--workers", "0"], cwd=cwd, env=env)
         worker = None
         try:
