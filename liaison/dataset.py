@@ -96,6 +96,9 @@ def _verdicts(trials) -> dict[str, xr.Variable]:
     if all(hasattr(tr, "handover_step") for tr in trials):
         out["handover_step"] = _var(("trial",), np.array([int(tr.handover_step) for tr in trials], np.int32), "1",
                                     "step after which the augmented-state filter took over (-1: never)")
+    if all(hasattr(tr, "stop_step") for tr in trials):
+        out["stop_step"] = _var(("trial",), np.array([int(tr.stop_step) for tr in trials], np.int32), "1",
+                                "step at which the stop rule ended the grid refinements (-1: never)")
     return out
 
 

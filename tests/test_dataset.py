@@ -101,6 +101,7 @@ def _check_same_numbers(ds: xr.Dataset, results: dict) -> None:
             if not item["criteria"][name]["pass"]:
                 assert str(ds["verdict_reason"].values[i, k]) == item["criteria"][name]["reason"]
         assert int(ds["handover_step"].values[i]) == (-1 if item["handover_step"] is None else item["handover_step"])
+        assert int(ds["stop_step"].values[i]) == (-1 if item["stop_step"] is None else item["stop_step"])
     assert ds["t"].values.tolist() == results["metrics"]["t"]
     assert json.loads(ds.attrs["summary_json"])["J_final_mean"] == results["summary"]["J_final_mean"]
     assert json.loads(ds.attrs["scenario_json"]) == results["scenario"] and ds.attrs["seed"] == results["seed"]
