@@ -503,6 +503,12 @@ def cmd_bench(args) -> int:
 
     if args.trials < 1:
         raise InputError("--trials must be at least 1")
+    if args.reference:
+        try:
+            import filterpy  # noqa: F401
+        except ImportError:
+            raise InputError("--reference times FilterPy, which is not installed: pip install filterpy "
+                             "(or the test extra, liaison[test])") from None
     out = run_bench(args.preset, trials=args.trials, reference=args.reference)
     print(json.dumps(out) if args.json else bench_table(out))
     return 0

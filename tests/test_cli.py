@@ -217,3 +217,10 @@ def test_run_summary_shows_protocol_criteria_and_efficiency():
     assert next(line for line in lines if line.startswith("all ")).split() == [
         "all", "10", "1.000e-01", "2.000e-01", "1.000e-04", "2.000e-04", "12.5", "2.01"]
     assert any(line.split()[:3] == ["crlb5", "0", "-"] for line in lines)  # an empty set
+
+
+def test_bench_reference_without_filterpy_is_a_message():
+    code = ("import sys; sys.modules['filterpy'] = None  # as in the lean install\n"
+            "from liaison.cli import main; sys.exit(main(['bench', '--reference', '--trials', '1']))")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "pip install filterpy" in proc.stderr and "Traceback" not in proc.stderr

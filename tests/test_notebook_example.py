@@ -15,5 +15,5 @@ def test_notebook_example_runs(tmp_path, monkeypatch, capsys):
         exec(compile(code, f"{DOC.name} block {i + 1}", "exec"), ns)
     out = capsys.readouterr().out
     assert "<Campaign vesta-j2: 3 trials, seed 1" in out and "(1 sigma)" in out
-    assert (tmp_path / "vesta.nc").is_file()
+    assert (tmp_path / "vesta.nc").is_file() and (tmp_path / "nees.html").stat().st_size > 1000
     assert ns["fit"].J_names == ["J2"] and ns["ds"].sizes["trial"] == 3
