@@ -98,6 +98,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     offline_docs = _swagger_assets()
     api = FastAPI(
         title="liaison", version=_version(), docs_url=None if offline_docs else "/docs",
+        redoc_url=None,  # served offline by _docs (FastAPI's default page loads ReDoc from a CDN)
         description="Monte Carlo service for LiAISON navigation and asteroid gravity estimation "
                     "(AAS 26-685). Jobs run on a durable SQLite queue; results are reproducible by seed.",
     )
@@ -136,7 +137,7 @@ def _swagger_assets() -> Path | None:
 
 
 def _docs(api: FastAPI, assets: Path) -> None:
-    from fastapi.openapi.docs import get_swagger_ui_html
+    from fastapi.openapi.docs import get_redoc_html, get_swagger_ui_html
 
     api.mount("/docs-assets", StaticFiles(directory=assets), name="docs-assets")
 
@@ -146,6 +147,12 @@ def _docs(api: FastAPI, assets: Path) -> None:
                                    swagger_js_url="/docs-assets/swagger-ui-bundle.js",
                                    swagger_css_url="/docs-assets/swagger-ui.css",
                                    swagger_favicon_url="/docs-assets/favicon.png")
+
+    @api.get("/redoc", include_in_schema=False)
+    def _redoc():
+        return get_redoc_html(openapi_url=api.openapi_url, title="liaison API", with_google_fonts=False,
+                              redoc_js_url="/docs-assets/redoc.standalone.js",
+                              redoc_favicon_url="/docs-assets/favicon.png")
 
 
 def _page(name: str):

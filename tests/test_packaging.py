@@ -81,6 +81,9 @@ def test_docs_are_served_offline(tmp_path):
         js = c.get("/docs-assets/swagger-ui-bundle.js")
         assert js.status_code == 200 and b"SwaggerUIBundle" in js.content
         assert c.get("/docs-assets/swagger-ui.css").status_code == 200
+        redoc = c.get("/redoc")
+        assert redoc.status_code == 200 and "/docs-assets/redoc.standalone.js" in redoc.text
+        assert "https://" not in redoc.text and c.get("/docs-assets/redoc.standalone.js").status_code == 200
 
 
 def test_dockerfile_installs_the_wheel_not_the_tree():
