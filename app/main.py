@@ -15,13 +15,13 @@ from fastapi.middleware.cors import CORSMiddleware
 from fastapi.responses import FileResponse, JSONResponse, PlainTextResponse
 from fastapi.staticfiles import StaticFiles
 
-import app as app_pkg
 from app.api.routes import bodies, events, health, jobs, presets, scenarios
 from app.core.config import Settings, get_settings
 from app.db import make_engine, write_engine
+from app.paths import frontend_dir
 from liaison.scenario import describe_error
 
-FRONTEND = Path(app_pkg.__file__).resolve().parent.parent / "frontend"
+FRONTEND = frontend_dir()
 PAGES = {"/": "index.html", "/compare": "compare.html", "/body": "body.html"}
 
 
@@ -98,6 +98,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     offline_docs = _swagger_assets()
     api = FastAPI(
         title="liaison", version=_version(), docs_url=None if offline_docs else "/docs",
+        redoc_url=None,  # served offline by _docs (FastAPI's default page loads ReDoc from a CDN)
         description="Monte Carlo service for LiAISON navigation and asteroid gravity estimation "
                     "(AAS 26-685). Jobs run on a durable SQLite queue; results are reproducible by seed.",
     )
@@ -126,17 +127,17 @@ def _version() -> str:
 
 
 def _swagger_assets() -> Path | None:
-    """Swagger UI files from the ``swagger-ui-bundle-v2`` package, if installed (offline /docs)."""
+    """Swagger UI 5 files shipped by the ``fastapi-offline`` package (offline /docs)."""
     try:
-        from swagger_ui_bundle import swagger_ui_path
+        import fastapi_offline
     except ImportError:
         return None
-    path = Path(swagger_ui_path)
+    path = Path(fastapi_offline.__file__).resolve().parent / "static"
     return path if (path / "swagger-ui-bundle.js").is_file() else None
 
 
 def _docs(api: FastAPI, assets: Path) -> None:
-    from fastapi.openapi.docs import get_swagger_ui_html
+    from fastapi.openapi.docs import get_redoc_html, get_swagger_ui_html
 
     api.mount("/docs-assets", StaticFiles(directory=assets), name="docs-assets")
 
@@ -145,7 +146,13 @@ def _docs(api: FastAPI, assets: Path) -> None:
         return get_swagger_ui_html(openapi_url=api.openapi_url, title="liaison API",
                                    swagger_js_url="/docs-assets/swagger-ui-bundle.js",
                                    swagger_css_url="/docs-assets/swagger-ui.css",
-                                   swagger_favicon_url="/docs-assets/favicon-32x32.png")
+                                   swagger_favicon_url="/docs-assets/favicon.png")
+
+    @api.get("/redoc", include_in_schema=False)
+    def _redoc():
+        return get_redoc_html(openapi_url=api.openapi_url, title="liaison API", with_google_fonts=False,
+                              redoc_js_url="/docs-assets/redoc.standalone.js",
+                              redoc_favicon_url="/docs-assets/favicon.png")
 
 
 def _page(name: str):

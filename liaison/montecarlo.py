@@ -25,6 +25,9 @@ __all__ = ["Cancelled", "TrialResult", "MonteCarloResult", "run_trial", "run_mon
 _UNJUDGED = protocol.Verdict(False, "not judged (stored before the evaluation protocol)")
 
 
+OPTIONAL_ARRAYS = ("P", "innovation")  # absent from trial files written by older versions
+
+
 @dataclass
 class TrialResult:
     """Arrays of one trial (K steps, nJ estimated coefficients); see docs/engine-api.md."""
@@ -53,6 +56,8 @@ class TrialResult:
     J_final: np.ndarray | None = None  # (nJ,) the pipeline's answer (the smoother's when it runs)
     sigma_J_final: np.ndarray | None = None  # (nJ,)
     stages: dict = field(default_factory=dict)  # "bank"/"handover" -> {"J", "sigma_J", "step"}
+    P: np.ndarray | None = None  # (K+1, 12, 12) full fused covariance, km^2 .. km^2/s^2
+    innovation: np.ndarray | None = None  # (K, 2) fused innovation z - z_hat, km and km/s
 
     @property
     def converged(self) -> bool:
@@ -82,6 +87,8 @@ class TrialResult:
         out = {}
         for f in fields(self):
             v = getattr(self, f.name)
+            if v is None and f.name in OPTIONAL_ARRAYS:
+                continue
             if f.name == "criteria":
                 v = json.dumps({k: c.to_json() for k, c in v.items()})
             elif f.name == "stages":
@@ -91,6 +98,7 @@ class TrialResult:
 
     @classmethod
     def from_arrays(cls, d) -> "TrialResult":
+        """Rebuild from :meth:`to_arrays`; files written before ``P`` existed give ``P=None``."""
         kw = {f.name: np.asarray(d[f.name]) for f in fields(cls) if f.name in d}
         kw["index"], kw["repairs"] = int(kw["index"]), int(kw["repairs"])
         kw["J_names"] = [str(n) for n in kw["J_names"]]
@@ -163,6 +171,7 @@ def run_trial(scenario: Scenario, trial_index: int, seed: int | None = None,
         handover_step=-1 if est.handover_step is None else int(est.handover_step), stages=est.stages,
         stop_step=-1 if est.stop_step is None else int(est.stop_step),
         J_final=est.J_final, sigma_J_final=est.sigma_J_final,
+        P=est.P, innovation=est.innovation,
     )
     result.criteria = judge_trial(result, scenario)
     return result
