@@ -137,13 +137,13 @@ class Fit:
 
     @property
     def J(self) -> dict[str, float]:
-        """Final estimate of each coefficient."""
-        return dict(zip(self.J_names, self.result.J[-1].tolist()))
+        """Final estimate of each coefficient (the pipeline's answer: the smoother's when it runs)."""
+        return dict(zip(self.J_names, self.result.J_final.tolist()))
 
     @property
     def sigma_J(self) -> dict[str, float]:
-        """Final 1-sigma spread of each coefficient."""
-        return dict(zip(self.J_names, self.result.sigma_J[-1].tolist()))
+        """Final 1-sigma of each coefficient (the pipeline's answer)."""
+        return dict(zip(self.J_names, self.result.sigma_J_final.tolist()))
 
     def to_xarray(self):
         """Dims ``step``, ``state``, ``state2``, ``coefficient``, ``measurement``; NIS and the

@@ -133,6 +133,9 @@ def campaign_dataset(trials, scenario=None, results: dict | None = None, seed: i
                   "products of state units (km2, km2 s-1, km2 s-2)", "fused state covariance"),
         "J_true": _var(("coefficient",), np.asarray(first.J_true, float), "1", "true zonal coefficient"),
         "J_est": _var(("trial", "step", "coefficient"), stack("J_est"), "1", "MMSE estimate of the zonal coefficient"),
+        "J_final": _var(("trial", "coefficient"), stack("J_final"), "1",
+                        "the pipeline's final answer (the batch smoother's when it runs, else the filter's last step)"),
+        "sigma_J_final": _var(("trial", "coefficient"), stack("sigma_J_final"), "1", "1-sigma of J_final"),
         "sigma_J": _var(("trial", "step", "coefficient"), stack("sigma_J"), "1",
                         "1-sigma uncertainty (bank: weighted spread of the hypotheses; after a hand-over: the augmented "
                         "filter's standard deviation)"),

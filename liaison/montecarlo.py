@@ -53,6 +53,7 @@ class TrialResult:
     criteria: dict = field(default_factory=dict)  # protocol name -> protocol.Verdict
     handover_step: int = -1  # step after which the augmented filter took over, -1: never
     stop_step: int = -1  # step at which the stop rule ended the refinements, -1: never
+    psi_threshold: float = 10.0  # percent, the scenario's refinement threshold
     J_final: np.ndarray | None = None  # (nJ,) the pipeline's answer (the smoother's when it runs)
     sigma_J_final: np.ndarray | None = None  # (nJ,)
     stages: dict = field(default_factory=dict)  # "bank"/"handover" -> {"J", "sigma_J", "step"}
@@ -73,6 +74,16 @@ class TrialResult:
     def crlb_z(self) -> np.ndarray:
         """(nJ,) final J error in trial-matched Cramer-Rao sigmas."""
         return protocol.crlb_z(self.J_final, self.J_true, self.crlb_sigma_J)
+
+    def psi_settled(self, fraction: float = 0.2, threshold: float | None = None) -> float | None:
+        """Share of the last ``fraction`` of the steps with Psi at or above the threshold
+        (None when the bank was not running then: after a hand-over there is no Psi)."""
+        K = self.t.size - 1
+        window = self.psi[K + 1 - max(1, int(np.ceil(fraction * K))):]
+        if not np.all(np.isfinite(window)):
+            return None
+        thr = self.psi_threshold if threshold is None else threshold
+        return float(np.mean(window >= thr))
 
     def stages_json(self) -> dict:
         """Each stage's own final J, sigma_J, step, and J error in trial-matched sigmas."""
@@ -108,6 +119,7 @@ class TrialResult:
                           for k, v in json.loads(str(kw.get("criteria", "{}"))).items()}
         kw["handover_step"] = int(kw.get("handover_step", -1))
         kw["stop_step"] = int(kw.get("stop_step", -1))
+        kw["psi_threshold"] = float(kw.get("psi_threshold", 10.0))
         kw["stages"] = {k: {"J": np.asarray(v["J"], float), "sigma_J": np.asarray(v["sigma_J"], float), "step": v["step"]}
                         for k, v in json.loads(str(kw.get("stages", "{}"))).items()}
         kw.setdefault("J_final", kw["J_est"][-1])
@@ -138,6 +150,7 @@ class TrialResult:
             "crlb_sigma_J": [float(v) if np.isfinite(v) else None for v in self.crlb_sigma_J],
             "crlb_z": [float(v) if np.isfinite(v) else None for v in self.crlb_z],
             "criteria": {name: v.to_json() for name, v in self.criteria.items()},
+            "psi_settled": self.psi_settled(),
             "handover_step": None if self.handover_step < 0 else int(self.handover_step),
             "stop_step": None if self.stop_step < 0 else int(self.stop_step),
             "stages": self.stages_json(),
@@ -170,7 +183,7 @@ def run_trial(scenario: Scenario, trial_index: int, seed: int | None = None,
         crlb_sigma_J=trial_bound(scenario, sim.nu0_deg),
         handover_step=-1 if est.handover_step is None else int(est.handover_step), stages=est.stages,
         stop_step=-1 if est.stop_step is None else int(est.stop_step),
-        J_final=est.J_final, sigma_J_final=est.sigma_J_final,
+        J_final=est.J_final, sigma_J_final=est.sigma_J_final, psi_threshold=float(scenario.mmae.psi_threshold),
         P=est.P, innovation=est.innovation,
     )
     result.criteria = judge_trial(result, scenario)

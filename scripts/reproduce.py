@@ -208,18 +208,29 @@ ARM_LABELS = {
     "paper-rule+gate": "default pipeline, paper's rule, gate 3",
     "paper-rule": "default pipeline, paper's rule, no gate",
 }
+ARM_LABELS["smoother"] = "default pipeline followed by the batch smoother (the ground answer)"
+ARM_LABELS["previous-100"] = "previous default, first 100 trials again (the stop-rule study's baseline, with Psi kept)"
+ARM_LABELS["previous+hold20"] = "previous default with the stop rule: stop refining once Psi held 20 steps"
+ARM_LABELS["previous+shrink2"] = "previous default with the stop rule: stop when a refinement shrinks the span < 2x"
 DEFAULT_ARM = "robust+gate"
+STOP_ARMS = ("previous-100", "previous+hold20", "previous+shrink2")
+STOP_TRIALS = 100  # the stop-rule study runs the first 100 trials of the same seed
 
 
 def arm_scenarios(name: str) -> dict[str, Scenario]:
-    base = get_preset(name)
+    base = edited(get_preset(name), **{"estimator.smoother": False})
+    previous = edited(base, **{"ukf.alpha": 0.01, "estimator.handover": "none"})
     return {
         "paper": paper_method(base),
-        "previous": edited(base, **{"ukf.alpha": 0.01, "estimator.handover": "none"}),
+        "previous": previous,
         "robust+gate": base,
         "robust": edited(base, **{"ukf.close_approach_gate": 0.0}),
         "paper-rule+gate": edited(base, **{"mmae.refinement": "paper"}),
         "paper-rule": edited(base, **{"mmae.refinement": "paper", "ukf.close_approach_gate": 0.0}),
+        "smoother": edited(base, **{"estimator.smoother": True}),
+        "previous-100": previous,
+        "previous+hold20": edited(previous, **{"mmae.stop_rule": {"hold_steps": 20}}),
+        "previous+shrink2": edited(previous, **{"mmae.stop_rule": {"min_shrink": 2.0}}),
     }
 
 
@@ -254,13 +265,14 @@ def run_arm(name: str, arm: str, scenario: Scenario, trials: int, seed: int, wor
 def cached_arms(name: str, trials: int, seed: int, workers: int, cache: Path) -> dict:
     out, twins = {}, {}
     for arm, scenario in arm_scenarios(name).items():
-        path = cache / f"{name}__{arm}__n{trials}__s{seed}.json"
+        n_arm = min(trials, STOP_TRIALS) if arm in STOP_ARMS else trials
+        path = cache / f"{name}__{arm}__n{n_arm}__s{seed}.json"
         if path.exists() and not (arm in GATE_PAIRS.values() and any(
                 not (cache / f"{name}__{a}__n{trials}__s{seed}.json").exists() for a, b in GATE_PAIRS.items() if b == arm)):
             out[arm] = json.loads(path.read_text())
             print(f"{name} {arm}: cached", file=sys.stderr)
             continue
-        out[arm] = run_arm(name, arm, scenario, trials, seed, workers, twins)
+        out[arm] = run_arm(name, arm, scenario, n_arm, seed, workers, twins)
         if arm != DEFAULT_ARM:  # only the default arm's per-trial error series feed figures
             for key in ("err", "J_err"):
                 out[arm]["results"]["metrics"].pop(key, None)
@@ -551,6 +563,57 @@ def render(runs, calibration, args, figs) -> str:
             w(f"| `{name}` | {other} | {pct(R[other]['results']['summary']['criteria']['converged']['rate'])} / "
               f"{pct(R[DEFAULT_ARM]['results']['summary']['criteria']['converged']['rate'])} | "
               f"{t['a_only']} / {t['b_only']} | {t['p']:.3g} | {rtxt} |")
+    w("")
+    w("## The batch smoother: the ground answer\n")
+    w("The `smoother` arm is the default pipeline followed by the batch least-squares fit of (x0, J) over the whole "
+      "pass (`liaison/smoother.py`), on the same trials: its filter stages are the same computation as the default "
+      "arm's, so the rows below compare the onboard answer (bank, then the augmented filter) with the ground one, "
+      "trial by trial. The smoother's own sigma_J is its inverse information at the estimate; its ratio to the "
+      "trial-matched bound (evaluated at the truth) shows how far the bound moves over the error.\n")
+    w("| preset | coefficient | RMS z: bank at hand-over | augmented filter (onboard) | smoother (ground) | catastrophic (onboard / ground) | median sigma_smoother / sigma_CRLB | converged (ground answer) |")
+    w("|---|---|---|---|---|---|---|---|")
+    for name in PRESETS:
+        sm = runs[name]["smoother"]["results"]
+        trials = sm["trials"]
+        for c, j in enumerate(sm["summary"]["J_names"]):
+            def stage_z(stage):
+                z = np.array([np.nan if t["stages"].get(stage) is None or t["stages"][stage]["crlb_z"][c] is None
+                              else t["stages"][stage]["crlb_z"][c] for t in trials])
+                return z
+            zb, zh, zs = stage_z("bank"), stage_z("handover"), stage_z("smoother")
+            rms = lambda z: np.sqrt(np.nanmean(z ** 2))  # noqa: E731
+            ratio = np.nanmedian([t["sigma_J_final"][c] / t["crlb_sigma_J"][c] for t in trials
+                                  if t["crlb_sigma_J"][c]])
+            cat = f"{int(np.sum(~(np.abs(zh) <= 10)))} / {int(np.sum(~(np.abs(zs) <= 10)))}"
+            w(f"| `{name}` | {j} | {rms(zb):.3g} | {rms(zh):.3g} | {rms(zs):.3g} | {cat} | {ratio:.4g} | "
+              f"{rate(sm['summary']['criteria']['converged'])} |")
+    w("")
+    w("## The stop rule: does Psi settle?\n")
+    w(f"The previous default (the bank to the end) with and without a stop rule on its refinements, on the first "
+      f"{min(n, STOP_TRIALS)} trials of the same seed. 'Psi settled' is the share of trials whose Psi stays at or "
+      "above the threshold over the whole last 20 % of the steps. The default pipeline hands over instead, after which "
+      "there is no Psi.\n")
+    w("| preset | arm | refinements (mean) | Psi settled | converged | efficiency J (all trials) | discordant vs no stop rule | p |")
+    w("|---|---|---|---|---|---|---|---|")
+    for name in PRESETS:
+        R = runs[name]
+        m = min(n, STOP_TRIALS)
+        base_v = verdicts(R["previous-100"])[:m]
+        for arm in STOP_ARMS:
+            res = R[arm]["results"]
+            trials = res["trials"][:m]
+            settled = [t.get("psi_settled") for t in trials]
+            settled_txt = "n/a" if any(v is None for v in settled) else pct(np.mean([v == 1.0 for v in settled]))
+            refs = np.mean([t["n_refinements"] for t in trials])
+            v = np.array([t["criteria"]["converged"]["pass"] for t in trials], bool)
+            z = np.array([[np.nan if x is None else x for x in t["crlb_z"]] for t in trials])
+            eff = "/".join(f"{np.sqrt(np.nanmean(z[:, c] ** 2)):.3g}" for c in range(z.shape[1]))
+            if arm == "previous-100":
+                disc, p = "", ""
+            else:
+                t_ = mcnemar(base_v, v)
+                disc, p = f"{t_['a_only']} / {t_['b_only']}", f"{t_['p']:.3g}"
+            w(f"| `{name}` | {arm} | {refs:.2f} | {settled_txt} | {pct(v.mean())} | {eff} | {disc} | {p} |")
     w("")
     w("## Navigation accuracy, over all trials and over the converged ones\n")
     w("| preset | arm | set | trials | final position RMSE S/C 1, 2 (km) | final velocity RMSE S/C 1, 2 (km/s) |")
