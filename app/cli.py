@@ -116,7 +116,7 @@ def queue_demo_job(settings) -> int | None:
     """Queue the default study (vesta-j2, 20 trials) if the database holds no job yet."""
     from sqlalchemy import text
 
-    from app.crud import insert_job
+    from app.lifecycle import insert_job
     from app.db import make_engine
     from liaison import __version__
     from liaison.scenario import get_preset

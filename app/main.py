@@ -8,38 +8,70 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from fastapi import FastAPI, Request
-from fastapi.encoders import jsonable_encoder
-from fastapi.exceptions import RequestValidationError
+import json
+
+from fastapi import FastAPI
 from fastapi.middleware.cors import CORSMiddleware
-from fastapi.responses import FileResponse, JSONResponse, PlainTextResponse
+from fastapi.responses import FileResponse, PlainTextResponse
 from fastapi.staticfiles import StaticFiles
 
 import app as app_pkg
+from app.api import errors
 from app.api.routes import bodies, events, health, jobs, presets, scenarios
 from app.core.config import Settings, get_settings
 from app.db import make_engine, write_engine
-from liaison.scenario import describe_error
 
 FRONTEND = Path(app_pkg.__file__).resolve().parent.parent / "frontend"
 PAGES = {"/": "index.html", "/compare": "compare.html", "/body": "body.html"}
+WRITE_METHODS = {"POST", "PUT", "PATCH", "DELETE"}
+CUSTOM_HEADERS = (b"x-requested-with", b"authorization")  # headers a cross-site page cannot send without a preflight
 
 
-def field_loc(loc) -> list:
-    """``("body", "scenario", "orbits", 0, "e")`` -> ``["scenario", "orbits", 0, "e"]``."""
-    parts = list(loc)
-    if parts and parts[0] in ("body", "query", "path", "header", "cookie") and len(parts) > 1:
-        parts = parts[1:]
-    return parts
+class SameOriginWrites:
+    """Refuse state-changing requests that a cross-site page could send without a preflight.
 
+    A write is refused (403) when the browser says it comes from another site
+    (``Sec-Fetch-Site``) or from an ``Origin`` that is neither this server nor one of
+    ``allowed_origins`` (``LIAISON_CORS_ORIGINS``; empty = same origin only). A write
+    with a body must send it as JSON (415 otherwise); one without a body must carry a
+    custom header (``X-Requested-With``, or ``Authorization``), which no form or simple
+    request can.
+    """
 
-def _validation_payload(exc: RequestValidationError) -> dict:
-    detail = []
-    for err in exc.errors():
-        field, msg = describe_error(field_loc(err.get("loc", ())), err.get("msg", "invalid value"))
-        detail.append({"loc": list(err.get("loc", ())), "field": field, "msg": msg, "type": err.get("type", "")})
-    message = "; ".join(f"{d['field']}: {d['msg']}" if d["field"] else d["msg"] for d in detail)
-    return {"detail": jsonable_encoder(detail), "message": message}
+    def __init__(self, app, allowed_origins: list[str]):
+        self.app, self.allowed = app, {o.rstrip("/") for o in allowed_origins}
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] == "http" and scope["method"] in WRITE_METHODS:
+            refusal = self._refusal(scope)
+            if refusal is not None:
+                code, msg = refusal
+                body = json.dumps({"detail": msg}).encode()
+                await send({"type": "http.response.start", "status": code,
+                            "headers": [(b"content-type", b"application/json"),
+                                        (b"content-length", str(len(body)).encode())]})
+                await send({"type": "http.response.body", "body": body})
+                return
+        await self.app(scope, receive, send)
+
+    def _refusal(self, scope) -> tuple[int, str] | None:
+        h = {k.decode("latin-1").lower(): v.decode("latin-1") for k, v in scope.get("headers", [])}
+        origin = h.get("origin", "").rstrip("/")
+        own = f"{scope.get('scheme', 'http')}://{h.get('host', '')}"
+        allowed = (origin == own) or (origin in self.allowed)
+        if h.get("sec-fetch-site") in ("cross-site", "same-site") and not allowed:
+            return 403, "cross-site write refused: this origin is not allowed (LIAISON_CORS_ORIGINS)"
+        if origin and origin != "null" and not allowed:
+            return 403, f"write from origin {origin} refused: not this server and not in LIAISON_CORS_ORIGINS"
+        if origin == "null":
+            return 403, "write from an opaque origin refused"
+        ctype = h.get("content-type", "").split(";")[0].strip().lower()
+        has_body = h.get("transfer-encoding") or h.get("content-length", "0") not in ("", "0")
+        if has_body and ctype != "application/json":
+            return 415, f"a write's body must be JSON (Content-Type: application/json), not {ctype or 'untyped'}"
+        if not has_body and ctype != "application/json" and not any(k.decode() in h for k in CUSTOM_HEADERS):
+            return 403, "a write without a JSON body needs the header X-Requested-With (cross-site protection)"
+        return None
 
 
 class BodyLimit:
@@ -103,9 +135,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     )
     api.state.settings, api.state.engine, api.state.write_engine = settings, engine, write_engine(engine)
 
-    @api.exception_handler(RequestValidationError)
-    async def _on_validation(_request: Request, exc: RequestValidationError):
-        return JSONResponse(_validation_payload(exc), status_code=422)
+    errors.install(api)
 
     for r in (health, presets, scenarios, jobs, events, bodies):
         api.include_router(r.router)
@@ -115,6 +145,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     if settings.cors_origins:
         api.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins, allow_methods=["*"],
                            allow_headers=["Authorization", "Content-Type", "Last-Event-ID"])
+    api.add_middleware(SameOriginWrites, allowed_origins=settings.cors_origins)
     api.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)
     return api
 

@@ -4,13 +4,13 @@ Tables: ``scenario`` (stored scenario with content sha256), ``job`` (one Monte C
 study), ``task`` (one claimable unit of a job: a trial, or the final aggregation),
 ``event`` (the SSE log; its autoincrement id is the SSE ``id``).
 
-Statuses are plain strings in the database (the words of :class:`Status`) so the raw
-SQL of the queue stays readable; the public models type them with the enum.
+Statuses are stored as the words of :class:`app.lifecycle.Status`; the lifecycle binds
+them as SQL parameters and the public models type them with the enum. Ids are
+AUTOINCREMENT: never reused, so an old id can never name a newer job.
 """
 
 from __future__ import annotations
 
-import enum
 from datetime import datetime, timezone
 from typing import Any, Literal
 
@@ -18,28 +18,15 @@ from pydantic import BaseModel, ConfigDict, Field as PField, model_validator
 from sqlalchemy import Column, ForeignKey, Index, Integer, Text, UniqueConstraint
 from sqlmodel import Field, SQLModel
 
-from liaison.scenario import PRESET_NAMES, Scenario
+from app.lifecycle import Kind, Status, db_now  # noqa: F401  (db_now: re-exported)
+from liaison.scenario import PRESET_NAMES, Scenario, WholeNumber
 
 
-class Status(str, enum.Enum):
-    queued = "queued"
-    running = "running"
-    succeeded = "succeeded"
-    failed = "failed"
-    cancelled = "cancelled"
-
-
-FINAL = (Status.succeeded.value, Status.failed.value, Status.cancelled.value)
 PresetName = Literal[PRESET_NAMES]  # type: ignore[valid-type]
 
 
 def utcnow() -> datetime:
     return datetime.now(timezone.utc)
-
-
-def db_now() -> str:
-    """Now (UTC) in the storage format of SQLAlchemy's SQLite DATETIME, for raw SQL binds."""
-    return datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M:%S.%f")
 
 
 # --- scenarios -------------------------------------------------------------------
@@ -51,6 +38,7 @@ class ScenarioBase(SQLModel):
 
 class ScenarioRecord(ScenarioBase, table=True):
     __tablename__ = "scenario"
+    __table_args__ = {"sqlite_autoincrement": True}
     id: int | None = Field(default=None, primary_key=True)
     content: str = Field(sa_column=Column(Text, nullable=False))  # canonical JSON
     created_at: datetime = Field(default_factory=utcnow)
@@ -83,6 +71,7 @@ class JobBase(SQLModel):
 
 class Job(JobBase, table=True):
     __tablename__ = "job"
+    __table_args__ = {"sqlite_autoincrement": True}
     id: int | None = Field(default=None, primary_key=True)
     status: str = Field(default=Status.queued.value, max_length=16, index=True)
     scenario_id: int | None = Field(
@@ -107,9 +96,9 @@ class JobCreate(BaseModel):
 
     preset: PresetName | None = PField(None, description="a preset name, see GET /api/presets")
     scenario: Scenario | None = PField(None, description="a full scenario (validated)")
-    scenario_id: int | None = PField(None, ge=1, le=2**62, description="a stored scenario, see POST /api/scenarios")
-    trials: int | None = PField(None, ge=1, le=100_000, description="Monte Carlo trials; default: the scenario's")
-    seed: int | None = PField(None, ge=0, le=2**63 - 1, description="master seed; default: the scenario's")
+    scenario_id: WholeNumber | None = PField(None, ge=1, le=2**62, description="a stored scenario, see POST /api/scenarios")
+    trials: WholeNumber | None = PField(None, ge=1, le=100_000, description="Monte Carlo trials; default: the scenario's")
+    seed: WholeNumber | None = PField(None, ge=0, le=2**63 - 1, description="master seed; default: the scenario's")
 
     @model_validator(mode="after")
     def _one_source(self) -> "JobCreate":
@@ -133,6 +122,7 @@ class JobPublic(JobBase):
     progress: Progress
     cancel_requested: bool
     error: str | None
+    storage_error: str | None = PField(None, description="set while the job waits to retry a result write that failed")
     summary: dict[str, Any] | None = None
     created_at: datetime
     started_at: datetime | None
@@ -158,16 +148,19 @@ class Task(SQLModel, table=True):
     __table_args__ = (
         UniqueConstraint("job_id", "kind", "trial_index", name="uq_task_job_kind_index"),
         Index("ix_task_claim", "status", "lease_expires_at"),
+        {"sqlite_autoincrement": True},
     )
     id: int | None = Field(default=None, primary_key=True)
     job_id: int = Field(sa_column=Column(Integer, ForeignKey("job.id", ondelete="CASCADE"), nullable=False, index=True))
-    kind: str = Field(default="trial", max_length=16)
+    kind: str = Field(default=Kind.trial.value, max_length=16)
     trial_index: int
     status: str = Field(default=Status.queued.value, max_length=16)
     worker_id: str | None = Field(default=None, max_length=128)
     lease_expires_at: float | None = None  # unix time, s
     heartbeat_at: float | None = None  # unix time, s
     attempts: int = 0
+    storage_failures: int = 0  # result writes that failed in a row; the task waits before retrying
+    not_before: float | None = None  # unix time, s: not claimable before (storage backoff)
     engine_version: str | None = Field(default=None, max_length=32)
     npz_path: str | None = Field(default=None, max_length=255)
     npz_sha256: str | None = Field(default=None, max_length=64)

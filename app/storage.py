@@ -12,6 +12,7 @@ import io
 import json
 import os
 import shutil
+import time
 import zipfile
 from pathlib import Path
 
@@ -88,6 +89,55 @@ def discard(tmp: Path) -> None:
         tmp.parent.rmdir()  # only if now empty
     except OSError:
         pass
+
+
+def sweep_temp(data_dir: Path, older_than_s: float) -> list[Path]:
+    """Delete ``*.tmp`` files under ``jobs/`` not touched for ``older_than_s`` seconds.
+
+    A worker killed between writing a result's temporary file and publishing it leaves
+    the file behind; no live writer keeps one that long (it publishes right after).
+    """
+    root = data_dir / "jobs"
+    cutoff = time.time() - older_than_s
+    removed = []
+    for tmp in root.glob("*/*.tmp") if root.is_dir() else ():
+        try:
+            if tmp.stat().st_mtime < cutoff:
+                tmp.unlink()
+                removed.append(tmp)
+        except FileNotFoundError:
+            pass
+    return removed
+
+
+def discard_temps_of(data_dir: Path, rel: str) -> list[Path]:
+    """Delete every temporary file of one result (a re-claimed task: its dead writer's)."""
+    final = resolve(data_dir, rel)
+    removed = []
+    for tmp in final.parent.glob(f"{final.name}.*.tmp") if final.parent.is_dir() else ():
+        try:
+            tmp.unlink()
+            removed.append(tmp)
+        except FileNotFoundError:
+            pass
+    return removed
+
+
+def probe_writable(data_dir: Path) -> str | None:
+    """None if a small file can be written under ``data_dir``, else the reason."""
+    probe = data_dir / f".probe-{os.getpid()}.tmp"
+    try:
+        with open(probe, "wb") as f:
+            f.write(b"liaison storage probe\n" * 8)
+            f.flush()
+        return None
+    except OSError as exc:
+        return f"{exc.strerror or exc} ({data_dir})"
+    finally:
+        try:
+            probe.unlink()
+        except OSError:
+            pass
 
 
 def read_verified(data_dir: Path, rel: str | None, sha256: str | None) -> bytes:

@@ -28,17 +28,56 @@ to the information content.
 from __future__ import annotations
 
 import math
-import re
-from typing import Literal
+from typing import Annotated, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic_core import InitErrorDetails, PydanticCustomError
 
 from liaison.bodies import CERES, VESTA
 from liaison.orbits import orbital_period
 
 COEFFICIENTS = ("J2", "J3")
-DEFAULT_BUDGET_HYPOTHESIS_STEPS = 500_000_000  # trials x hypotheses x steps
+DEFAULT_BUDGET_HYPOTHESIS_STEPS = 500_000_000  # trials x hypotheses x steps (check_budget)
+DEFAULT_BUDGET_WORK = 1_000_000_000  # trials x hypotheses x steps x propagator substeps (check_resources)
+DEFAULT_BUDGET_MEMORY_BYTES = 4 * 2**30  # estimated peak memory of one trial, bytes
+DEFAULT_BUDGET_STORED_BYTES = 2 * 2**30  # estimated bytes stored per job, bytes
+# Measured (tracemalloc, vesta-j2, this engine): a trial's peak memory grows by about 8.3 kB per
+# hypothesis and 1.75 kB per step, over a fixed ~16 MB; the constants below round these up.
+MEMORY_PER_HYPOTHESIS_B = 9_000
+MEMORY_PER_STEP_B = 2_000
+MEMORY_BASE_B = 32 * 2**20
+# Stored per trial and step: the .npz arrays (42 + 2 nJ float64 per step), the results
+# JSON's per-trial error series (12 numbers as text) and the live step events.
+STORED_PER_STEP_TEXT_B = 450
+STORED_BASE_B = 2**20
+
+
+class ScenarioError(ValueError):
+    """A scenario (or a job made of it) refused, with the field at fault as data.
+
+    ``loc`` is the path of the field inside the scenario, e.g. ``("orbits", 1)`` or
+    ``("mmae", "grids")``; ``msg`` says what is wrong in plain words.
+    """
+
+    def __init__(self, loc: tuple, msg: str, type: str = "value_error"):
+        super().__init__(f"{'.'.join(map(str, loc))}: {msg}" if loc else msg)
+        self.loc, self.msg, self.type = tuple(loc), msg, type
+
+
+def _located(title: str, loc: tuple, msg: str, value, type: str = "value_error") -> ValidationError:
+    """A pydantic ValidationError at ``loc`` (relative to the model being validated)."""
+    err = PydanticCustomError(type, msg.replace("{", "{{").replace("}", "}}"))
+    return ValidationError.from_exception_data(title, [InitErrorDetails(type=err, loc=loc, input=value)])
+
+
+def _not_bool(v):
+    if isinstance(v, bool):
+        raise ValueError("must be a whole number, not true or false")
+    return v
+
+
+WholeNumber = Annotated[int, BeforeValidator(_not_bool)]  # an int; JSON true/false is refused, not read as 1/0
 
 
 def _finite(v: float) -> float:
@@ -85,8 +124,8 @@ class InitialCovarianceSpec(_Strict):
 class MeasurementNoiseSpec(_Strict):
     """R = diag(range_variance, range_rate_variance)."""
 
-    range_variance: float = Field(0.1 * 0.01**2, gt=0, description="km^2")
-    range_rate_variance: float = Field(0.1 * 0.001**2, gt=0, description="km^2/s^2")
+    range_variance: float = Field(0.1 * 0.01**2, ge=1e-24, description="km^2 (at least 1e-24: sigma 1 nm)")
+    range_rate_variance: float = Field(0.1 * 0.001**2, ge=1e-24, description="km^2/s^2 (at least 1e-24: sigma 1 nm/s)")
 
 
 class ProcessNoiseSpec(_Strict):
@@ -98,7 +137,8 @@ class ProcessNoiseSpec(_Strict):
 class UKFSpec(_Strict):
     """Scaled unscented transform parameters (Wan & van der Merwe 2000)."""
 
-    alpha: float = Field(0.01, gt=0, le=1)
+    alpha: float = Field(0.01, ge=1e-6, le=1, description="sigma-point spread; below 1e-6 the spread "
+                         "alpha^2 (L + kappa) underflows against the state and the weights divide by zero")
     beta: float = Field(2.0, ge=0)
     kappa: float = Field(0.0, ge=-11.0, description="must keep L + kappa > 0 (L = 12)")
     close_approach_gate: float = Field(
@@ -113,17 +153,19 @@ class GridSpec(_Strict):
 
     min: float
     max: float
-    count: int = Field(ge=1, le=10_000)
+    count: WholeNumber = Field(ge=1, le=10_000)
     spacing: Literal["log", "linear"] = "log"
 
     @model_validator(mode="after")
     def _check(self) -> "GridSpec":
         if self.count > 1 and not self.min < self.max:
-            raise ValueError(f"grid is empty or inverted: min ({self.min}) must be below max ({self.max})")
+            raise _located("GridSpec", ("max",), f"grid is empty or inverted: min ({self.min}) must be below "
+                           f"max ({self.max})", self.max)
         if self.count == 1 and self.min != self.max:
-            raise ValueError("a grid of one value needs min == max")
+            raise _located("GridSpec", ("max",), "a grid of one value needs min == max", self.max)
         if self.spacing == "log" and (self.min == 0 or self.max == 0 or (self.min > 0) != (self.max > 0)):
-            raise ValueError("log spacing needs min and max of the same sign and nonzero; use spacing 'linear'")
+            raise _located("GridSpec", ("spacing",), "log spacing needs min and max of the same sign and nonzero; "
+                           "use spacing 'linear'", self.spacing)
         return self
 
     def values(self) -> np.ndarray:
@@ -169,10 +211,10 @@ class MMAESpec(_Strict):
         """Psi >= 100/N always; a threshold at or below it never refines (N = 1: a plain UKF)."""
         floor = 100.0 / self.hypothesis_count
         if self.hypothesis_count > 1 and self.psi_threshold <= floor:
-            raise ValueError(
-                f"psi_threshold {self.psi_threshold}% can never trigger: Psi = 100/(N sum w^2) is at least "
-                f"100/N = {floor:.4g}% for N = {self.hypothesis_count} hypotheses; choose a threshold above it"
-            )
+            raise _located("MMAESpec", ("psi_threshold",),
+                           f"psi_threshold {self.psi_threshold}% can never trigger: Psi = 100/(N sum w^2) is at least "
+                           f"100/N = {floor:.4g}% for N = {self.hypothesis_count} hypotheses; choose a threshold above it",
+                           self.psi_threshold)
         return self
 
 
@@ -211,28 +253,27 @@ class Scenario(_Strict):
     ukf: UKFSpec = UKFSpec()
     mmae: MMAESpec
     duration_periods: float = Field(2.0, gt=0, le=1000, description="duration in periods of spacecraft 1")
-    steps: int = Field(100, ge=1, le=100_000, description="filter steps (measurements after t0)")
+    steps: WholeNumber = Field(100, ge=1, le=100_000, description="filter steps (measurements after t0)")
     truth_coefficients: list[Literal["J2", "J3"]] = Field(["J2"], description="zonal terms in the truth model")
-    propagator_substeps: int = Field(
+    propagator_substeps: WholeNumber = Field(
         2, ge=1, le=100,
         description="RKN8 substeps per filter step; 2 keeps the integration error (3e-11 km per step) below "
         "the paper's process noise (about 2e-9 km per step), 1 does not (3-6e-9 km) and NEES grows",
     )
     convergence: ConvergenceSpec = ConvergenceSpec()
-    trials: int = Field(100, ge=1, le=100_000)
-    seed: int = Field(0, ge=0, le=2**63 - 1)
+    trials: WholeNumber = Field(100, ge=1, le=100_000)
+    seed: WholeNumber = Field(0, ge=0, le=2**63 - 1)
 
     @model_validator(mode="after")
     def _check(self) -> "Scenario":
         for k, orbit in enumerate(self.orbits):
             periapsis = orbit.a * (1 - orbit.e)
             if periapsis <= self.body.radius:
-                raise ValueError(
-                    f"orbits.{k}: periapsis a(1-e) = {periapsis:.6g} km is at or below the surface "
-                    f"(radius {self.body.radius:.6g} km)"
-                )
+                raise _located("Scenario", ("orbits", k),
+                               f"periapsis a(1-e) = {periapsis:.6g} km is at or below the surface "
+                               f"(radius {self.body.radius:.6g} km)", orbit.model_dump())
         if len(set(self.truth_coefficients)) != len(self.truth_coefficients):
-            raise ValueError("truth_coefficients: duplicate entries")
+            raise _located("Scenario", ("truth_coefficients",), "duplicate entries", self.truth_coefficients)
         return self
 
     # --- derived quantities -----------------------------------------------------
@@ -269,8 +310,15 @@ class Scenario(_Strict):
         return (self.trials if trials is None else trials) * self.hypothesis_count * self.steps
 
 
-class BudgetError(ValueError):
-    """A job over the configured compute budget."""
+class BudgetError(ScenarioError):
+    """A job over the configured compute budget (``loc``: the field to change)."""
+
+    def __init__(self, msg: str, loc: tuple = ("trials",)):
+        super().__init__(loc, msg, type="budget_exceeded")
+        self.args = (msg,)
+
+    def __str__(self) -> str:
+        return self.msg
 
 
 def check_budget(scenario: Scenario, trials: int | None = None,
@@ -284,6 +332,45 @@ def check_budget(scenario: Scenario, trials: int | None = None,
             f"= {size:,} hypothesis-steps exceeds the budget of {budget:,}"
         )
     return size
+
+
+def estimated_resources(scenario: Scenario, trials: int | None = None) -> dict[str, int]:
+    """What a job will cost: ``work`` (trials x hypotheses x steps x substeps), the peak
+    ``memory_bytes`` of one trial and the ``stored_bytes`` of the whole job (estimates,
+    from the measured constants above; they err on the large side)."""
+    n = scenario.trials if trials is None else trials
+    K, N, nJ = scenario.steps, scenario.hypothesis_count, len(scenario.estimated)
+    per_step_stored = 8 * (42 + 2 * nJ) + STORED_PER_STEP_TEXT_B
+    return {
+        "work": n * N * K * scenario.propagator_substeps,
+        "memory_bytes": MEMORY_BASE_B + MEMORY_PER_HYPOTHESIS_B * N + MEMORY_PER_STEP_B * (K + 1),
+        "stored_bytes": STORED_BASE_B + n * (K + 1) * per_step_stored,
+    }
+
+
+def _gib(b: float) -> str:
+    return f"{b / 2**30:.3g} GiB"
+
+
+def check_resources(scenario: Scenario, trials: int | None = None, *, work: int = DEFAULT_BUDGET_WORK,
+                    memory_bytes: int = DEFAULT_BUDGET_MEMORY_BYTES,
+                    stored_bytes: int = DEFAULT_BUDGET_STORED_BYTES) -> dict[str, int]:
+    """Raise :class:`BudgetError`, naming the field to change, if the job would need more
+    memory per trial, more work or more storage than allowed; else the estimates."""
+    est = estimated_resources(scenario, trials)
+    n, N, K, sub = (scenario.trials if trials is None else trials), scenario.hypothesis_count, scenario.steps, \
+        scenario.propagator_substeps
+    if est["memory_bytes"] > memory_bytes:
+        raise BudgetError(f"one trial would need about {_gib(est['memory_bytes'])} of memory for {N:,} hypotheses "
+                          f"and {K:,} steps, over the limit of {_gib(memory_bytes)}; use a smaller grid",
+                          loc=("mmae", "grids"))
+    if est["work"] > work:
+        raise BudgetError(f"job too large: {n:,} trials x {N:,} hypotheses x {K:,} steps x {sub} propagator substeps "
+                          f"= {est['work']:,} hypothesis-substeps exceeds the budget of {work:,}", loc=("trials",))
+    if est["stored_bytes"] > stored_bytes:
+        raise BudgetError(f"the job would store about {_gib(est['stored_bytes'])} ({n:,} trials x {K + 1:,} steps), "
+                          f"over the limit of {_gib(stored_bytes)}; use fewer steps or trials", loc=("steps",))
+    return est
 
 
 # --- presets -------------------------------------------------------------------
@@ -337,23 +424,13 @@ def get_preset(name: str) -> Scenario:
         raise KeyError(f"unknown preset {name!r}; known presets: {', '.join(PRESET_NAMES)}") from None
 
 
-_FIELD_IN_MESSAGE = re.compile(r"^([A-Za-z_]\w*(?:\.\w+)*): ")
-
-
 def describe_error(loc, msg: str) -> tuple[str, str]:
     """The field path and plain message of one pydantic error.
 
-    ``loc`` is the error's location tuple, ``msg`` its message. Model-level checks (a
-    periapsis below the surface) name their field at the start of the message
-    ("orbits.1: ..."); that name is moved into the path.
+    ``loc`` is the error's location tuple (every check of this module raises its error
+    at the field at fault, model-level ones too), ``msg`` its message.
     """
-    field = ".".join(str(p) for p in loc)
-    msg = str(msg).removeprefix("Value error, ")
-    m = _FIELD_IN_MESSAGE.match(msg)
-    if m and not field.endswith(m.group(1)):
-        field = f"{field}.{m.group(1)}" if field else m.group(1)
-        msg = msg[m.end():]
-    return field, msg
+    return ".".join(str(p) for p in loc), str(msg).removeprefix("Value error, ")
 
 
 def format_validation_error(exc) -> str:

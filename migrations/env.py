@@ -42,9 +42,25 @@ def run_migrations_online() -> None:
 
 
 def _run(connection) -> None:
-    context.configure(connection=connection, target_metadata=target_metadata, render_as_batch=True)
-    with context.begin_transaction():
-        context.run_migrations()
+    """Run the migrations with foreign keys off, as SQLite's table rebuilds need.
+
+    Batch mode rebuilds a table by copy, drop and rename; with foreign keys on, the drop
+    would cascade (a job's tasks deleted). The pragma only works outside a transaction,
+    so it is set on the raw connection first, then restored.
+    """
+    raw = connection.connection.dbapi_connection
+    in_tx = connection.in_transaction()
+    if not in_tx:
+        raw.execute("PRAGMA foreign_keys=OFF")
+    try:
+        context.configure(connection=connection, target_metadata=target_metadata, render_as_batch=True)
+        with context.begin_transaction():
+            context.run_migrations()
+    finally:
+        if not in_tx:
+            if connection.in_transaction():
+                connection.commit()
+            raw.execute("PRAGMA foreign_keys=ON")
 
 
 if context.is_offline_mode():

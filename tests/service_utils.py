@@ -89,7 +89,8 @@ class Server:
         return stop(self.proc, sig) if self.proc else 0
 
     def client(self, **kw) -> httpx.Client:
-        return httpx.Client(base_url=self.url, timeout=30, **kw)
+        headers = {"X-Requested-With": "tests", **kw.pop("headers", {})}  # body-less writes need a custom header
+        return httpx.Client(base_url=self.url, timeout=30, headers=headers, **kw)
 
 
 @contextmanager

@@ -17,12 +17,13 @@ from app.worker.runner import Worker
 from service_utils import parse_sse, small_scenario
 
 CONTRACT_BODY = {"preset": "vesta-j2", "trials": 2, "seed": 7}
+API_HEADERS = {"X-Requested-With": "tests"}  # body-less writes need a custom header (cross-site protection)
 
 
 def make(tmp_path, **overrides):
     settings = get_settings(data_dir=tmp_path / "data", lease_s=5, poll_s=0.05, flush_s=0.05, **overrides)
     upgrade(settings)
-    return settings, TestClient(create_app(settings))
+    return settings, TestClient(create_app(settings), headers=API_HEADERS)
 
 
 @pytest.fixture
@@ -63,7 +64,7 @@ def test_migration_matches_models_and_sqlite_pragmas(tmp_path):
         assert conn.exec_driver_sql("PRAGMA busy_timeout").scalar() >= 1000
         assert conn.exec_driver_sql("PRAGMA foreign_keys").scalar() == 1
         ver = conn.exec_driver_sql("SELECT version_num FROM alembic_version").scalar()
-    assert ver == "0001"
+    assert ver == "0002"
     upgrade(settings)  # idempotent
 
 
@@ -192,9 +193,9 @@ def test_model_level_error_names_orbit(svc):
 
 
 def test_budget_and_body_limit(tmp_path):
-    settings, c = make(tmp_path, budget_hypothesis_steps=10_000, max_body_bytes=4096)
+    settings, c = make(tmp_path, budget_work=10_000, max_body_bytes=4096)
     with c:
-        r = c.post("/api/jobs", json={"preset": "vesta-j2", "trials": 1})  # 200 x 100 = 20 000
+        r = c.post("/api/jobs", json={"preset": "vesta-j2", "trials": 1})  # 200 x 100 x 2 substeps = 40 000
         assert r.status_code == 422
         assert "budget" in r.json()["message"] and r.json()["detail"][0]["field"] == "trials"
         assert c.post("/api/jobs", json={"scenario": small_scenario(trials=2)}).status_code == 201
@@ -327,11 +328,12 @@ def test_job_results_downloads_and_events(svc):
 
 
 def test_step_events_while_running(tmp_path):
-    """A running trial's steps are logged as events; they are pruned once the trial is stored."""
+    """A running trial's steps are logged as events, and kept once the trial is stored (SSE replays them)."""
     import threading
 
-    from app import crud
+    from app import lifecycle
     from app.db import write_engine
+    from app.lifecycle import Outcome, Stored
     from app.worker.runner import LeaseKeeper
 
     settings, c = make(tmp_path)
@@ -339,7 +341,7 @@ def test_step_events_while_running(tmp_path):
         jid = post_small(c, trials=2)["id"]
         w = Worker(settings)
         with write_engine(w.engine).begin() as conn:
-            task = crud.claim_task(conn, worker_id=w.worker_id, lease_s=5, max_attempts=3, engine_version="x")
+            task = lifecycle.claim(conn, worker_id=w.worker_id, lease_s=5, max_attempts=3, engine_version="x")
         keeper = LeaseKeeper(w.engine, task, w.worker_id, settings, threading.Event())
         step = {"trial": 0, "step": 1, "steps": 10, "t": 1.0, "psi": 50.0, "J": [0.03], "sigma_J": [0.01],
                 "refined": False}
@@ -348,14 +350,17 @@ def test_step_events_while_running(tmp_path):
         con = sqlite3.connect(settings.db_path)
         rows = con.execute("SELECT data FROM event WHERE job_id = ? AND type = 'step'", (jid,)).fetchall()
         assert [json.loads(r[0]) for r in rows] == [step]
+        published = []
+        stored = Stored(rel="x", sha256="0", summary={"index": 0}, publish=lambda: published.append(1))
         with write_engine(w.engine).begin() as conn:
-            status, agg = crud.finish_trial(conn, task=task, worker_id=w.worker_id, npz_rel="x", npz_sha256="0",
-                                            summary={"index": 0}, lease_s=5)
-        assert status == "ok" and agg is None
-        assert con.execute("SELECT COUNT(*) FROM event WHERE type = 'step'").fetchone()[0] == 0
+            outcome, agg = lifecycle.finish(conn, task, Outcome.succeeded, None, worker_id=w.worker_id,
+                                            stored=stored, lease_s=5)
+        assert outcome is Outcome.succeeded and agg is None and published == [1]
+        assert con.execute("SELECT COUNT(*) FROM event WHERE type = 'step'").fetchone()[0] == 1
         with write_engine(w.engine).begin() as conn:  # not the owner any more: nothing is written
-            assert crud.finish_trial(conn, task=task, worker_id="other", npz_rel="x", npz_sha256="0",
-                                     summary={}, lease_s=5)[0] == "lost"
+            assert lifecycle.finish(conn, task, Outcome.succeeded, None, worker_id="other", stored=stored,
+                                    lease_s=5)[0] is Outcome.lost
+        assert published == [1]
 
 
 def test_localhost_by_default_and_cli_flags():
@@ -382,7 +387,7 @@ def test_empty_token_means_no_token(monkeypatch, tmp_path):
 
 
 def test_csv_rows_keep_one_column_per_event_list():
-    from app.api.routes.jobs import _flatten
+    from app.exports import flatten as _flatten
 
     gated = _flatten({"index": 0, "gated_steps": [29, 30], "refine_steps": [3, 40], "refine_times": [695.3]})
     quiet = _flatten({"index": 1, "gated_steps": [], "refine_steps": [], "refine_times": []})

@@ -29,7 +29,7 @@ _mc.run_trial = _faulty
 
 
 def api(data_dir):
-    return TestClient(create_app(get_settings(data_dir=data_dir)))
+    return TestClient(create_app(get_settings(data_dir=data_dir)), headers={"X-Requested-With": "tests"})
 
 
 def submit(client, body) -> int:

@@ -20,7 +20,7 @@ pytestmark = pytest.mark.slow
 
 _DIR = Path(tempfile.mkdtemp(prefix="liaison-schemathesis-"))
 atexit.register(shutil.rmtree, _DIR, True)
-_SETTINGS = get_settings(data_dir=_DIR / "data", budget_hypothesis_steps=2_000_000)
+_SETTINGS = get_settings(data_dir=_DIR / "data", budget_work=4_000_000)
 upgrade(_SETTINGS)
 APP = create_app(_SETTINGS)
 

@@ -13,7 +13,7 @@ from typing import Annotated
 from pydantic import Field, SecretStr, field_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
-from liaison.scenario import DEFAULT_BUDGET_HYPOTHESIS_STEPS
+from liaison.scenario import DEFAULT_BUDGET_MEMORY_BYTES, DEFAULT_BUDGET_STORED_BYTES, DEFAULT_BUDGET_WORK
 
 DB_FILENAME = "liaison.sqlite"
 
@@ -28,7 +28,12 @@ class Settings(BaseSettings):
     dask_scheduler: str | None = Field(None, description="e.g. tcp://host:8786; unset = local execution")
     dask_slots: int | None = Field(None, ge=1, le=1024, description="concurrent trials sent to Dask; default = cluster threads")
     max_body_bytes: int = Field(1_000_000, ge=1024, description="larger request bodies get 413")
-    budget_hypothesis_steps: int = Field(DEFAULT_BUDGET_HYPOTHESIS_STEPS, ge=1, description="trials x hypotheses x steps per job")
+    budget_work: int = Field(DEFAULT_BUDGET_WORK, ge=1,
+                             description="trials x hypotheses x steps x propagator substeps per job")
+    budget_memory_bytes: int = Field(DEFAULT_BUDGET_MEMORY_BYTES, ge=2**20,
+                                     description="estimated peak memory of one trial, bytes (default 4 GiB)")
+    budget_stored_bytes: int = Field(DEFAULT_BUDGET_STORED_BYTES, ge=2**20,
+                                     description="estimated bytes one job stores, bytes (default 2 GiB)")
     max_trials: int = Field(10_000, ge=1, description="trials per job")
     cors_origins: Annotated[list[str], NoDecode] = Field(default_factory=list, description="comma-separated; empty = CORS closed")
     lease_s: float = Field(30.0, gt=0, description="task lease, seconds; a dead worker's task is re-claimed after it")

@@ -1,10 +1,14 @@
 """Worker loop: claim a task, keep its lease alive, run it, record the outcome.
 
-Every claimed task ends in exactly one recorded state (procrastinate style): succeeded,
-failed (message kept), cancelled, released back to the queue (clean shutdown) or, if
-the worker dies, re-claimed by another worker once its lease runs out. Results are
-written only while the worker still owns the task (checked in the same
-``BEGIN IMMEDIATE`` transaction that records them).
+Every claimed task ends in exactly one :class:`app.lifecycle.Outcome`, recorded by
+:func:`app.lifecycle.finish` from the single ``finally`` of :meth:`Worker._run_task`
+(procrastinate style): succeeded, failed (a deterministic failure of the computation,
+its cause kept, not retried), storage_error (the result could not be written: its
+cause kept on the task and shown in ``/api/health``, retried after a bounded
+backoff), stopped (the job was cancelled), released (clean shutdown) or lost (the
+lease went to another worker). A worker that dies is replaced by whoever re-claims its
+task once the lease runs out. Results are written only while the worker still owns
+the task (checked in the same ``BEGIN IMMEDIATE`` transaction that records them).
 """
 
 from __future__ import annotations
@@ -12,25 +16,31 @@ from __future__ import annotations
 import collections
 import json
 import logging
+import math
 import os
 import socket
+import sqlite3
 import threading
 import time
 import traceback
 import uuid
 
 from sqlalchemy import Engine
+from sqlalchemy.exc import OperationalError
 
-from app import crud, storage
+from app import lifecycle, storage
 from app.core.config import Settings
 from app.db import make_engine, write_engine
 from app.executors import Executor, make_executor
+from app.lifecycle import ClaimedTask, Kind, Outcome
 
 log = logging.getLogger("liaison.worker")
 
 SCHEMA_WAIT_S = 120.0  # seconds a worker waits for the migrations to appear
 MAX_STEP_BATCH = 500  # step events written per flush
 PARENT_PID_ENV = "LIAISON_PARENT_PID"  # set by `liaison serve` for the workers it spawns
+LOOP_BACKOFF_S = (0.25, 30.0)  # first and largest wait after a failed claim loop, s
+STORAGE_ERRORS = (OSError, OperationalError, sqlite3.OperationalError)  # full disk, read-only, I/O error, locked
 
 
 def engine_version() -> str:
@@ -39,37 +49,100 @@ def engine_version() -> str:
     return liaison.__version__
 
 
+class NonFiniteResult(ValueError):
+    """A computed result holds NaN or infinity where the results format needs numbers."""
+
+
+def _nonfinite_keys(value, path: str = "") -> list[str]:
+    if isinstance(value, float):
+        return [] if math.isfinite(value) else [path or "value"]
+    if isinstance(value, dict):
+        return [k for key, v in value.items() for k in _nonfinite_keys(v, f"{path}.{key}" if path else str(key))]
+    if isinstance(value, (list, tuple)):
+        return [k for i, v in enumerate(value) for k in _nonfinite_keys(v, f"{path}[{i}]")]
+    return []
+
+
+def check_finite(summary: dict) -> None:
+    """Raise :class:`NonFiniteResult` naming the first non-finite entries of ``summary``."""
+    bad = _nonfinite_keys(summary)
+    if bad:
+        raise NonFiniteResult(f"the result holds non-finite values (NaN or infinity) in {', '.join(bad[:5])}; "
+                              "a true coefficient near zero or an overflow in the scenario can cause this")
+
+
+def describe_failure(task: ClaimedTask, exc: BaseException) -> str:
+    """The message a researcher reads for a deterministic failure of ``task``."""
+    import numpy as np
+
+    from liaison.estimate import DivergenceError
+
+    name = type(exc).__name__
+    if isinstance(exc, NonFiniteResult):
+        why = str(exc)
+    elif isinstance(exc, DivergenceError):
+        why = f"the filter diverged: every hypothesis produced non-finite values ({exc}); check the noise variances and P0"
+    elif isinstance(exc, np.linalg.LinAlgError):
+        why = (f"a covariance matrix stopped being positive definite ({exc}); the noise or covariance "
+               "variances are probably outside a usable range")
+    elif isinstance(exc, (ZeroDivisionError, FloatingPointError, OverflowError)):
+        why = f"a division by zero or an overflow ({exc}); a scenario value is probably at an extreme"
+    else:
+        why = f"{name}: {exc}"
+    return f"{task.what}: {why}"
+
+
+def storage_message(task: ClaimedTask, exc: BaseException) -> str:
+    return f"storage: {task.what}: the result could not be written ({type(exc).__name__}: {exc}); retrying"
+
+
+class _OnceLog:
+    """Logs a repeated failure once with its traceback, then one line per change."""
+
+    def __init__(self):
+        self.last = None
+
+    def __call__(self, what: str, exc: BaseException) -> None:
+        msg = f"{type(exc).__name__}: {exc}"
+        if msg != self.last:
+            log.error("%s: %s\n%s", what, msg, "".join(traceback.format_exception(exc)))
+        else:
+            log.warning("%s again: %s", what, msg)
+        self.last = msg
+
+
 class LeaseKeeper(threading.Thread):
     """Renews one task's lease, flushes its step events and watches for cancellation.
 
-    ``state`` becomes ``"lost"`` (another worker owns the task now) or ``"stop"`` (the
-    job was cancelled, failed or deleted); ``should_stop`` turns True on either, or
-    when the worker is shutting down.
+    ``state`` becomes :attr:`Outcome.lost` (another worker owns the task now) or
+    :attr:`Outcome.stopped` (the job was cancelled, failed or deleted); ``should_stop``
+    turns True on either, or when the worker is shutting down.
     """
 
-    def __init__(self, engine: Engine, task: crud.ClaimedTask, worker_id: str, settings: Settings,
+    def __init__(self, engine: Engine, task: ClaimedTask, worker_id: str, settings: Settings,
                  shutdown: threading.Event, orphaned=lambda: False):
         super().__init__(name=f"lease-{task.task_id}", daemon=True)
         self.engine, self.wengine = engine, write_engine(engine)
         self.task, self.worker_id, self.settings, self.shutdown = task, worker_id, settings, shutdown
         self.orphaned = orphaned
-        self.state = "ok"
+        self.state: Outcome | None = None
         self._steps: collections.deque[dict] = collections.deque()
         self._done = threading.Event()
         self._last_renew = time.monotonic()
+        self._log = _OnceLog()
 
     def push_step(self, event: dict) -> None:
         self._steps.append(event)
 
     def should_stop(self) -> bool:
-        return self.state != "ok" or self.shutdown.is_set()
+        return self.state is not None or self.shutdown.is_set()
 
     def run(self) -> None:
         while not self._done.wait(self.settings.flush_s):
             try:
                 self.tick()
-            except Exception:  # a busy database must not kill the lease thread
-                log.exception("lease tick failed for task %s", self.task.task_id)
+            except Exception as exc:  # a busy or full database must not kill the lease thread
+                self._log(f"lease tick of task {self.task.task_id}", exc)
 
     def tick(self, final: bool = False) -> None:
         self.orphaned()  # sets shutdown: the task is handed back
@@ -79,22 +152,22 @@ class LeaseKeeper(threading.Thread):
             steps.append(self._steps.popleft())
         if not (renew_due or steps):
             with self.engine.connect() as conn:
-                if crud.job_should_stop(conn, job_id=self.task.job_id):
-                    self.state = "stop"
+                if lifecycle.job_should_stop(conn, job_id=self.task.job_id):
+                    self.state = Outcome.stopped
                 conn.rollback()
             return
         with self.wengine.begin() as conn:
-            if not crud.owns(conn, task_id=self.task.task_id, worker_id=self.worker_id):
-                self.state = "lost"
+            if not lifecycle.owns(conn, task_id=self.task.task_id, worker_id=self.worker_id):
+                self.state = Outcome.lost
                 return
-            if crud.job_should_stop(conn, job_id=self.task.job_id):
-                self.state = "stop"
+            if lifecycle.job_should_stop(conn, job_id=self.task.job_id):
+                self.state = Outcome.stopped
                 return
             if steps:
-                crud.add_step_events(conn, job_id=self.task.job_id, steps=steps)
+                lifecycle.add_step_events(conn, job_id=self.task.job_id, steps=steps)
             if renew_due:
-                crud.renew_lease(conn, task_id=self.task.task_id, worker_id=self.worker_id,
-                                 lease_s=self.settings.lease_s)
+                lifecycle.renew_lease(conn, task_id=self.task.task_id, worker_id=self.worker_id,
+                                      lease_s=self.settings.lease_s)
         if renew_due:
             self._last_renew = time.monotonic()
 
@@ -102,7 +175,7 @@ class LeaseKeeper(threading.Thread):
         """Stop the thread; with ``flush`` write the remaining step events first."""
         self._done.set()
         self.join()
-        if flush and self.state == "ok" and self._steps:
+        if flush and self.state is None and self._steps:
             self.tick(final=True)
 
 
@@ -133,6 +206,7 @@ class Worker:
     def run(self, *, idle_exit: bool = False) -> int:
         """Claim and run tasks until ``shutdown`` is set (or, with ``idle_exit``, the queue is empty)."""
         self.wait_for_schema()
+        self.sweep()
         threads = [threading.Thread(target=self._loop, args=(idle_exit,), name=f"slot-{k}", daemon=True)
                    for k in range(1, self.executor.slots)]
         for t in threads:
@@ -143,13 +217,28 @@ class Worker:
         self.executor.close()
         return 0
 
+    def sweep(self) -> None:
+        """Delete temporary result files that a killed writer left behind."""
+        try:
+            for tmp in storage.sweep_temp(self.settings.data_dir, older_than_s=2 * self.settings.lease_s):
+                log.info("removed a stale temporary file %s", tmp)
+        except OSError as exc:
+            log.warning("could not sweep temporary files: %s", exc)
+
     def _loop(self, idle_exit: bool) -> None:
+        failures, report = 0, _OnceLog()
         while not self.shutdown.is_set() and not self.orphaned():
             try:
                 worked = self.run_once()
-            except Exception:
-                log.exception("worker %s: claim failed; retrying", self.worker_id)
-                worked = False
+                failures = 0
+            except Exception as exc:  # the database cannot be read or written: wait longer each time
+                failures += 1
+                report(f"worker {self.worker_id}: claim loop failed ({failures} in a row)", exc)
+                first, cap = LOOP_BACKOFF_S
+                self.shutdown.wait(min(cap, max(first, self.settings.poll_s) * 2 ** (failures - 1)))
+                if idle_exit:
+                    return
+                continue
             if not worked:
                 if idle_exit:
                     return
@@ -170,96 +259,102 @@ class Worker:
     def run_once(self) -> bool:
         """Claim one task and run it to a recorded outcome. False if there was none."""
         with self.wengine.begin() as conn:
-            task = crud.claim_task(conn, worker_id=self.worker_id, lease_s=self.settings.lease_s,
+            task = lifecycle.claim(conn, worker_id=self.worker_id, lease_s=self.settings.lease_s,
                                    max_attempts=self.settings.max_attempts, engine_version=self.version)
         if task is None:
             return False
-        log.info("worker %s claimed %s %s of job %s (attempt %s)", self.worker_id, task.kind,
-                 task.trial_index, task.job_id, task.attempts)
+        log.info("worker %s claimed %s of job %s (attempt %s)", self.worker_id, task.what, task.job_id, task.attempts)
         while task is not None:
             task = self._run_task(task)
         return True
 
     # --- one task ------------------------------------------------------------------
-    def _run_task(self, task: crud.ClaimedTask) -> crud.ClaimedTask | None:
-        """Run one task; returns the job's aggregate task if this worker just claimed it."""
+    def _run_task(self, task: ClaimedTask) -> ClaimedTask | None:
+        """Run one task to its outcome; returns the job's aggregate task if this worker just claimed it."""
         from liaison.montecarlo import Cancelled
 
         keeper = LeaseKeeper(self.engine, task, self.worker_id, self.settings, self.shutdown, self.orphaned)
         keeper.start()
+        outcome, error, pending = Outcome.released, None, None  # released: an interrupt hands the task back
         try:
-            if task.kind == "trial":
-                outcome = self._compute_trial(task, keeper)
-            else:
-                outcome = self._compute_aggregate(task, keeper)
+            if task.attempts > 1:
+                storage.discard_temps_of(self.settings.data_dir, self._rel(task))  # a dead writer's partial file
+            data, summary = self._compute(task, keeper)
+            pending = self._write_temp(task, data, summary)
+            outcome = Outcome.succeeded
         except Cancelled:
-            keeper.finish(flush=False)
-            self._after_stop(task, keeper)
-            return None
+            outcome = keeper.state or Outcome.released
+        except STORAGE_ERRORS as exc:
+            outcome, error = Outcome.storage_error, storage_message(task, exc)
         except Exception as exc:
-            keeper.finish(flush=False)
-            what = f"trial {task.trial_index}" if task.kind == "trial" else "aggregation"
-            message = f"{what}: {type(exc).__name__}: {exc}"
-            log.error("job %s failed: %s\n%s", task.job_id, message, traceback.format_exc())
-            with self.wengine.begin() as conn:
-                if crud.owns(conn, task_id=task.task_id, worker_id=self.worker_id):
-                    crud.fail_job(conn, job_id=task.job_id, task_id=task.task_id, error=message)
-            return None
-        keeper.finish(flush=True)
-        return self._record(task, keeper, outcome)
+            outcome, error = Outcome.failed, describe_failure(task, exc)
+            log.error("job %s failed: %s\n%s", task.job_id, error, traceback.format_exc())
+        finally:
+            keeper.finish(flush=outcome is Outcome.succeeded)
+            next_task = self._finish(task, outcome, error, pending)
+        return next_task
 
-    def _after_stop(self, task, keeper: LeaseKeeper) -> None:
-        with self.wengine.begin() as conn:
-            if keeper.state == "stop":
-                crud.set_task_cancelled(conn, task_id=task.task_id, worker_id=self.worker_id)
-            elif keeper.state == "ok":  # shutting down: hand the task back now
-                crud.release_task(conn, task_id=task.task_id, worker_id=self.worker_id)
-        log.info("task %s of job %s stopped (%s)", task.task_id, task.job_id,
-                 "shutdown" if keeper.state == "ok" else keeper.state)
+    def _rel(self, task: ClaimedTask) -> str:
+        if task.kind is Kind.trial:
+            return storage.trial_rel(task.job_id, task.trial_index)
+        return storage.results_rel(task.job_id)
 
-    def _compute_trial(self, task: crud.ClaimedTask, keeper: LeaseKeeper):
+    def _compute(self, task: ClaimedTask, keeper: LeaseKeeper) -> tuple[bytes, dict]:
+        data, summary = (self._compute_trial if task.kind is Kind.trial else self._compute_aggregate)(task, keeper)
+        check_finite(summary)
+        return data, summary
+
+    def _compute_trial(self, task: ClaimedTask, keeper: LeaseKeeper):
         from liaison.scenario import Scenario
 
         scenario = Scenario.model_validate_json(task.scenario_json)
         result = self.executor.run(scenario, task.trial_index, task.seed,
                                    on_step=keeper.push_step, should_stop=keeper.should_stop)
-        data = storage.npz_bytes(result.to_arrays())
-        return data, result.summary()
+        return storage.npz_bytes(result.to_arrays()), result.summary()
 
-    def _compute_aggregate(self, task: crud.ClaimedTask, keeper: LeaseKeeper):
+    def _compute_aggregate(self, task: ClaimedTask, keeper: LeaseKeeper):
         from liaison.metrics import aggregate
         from liaison.montecarlo import TrialResult
         from liaison.scenario import Scenario
 
         scenario = Scenario.model_validate_json(task.scenario_json)
         with self.engine.connect() as conn:
-            files = crud.trial_files(conn, job_id=task.job_id)
+            files = lifecycle.trial_files(conn, job_id=task.job_id)
         if len(files) != task.trials:
             raise RuntimeError(f"{len(files)} of {task.trials} trials are stored")
         trials = [TrialResult.from_arrays(storage.load_npz(storage.read_verified(self.settings.data_dir, rel, sha)))
                   for _, rel, sha in files]
         results = aggregate(scenario, trials, seed=task.seed)
-        data = json.dumps(results, separators=(",", ":"), allow_nan=False).encode()
+        try:
+            data = json.dumps(results, separators=(",", ":"), allow_nan=False).encode()
+        except ValueError:
+            check_finite(results)
+            raise
         return data, results["summary"]
 
-    def _record(self, task: crud.ClaimedTask, keeper: LeaseKeeper, outcome) -> crud.ClaimedTask | None:
-        data, summary = outcome
-        sha = storage.sha256_bytes(data)
-        rel = storage.trial_rel(task.job_id, task.trial_index) if task.kind == "trial" else storage.results_rel(task.job_id)
+    def _write_temp(self, task: ClaimedTask, data: bytes, summary: dict) -> tuple[lifecycle.Stored, os.PathLike]:
+        rel = self._rel(task)
         tmp = storage.write_temp(self.settings.data_dir, rel, data, tag=f"{os.getpid()}-{task.task_id}-{task.attempts}")
-        next_task = None
+        publish = lambda: storage.publish(tmp, self.settings.data_dir, rel)  # noqa: E731
+        return lifecycle.Stored(rel=rel, sha256=storage.sha256_bytes(data), summary=summary, publish=publish), tmp
+
+    def _finish(self, task: ClaimedTask, outcome: Outcome, error: str | None, pending) -> ClaimedTask | None:
+        """Record ``outcome``; a write that fails here (publishing, the database) becomes a storage error."""
+        stored, tmp = pending if pending is not None else (None, None)
         try:
-            with self.wengine.begin() as conn:
-                if task.kind == "trial":
-                    status, next_task = crud.finish_trial(conn, task=task, worker_id=self.worker_id, npz_rel=rel,
-                                                          npz_sha256=sha, summary=summary,
-                                                          lease_s=self.settings.lease_s)
-                else:
-                    status = crud.finish_aggregate(conn, task=task, worker_id=self.worker_id, results_rel=rel,
-                                                   results_sha256=sha, summary=summary)
-                if status == "ok":
-                    storage.publish(tmp, self.settings.data_dir, rel)  # before commit: never a row without its file
+            try:
+                recorded, next_task = self._record(task, outcome, error, stored)
+            except STORAGE_ERRORS as exc:
+                log.error("job %s: recording %s failed: %s", task.job_id, outcome.value, exc)
+                recorded, next_task = self._record(task, Outcome.storage_error, storage_message(task, exc), None)
         finally:
-            storage.discard(tmp)
-        log.info("task %s (%s %s of job %s): %s", task.task_id, task.kind, task.trial_index, task.job_id, status)
+            if tmp is not None:
+                storage.discard(tmp)
+        log.info("task %s (%s of job %s): %s%s", task.task_id, task.what, task.job_id, recorded.value,
+                 f" ({error})" if error else "")
         return next_task
+
+    def _record(self, task, outcome, error, stored):
+        with self.wengine.begin() as conn:
+            return lifecycle.finish(conn, task, outcome, error, worker_id=self.worker_id, stored=stored,
+                                    lease_s=self.settings.lease_s)

@@ -31,7 +31,6 @@ async def body_field(
     try:
         return await run_in_threadpool(field_maps, mu, radius, J2, J3, plane=plane, extent_radii=extent_radii,
                                        n=n, exaggeration=exaggeration)
-    except ValueError as exc:
-        name = str(exc).split(" ", 1)[0]
-        raise RequestValidationError([{"type": "value_error", "loc": ("query", name), "msg": str(exc),
+    except ValueError as exc:  # the Query bounds above name their field; this is what they cannot see
+        raise RequestValidationError([{"type": "value_error", "loc": ("query",), "msg": str(exc),
                                        "input": None}]) from None

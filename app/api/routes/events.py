@@ -18,8 +18,10 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.sse import EventSourceResponse, ServerSentEvent
 from sqlalchemy import text
 
-from app.api.routes.jobs import ID_MAX
-from app.models import FINAL
+from app.lifecycle import FINAL
+from app.views import ID_MAX
+
+FINAL_WORDS = {s.value for s in FINAL}
 
 router = APIRouter(prefix="/api/jobs", tags=["events"])
 BATCH = 500  # events read per poll
@@ -57,13 +59,13 @@ async def job_events(request: Request, job_id: Annotated[int, Depends(existing_j
     cursor, first = last_event_id or after or 0, True
     while True:
         status, rows = await run_in_threadpool(_poll, engine, job_id, cursor)
-        if status is None or (status in FINAL and not rows):  # deleted, or ended before the cursor
+        if status is None or (status in FINAL_WORDS and not rows):  # deleted, or ended before the cursor
             return
         for r in rows:
             cursor = r.id
             yield ServerSentEvent(event=r.type, id=str(r.id), raw_data=r.data, retry=RETRY_MS if first else None)
             first = False
-            if r.type == "status" and json.loads(r.data).get("status") in FINAL:
+            if r.type == "status" and json.loads(r.data).get("status") in FINAL_WORDS:
                 return
         if len(rows) < BATCH:
             if await request.is_disconnected():
