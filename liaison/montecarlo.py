@@ -93,10 +93,11 @@ def run_trial(scenario: Scenario, trial_index: int, seed: int | None = None,
     scenario : validated :class:`Scenario`;  trial_index : int >= 0
     seed : campaign seed (defaults to ``scenario.seed``)
     on_step : optional callable(dict), each step, with ``"trial"`` added
-    should_stop : optional callable() -> bool; True raises :class:`Cancelled`
+    should_stop : optional callable() -> bool, polled in the simulation and at each filter step;
+        True raises :class:`Cancelled`
     """
     seed = scenario.seed if seed is None else seed
-    sim = simulate(scenario, trial_rng(seed, trial_index))
+    sim = simulate(scenario, trial_rng(seed, trial_index), should_stop=should_stop)
     callback = None if on_step is None else (lambda ev: on_step({"trial": trial_index, **ev}))
     est = estimate(sim.t[1:], sim.z, sim.x0_est, sim.P0, FilterConfig.from_scenario(scenario),
                    on_step=callback, should_stop=should_stop)

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from liaison.dynamics import process_noise, propagate
+from liaison.estimate import Cancelled
 from liaison.measurements import measurement_noise, range_rangerate
 from liaison.orbits import elements_to_cartesian
 from liaison.scenario import Scenario
@@ -63,11 +64,12 @@ def draw_true_anomalies(s: Scenario, rng: np.random.Generator) -> np.ndarray:
     return np.array([o.true_anomaly if o.true_anomaly is not None else d for o, d in zip(s.orbits, drawn)])
 
 
-def simulate(s: Scenario, rng: np.random.Generator) -> Simulation:
+def simulate(s: Scenario, rng: np.random.Generator, should_stop=None) -> Simulation:
     """Truth, measurements and the perturbed initial estimate of one trial.
 
     Draw order (fixed, so results are reproducible): anomalies (2), initial error (12),
-    process noise (K, 12), measurement noise (K, 2).
+    process noise (K, 12), measurement noise (K, 2). ``should_stop`` (optional
+    callable() -> bool) is polled each step; True raises :class:`Cancelled`.
     """
     K, dt = s.steps, s.dt
     nu0 = draw_true_anomalies(s, rng)
@@ -83,6 +85,8 @@ def simulate(s: Scenario, rng: np.random.Generator) -> Simulation:
     x[0] = x0
     substeps = s.propagator_substeps * TRUTH_SUBSTEP_FACTOR
     for k in range(1, K + 1):
+        if should_stop is not None and should_stop():
+            raise Cancelled(f"stopped while simulating step {k}")
         pair = x[k - 1].reshape(2, 6)
         x[k] = propagate(pair, dt, s.body.mu, s.body.radius, truth["J2"], truth["J3"], substeps).reshape(12) + w[k - 1]
     z = range_rangerate(x[1:]) + nu
