@@ -3,7 +3,8 @@
 Starts ``python -m app.cli serve`` on a free 127.0.0.1 port over a temporary data dir,
 then (1) submits ``--jobs`` small jobs concurrently and waits until all have succeeded,
 (2) submits one longer job and holds ``--clients`` SSE streams on it until it ends.
-Prints a JSON report. ``tests/test_service_load.py`` runs it in CI.
+Prints a JSON report, with the p95 latency of ``GET /api/health`` sampled every 0.2 s
+through both phases. ``tests/test_service_load.py`` runs it in CI (p95 under 250 ms).
 
     .venv/bin/python scripts/load_test.py --jobs 50 --clients 50 --workers 2
 """
@@ -62,6 +63,20 @@ def start_server(data_dir: Path, workers: int) -> tuple[subprocess.Popen, str]:
     raise RuntimeError("server did not start")
 
 
+def p95(xs: list[float]) -> float | None:
+    return round(sorted(xs)[min(len(xs) - 1, int(0.95 * len(xs)))], 3) if xs else None
+
+
+async def sample_health(client: httpx.AsyncClient, stop: asyncio.Event, out: list[float]) -> None:
+    """GET /api/health every 0.2 s until ``stop``; latencies (s) go to ``out``."""
+    while not stop.is_set():
+        t = time.perf_counter()
+        r = await client.get("/api/health")
+        r.raise_for_status()
+        out.append(time.perf_counter() - t)
+        await asyncio.sleep(0.2)
+
+
 async def submit_many(client: httpx.AsyncClient, n: int) -> dict:
     async def one(k):
         t = time.perf_counter()
@@ -69,6 +84,8 @@ async def submit_many(client: httpx.AsyncClient, n: int) -> dict:
         r.raise_for_status()
         return r.json()["id"], time.perf_counter() - t
 
+    health, stop = [], asyncio.Event()
+    sampler = asyncio.create_task(sample_health(client, stop, health))
     t0 = time.perf_counter()
     done = await asyncio.gather(*(one(k) for k in range(n)))
     submitted = time.perf_counter() - t0
@@ -81,6 +98,8 @@ async def submit_many(client: httpx.AsyncClient, n: int) -> dict:
             break
         await asyncio.sleep(0.25)
     total = time.perf_counter() - t0
+    stop.set()
+    await sampler
     ok = sum(s == "succeeded" for s in states.values())
     results_ok = 0
     for i in ids:
@@ -88,7 +107,8 @@ async def submit_many(client: httpx.AsyncClient, n: int) -> dict:
         results_ok += r.status_code == 200 and r.json()["summary"]["n_trials"] == 2
     return {"jobs": n, "succeeded": ok, "results_ok": results_ok, "submit_wall_s": round(submitted, 3),
             "submit_latency_p50_s": round(statistics.median(lat), 3), "submit_latency_max_s": round(lat[-1], 3),
-            "all_complete_s": round(total, 2), "jobs_per_s": round(n / total, 2)}
+            "all_complete_s": round(total, 2), "jobs_per_s": round(n / total, 2),
+            "health_latency_p95_s": p95(health), "health_samples": len(health)}
 
 
 async def sse_clients(url: str, client: httpx.AsyncClient, n: int, trials: int) -> dict:
@@ -122,12 +142,11 @@ async def sse_clients(url: str, client: httpx.AsyncClient, n: int, trials: int) 
     await asyncio.wait_for(connected.wait(), 60)
     connect_s = time.perf_counter() - t0
     status_at_connect = (await client.get(f"/api/jobs/{jid}")).json()["status"]
-    health = []
-    while not all(t.done() for t in tasks):  # API responsiveness while 50 streams are open
-        t = time.perf_counter()
-        await client.get("/api/health")
-        health.append(time.perf_counter() - t)
-        await asyncio.sleep(0.2)
+    health, stop = [], asyncio.Event()
+    sampler = asyncio.create_task(sample_health(client, stop, health))  # API responsiveness while 50 streams are open
+    await asyncio.gather(*tasks)
+    stop.set()
+    await sampler
     out = [t.result() for t in tasks]
     return {"clients": n, "connected": n_open, "all_connected_s": round(connect_s, 3),
             "job_status_when_all_connected": status_at_connect,
@@ -137,7 +156,8 @@ async def sse_clients(url: str, client: httpx.AsyncClient, n: int, trials: int) 
             "trial_events_min": min(o["counts"]["trial"] for o in out),
             "stream_seconds_max": round(max(o["seconds"] for o in out), 2),
             "health_latency_max_s": round(max(health), 3) if health else None,
-            "health_latency_p50_s": round(statistics.median(health), 3) if health else None}
+            "health_latency_p50_s": round(statistics.median(health), 3) if health else None,
+            "health_latency_p95_s": p95(health), "health_samples": len(health)}
 
 
 async def main_async(url: str, jobs: int, clients: int, trials: int) -> dict:

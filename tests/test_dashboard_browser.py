@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import os
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -187,6 +188,38 @@ def test_job_from_form_live_then_done(page, service):
     row.wait_for()
     assert "succeeded" in row.text_content() and "%" in row.text_content()
     shot(page, "home", full_page=False)
+
+
+def test_page_opened_mid_trial_backfills_from_t0(page, service):
+    """Issue 9, defect 10: a job page opened while a trial runs draws that trial from its first step."""
+    import sqlite3
+
+    job = service.request("POST", "/api/jobs", {"scenario": _small("vesta-j2", service, steps=600, count=200),
+                                                 "trials": 2, "seed": 5})
+    db = f"file:{service.data_dir / 'liaison.sqlite'}?mode=ro"
+
+    def steps_so_far():
+        con = sqlite3.connect(db, uri=True, timeout=30)
+        try:
+            return con.execute("SELECT COUNT(*) FROM event WHERE job_id = ? AND type = 'step' AND trial_index = 0",
+                               (job["id"],)).fetchone()[0]
+        finally:
+            con.close()
+
+    deadline = time.monotonic() + 60
+    while steps_so_far() < 40 and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert steps_so_far() >= 40, "trial 0 never got going"
+    page.goto(service.base + job["dashboard_url"])
+    page.wait_for_function("(() => { const g = document.getElementById('plot-live-psi');"
+                           " return g && g.data && g.data[0].x.length >= 40; })()", timeout=60_000)
+    xs = page.evaluate("document.getElementById('plot-live-psi').data[0].x.slice(0, 3)")
+    scenario = service.get(f"/api/jobs/{job['id']}/scenario")
+    from liaison.scenario import Scenario
+
+    dt_h = Scenario.model_validate(scenario).dt / 3600
+    assert abs(xs[0] - dt_h) < 1e-9 * max(1.0, dt_h), (xs, dt_h)  # the first point is step 1, at t0 + dt
+    service.request("POST", f"/api/jobs/{job['id']}/cancel")
 
 
 def test_reconnects_after_server_restart(page, service):

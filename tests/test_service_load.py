@@ -28,3 +28,6 @@ def test_fifty_jobs_and_fifty_sse_clients():
     assert sse["connected"] == 50 and sse["got_final_status"] == 50
     assert sse["job_status_when_all_connected"] in ("queued", "running")  # connected while the job ran
     assert sse["step_events_min"] > 0 and sse["trial_events_min"] == LIVE_TRIALS
+    # every client sees every step: none are pruned when a trial ends (issue 9, defect 10)
+    assert sse["step_events_min"] == sse["step_events_max"] == LIVE_TRIALS * 100
+    assert sub["health_latency_p95_s"] < 0.25 and sse["health_latency_p95_s"] < 0.25, report

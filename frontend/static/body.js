@@ -1,6 +1,6 @@
 // Body page: the paper's Figures 1 and 2 (gravity field with exaggerated zonal terms and
 // the maps of alpha), computed by the engine for any body and grid.
-import { $, el, api, fmt, showError, figure, baseLayout, axis, listOf, plainMessage } from "/static/common.js";
+import { $, el, api, fmt, showError, figure, baseLayout, axis, plainMessage } from "/static/common.js";
 
 const main = document.getElementById("main");
 document.querySelector('[data-nav="body"]').classList.add("active");
@@ -39,11 +39,9 @@ main.append(
 const bodies = new Map();
 async function loadBodies() {
   try {
-    const names = listOf(await api("/api/presets")).map((p) => (typeof p === "string" ? p : p.name));
-    for (const n of names) {
-      const r = await api(`/api/presets/${encodeURIComponent(n)}`);
-      const s = r && r.scenario && r.scenario.body ? r.scenario : r;
-      if (s && s.body && !bodies.has(s.body.name)) bodies.set(s.body.name, s.body);
+    for (const { name } of await api("/api/presets")) {          // [{name, body, ...}]
+      const s = await api(`/api/presets/${encodeURIComponent(name)}`);  // a scenario
+      if (!bodies.has(s.body.name)) bodies.set(s.body.name, s.body);
     }
     const sel = $("#b-body");
     for (const name of bodies.keys()) sel.append(el("option", { value: name, text: name }));
@@ -77,16 +75,11 @@ async function compute(ev) {
     d = await api(`/api/bodies/field?${q}`);
   } catch (e) {
     $("#field-info").textContent = "";
-    if (Array.isArray(e.detail)) {
+    if (e.status === 422) {                  // each error names its query parameter in `field`
       for (const item of e.detail) {
-        const k = (item.loc || []).filter((p) => p !== "query").join(".");
-        const box = document.getElementById(`err-b-${k}`);
-        if (box) { box.textContent = plainMessage(item.msg); $(`#b-${k}`).classList.add("invalid"); }
+        const box = document.getElementById(`err-b-${item.field}`);
+        if (box) { box.textContent = plainMessage(item.msg); $(`#b-${item.field}`).classList.add("invalid"); }
       }
-    } else if (typeof e.detail === "string") {
-      const m = /^(\w+) /.exec(e.detail);
-      const box = m && document.getElementById(`err-b-${m[1]}`);
-      if (box) { box.textContent = plainMessage(e.detail); $(`#b-${m[1]}`).classList.add("invalid"); }
     }
     showError($("#page-error"), e);
     return;

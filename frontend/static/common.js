@@ -80,7 +80,7 @@ export class ApiError extends Error {
 function plainDetail(detail) {
   if (!detail) return "";
   if (typeof detail === "string") return detail;
-  if (Array.isArray(detail)) return detail.map((d) => `${(d.loc || []).filter((p) => p !== "body").join(".")}: ${plainMessage(d.msg)}`).join("; ");
+  if (Array.isArray(detail)) return detail.map((d) => `${d.field}: ${plainMessage(d.msg)}`).join("; ");
   if (typeof detail === "object" && detail.message) return detail.message;
   return JSON.stringify(detail);
 }
@@ -98,6 +98,8 @@ export function plainMessage(msg) {
 export async function api(path, { method = "GET", body, signal } = {}) {
   const headers = { Accept: "application/json" };
   if (body !== undefined) headers["Content-Type"] = "application/json";
+  // writes carry a custom header: the server refuses body-less writes without one (cross-site protection)
+  if (method !== "GET") headers["X-Requested-With"] = "liaison-dashboard";
   const token = getToken();
   if (token && method !== "GET") headers.Authorization = `Bearer ${token}`;
   let resp;
@@ -132,12 +134,6 @@ export async function api(path, { method = "GET", body, signal } = {}) {
         : `The server refused the request (HTTP ${resp.status}). ${plainDetail(detail)}`.trim();
   }
   throw new ApiError(message, { status: resp.status, detail, path });
-}
-
-export function listOf(r, ...keys) {
-  if (Array.isArray(r)) return r;
-  for (const k of ["items", "jobs", "presets", "results", "data", ...keys]) if (r && Array.isArray(r[k])) return r[k];
-  return [];
 }
 
 export function showError(box, err) {

@@ -1,6 +1,6 @@
 // Compare page: two or more finished jobs overlaid (e.g. Ceres vs Vesta, J2 vs J2+J3).
 import {
-  $, el, api, listOf, fmt, pct, when, shortId, showError, figure, baseLayout, axis, logAxis,
+  $, el, api, fmt, pct, when, shortId, showError, figure, baseLayout, axis, logAxis,
   periodSeconds, HOUR, JLABEL, COLORS,
 } from "/static/common.js";
 
@@ -31,7 +31,7 @@ const cache = new Map();
 async function loadList() {
   try {
     const r = await api("/api/jobs?status=succeeded&limit=100&offset=0");
-    const jobs = listOf(r);
+    const jobs = r.items;                  // JobsPublic
     const tb = $("#pick-body");
     tb.replaceChildren();
     if (!jobs.length) tb.append(el("tr", {}, el("td", { colspan: 6, class: "muted", text: "No finished jobs yet." })));
@@ -43,9 +43,9 @@ async function loadList() {
       });
       tb.append(el("tr", { "data-job-id": j.id },
         el("td", {}, box),
-        el("td", {}, el("a", { href: j.dashboard_url || `/jobs/${j.id}`, text: shortId(j.id) })),
+        el("td", {}, el("a", { href: j.dashboard_url, text: shortId(j.id) })),
         el("td", { text: j.name || "—" }),
-        el("td", { class: "num", text: (j.progress && j.progress.trials_total) ?? j.trials }),
+        el("td", { class: "num", text: j.progress.trials_total }),
         el("td", { class: "num", text: j.summary ? pct(j.summary.convergence_rate) : "—" }),
         el("td", { class: "num", text: when(j.finished_at || j.created_at) })));
     }
@@ -94,7 +94,7 @@ function render(runs) {
   runs.forEach((r, k) => {
     const S = r.res.summary, s = r.res.scenario || {};
     tb.append(el("tr", {},
-      el("td", {}, el("span", { style: `display:inline-block;width:10px;height:10px;background:${COLORS[k % COLORS.length]};margin-right:4px` }), el("a", { href: r.job.dashboard_url || `/jobs/${r.id}`, text: label(r) })),
+      el("td", {}, el("span", { style: `display:inline-block;width:10px;height:10px;background:${COLORS[k % COLORS.length]};margin-right:4px` }), el("a", { href: r.job.dashboard_url, text: label(r) })),
       el("td", { text: s.body ? s.body.name : "—" }),
       el("td", { text: (S.J_names || []).join(", ") }),
       el("td", { class: "num", text: S.n_trials }),

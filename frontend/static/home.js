@@ -1,6 +1,6 @@
 // Home page: the job list (status, progress, convergence rate) and the new-job form.
 import {
-  $, el, api, listOf, badge, progressBar, pct, when, shortId, showError, plainMessage,
+  $, el, api, badge, progressBar, pct, when, shortId, showError, plainMessage,
   getToken, setToken, setConn, STATUS_DONE,
 } from "/static/common.js";
 
@@ -46,9 +46,7 @@ main.append(
 const PAGE = 15;
 let offset = 0, listTimer = null, selected = new Set();
 
-function jobName(j) {
-  return j.scenario_name || (j.scenario && j.scenario.name) || j.preset || j.name || "—";
-}
+function jobName(j) { return j.name; }     // JobPublic.name: the scenario's name
 
 async function refreshList() {
   clearTimeout(listTimer);
@@ -56,10 +54,8 @@ async function refreshList() {
   const q = new URLSearchParams({ limit: PAGE, offset });
   if (status) q.set("status", status);
   try {
-    const r = await api(`/api/jobs?${q}`);
-    const jobs = listOf(r);
-    const total = (r && typeof r.total === "number") ? r.total : null;
-    renderJobs(jobs, total);
+    const r = await api(`/api/jobs?${q}`);     // JobsPublic {items, total, limit, offset}
+    renderJobs(r.items, r.total);
     showError($("#page-error"), null);
     setConn("connected");
   } catch (e) {
@@ -76,10 +72,9 @@ function renderJobs(jobs, total) {
     tb.append(el("tr", {}, el("td", { colspan: 8, class: "muted", text: offset ? "No more jobs." : "No jobs yet: start one with the form." })));
   }
   for (const j of jobs) {
-    const p = j.progress || {};
-    const rate = j.summary && typeof j.summary.convergence_rate === "number" ? j.summary.convergence_rate
-      : (typeof j.convergence_rate === "number" ? j.convergence_rate : null);
-    const url = j.dashboard_url || `/jobs/${j.id}`;
+    const p = j.progress;
+    const rate = j.summary ? j.summary.convergence_rate : null;   // the summary exists once the job succeeded
+    const url = j.dashboard_url;
     const box = el("input", { type: "checkbox", title: "select for comparison", disabled: j.status !== "succeeded", checked: selected.has(String(j.id)) });
     box.addEventListener("change", () => { box.checked ? selected.add(String(j.id)) : selected.delete(String(j.id)); updateCompare(); });
     const actions = el("td", {});
@@ -97,16 +92,15 @@ function renderJobs(jobs, total) {
       el("td", {}, el("a", { href: url, title: String(j.id), text: shortId(j.id) })),
       el("td", { class: "nowrap", text: jobName(j) }),
       el("td", {}, badge(j.status)),
-      el("td", {}, progressBar(p.trials_done ?? 0, p.trials_total ?? 0, j.status)),
+      el("td", {}, progressBar(p.trials_done, p.trials_total, j.status)),
       el("td", { class: "num", text: rate === null ? "—" : pct(rate) }),
       el("td", { class: "num", text: when(j.created_at) }),
       actions));
   }
-  $("#page-info").textContent = total === 0 ? "" : total !== null
-    ? ` ${Math.min(offset + 1, total)}–${Math.min(offset + jobs.length, total)} of ${total} `
-    : ` ${offset + 1}–${offset + jobs.length} `;
+  $("#page-info").textContent = total === 0 ? ""
+    : ` ${Math.min(offset + 1, total)}–${Math.min(offset + jobs.length, total)} of ${total} `;
   $("#prev-page").disabled = offset === 0;
-  $("#next-page").disabled = jobs.length < PAGE || (total !== null && offset + jobs.length >= total);
+  $("#next-page").disabled = offset + jobs.length >= total;
 }
 
 function updateCompare() { $("#compare-selected").disabled = selected.size < 2; }
@@ -265,8 +259,7 @@ function fill(s) {
 async function loadPresets() {
   const sel = $(`#${fieldId("preset")}`);
   try {
-    const r = await api("/api/presets");
-    const names = listOf(r).map((p) => (typeof p === "string" ? p : p.name)).filter(Boolean);
+    const names = (await api("/api/presets")).map((p) => p.name);    // [PresetInfo]
     sel.replaceChildren(...names.map((n) => el("option", { value: n, text: n })));
     const want = names.includes("vesta-j2") ? "vesta-j2" : names[0];
     sel.value = want;
@@ -332,32 +325,19 @@ function clearErrors() {
   form.querySelectorAll(".invalid").forEach((e) => e.classList.remove("invalid"));
 }
 
-function locToPath(loc) {
-  const parts = (loc || []).map(String);
-  while (parts.length && (parts[0] === "body" || parts[0] === "scenario")) parts.shift();
-  // pydantic may add the validator's type in the loc (e.g. "function-after[...]"); drop those
-  return parts.filter((p) => !/[\[\]]/.test(p)).join(".");
-}
-
+// The API names the field of each error in `field` (a dotted path built from its loc):
+// the error goes beside the deepest form element bound to that path or to a prefix of it.
 function placeError(path, msg) {
-  // the deepest element bound to the path, or to one of its prefixes
-  const msgField = /^([a-z_][a-z0-9_.]*)[\s:]/i.exec(msg);
-  const candidates = [];
-  if (msgField) {
-    const inner = msgField[1];
-    candidates.push(path ? `${path}.${inner}` : inner);
-  }
   const parts = path ? path.split(".") : [];
-  for (let n = parts.length; n >= 0; n--) candidates.push(parts.slice(0, n).join("."));
-  for (const c of candidates) {
-    if (fieldPaths.has(c) || groupPaths.has(c) || c === "") {
-      const box = document.getElementById(errId(c));
-      if (!box) continue;
-      box.textContent = box.textContent ? `${box.textContent} ${msg}` : msg;
-      const inp = document.getElementById(fieldId(c));
-      if (inp) inp.classList.add("invalid");
-      return c;
-    }
+  for (let n = parts.length; n >= 0; n--) {
+    const c = parts.slice(0, n).join(".");
+    if (!(fieldPaths.has(c) || groupPaths.has(c) || c === "")) continue;
+    const box = document.getElementById(errId(c));
+    if (!box) continue;
+    box.textContent = box.textContent ? `${box.textContent} ${msg}` : msg;
+    const inp = document.getElementById(fieldId(c));
+    if (inp) inp.classList.add("invalid");
+    return c;
   }
   return "";
 }
@@ -368,28 +348,25 @@ function labelOf(path) {
   return path || "job";
 }
 
+function formPath(field) {
+  // "scenario.orbits.0.e" -> "orbits.0.e"; the job's own fields ("trials", "seed") keep their names
+  return field.replace(/^scenario\.?/, "");
+}
+
 function showValidation(err) {
   clearErrors();
-  const detail = err.detail;
   const summary = [];
-  if (Array.isArray(detail)) {
-    for (const d of detail) {
+  if (err.status === 422 && Array.isArray(err.detail)) {
+    for (const d of err.detail) {
       const msg = plainMessage(d.msg);
-      // the service adds "field" (dotted, model-level checks resolved); else map the loc
-      const path = typeof d.field === "string" ? d.field.replace(/^(body\.)?(scenario\.)?/, "") : locToPath(d.loc);
-      const where = placeError(path, msg);
-      if (where) summary.push(`${labelOf(where)}: ${msg}`);
-      else summary.push(msg);
+      const where = placeError(formPath(d.field), msg);
+      summary.push(where ? `${labelOf(where)}: ${msg}` : `${d.field}: ${msg}`);
     }
   } else {
-    const msg = plainMessage(typeof detail === "string" ? detail : err.message);
-    // messages like "orbits.0: periapsis ..." name their field
-    const m = /^([a-z_][a-z0-9_.]*)[:\s]/i.exec(msg);
-    const where = m ? placeError(m[1], msg) : "";
-    summary.push(where ? `${labelOf(where)}: ${msg}` : msg);
+    summary.push(err.message);
   }
   const top = document.getElementById(errId(""));
-  top.textContent = summary.length ? `The job was not accepted. ${summary.join(" · ")}` : err.message;
+  top.textContent = `The job was not accepted. ${summary.join(" · ")}`;
   const first = form.querySelector(".invalid") || form.querySelector(".group-err:not(:empty)");
   if (first && first.scrollIntoView) first.scrollIntoView({ block: "center", behavior: "instant" });
 }
@@ -402,7 +379,7 @@ async function submit(ev) {
   try {
     const body = buildScenario();
     const job = await api("/api/jobs", { method: "POST", body });
-    location.href = job.dashboard_url || `/jobs/${job.id}`;
+    location.href = job.dashboard_url;
   } catch (e) {
     if (e.status === 422 || e.status === 400 || e.status === 413) showValidation(e);
     else document.getElementById(errId("")).textContent = e.message;

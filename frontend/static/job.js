@@ -1,7 +1,7 @@
 // Job page: live view while the job runs (SSE, plots extended in place), and every
 // figure of the paper once it is done.
 import {
-  $, el, api, listOf, badge, progressBar, fmt, pct, when, showError, subscribe, setConn,
+  $, el, api, badge, progressBar, fmt, pct, when, showError, subscribe, setConn,
   figure, baseLayout, axis, logAxis, stackedAxes, axisRef, joinSeries, jTrue, durationSeconds,
   HOUR, STATUS_DONE, JLABEL, COLORS, GREEN, PINK, GRAY, BLUE,
 } from "/static/common.js";
@@ -55,24 +55,7 @@ function jNames() {
 }
 
 async function loadScenario(j) {
-  if (j.scenario && j.scenario.orbits) return j.scenario;
-  const tries = [];
-  if (j.links && j.links.scenario) tries.push(j.links.scenario);
-  if (j.scenario_id) tries.push(`/api/scenarios/${j.scenario_id}`);
-  for (const url of tries) {
-    try {
-      const r = await api(url);
-      const s = r && r.scenario && r.scenario.orbits ? r.scenario : r;
-      if (s && s.orbits) return s;
-    } catch { /* try the next source */ }
-  }
-  if (j.preset) {
-    try {
-      const r = await api(`/api/presets/${encodeURIComponent(j.preset)}`);
-      return r && r.scenario && r.scenario.orbits ? r.scenario : r;
-    } catch { /* ignore */ }
-  }
-  return null;
+  return api(j.links.scenario);            // GET /api/jobs/{id}/scenario: the exact scenario the job runs
 }
 
 function renderHeader() {
@@ -91,7 +74,8 @@ function renderHeader() {
   if (scenario) bits.splice(1, 0, `${scenario.body.name}, estimating ${jNames().join(" + ")}, ${scenario.steps} steps over ${scenario.duration_periods} periods`);
   info.textContent = bits.filter(Boolean).join(" · ");
   $("#cancel-job").classList.toggle("hidden", STATUS_DONE.has(job.status));
-  if (job.status === "failed") showError(pageError, `The job failed: ${job.error || "no message was kept"}.`);
+  if (job.storage_error) showError(pageError, `The job is waiting: ${job.storage_error} (see /api/health).`);
+  else if (job.status === "failed") showError(pageError, `The job failed: ${job.error || "no message was kept"}.`);
   else if (job.status === "cancelled") showError(pageError, "The job was cancelled; no results were aggregated.");
 }
 
@@ -125,12 +109,11 @@ function setChip(i, state, frac = null, title = null) {
 }
 async function loadTrialStates() {
   try {
-    const r = await api(`/api/jobs/${encodeURIComponent(jobId)}/trials`);
-    for (const t of listOf(r)) {
+    for (const t of await api(`/api/jobs/${encodeURIComponent(jobId)}/trials`)) {   // [TrialPublic]
       if (t.status === "succeeded" && t.summary) setChip(t.index, t.summary.converged ? "converged" : "outlier", null, trialTitle(t.summary));
       else if (t.status === "running") setChip(t.index, "running");
     }
-  } catch { /* optional endpoint */ }
+  } catch (e) { showError(pageError, e); }
 }
 function trialTitle(t) {
   const J = (t.J_final || []).map((v, k) => `${jNames()[k] || "J"} = ${fmt(v)}`).join(", ");
@@ -294,7 +277,6 @@ async function finish() {
     showError(pageError, `The job finished but its results could not be loaded: ${e.message}`);
     return;
   }
-  if (results.scenario && results.scenario.orbits) scenario = results.scenario;
   liveSection.remove();
   live = null;
   renderDone(results);
@@ -302,19 +284,36 @@ async function finish() {
 
 function tH(t) { return t.map((x) => x / HOUR); }
 
+// The done view: every figure of the paper from the results JSON, one named piece each.
+// `c` holds what they share: {R, S: summary, M: metrics, trials, names, t (h), xT, outliers}.
 function renderDone(R) {
-  const S = R.summary, M = R.metrics, trials = R.trials || [];
-  const names = S.J_names || jNames();
-  const t = tH(M.t);
-  const xT = "time since t₀ (h)";
-  const outliers = new Set(S.outliers || []);
-  const nConv = S.n_converged;
+  const S = R.summary, M = R.metrics, trials = R.trials;
+  const c = { R, S, M, trials, names: S.J_names, t: tH(M.t), xT: "time since t₀ (h)", outliers: new Set(S.outliers) };
   doneSection.classList.remove("hidden");
   doneSection.replaceChildren();
   trials.forEach((tr) => setChip(tr.index, tr.converged ? "converged" : "outlier", null, trialTitle(tr)));
-  const p = job.progress || {};
-  $("#step-bar").replaceChildren(progressBar(p.trials_done ?? trials.length, p.trials_total ?? trials.length, "succeeded"));
+  $("#step-bar").replaceChildren(progressBar(job.progress.trials_done, job.progress.trials_total, "succeeded"));
+  renderSummaryTiles(c);
+  renderRmse(c);
+  renderStateConsistency(c);
+  renderJFinal(c, renderJConsistency(c));
+  renderFilterTests(c);
+  renderRefinement(c);
+  const orbitView = renderOrbitPicker(c);
+  renderConvergenceTable(c, orbitView);
+}
 
+function sec(title, hint) {
+  doneSection.append(el("h2", { text: title }), hint ? el("p", { class: "hint", text: hint }) : "");
+  const g = el("div", { class: "figs" }); doneSection.append(g); return g;
+}
+function draw(fig, data, layout) {
+  return fig.plot(data, layout).catch((e) => fig.error(`This figure could not be drawn: ${e.message || e}`));
+}
+
+// Summary tiles: convergence, final J, RMSE, NEES/NIS, repairs.
+function renderSummaryTiles(c) {
+  const { S, M, trials, names, t, xT, outliers } = c;
   // ---- summary tiles
   const tiles = el("div", { class: "tiles", id: "summary" });
   const tile = (k, v) => tiles.append(el("div", { class: "tile" }, el("div", { class: "k", text: k }), el("div", { class: "v", text: v })));
@@ -331,28 +330,30 @@ function renderDone(R) {
   tile("Final velocity RMSE S/C 1 · S/C 2", `${fmt(S.vel_rmse_final_km_s[0], 3)} · ${fmt(S.vel_rmse_final_km_s[1], 3)} km/s`);
   tile("Refinements per trial (mean)", fmt(S.refinements_mean, 3));
   tile("Mean NEES · mean NIS", `${fmt(S.nees_mean, 3)} · ${fmt(S.nis_mean, 3)}`);
-  tile("Covariance repairs", String(S.repairs_total ?? 0));
+  tile("Covariance repairs", String(S.repairs_total));
   doneSection.append(el("h2", { text: "Results" }),
-    el("p", { class: "hint", text: `Metrics over the ${nConv} converged trials (as in the paper); the ${outliers.size} outlier(s) are listed in the convergence table below.` }),
+    el("p", { class: "hint", text: `Metrics over the ${S.n_converged} converged trials (as in the paper); the ${outliers.size} outlier(s) are listed in the convergence table below.` }),
     tiles);
+}
 
-  const sec = (title, hint) => {
-    doneSection.append(el("h2", { text: title }), hint ? el("p", { class: "hint", text: hint }) : "");
-    const g = el("div", { class: "figs" }); doneSection.append(g); return g;
-  };
-  const draw = (fig, data, layout) => fig.plot(data, layout).catch((e) => fig.error(`This figure could not be drawn: ${e.message || e}`));
-
+// RMSE of position, velocity and J over the converged trials.
+function renderRmse(c) {
+  const { S, M, trials, names, t, xT, outliers } = c;
   // ---- RMSE
-  let g = sec("Root-mean-square error", "Over the converged trials, per spacecraft, on log axes (paper: Figures of RMSE).");
+  const g = sec("Root-mean-square error", "Over the converged trials, per spacecraft, on log axes (paper: Figures of RMSE).");
   draw(figure(g, { id: "rmse-pos", title: "Position RMSE" }), [0, 1].map((sc) => ({ name: `S/C ${sc + 1}`, x: t, y: M.rmse_pos[sc], mode: "lines", line: { color: COLORS[sc] } })),
     baseLayout("Position RMSE per spacecraft", { xaxis: axis(xT), yaxis: logAxis("position RMSE (km)") }));
   draw(figure(g, { id: "rmse-vel", title: "Velocity RMSE" }), [0, 1].map((sc) => ({ name: `S/C ${sc + 1}`, x: t, y: M.rmse_vel[sc], mode: "lines", line: { color: COLORS[sc] } })),
     baseLayout("Velocity RMSE per spacecraft", { xaxis: axis(xT), yaxis: logAxis("velocity RMSE (km/s)") }));
   draw(figure(g, { id: "rmse-J", title: "J RMSE" }), names.map((n, k) => ({ name: `${JLABEL[n] || n} RMSE`, x: t, y: M.rmse_J[k], mode: "lines", line: { color: COLORS[k + 2] } })),
     baseLayout(`${names.map((n) => JLABEL[n] || n).join(" and ")} RMSE over the trials`, { xaxis: axis(xT), yaxis: logAxis("RMSE (dimensionless)") }));
+}
 
+// State errors of every trial with estimated and empirical +-3 sigma.
+function renderStateConsistency(c) {
+  const { S, M, trials, names, t, xT, outliers } = c;
   // ---- state consistency
-  g = sec("State estimation consistency",
+  const g = sec("State estimation consistency",
     "Errors of every converged Monte Carlo trial (gray) with the estimated ±3σ (green, mean of 3√P) and the empirical ±3σ (pink, 3 × std of the errors). Outlier trials can be shown from the legend.");
   const comps = ["x", "y", "z"];
   for (const [kind, off, unit] of [["position", 0, "km"], ["velocity", 3, "km/s"]]) {
@@ -377,50 +378,60 @@ function renderDone(R) {
       }));
     }
   }
+}
 
+// J errors per trial with their +-3 sigma bounds.
+function renderJConsistency(c) {
+  const { S, M, trials, names, t, xT, outliers } = c;
   // ---- J consistency
-  g = sec("Gravity coefficient consistency", "Error of the MMSE estimate of each coefficient per trial (gray) with the estimated ±3σ (blue) and empirical ±3σ (pink).");
-  {
-    const data = [];
-    names.forEach((n, r) => {
-      const ax = axisRef(r), first = r === 0;
-      const conv = M.J_err.filter((_, i) => !outliers.has(trials[i] ? trials[i].index : i)).map((e) => e[r]);
-      data.push({ name: "Monte Carlo trials", legendgroup: "trials", showlegend: first, ...joinSeries(t, conv), mode: "lines", line: { color: GRAY, width: 1 }, hoverinfo: "skip", ...ax });
-      data.push({ name: "estimated ±3σ", legendgroup: "est", showlegend: first, x: t, y: M.J_sigma3_est[r], mode: "lines", line: { color: BLUE, width: 2 }, ...ax });
-      data.push({ name: "estimated -3σ", legendgroup: "est", showlegend: false, x: t, y: M.J_sigma3_est[r].map((v) => -v), mode: "lines", line: { color: BLUE, width: 2 }, ...ax });
-      data.push({ name: "empirical ±3σ", legendgroup: "emp", showlegend: first, x: t, y: M.J_sigma3_emp[r], mode: "lines", line: { color: PINK, width: 2, dash: "dash" }, ...ax });
-      data.push({ name: "empirical -3σ", legendgroup: "emp", showlegend: false, x: t, y: M.J_sigma3_emp[r].map((v) => -v), mode: "lines", line: { color: PINK, width: 2, dash: "dash" }, ...ax });
-    });
-    const fig = figure(g, { id: "consistency-J", title: "J consistency", cls: names.length > 1 ? "tall" : "" });
-    draw(fig, data, baseLayout(`${names.map((n) => JLABEL[n] || n).join(" and ")} estimation error with ±3σ bounds`, {
-      ...stackedAxes(names.length, xT, names.map((n) => `${JLABEL[n] || n} error (dimensionless)`)),
-    }));
-  }
-  // final estimate per trial
-  {
-    const data = [];
-    names.forEach((n, r) => {
-      const ax = axisRef(r), first = r === 0;
-      for (const [label, pick, color] of [["converged trials", (tr) => tr.converged, BLUE], ["outliers", (tr) => !tr.converged, "#d62728"]]) {
-        const sel = trials.filter(pick);
-        if (!sel.length) continue;
-        data.push({
-          name: label, legendgroup: label, showlegend: first, type: "scatter", mode: "markers", ...ax,
-          x: sel.map((tr) => tr.index), y: sel.map((tr) => tr.J_final[r]),
-          error_y: { type: "data", array: sel.map((tr) => 3 * ((tr.sigma_J_final || [])[r] || 0)), visible: true, color: color, thickness: 1 },
-          marker: { color, size: 6 },
-        });
-      }
-      data.push({ name: "true value", legendgroup: "truth", showlegend: first, x: [0, Math.max(1, trials.length - 1)], y: [S.J_true[r], S.J_true[r]], mode: "lines", line: { color: "#222", dash: "dash" }, ...ax });
-    });
-    const fig = figure(g, { id: "J-final", title: "Final J per trial", cls: names.length > 1 ? "tall" : "" });
-    const axes = stackedAxes(names.length, "trial index", names.map((n) => `final ${JLABEL[n] || n} (dimensionless)`));
-    if (trials.length <= 25) for (const k of Object.keys(axes)) if (k.startsWith("xaxis")) axes[k].dtick = 1;
-    draw(fig, data, baseLayout("Final estimate per trial with ±3σ, and the true value", axes));
-  }
+  const g = sec("Gravity coefficient consistency", "Error of the MMSE estimate of each coefficient per trial (gray) with the estimated ±3σ (blue) and empirical ±3σ (pink).");
+  const data = [];
+  names.forEach((n, r) => {
+    const ax = axisRef(r), first = r === 0;
+    const conv = M.J_err.filter((_, i) => !outliers.has(trials[i] ? trials[i].index : i)).map((e) => e[r]);
+    data.push({ name: "Monte Carlo trials", legendgroup: "trials", showlegend: first, ...joinSeries(t, conv), mode: "lines", line: { color: GRAY, width: 1 }, hoverinfo: "skip", ...ax });
+    data.push({ name: "estimated ±3σ", legendgroup: "est", showlegend: first, x: t, y: M.J_sigma3_est[r], mode: "lines", line: { color: BLUE, width: 2 }, ...ax });
+    data.push({ name: "estimated -3σ", legendgroup: "est", showlegend: false, x: t, y: M.J_sigma3_est[r].map((v) => -v), mode: "lines", line: { color: BLUE, width: 2 }, ...ax });
+    data.push({ name: "empirical ±3σ", legendgroup: "emp", showlegend: first, x: t, y: M.J_sigma3_emp[r], mode: "lines", line: { color: PINK, width: 2, dash: "dash" }, ...ax });
+    data.push({ name: "empirical -3σ", legendgroup: "emp", showlegend: false, x: t, y: M.J_sigma3_emp[r].map((v) => -v), mode: "lines", line: { color: PINK, width: 2, dash: "dash" }, ...ax });
+  });
+  const fig = figure(g, { id: "consistency-J", title: "J consistency", cls: names.length > 1 ? "tall" : "" });
+  draw(fig, data, baseLayout(`${names.map((n) => JLABEL[n] || n).join(" and ")} estimation error with ±3σ bounds`, {
+    ...stackedAxes(names.length, xT, names.map((n) => `${JLABEL[n] || n} error (dimensionless)`)),
+  }));
+  return g;
+}
 
+// Final J estimate per trial with +-3 sigma and the true value.
+function renderJFinal(c, g) {
+  const { S, M, trials, names, t, xT, outliers } = c;
+  // final estimate per trial
+  const data = [];
+  names.forEach((n, r) => {
+    const ax = axisRef(r), first = r === 0;
+    for (const [label, pick, color] of [["converged trials", (tr) => tr.converged, BLUE], ["outliers", (tr) => !tr.converged, "#d62728"]]) {
+      const sel = trials.filter(pick);
+      if (!sel.length) continue;
+      data.push({
+        name: label, legendgroup: label, showlegend: first, type: "scatter", mode: "markers", ...ax,
+        x: sel.map((tr) => tr.index), y: sel.map((tr) => tr.J_final[r]),
+        error_y: { type: "data", array: sel.map((tr) => 3 * ((tr.sigma_J_final || [])[r] || 0)), visible: true, color: color, thickness: 1 },
+        marker: { color, size: 6 },
+      });
+    }
+    data.push({ name: "true value", legendgroup: "truth", showlegend: first, x: [0, Math.max(1, trials.length - 1)], y: [S.J_true[r], S.J_true[r]], mode: "lines", line: { color: "#222", dash: "dash" }, ...ax });
+  });
+  const fig = figure(g, { id: "J-final", title: "Final J per trial", cls: names.length > 1 ? "tall" : "" });
+  const axes = stackedAxes(names.length, "trial index", names.map((n) => `final ${JLABEL[n] || n} (dimensionless)`));
+  if (trials.length <= 25) for (const k of Object.keys(axes)) if (k.startsWith("xaxis")) axes[k].dtick = 1;
+  draw(fig, data, baseLayout("Final estimate per trial with ±3σ, and the true value", axes));
+}
+
+// Average NEES and NIS with their chi-square bands.
+function renderFilterTests(c) {
+  const { S, M, trials, names, t, xT, outliers } = c;
   // ---- NEES / NIS
-  g = sec("Filter consistency tests", "Average normalised estimation error squared (NEES) and innovation squared (NIS) over the converged trials, with the 95 % χ² acceptance band for that average.");
+  const g = sec("Filter consistency tests", "Average normalised estimation error squared (NEES) and innovation squared (NIS) over the converged trials, with the 95 % χ² acceptance band for that average.");
   {
     const [lo, hi] = M.nees_band;
     draw(figure(g, { id: "nees", title: "NEES" }), [
@@ -434,9 +445,13 @@ function renderDone(R) {
       { name: `χ² band (${M.nis_dof} dof)`, x: [tn[0], tn[tn.length - 1], null, tn[0], tn[tn.length - 1]], y: [nlo, nlo, null, nhi, nhi], mode: "lines", line: { color: "#d62728", dash: "dash" } },
     ], baseLayout(`Average measurement NIS (${M.nis_dof} dof) with χ² band`, { xaxis: axis(xT), yaxis: axis("NIS (dimensionless)", { rangemode: "tozero" }) }));
   }
+}
 
+// Refinement-time histogram and an example Psi(t).
+function renderRefinement(c) {
+  const { S, M, trials, names, t, xT, outliers } = c;
   // ---- refinement
-  g = sec("Grid refinement", "When Ψ(t) falls below the threshold the hypothesis grid is re-centred and narrowed.");
+  const g = sec("Grid refinement", "When Ψ(t) falls below the threshold the hypothesis grid is re-centred and narrowed.");
   {
     const rt = (M.refine_times || []).map((x) => x / HOUR);
     draw(figure(g, { id: "refine-hist", title: "Refinement time histogram" }), [
@@ -452,9 +467,13 @@ function renderDone(R) {
     draw(figure(g, { id: "psi-example", title: "Psi example" }), data,
       baseLayout(`Example Ψ(t), hypothesis diversity of trial ${ex}, with the threshold`, { xaxis: axis(xT), yaxis: axis("Ψ, hypothesis diversity (%)", { range: [0, 105] }) }));
   }
+}
 
+// 3D orbits of one trial, with a trial picker; returns {pick, orbitFig}.
+function renderOrbitPicker(c) {
+  const { S, M, trials, names, t, xT, outliers } = c;
   // ---- orbits of one trial
-  g = sec("Orbits of one trial", "True (solid) and estimated (dotted) trajectories of both spacecraft around the body. Pick a trial, or click a row of the table.");
+  const g = sec("Orbits of one trial", "True (solid) and estimated (dotted) trajectories of both spacecraft around the body. Pick a trial, or click a row of the table.");
   const pick = el("select", { id: "orbit-trial" }, ...trials.map((tr) => el("option", { value: tr.index, text: `trial ${tr.index}${tr.converged ? "" : " (outlier)"}` })));
   g.before(el("div", { style: "margin-bottom:0.4rem" }, el("label", { for: "orbit-trial", text: "Trial: " }), pick));
   const orbitFig = figure(g, { id: "orbits-3d", title: "Orbits", cls: "orbit" });
@@ -463,7 +482,12 @@ function renderDone(R) {
   pick.value = String(M.psi_example_trial ?? (trials[0] && trials[0].index) ?? 0);
   pick.addEventListener("change", () => drawOrbits(orbitFig, Number(pick.value)));
   drawOrbits(orbitFig, Number(pick.value));
+  return { pick, orbitFig };
+}
 
+// The per-trial convergence table; a row click shows that trial's orbits.
+function renderConvergenceTable(c, { pick, orbitFig }) {
+  const { trials, names } = c;
   // ---- convergence table
   doneSection.append(el("h2", { text: "Convergence" }));
   const olist = trials.filter((tr) => !tr.converged);
