@@ -2,24 +2,27 @@
 
 from __future__ import annotations
 
+import asyncio
 import shutil
 import time
+from concurrent.futures import ThreadPoolExecutor
 
-from fastapi import APIRouter
+from fastapi import APIRouter, Request
 from sqlalchemy import text
 
 from app import lifecycle, storage
-from app.api.deps import SessionDep, SettingsDep
 from app.lifecycle import Status
 
 router = APIRouter(prefix="/api", tags=["health"])
+# Its own threads: health must answer while the shared pool is full of writers waiting for the lock.
+_EXECUTOR = ThreadPoolExecutor(max_workers=2, thread_name_prefix="health")
 
 
-def _storage(session, data_dir) -> dict:
+def _storage(conn, data_dir) -> dict:
     """Can results be written? A probe write in the data directory, and the write failures
     that tasks are waiting to retry."""
     probe = storage.probe_writable(data_dir)
-    waiting = lifecycle.pending_storage_errors(session.connection())
+    waiting = lifecycle.pending_storage_errors(conn)
     try:
         free = shutil.disk_usage(data_dir).free
     except OSError:
@@ -29,14 +32,21 @@ def _storage(session, data_dir) -> dict:
 
 
 @router.get("/health")
-def health(session: SessionDep, settings: SettingsDep) -> dict:
+async def health(request: Request) -> dict:
     """``status`` is ``ok``, or ``degraded`` when storage cannot be written (jobs then wait, see ``storage``)."""
+    state = request.app.state
+    return await asyncio.get_running_loop().run_in_executor(_EXECUTOR, _health, state.engine, state.settings.data_dir)
+
+
+def _health(engine, data_dir) -> dict:
     import liaison
 
-    rows = session.exec(text("SELECT status, COUNT(*) AS n FROM job GROUP BY status")).all()  # type: ignore[call-overload]
-    workers = session.exec(text("SELECT COUNT(DISTINCT worker_id) FROM task WHERE status = :running "  # type: ignore[call-overload]
-                                "AND lease_expires_at > :now").bindparams(running=Status.running.value,
-                                                                          now=time.time())).scalar_one()
-    store = _storage(session, settings.data_dir)
+    with engine.connect() as conn:
+        rows = conn.execute(text("SELECT status, COUNT(*) AS n FROM job GROUP BY status")).all()
+        workers = conn.execute(text("SELECT COUNT(DISTINCT worker_id) FROM task WHERE status = :running "
+                                    "AND lease_expires_at > :now"),
+                               {"running": Status.running.value, "now": time.time()}).scalar_one()
+        store = _storage(conn, data_dir)
+        conn.rollback()
     return {"status": "ok" if store["ok"] else "degraded", "engine_version": liaison.__version__, "database": "ok",
             "storage": store, "jobs": {r.status: r.n for r in rows}, "busy_workers": workers}
