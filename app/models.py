@@ -18,7 +18,7 @@ from pydantic import BaseModel, ConfigDict, Field as PField, model_validator
 from sqlalchemy import Column, ForeignKey, Index, Integer, Text, UniqueConstraint
 from sqlmodel import Field, SQLModel
 
-from app.lifecycle import Kind, Status, db_now  # noqa: F401  (db_now: re-exported)
+from app.lifecycle import Kind, Status
 from liaison.scenario import PRESET_NAMES, Scenario, WholeNumber
 
 
