@@ -124,10 +124,9 @@ def test_full_disk_pauses_the_job_with_a_reason_and_health_says_so(tmp_path):
                 except OSError:
                     pass
             r = c.post("/api/jobs", json={"scenario": small_scenario(trials=1, seed=99)})
-            assert r.status_code in (201, 503), r.text  # never a plain-text 500
+            assert r.status_code == 503, r.text  # the WAL cannot grow: a JSON 503, never a plain-text 500
             assert r.headers["content-type"].startswith("application/json")
-            if r.status_code == 503:
-                assert "storage" in r.json()["detail"]
+            assert "storage" in r.json()["detail"] and "full" in r.json()["detail"]
             health = c.get("/api/health")
             assert health.status_code == 200 and health.json()["storage"]["ok"] is False, health.text
             assert health.json()["status"] == "degraded"
