@@ -134,6 +134,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                     "(AAS 26-685). Jobs run on a durable SQLite queue; results are reproducible by seed.",
     )
     api.state.settings, api.state.engine, api.state.write_engine = settings, engine, write_engine(engine)
+    api.state.health_engine = make_engine(settings)  # health's own connections, never queued behind the writers
 
     errors.install(api)
 

@@ -108,7 +108,8 @@ async def submit_many(client: httpx.AsyncClient, n: int) -> dict:
     return {"jobs": n, "succeeded": ok, "results_ok": results_ok, "submit_wall_s": round(submitted, 3),
             "submit_latency_p50_s": round(statistics.median(lat), 3), "submit_latency_max_s": round(lat[-1], 3),
             "all_complete_s": round(total, 2), "jobs_per_s": round(n / total, 2),
-            "health_latency_p95_s": p95(health), "health_samples": len(health)}
+            "health_latency_p95_s": p95(health), "health_samples": len(health),
+            "health_latency_first5_s": [round(x, 3) for x in health[:5]]}
 
 
 async def sse_clients(url: str, client: httpx.AsyncClient, n: int, trials: int) -> dict:

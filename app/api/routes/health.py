@@ -35,10 +35,6 @@ def _storage(conn, data_dir) -> dict:
 async def health(request: Request) -> dict:
     """``status`` is ``ok``, or ``degraded`` when storage cannot be written (jobs then wait, see ``storage``)."""
     state = request.app.state
-    if getattr(state, "health_engine", None) is None:  # its own connections: never queued behind the writers' pool
-        from app.db import make_engine
-
-        state.health_engine = make_engine(state.settings)
     return await asyncio.get_running_loop().run_in_executor(_EXECUTOR, _health, state.health_engine,
                                                             state.settings.data_dir)
 

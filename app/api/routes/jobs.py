@@ -7,6 +7,7 @@ Thin handlers: the lifecycle (:mod:`app.lifecycle`) writes, the read models
 from __future__ import annotations
 
 import json
+import threading
 from typing import Annotated, Any
 
 from fastapi import APIRouter, HTTPException, Query, Response
@@ -23,6 +24,10 @@ from liaison.scenario import BudgetError, Scenario, check_resources, get_preset
 
 router = APIRouter(prefix="/api/jobs", tags=["jobs"])
 NOT_SUCCEEDED = {409: {"description": "job has not succeeded"}}
+# SQLite takes one writer at a time anyway; letting only a few submissions do their Python work
+# at once keeps a burst of them (50 at once in the load test) from holding the GIL against
+# every other request.
+_SUBMISSIONS = threading.BoundedSemaphore(2)
 
 
 def _stream(export: exports.Export) -> StreamingResponse:
@@ -59,6 +64,11 @@ def create_job(body: JobCreate, session: WriteSessionDep, settings: SettingsDep)
     ``{"preset": "vesta-j2", "trials": 2, "seed": 7}`` is the smallest useful body.
     A job over the budget (memory per trial, work, stored bytes) gets 422 naming the field.
     """
+    with _SUBMISSIONS:
+        return _create_job(body, session, settings)
+
+
+def _create_job(body: JobCreate, session, settings) -> JobPublic:
     import liaison
 
     base, scenario_id = _base_scenario(body, session)
