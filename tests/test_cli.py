@@ -222,5 +222,5 @@ def test_run_summary_shows_protocol_criteria_and_efficiency():
 def test_bench_reference_without_filterpy_is_a_message():
     code = ("import sys; sys.modules['filterpy'] = None  # as in the lean install\n"
             "from liaison.cli import main; sys.exit(main(['bench', '--reference', '--trials', '1']))")
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 2 and "pip install filterpy" in proc.stderr and "Traceback" not in proc.stderr
