@@ -48,6 +48,7 @@ PAPER = {  # what the paper reports (AAS 26-685, "Numerical Simulation")
     "vesta-j2j3": {"convergence": "about 80 %", "refinements": "about 15"},
 }
 PRESETS = ("ceres-j2", "vesta-j2", "vesta-j2j3")
+PAPER_RATE = {"ceres-j2": 0.80, "vesta-j2": 0.90, "vesta-j2j3": 0.80}  # the paper's "about" figures
 COLORS = {"sc1": "tab:blue", "sc2": "tab:orange"}
 
 
@@ -400,17 +401,34 @@ def readme_block(runs, args) -> str:
     """The README's "What it achieves" table: protocol figures only, beside the paper's."""
     n = args.trials
     L = [f"From `docs/reproduction.md` ({n} trials per preset and arm, seed {args.seed}, every trial judged by the "
-         "evaluation protocol against its own Cramer-Rao bound; 95 % Wilson intervals):\n",
-         "| preset | paper's 3-sigma criterion: the paper | paper's method in liaison | liaison default | "
-         "converged (NEES test and J within 5 bound sigmas), default | J error / Cramer-Rao bound (RMS over all trials): paper's method -> default |",
-         "|---|---|---|---|---|---|"]
+         "evaluation protocol against its own Cramer-Rao bound; 95 % Wilson intervals; 'paper's method' is the "
+         "paper's exact method run in liaison, 'default' the default pipeline):\n",
+         "| preset | paper's 3-sigma criterion: the paper / paper's method / default | converged (NEES test and J within "
+         "5 bound sigmas): paper's method / default | J error / Cramer-Rao bound, RMS over the non-catastrophic "
+         "trials: paper's method -> default | catastrophic trials (a J beyond 10 bound sigmas): paper's method -> default |",
+         "|---|---|---|---|---|"]
     for name in PRESETS:
         P, D = runs[name]["paper"]["results"]["summary"], runs[name][DEFAULT_ARM]["results"]["summary"]
-        eff = "; ".join(f"{j} {fnum(P['efficiency'][j]['all'])} -> {fnum(D['efficiency'][j]['all'])}" for j in D["J_names"])
-        L.append(f"| `{name}` | {PAPER[name]['convergence']} | {rate(P['criteria']['paper_3sigma'])} | "
-                 f"{rate(D['criteria']['paper_3sigma'])} | {rate(D['criteria']['converged'])} | {eff} |")
+        eff = "; ".join(f"{j} {fnum(P['efficiency'][j]['without_catastrophic'])} -> "
+                        f"{fnum(D['efficiency'][j]['without_catastrophic'])}" for j in D["J_names"])
+        cat = f"{P['efficiency'][D['J_names'][0]]['catastrophic']} -> {D['efficiency'][D['J_names'][0]]['catastrophic']}"
+        L.append(f"| `{name}` | {PAPER[name]['convergence']} / {rate(P['criteria']['paper_3sigma'])} / "
+                 f"{rate(D['criteria']['paper_3sigma'])} | {rate(P['criteria']['converged'])} / "
+                 f"{rate(D['criteria']['converged'])} | {eff} | {cat} of {n} |")
+    met = [name for name in PRESETS if _target_met(runs[name][DEFAULT_ARM]["results"]["summary"], n)]
+    L.append("")
+    L.append(f"The consistency target (ANEES/12 over the `crlb5` trials in [0.85, 1.15], at most 1 % `crlb5` "
+             f"failures) is met on {', '.join(f'`{m}`' for m in met) or 'no preset'} and not on "
+             f"{', '.join(f'`{m}`' for m in PRESETS if m not in met) or 'none'}; `docs/reproduction.md` shows where "
+             "the rest comes from.")
     L.append("")
     return "\n".join(L) + "\n"
+
+
+def _target_met(summary: dict, n: int) -> bool:
+    st = summary["statistics"]["crlb5"]
+    val = st["anees_second_half_per_dof"] if st else None
+    return val is not None and 0.85 <= val <= 1.15 and len(summary["criteria"]["crlb5"]["outliers"]) <= 0.01 * n
 
 
 def render(runs, calibration, args, figs) -> str:
@@ -426,6 +444,27 @@ def render(runs, calibration, args, figs) -> str:
       "tuned on seed 100 (docs/method.md, \"Consistency\"); seed "
       f"{args.seed} was not used for tuning. Every figure is over all {n} trials unless it says otherwise, and "
       "every rate has its 95 % Wilson interval.\n")
+    w("## What the evidence says\n")
+    w("Generated from the tables below; every statement is a comparison the intervals support.\n")
+    for name in PRESETS:
+        P = runs[name]["paper"]["results"]["summary"]
+        D = runs[name][DEFAULT_ARM]["results"]["summary"]
+        paper_pct = PAPER_RATE[name]
+        p3 = P["criteria"]["paper_3sigma"]
+        inside = p3["ci_low"] <= paper_pct <= p3["ci_high"]
+        relation = ("inside" if inside else ("below" if paper_pct < p3["ci_low"] else "above"))
+        cons = D["statistics"]["crlb5"]["anees_second_half_per_dof"] if D["statistics"]["crlb5"] else None
+        fails = len(D["criteria"]["crlb5"]["outliers"])
+        met = cons is not None and 0.85 <= cons <= 1.15 and fails <= 0.01 * n
+        effs = ", ".join(f"{j} {fnum(P['efficiency'][j]['all'])} -> {fnum(D['efficiency'][j]['all'])}" for j in D["J_names"])
+        w(f"- **`{name}`**: the paper reports about {pct(paper_pct, 2)} converged; the paper's method in liaison passes "
+          f"the paper's own 3-sigma criterion on {rate(p3)}, so the paper's figure lies {relation} our interval. "
+          f"Under the headline (NEES test and J within 5 bound sigmas) the paper's method converges on "
+          f"{rate(P['criteria']['converged'])} and the default pipeline on {rate(D['criteria']['converged'])}. "
+          f"J error against the trial-matched bound (RMS z over all trials, paper's method -> default): {effs}. "
+          f"Consistency target (ANEES/12 over the crlb5 trials in [0.85, 1.15], at most 1 % crlb5 failures): "
+          f"{fnum(cons)} with {fails} failures: **{'met' if met else 'not met'}**.")
+    w("")
     w("## The protocol\n")
     w("Fixed in `liaison/protocol.py` before any tuning (docs/method.md, \"The evaluation protocol\"). Each trial is judged on:\n")
     w("- `rule`: the earlier rule (J within 1 % / 10 %, per-state RMS of e/sigma <= 3 over the last 20 % of steps);")
