@@ -364,10 +364,12 @@ def estimate_report(res, truth: dict | None) -> dict:
     out = {"measurements": int(res.t.size - 1), "t_final_s": float(res.t[-1]), "refinements": len(res.refine_steps),
            "refine_steps": list(res.refine_steps), "gated_steps": list(res.gated_steps), "repairs": int(res.repairs),
            "handover_step": getattr(res, "handover_step", None),
+           "stages": {k: {"J": [float(v) for v in st["J"]], "sigma_J": [float(v) for v in st["sigma_J"]]}
+                      for k, st in res.stages.items()},
            "sigma_kind": "1 sigma", "coefficients": []}
     J_true = (truth or {}).get("J_true") or {}
     for c, name in enumerate(res.J_names):
-        item = {"name": name, "estimate": float(res.J[-1, c]), "sigma": float(res.sigma_J[-1, c])}
+        item = {"name": name, "estimate": float(res.J_final[c]), "sigma": float(res.sigma_J_final[c])}
         if name in J_true:
             err = item["estimate"] - float(J_true[name])
             item.update(true=float(J_true[name]), error=err, error_over_sigma=err / item["sigma"] if item["sigma"] > 0 else None)
@@ -396,8 +398,8 @@ def _estimate_text(r: dict) -> str:
             row += [f"{c['true']:.6e}", f"{c['error']:+.2e}", _g(c["error_over_sigma"], 3)] if "true" in c else ["-"] * 3
         rows.append(row)
     lines.append(table(headers, rows, indent=""))
-    lines.append("(1 sigma: the augmented filter's J standard deviation after a hand-over, else the weighted "
-                 "spread of the bank's hypotheses)")
+    lines.append("(the pipeline's answer, 1 sigma: the batch smoother's inverse information when it ran, else the "
+                 "augmented filter's J standard deviation after a hand-over, else the bank's weighted spread)")
     state_rows = [["position 1 sigma (rss)", f"{r['position_sigma_km'][0]:.3e} km", f"{r['position_sigma_km'][1]:.3e} km"],
                   ["velocity 1 sigma (rss)", f"{r['velocity_sigma_km_s'][0]:.3e} km/s", f"{r['velocity_sigma_km_s'][1]:.3e} km/s"]]
     if "position_error_km" in r:
@@ -427,6 +429,7 @@ def cmd_estimate(args) -> int:
             "sigma_J": res.sigma_J.tolist(), "nis": res.nis.tolist(),
             "psi": [float(v) if np.isfinite(v) else None for v in res.psi],  # null after the hand-over
             "refine_steps": res.refine_steps, "repairs": res.repairs, "handover_step": res.handover_step,
+            "J_final": res.J_final.tolist(), "sigma_J_final": res.sigma_J_final.tolist(),
         })
         if not args.json:
             print(f"estimate written to {args.out}")

@@ -227,7 +227,11 @@ def _smooth(res: EstimateResult, times, z, x0, P0, t0, config: FilterConfig) -> 
     fit = smoother.smooth(z, dts, x0, P0, start, res.J[-1], names, config.fixed, config.mu, config.radius,
                           config.R, config.substeps)
     res.stages["smoother"] = {"J": fit.J.copy(), "sigma_J": fit.sigma_J.copy(), "step": times.size}
-    res.J_final, res.sigma_J_final = fit.J.copy(), fit.sigma_J.copy()
+    # Levenberg-Marquardt only accepts steps that lower the cost, so the fit is never worse than the
+    # filter's answer it starts from (in chi-square), converged or not. Falling back to the filter's
+    # answer when the convergence test was not met measured worse (docs/method.md, "Batch smoother").
+    if np.all(np.isfinite(fit.J)) and np.all(np.isfinite(fit.sigma_J)):
+        res.J_final, res.sigma_J_final = fit.J.copy(), fit.sigma_J.copy()
 
 
 def _stop_refining(rule, held: int, grid=None, new_grid=None) -> bool:

@@ -267,8 +267,9 @@ class EstimatorSpec(_Strict):
 
     filter: Literal["ukf"] = "ukf"
     handover: Literal["none"] | HandoverSpec = HandoverSpec()
-    smoother: bool = Field(False, description="after the pass, a batch least-squares fit of (x0, J) started from "
-                           "the filter's answer (liaison.smoother); its J becomes the pipeline's answer")
+    smoother: bool = Field(True, description="after the pass, a batch least-squares fit of (x0, J) started from "
+                           "the filter's answer (liaison.smoother); its J becomes the pipeline's answer when it "
+                           "converges (docs/reproduction.md: closer to the bound on every preset)")
 
 
 class ConvergenceSpec(_Strict):
@@ -472,11 +473,12 @@ PRESET_NAMES = tuple(_PRESET_FACTORIES)
 
 def paper_method(scenario: Scenario) -> Scenario:
     """The same study with the paper's exact method: alpha = 0.01, the paper's refinement
-    rule, no close-approach gate, no hand-over (the bank runs to the end)."""
+    rule, no close-approach gate, no hand-over (the bank runs to the end), no smoother."""
     d = scenario.model_dump()
     d["ukf"].update(alpha=0.01, close_approach_gate=0.0)
     d["mmae"]["refinement"] = "paper"
     d["estimator"]["handover"] = "none"
+    d["estimator"]["smoother"] = False
     return Scenario.model_validate(d)
 
 

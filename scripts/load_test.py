@@ -112,8 +112,19 @@ async def submit_many(client: httpx.AsyncClient, n: int) -> dict:
             "health_latency_first5_s": [round(x, 3) for x in health[:5]]}
 
 
+def _watched_scenario(trials: int) -> dict:
+    """vesta-j2 with the bank run to the end (no hand-over, no smoother): about 0.3 s per trial,
+    so the watched job is still running while the clients connect."""
+    from liaison.scenario import get_preset
+
+    d = get_preset("vesta-j2").model_dump(mode="json")
+    d.update(name="load-watched", trials=trials)
+    d["estimator"].update(handover="none", smoother=False)
+    return d
+
+
 async def sse_clients(url: str, client: httpx.AsyncClient, n: int, trials: int) -> dict:
-    jid = (await client.post("/api/jobs", json={"preset": "vesta-j2", "trials": trials, "seed": 1})).json()["id"]
+    jid = (await client.post("/api/jobs", json={"scenario": _watched_scenario(trials), "seed": 1})).json()["id"]
     connected = asyncio.Event()
     n_open = 0
 

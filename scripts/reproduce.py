@@ -204,16 +204,17 @@ GATE_PAIRS = {"robust": "robust+gate", "paper-rule": "paper-rule+gate"}  # gate-
 ARM_LABELS = {
     "paper": "paper's method (alpha 0.01, paper's rule, no gate, bank to the end)",
     "previous": "previous default (alpha 0.01, robust rule, gate 3, bank to the end)",
-    "robust+gate": "default pipeline: robust rule, gate 3 (alpha 1, hand-over to the augmented filter)",
+    "robust+gate": "onboard stages of the default: robust rule, gate 3 (alpha 1, hand-over to the augmented filter)",
     "robust": "default pipeline, robust rule, no gate",
     "paper-rule+gate": "default pipeline, paper's rule, gate 3",
     "paper-rule": "default pipeline, paper's rule, no gate",
 }
-ARM_LABELS["smoother"] = "default pipeline followed by the batch smoother (the ground answer)"
+ARM_LABELS["smoother"] = "the default pipeline: the onboard stages, then the batch smoother (the ground answer)"
 ARM_LABELS["previous-100"] = "previous default, first 100 trials again (the stop-rule study's baseline, with Psi kept)"
 ARM_LABELS["previous+hold20"] = "previous default with the stop rule: stop refining once Psi held 20 steps"
 ARM_LABELS["previous+shrink2"] = "previous default with the stop rule: stop when a refinement shrinks the span < 2x"
-DEFAULT_ARM = "robust+gate"
+DEFAULT_ARM = "smoother"  # the default pipeline: onboard stages, then the batch smoother
+ONBOARD_ARM = "robust+gate"  # the same trials' onboard answer (the 2 x 2 study's arms are onboard only)
 STOP_ARMS = ("previous-100", "previous+hold20", "previous+shrink2")
 STOP_TRIALS = 100  # the stop-rule study runs the first 100 trials of the same seed
 
@@ -274,7 +275,7 @@ def cached_arms(name: str, trials: int, seed: int, workers: int, cache: Path) ->
             print(f"{name} {arm}: cached", file=sys.stderr)
             continue
         out[arm] = run_arm(name, arm, scenario, n_arm, seed, workers, twins)
-        if arm != DEFAULT_ARM:  # only the default arm's per-trial error series feed figures
+        if arm not in (DEFAULT_ARM, ONBOARD_ARM):  # only these arms' per-trial error series feed figures
             for key in ("err", "J_err"):
                 out[arm]["results"]["metrics"].pop(key, None)
         path.write_text(json.dumps(out[arm]))
@@ -375,7 +376,7 @@ def main(argv=None) -> int:
     runs = {name: cached_arms(name, args.trials, args.seed, args.workers, cache) for name in PRESETS}
     calibration = cached_calibration(args.calibration_trials, 20261214, cache)
     for name in PRESETS:
-        r = runs[name][DEFAULT_ARM]["results"]
+        r = runs[name][ONBOARD_ARM]["results"]  # the per-step series: the smoother changes only J_final
         for kind, fn in (("rmse", fig_rmse), ("consistency", fig_consistency), ("jconsistency", fig_j_consistency),
                          ("psi", fig_psi), ("nees", fig_nees), ("anees", fig_anees)):
             fn(r, fig_dir / f"{name}-{kind}.png")
@@ -415,12 +416,13 @@ def readme_block(runs, args) -> str:
         L.append(f"| `{name}` | {PAPER[name]['convergence']} / {rate(P['criteria']['paper_3sigma'])} / "
                  f"{rate(D['criteria']['paper_3sigma'])} | {rate(P['criteria']['converged'])} / "
                  f"{rate(D['criteria']['converged'])} | {eff} | {cat} of {n} |")
-    met = [name for name in PRESETS if _target_met(runs[name][DEFAULT_ARM]["results"]["summary"], n)]
+    met = [name for name in PRESETS if _target_met(runs[name][ONBOARD_ARM]["results"]["summary"], n)]
+    missed = [name for name in PRESETS if name not in met]
     L.append("")
-    L.append(f"The consistency target (ANEES/12 over the `crlb5` trials in [0.85, 1.15], at most 1 % `crlb5` "
-             f"failures) is met on {', '.join(f'`{m}`' for m in met) or 'no preset'} and not on "
-             f"{', '.join(f'`{m}`' for m in PRESETS if m not in met) or 'none'}; `docs/reproduction.md` shows where "
-             "the rest comes from.")
+    L.append("The onboard filter's consistency target (ANEES/12 over the `crlb5` trials in [0.85, 1.15], at most 1 % "
+             f"`crlb5` failures) is met on {', '.join(f'`{m}`' for m in met) or 'no preset'}"
+             + (f" and not on {', '.join(f'`{m}`' for m in missed)}" if missed else "")
+             + "; `docs/reproduction.md` shows where the rest comes from.")
     L.append("")
     return "\n".join(L) + "\n"
 
@@ -453,8 +455,9 @@ def render(runs, calibration, args, figs) -> str:
         p3 = P["criteria"]["paper_3sigma"]
         inside = p3["ci_low"] <= paper_pct <= p3["ci_high"]
         relation = ("inside" if inside else ("below" if paper_pct < p3["ci_low"] else "above"))
-        cons = D["statistics"]["crlb5"]["anees_second_half_per_dof"] if D["statistics"]["crlb5"] else None
-        fails = len(D["criteria"]["crlb5"]["outliers"])
+        O = runs[name][ONBOARD_ARM]["results"]["summary"]  # the NEES is the onboard filter's
+        cons = O["statistics"]["crlb5"]["anees_second_half_per_dof"] if O["statistics"]["crlb5"] else None
+        fails = len(O["criteria"]["crlb5"]["outliers"])
         met = cons is not None and 0.85 <= cons <= 1.15 and fails <= 0.01 * n
         effs = ", ".join(f"{j} {fnum(P['efficiency'][j]['all'])} -> {fnum(D['efficiency'][j]['all'])}" for j in D["J_names"])
         w(f"- **`{name}`**: the paper reports about {pct(paper_pct, 2)} converged; the paper's method in liaison passes "
@@ -462,8 +465,8 @@ def render(runs, calibration, args, figs) -> str:
           f"Under the headline (NEES test and J within 5 bound sigmas) the paper's method converges on "
           f"{rate(P['criteria']['converged'])} and the default pipeline on {rate(D['criteria']['converged'])}. "
           f"J error against the trial-matched bound (RMS z over all trials, paper's method -> default): {effs}. "
-          f"Consistency target (ANEES/12 over the crlb5 trials in [0.85, 1.15], at most 1 % crlb5 failures): "
-          f"{fnum(cons)} with {fails} failures: **{'met' if met else 'not met'}**.")
+          f"Consistency target of the onboard filter (ANEES/12 over the crlb5 trials in [0.85, 1.15], at most 1 % "
+          f"crlb5 failures): {fnum(cons)} with {fails} failures: **{'met' if met else 'not met'}**.")
     w("")
     w("## The protocol\n")
     w("Fixed in `liaison/protocol.py` before any tuning (docs/method.md, \"The evaluation protocol\"). Each trial is judged on:\n")
@@ -533,7 +536,7 @@ def render(runs, calibration, args, figs) -> str:
     w("|---|---|---|---|---|---|")
     for name in PRESETS:
         trials = runs[name][DEFAULT_ARM]["results"]["trials"]
-        for stage in ("bank", "handover"):
+        for stage in ("bank", "handover", "smoother"):
             have = [t for t in trials if stage in t["stages"]]
             if not have:
                 continue
@@ -548,11 +551,13 @@ def render(runs, calibration, args, figs) -> str:
     w("## Consistency\n")
     w("The target (issue \"Honest verdicts\", item 4): over the trials passing `crlb5` (a selection blind to the "
       "filter's covariance), the mean of each trial's mean NEES over the second half of the steps, / 12, in "
-      "[0.85, 1.15], with at most 1 % of the trials failing `crlb5`.\n")
+      "[0.85, 1.15], with at most 1 % of the trials failing `crlb5`. The NEES is the onboard filter's, so the "
+      f"default is judged on its onboard answer (`{ONBOARD_ARM}`: the same trials without the smoother, whose J "
+      "would select trials by another estimator than the one whose covariance is tested).\n")
     w("| preset | arm | ANEES/12, crlb5 trials | ANEES/12, all trials | ANIS/2, all trials | crlb5 failures | target met |")
     w("|---|---|---|---|---|---|---|")
     for name in PRESETS:
-        for arm in ("paper", "previous", DEFAULT_ARM):
+        for arm in ("paper", "previous", ONBOARD_ARM):
             st = runs[name][arm]["results"]["summary"]["statistics"]
             cr = runs[name][arm]["results"]["summary"]["criteria"]["crlb5"]
             val = st["crlb5"]["anees_second_half_per_dof"] if st["crlb5"] else None
@@ -565,7 +570,7 @@ def render(runs, calibration, args, figs) -> str:
         w(f"![{name} ANEES]({figs}/{name}-anees.png)\n")
 
     w("## Decide the gate: the 2 x 2 paired study\n")
-    w("Refinement rule x close-approach gate, within the default pipeline, on the same trials. Exact McNemar tests "
+    w("Refinement rule x close-approach gate, within the onboard stages of the default pipeline (no smoother), on the same trials. Exact McNemar tests "
       "on the paired headline verdicts (discordant counts: first arm only / second arm only), Holm-corrected over "
       "the three comparisons of a preset. A gate-off arm re-runs only the trials its gate-on twin gated; elsewhere "
       "the two are the same computation.\n")

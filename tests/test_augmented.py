@@ -83,9 +83,9 @@ def test_handover_rule_uses_the_floored_spread_and_the_refinement_count():
 def test_a_default_trial_hands_over_and_reports_both_stages():
     tr = run_trial(small_scenario(steps=30, count=30), 0, seed=2)
     assert 0 < tr.handover_step < 30
-    assert set(tr.stages) == {"bank", "handover"} and tr.stages["bank"]["step"] == tr.handover_step
+    assert set(tr.stages) == {"bank", "handover", "smoother"} and tr.stages["bank"]["step"] == tr.handover_step
     assert np.all(np.isfinite(tr.J_est)) and np.all(tr.sigma_J[tr.handover_step + 1:] > 0)
-    np.testing.assert_array_equal(tr.stages["handover"]["J"], tr.J_est[-1])
+    np.testing.assert_array_equal(tr.stages["handover"]["J"], tr.J_est[-1])  # the per-step series are the filter's
 
 
 def _bank_only(**mmae):

@@ -99,7 +99,7 @@ def test_simulate_then_estimate_from_csv(tmp_path):
     row = next(line.split() for line in table.splitlines() if line.startswith("J2 "))
     est = json.loads(out.read_text())
     assert len(est["t"]) == 16 and len(est["J"]) == 16
-    assert float(row[1]) == pytest.approx(est["J"][-1][0], rel=1e-6)
+    assert float(row[1]) == pytest.approx(est["J_final"][0], rel=1e-6)  # the pipeline's answer (the smoother's)
     assert float(row[3]) == pytest.approx(json.loads(truth.read_text())["J_true"]["J2"], rel=1e-6)
     assert "position error (norm)" in table and "km/s" in table
     report = json.loads(cli("estimate", str(scen), "--measurements", str(csv), "--initial", str(truth), "--json").stdout)

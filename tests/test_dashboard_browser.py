@@ -194,8 +194,9 @@ def test_page_opened_mid_trial_backfills_from_t0(page, service):
     """Issue 9, defect 10: a job page opened while a trial runs draws that trial from its first step."""
     import sqlite3
 
-    job = service.request("POST", "/api/jobs", {"scenario": _small("vesta-j2", service, steps=600, count=200),
-                                                 "trials": 2, "seed": 5})
+    job = service.request("POST", "/api/jobs", {"scenario": _small("vesta-j2", service, steps=800, count=400,
+                                                                   bank_only=True),
+                                                 "trials": 3, "seed": 5})
     db = f"file:{service.data_dir / 'liaison.sqlite'}?mode=ro"
 
     def steps_so_far():
@@ -223,7 +224,8 @@ def test_page_opened_mid_trial_backfills_from_t0(page, service):
 
 
 def test_reconnects_after_server_restart(page, service):
-    job = service.request("POST", "/api/jobs", {"scenario": _small("vesta-j2", service, steps=200, count=200),
+    job = service.request("POST", "/api/jobs", {"scenario": _small("vesta-j2", service, steps=200, count=200,
+                                                                   bank_only=True),
                                                  "trials": TRIALS_LIVE, "seed": 11})
     page.goto(service.base + job["dashboard_url"])
     page.wait_for_function("(() => { const g = document.getElementById('plot-live-psi');"
@@ -243,10 +245,15 @@ def test_reconnects_after_server_restart(page, service):
     shot(page, "job-after-restart", full_page=False)
 
 
-def _small(preset, service, *, steps, count):
+def _small(preset, service, *, steps, count, bank_only=False):
+    """A preset with ``steps`` steps and ``count`` hypotheses; ``bank_only`` runs the bank to the
+    end (no hand-over, no smoother), so Psi streams at every step and a trial lasts long enough
+    for the live checks (the default pipeline's trial is a fraction of a second)."""
     s = service.get(f"/api/presets/{preset}")
     s["steps"] = steps
     s["mmae"]["grids"]["J2"]["count"] = count
+    if bank_only:
+        s["estimator"].update(handover="none", smoother=False)
     return s
 
 

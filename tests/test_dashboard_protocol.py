@@ -43,7 +43,7 @@ def test_job_page_shows_the_protocol_and_switches_sets(tmp_path):
             conv = results["summary"]["criteria"]["converged"]
             assert f"{100 * conv['rate']:.1f} %" in rows.nth(4).inner_text()
             eff = page.locator("#efficiency-table").inner_text()
-            assert "augmented filter stage" in eff and "bank (at the hand-over)" in eff
+            assert "augmented filter stage" in eff and "bank (at the hand-over)" in eff and "batch smoother (ground)" in eff
             page.wait_for_function("document.querySelector('#plot-anees') && document.querySelector('#plot-anees').data")
             anees = next(r for r in plot_report(page) if r["id"] == "plot-anees")
             assert anees["traces"] == 4 and anees["xtitle"] and anees["ytitle"]

@@ -84,8 +84,9 @@ def _check_same_numbers(ds: xr.Dataset, results: dict) -> None:
     assert ds.sizes["trial"] == len(results["trials"])
     for i, item in enumerate(results["trials"]):
         assert int(ds["trial"].values[i]) == item["index"]
-        assert ds["J_est"].values[i, -1].tolist() == item["J_final"]
-        assert ds["sigma_J"].values[i, -1].tolist() == item["sigma_J_final"]
+        assert ds["J_final"].values[i].tolist() == item["J_final"]  # the pipeline's answer (the smoother's)
+        assert ds["sigma_J_final"].values[i].tolist() == item["sigma_J_final"]
+        assert ds["J_est"].values[i, -1].tolist() == item["stages"]["handover"]["J"]  # the filter's last step
         assert bool(ds["converged"].values[i]) == item["converged"]
         assert ds["nu0"].values[i].tolist() == item["nu0_deg"]
         assert float(ds["nees"].values[i, -1]) == item["nees_final"]

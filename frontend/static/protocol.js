@@ -71,12 +71,13 @@ function efficiencyTable(R) {
   for (const [n, e] of Object.entries(S.efficiency)) {
     rows.push([`${JLABEL[n] || n}: pipeline's final answer`, fmt(e.all, 3), fmt(e.converged, 3), fmt(e.without_catastrophic, 3), String(e.catastrophic)]);
   }
-  for (const stage of ["bank", "handover"]) {
+  const STAGE_WORDS = { bank: "bank (at the hand-over)", handover: "augmented filter", smoother: "batch smoother (ground)" };
+  for (const stage of ["bank", "handover", "smoother"]) {
     const have = R.trials.filter((t) => t.stages && t.stages[stage]);
     if (!have.length) continue;
     S.J_names.forEach((n, k) => {
       const z = have.map((t) => t.stages[stage].crlb_z[k]);
-      rows.push([`${JLABEL[n] || n}: ${stage === "bank" ? "bank (at the hand-over)" : "augmented filter"} stage, ${have.length} trial(s)`,
+      rows.push([`${JLABEL[n] || n}: ${STAGE_WORDS[stage]} stage, ${have.length} trial(s)`,
         fmt(rms(z), 3), "", "", String(z.filter((v) => v === null || Math.abs(v) > 10).length)]);
     });
   }
