@@ -110,7 +110,9 @@ def check_service(base: str, data_dir: Path) -> None:
     with xr.open_dataset(path) as ds:
         assert ds.sizes["trial"] == JOB["trials"] and ds.sizes["step"] == SMALL["steps"] + 1, dict(ds.sizes)
         final = [t["J_final"] for t in results["trials"]]
-        assert np.array_equal(ds["J_est"].isel(step=-1).values, np.array(final)), "results.nc J differs from JSON"
+        assert np.array_equal(ds["J_final"].values, np.array(final)), "results.nc J_final differs from JSON"
+        onboard = [t["stages"].get("handover", t["stages"]["bank"])["J"] for t in results["trials"]]  # the filter's last step
+        assert np.array_equal(ds["J_est"].isel(step=-1).values, np.array(onboard)), "results.nc J_est differs from JSON"
     step(f"job {job_id} succeeded; results.nc holds the JSON's numbers")
 
 
