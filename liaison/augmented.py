@@ -93,15 +93,21 @@ def statistical_linearisation(x, P, spread: float, h=range_rangerate):
     Z = h(chi)
     zbar = Z.mean(axis=0)
     dX, dZ = chi - x, Z - zbar
-    Pxz = dX.T @ dZ / (2 * L)
-    Pzz = dZ.T @ dZ / (2 * L)
+    return _regression(x, P, zbar, dX.T @ dZ / (2 * L), dZ.T @ dZ / (2 * L))
+
+
+def _regression(x, P, zbar, Pxz, Pzz):
+    """The linear model z ~ A x + b + e from the moments of a quadrature over N(x, P):
+    A = Pxz^T P^-1, b = zbar - A x, Omega = Pzz - A P A^T (symmetrised)."""
     A = np.linalg.solve(P, Pxz).T
     Om = Pzz - A @ P @ A.T
     return A, zbar - A @ x, 0.5 * (Om + Om.T)
 
 
-GH_NODES, GH_WEIGHTS = np.polynomial.hermite_e.hermegauss(3)  # probabilists' Gauss-Hermite, 3 nodes
-GH_WEIGHTS = GH_WEIGHTS / GH_WEIGHTS.sum()
+_GH_NODES, _GH_WEIGHTS = np.polynomial.hermite_e.hermegauss(3)  # probabilists' Gauss-Hermite, 3 nodes
+GH_POINTS = np.stack(np.meshgrid(*([_GH_NODES] * 6), indexing="ij"), -1).reshape(-1, 6)  # (729, 6) unit nodes
+GH_WEIGHTS = np.prod(np.stack(np.meshgrid(*([_GH_WEIGHTS / _GH_WEIGHTS.sum()] * 6), indexing="ij"), -1)
+                     .reshape(-1, 6), axis=1)  # (729,), summing to 1
 
 
 def relative_linearisation(x, P):
@@ -126,19 +132,13 @@ def relative_linearisation(x, P):
     T[:, 6:12] = -np.eye(6)
     y, Py = T @ x, T @ P @ T.T
     Lf, _ = ukf.cholesky_guarded(Py[None])
-    grid = np.stack(np.meshgrid(*([GH_NODES] * 6), indexing="ij"), -1).reshape(-1, 6)
-    wts = np.prod(np.stack(np.meshgrid(*([GH_WEIGHTS] * 6), indexing="ij"), -1).reshape(-1, 6), axis=1)
-    pts = y + grid @ Lf[0].T  # (729, 6)
-    rho = np.linalg.norm(pts[:, 0:3], axis=1)
-    Z = np.stack([rho, np.sum(pts[:, 0:3] * pts[:, 3:6], axis=1) / rho], axis=1)
-    zbar = wts @ Z
+    pts = y + GH_POINTS @ Lf[0].T  # (729, 6) relative states
+    Z = range_rangerate(np.concatenate([pts, np.zeros_like(pts)], axis=1))  # spacecraft 2 at the origin
+    zbar = GH_WEIGHTS @ Z
     dY, dZ = pts - y, Z - zbar
-    Pyz = (dY * wts[:, None]).T @ dZ
-    Pzz = (dZ * wts[:, None]).T @ dZ
-    Ay = np.linalg.solve(Py, Pyz).T
-    Om = Pzz - Ay @ Py @ Ay.T
+    Ay, _, Om = _regression(y, Py, zbar, (dY * GH_WEIGHTS[:, None]).T @ dZ, (dZ * GH_WEIGHTS[:, None]).T @ dZ)
     A = Ay @ T
-    return A, zbar - A @ x, 0.5 * (Om + Om.T)
+    return A, zbar - A @ x, Om
 
 
 def iterated_update(x, P, z, Rm, iterations: int, h=range_rangerate, rule: str = "cubature"):

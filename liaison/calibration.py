@@ -18,6 +18,7 @@ from scipy.stats import chi2
 
 from liaison import protocol
 from liaison.estimate import FilterConfig, estimate
+from liaison.montecarlo import fused_nees
 from liaison.scenario import Scenario
 from liaison.simulate import simulate, trial_rng
 
@@ -43,9 +44,7 @@ def window_statistics(scenario: Scenario, n_trials: int, seed: int) -> np.ndarra
     for i in range(n_trials):
         sim = simulate(scenario, trial_rng(seed, i))
         est = estimate(sim.t[1:], sim.z, sim.x0_est, sim.P0, config)
-        e = est.x - sim.x_true
-        nees = np.einsum("ki,ki->k", e, np.linalg.solve(est.P, e[..., None])[..., 0])
-        out[i] = protocol.nees_statistic(nees[window])
+        out[i] = protocol.nees_statistic(fused_nees(est.x, est.P, sim.x_true)[window])
     return out
 
 

@@ -251,7 +251,7 @@ def _stop_refining(rule, held: int, grid=None, new_grid=None) -> bool:
 def _hand_over(res: EstimateResult, k, w, bank_x, bank_P, J_bank, grid, config: FilterConfig):
     """Start the augmented filter from the bank at step k (:mod:`liaison.augmented`)."""
     rule = config.handover
-    a, P, sigma = augmented.initial_augmented(w, bank_x, bank_P, J_bank, grid, rule.inflation)
+    a, P, _ = augmented.initial_augmented(w, bank_x, bank_P, J_bank, grid, rule.inflation)
     aug_config = augmented.AugmentedConfig(
         names=grid.names, fixed=config.fixed,
         weights=augmented.augmented_weights(len(grid.names), rule.alpha, rule.beta, rule.kappa))

@@ -15,7 +15,7 @@ import numpy as np
 
 from liaison import protocol
 from liaison.crlb import trial_bound
-from liaison.estimate import Cancelled, EstimateResult, FilterConfig, estimate
+from liaison.estimate import Cancelled, FilterConfig, estimate
 from liaison.scenario import Scenario
 from liaison.simulate import simulate, trial_rng
 
@@ -78,8 +78,7 @@ class TrialResult:
     def psi_settled(self, fraction: float = 0.2, threshold: float | None = None) -> float | None:
         """Share of the last ``fraction`` of the steps with Psi at or above the threshold
         (None when the bank was not running then: after a hand-over there is no Psi)."""
-        K = self.t.size - 1
-        window = self.psi[K + 1 - max(1, int(np.ceil(fraction * K))):]
+        window = self.psi[protocol.steady_window(self.t.size - 1, fraction)]
         if not np.all(np.isfinite(window)):
             return None
         thr = self.psi_threshold if threshold is None else threshold
@@ -179,7 +178,7 @@ def run_trial(scenario: Scenario, trial_index: int, seed: int | None = None,
         index=trial_index, t=est.t, x_true=sim.x_true, x_est=est.x,
         P_diag=np.diagonal(est.P, axis1=1, axis2=2).copy(), J_names=list(est.J_names),
         J_true=np.array([truth[n] for n in est.J_names]), J_est=est.J, sigma_J=est.sigma_J, psi=est.psi,
-        nees=_nees(est, sim.x_true), nis=est.nis, z=sim.z, nu0_deg=sim.nu0_deg,
+        nees=fused_nees(est.x, est.P, sim.x_true), nis=est.nis, z=sim.z, nu0_deg=sim.nu0_deg,
         refine_steps=list(est.refine_steps), gated_steps=list(est.gated_steps), repairs=est.repairs,
         crlb_sigma_J=trial_bound(scenario, sim.nu0_deg),
         handover_step=-1 if est.handover_step is None else int(est.handover_step), stages=est.stages,
@@ -191,10 +190,10 @@ def run_trial(scenario: Scenario, trial_index: int, seed: int | None = None,
     return result
 
 
-def _nees(est: EstimateResult, x_true) -> np.ndarray:
-    """(K+1,) e^T P^-1 e of the fused estimate."""
-    e = est.x - x_true
-    return np.einsum("ki,ki->k", e, np.linalg.solve(est.P, e[..., None])[..., 0])
+def fused_nees(x_est, P, x_true) -> np.ndarray:
+    """(K+1,) e^T P^-1 e of the fused estimate: x_est, x_true (K+1, 12), P (K+1, 12, 12)."""
+    e = x_est - x_true
+    return np.einsum("ki,ki->k", e, np.linalg.solve(P, e[..., None])[..., 0])
 
 
 def judge_trial(tr: TrialResult, scenario: Scenario) -> dict:
