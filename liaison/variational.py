@@ -185,6 +185,48 @@ def trajectory_sensitivities(x0, J, names, fixed, dts, mu, R, substeps):
     return X, D
 
 
+def step_with_stm(x, dt, mu, R, J2, J3, substeps, names=()):
+    """One RKN8 step of a batch of two-spacecraft states with their state-transition matrices.
+
+    The same tableau and ``substeps`` as :func:`liaison.dynamics.propagate_components` (the
+    propagator of the UKF's sigma points), with the variational equations integrated
+    alongside (module docstring), so the new states agree with that propagator to
+    round-off and the STMs are the exact derivatives of the discrete step.
+
+    Parameters
+    ----------
+    x : (N, 12) km, km/s ([r1, v1, r2, v2]);  dt : s;  J2, J3 : (N,) each state's coefficients
+    substeps : RKN8 steps inside dt;  names : coefficients ("J2", "J3") to differentiate by,
+      in the order of the returned columns (empty: no J columns)
+
+    Returns
+    -------
+    X : (N, 12) states after dt;  Phi : (N, 12, 12) dX/dx (block-diagonal: the spacecraft
+    do not interact);  dXdJ : (N, 12, len(names)) dX/dJ
+    """
+    x = np.asarray(x, float)
+    N, nJ = x.shape[0], len(names)
+    p = 6 + nJ
+    r = np.ascontiguousarray(np.concatenate([x[:, 0:3], x[:, 6:9]]))  # (2N, 3): spacecraft 1 then 2
+    v = np.ascontiguousarray(np.concatenate([x[:, 3:6], x[:, 9:12]]))
+    Sr = np.zeros((2 * N, 3, p))
+    Sv = np.zeros((2 * N, 3, p))
+    Sr[:, :, 0:3] = np.eye(3)
+    Sv[:, :, 3:6] = np.eye(3)
+    j2 = np.ascontiguousarray(np.tile(np.broadcast_to(np.asarray(J2, float), (N,)), 2))
+    j3 = np.ascontiguousarray(np.tile(np.broadcast_to(np.asarray(J3, float), (N,)), 2))
+    col = {name: 6 + c for c, name in enumerate(names)}
+    _rkn8_variational(r, v, Sr, Sv, float(dt), float(mu), float(R), j2, j3, col.get("J2", -1), col.get("J3", -1),
+                      int(substeps), RKN_A, RKN_C, RKN_B, RKN_BBAR)
+    X = np.concatenate([r[:N], v[:N], r[N:], v[N:]], axis=1)
+    S = np.concatenate([Sr, Sv], axis=1)  # (2N, 6, p)
+    Phi = np.zeros((N, 12, 12))
+    Phi[:, 0:6, 0:6] = S[:N, :, :6]
+    Phi[:, 6:12, 6:12] = S[N:, :, :6]
+    dXdJ = np.concatenate([S[:N, :, 6:], S[N:, :, 6:]], axis=1)
+    return X, Phi, dXdJ
+
+
 def measurement_jacobian(X) -> np.ndarray:
     """d[range, range-rate] / dx for states X (..., 12): (..., 2, 12)."""
     dr = X[..., 0:3] - X[..., 6:9]
