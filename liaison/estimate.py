@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from liaison import augmented, mmae, smoother, ukf
+from liaison import augmented, ekf, mmae, smoother, ukf
 from liaison.dynamics import process_noise
 from liaison.measurements import measurement_noise
 from liaison.scenario import COEFFICIENTS, Scenario
@@ -34,7 +34,8 @@ class FilterConfig:
     grid : initial :class:`liaison.mmae.Grid`;  weights : UKF weights;
     sigma_a2 : process-noise spectral density, km^2/s^3;  R : (2, 2) measurement noise;
     psi_threshold : percent;  refinement : "paper" or "robust";  substeps : RKN8 steps per dt;
-    close_approach_gate : sigmas, 0 disables (see :func:`close_approach`)
+    close_approach_gate : sigmas, 0 disables (see :func:`close_approach`);
+    filter : "ukf" or "ekf" (:mod:`liaison.ekf`), for the bank and the augmented stage
     """
 
     mu: float
@@ -51,6 +52,7 @@ class FilterConfig:
     handover: object = None  # None, or a liaison.scenario.HandoverSpec
     stop_rule: object = None  # None, or a liaison.scenario.StopRuleSpec
     smoother: bool = False
+    filter: str = "ukf"
 
     @classmethod
     def from_scenario(cls, s: Scenario) -> "FilterConfig":
@@ -64,7 +66,7 @@ class FilterConfig:
             close_approach_gate=s.ukf.close_approach_gate,
             handover=None if s.estimator.handover == "none" else s.estimator.handover,
             stop_rule=None if s.mmae.stop_rule == "none" else s.mmae.stop_rule,
-            smoother=s.estimator.smoother,
+            smoother=s.estimator.smoother, filter=s.estimator.filter,
         )
 
     def dynamics_coefficients(self, J: np.ndarray):
@@ -146,6 +148,7 @@ def estimate(times, z, x0, P0, config: FilterConfig, t0: float = 0.0,
     handed = None  # (a, P, AugmentedConfig) once the bank has handed over
     dt_Q = None  # the step of the cached process noise Q
     held = 0  # steps in a row with Psi at or above the threshold
+    bank_filter = ekf if config.filter == "ekf" else ukf
     for k in range(1, K + 1):
         if should_stop is not None and should_stop():
             raise Cancelled(f"stopped before step {k}")
@@ -156,8 +159,8 @@ def estimate(times, z, x0, P0, config: FilterConfig, t0: float = 0.0,
         if handed is not None:
             handed = _augmented_step(res, k, times[k - 1], handed, dt, Q, z[k - 1], config, on_step)
             continue
-        step = ukf.bank_step(bank_x, bank_P, dt, J2, J3, config.mu, config.radius, Q, config.R, z[k - 1],
-                             config.weights, config.substeps)
+        step = bank_filter.bank_step(bank_x, bank_P, dt, J2, J3, config.mu, config.radius, Q, config.R, z[k - 1],
+                                     config.weights, config.substeps)
         post = step.post
         res.repairs += step.repairs
         w_prior = np.exp(log_w)
@@ -263,7 +266,7 @@ def _hand_over(res: EstimateResult, k, w, bank_x, bank_P, J_bank, grid, config: 
 def _augmented_step(res: EstimateResult, k, t, handed, dt, Q, z, config: FilterConfig, on_step):
     """One step of the augmented filter; records step k like the bank does."""
     a, P, aug_config = handed
-    a, P, _, post, gated, repairs = augmented.augmented_step(
+    a, P, _, post, gated, repairs = (ekf if config.filter == "ekf" else augmented).augmented_step(
         a, P, dt, config.mu, config.radius, Q, config.R, z, aug_config, config.substeps,
         config.close_approach_gate, config.handover.nis_gate, config.handover.update_iterations,
         config.handover.linearisation)

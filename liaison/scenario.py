@@ -265,7 +265,10 @@ class EstimatorSpec(_Strict):
     (the paper: the bank runs to the end) or a :class:`HandoverSpec`; ``smoother`` adds
     the batch smoother after the pass."""
 
-    filter: Literal["ukf"] = "ukf"
+    filter: Literal["ukf", "ekf"] = Field(
+        "ukf", description="the filter of the bank and of the augmented stage: the unscented filter (the paper), "
+        "or the extended Kalman filter (analytic state-transition matrix from the variational equations, same "
+        "dynamics, noise and gates; liaison.ekf, docs/method.md \"EKF\")")
     handover: Literal["none"] | HandoverSpec = HandoverSpec()
     smoother: bool = Field(True, description="after the pass, a batch least-squares fit of (x0, J) started from "
                            "the filter's answer (liaison.smoother); its J becomes the pipeline's answer when it "
