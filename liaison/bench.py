@@ -14,7 +14,9 @@ import time
 
 import numpy as np
 
-from liaison.dynamics import acceleration, propagate, propagate_rk4
+from liaison import ekf, ukf
+from liaison.dynamics import acceleration, process_noise, propagate, propagate_rk4
+from liaison.estimate import FilterConfig
 from liaison.measurements import range_rangerate
 from liaison.montecarlo import run_trial
 from liaison.scenario import Scenario, get_preset
@@ -41,6 +43,39 @@ def bench_engine(scenario: Scenario, trials: int = 2, seed: int = 0) -> dict:
     hyp_steps = scenario.hypothesis_count * scenario.steps
     return {"seconds_per_trial": per_trial, "hypothesis_steps_per_second": hyp_steps / per_trial,
             "microseconds_per_hypothesis_step": 1e6 * per_trial / hyp_steps, "trial_seconds": times}
+
+
+def bench_filters(scenario: Scenario, steps: int = 20, repeats: int = 3, seed: int = 0) -> dict:
+    """Cost per hypothesis-step of the bank step alone, UKF (:func:`liaison.ukf.bank_step`)
+    against EKF (:func:`liaison.ekf.bank_step`), on the scenario's initial bank and first
+    ``steps`` measurements, in the same run: ``repeats`` interleaved passes of each (after
+    a compiling warm-up), the median pass kept. No weights, refinement or recording: the
+    filters' own work."""
+    sim = simulate(scenario, trial_rng(seed, 0))
+    cfg = FilterConfig.from_scenario(scenario)
+    N = cfg.grid.size
+    J2, J3 = cfg.dynamics_coefficients(cfg.grid.values)
+    steps = min(steps, sim.z.shape[0])
+    Q = process_noise(scenario.dt, cfg.sigma_a2)
+
+    def run(module, n):
+        x, P = np.tile(sim.x0_est, (N, 1)), np.tile(sim.P0, (N, 1, 1))
+        t0 = time.perf_counter()
+        for k in range(n):
+            step = module.bank_step(x, P, scenario.dt, J2, J3, cfg.mu, cfg.radius, Q, cfg.R, sim.z[k], cfg.weights,
+                                    cfg.substeps)
+            x, P = step.post.x, step.post.P
+        return time.perf_counter() - t0
+
+    run(ukf, 1), run(ekf, 1)  # compile / warm caches
+    t_ukf, t_ekf = [], []
+    for _ in range(repeats):
+        t_ukf.append(run(ukf, steps))
+        t_ekf.append(run(ekf, steps))
+    us_ukf = 1e6 * float(np.median(t_ukf)) / (N * steps)
+    us_ekf = 1e6 * float(np.median(t_ekf)) / (N * steps)
+    return {"ukf_bank_microseconds_per_hypothesis_step": us_ukf, "ekf_bank_microseconds_per_hypothesis_step": us_ekf,
+            "ekf_over_ukf_cost": us_ekf / us_ukf}
 
 
 def bench_filterpy_reference(scenario: Scenario, hypotheses: int = 3, steps: int = 3, seed: int = 0) -> dict:
@@ -136,6 +171,7 @@ def run_bench(preset: str = "vesta-j2", trials: int = 2, reference: bool = False
     out = {"preset": preset, "hypotheses": scenario.hypothesis_count, "steps": scenario.steps}
     out.update(bench_engine(scenario, trials))
     out["peak_memory_mb"] = peak_memory_mb()
+    out.update(bench_filters(scenario))
     out.update(propagation_accuracy(scenario))
     if reference:
         ref = bench_filterpy_reference(scenario)

@@ -51,8 +51,8 @@ def _potential_derivatives(rho, z, mu, R, J2, J3, out):
     out[4] = k * 6.0 * i5 + q * 30.0 * z * i7
 
 
-def _gravity(r, mu, R, J2, J3, a, G, dJ2, dJ3, tmp):
-    """Acceleration a (3,), its Jacobian G = da/dr (3, 3), and da/dJ2, da/dJ3 (3,) at r (3,)."""
+def _gravity_gradient(r, mu, R, J2, J3, a, G, tmp):
+    """Acceleration a (3,) and its Jacobian G = da/dr (3, 3) at r (3,)."""
     rho = np.sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2])
     z = r[2]
     _potential_derivatives(rho, z, mu, R, J2, J3, tmp)
@@ -66,6 +66,13 @@ def _gravity(r, mu, R, J2, J3, a, G, dJ2, dJ3, tmp):
             h += Frz * (u * (1.0 if j == 2 else 0.0) + (1.0 if i == 2 else 0.0) * uj)
             h += Fzz * (1.0 if (i == 2 and j == 2) else 0.0)
             G[i, j] = -h
+
+
+def _gravity(r, mu, R, J2, J3, a, G, dJ2, dJ3, tmp):
+    """Acceleration a (3,), its Jacobian G = da/dr (3, 3), and da/dJ2, da/dJ3 (3,) at r (3,)."""
+    _gravity_gradient(r, mu, R, J2, J3, a, G, tmp)
+    rho = np.sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2])
+    z = r[2]
     _potential_derivatives(rho, z, mu, R, 1.0, 0.0, tmp)  # unit J2, without the two-body part
     f2r, f2z = tmp[0] - mu / (rho * rho), tmp[1]
     _potential_derivatives(rho, z, mu, R, 0.0, 1.0, tmp)
@@ -84,6 +91,7 @@ def _rkn8_variational(r, v, Sr, Sv, dt, mu, R, J2, J3, col_J2, col_J3, substeps,
     """
     n_stages = C.shape[0]
     n, _, p = Sr.shape
+    with_J = col_J2 >= 0 or col_J3 >= 0  # else skip da/dJ (the bank's STM has no J columns)
     h = dt / substeps
     acc = np.empty((n_stages, 3))
     K = np.empty((n_stages, 3, p))
@@ -107,7 +115,10 @@ def _rkn8_variational(r, v, Sr, Sv, dt, mu, R, J2, J3, col_J2, col_J3, substeps,
                         rs[c] += w * acc[q, c]
                         for j in range(p):
                             Ss[c, j] += w * K[q, c, j]
-                _gravity(rs, mu, R, J2[m], J3[m], a, G, dJ2, dJ3, tmp)
+                if with_J:
+                    _gravity(rs, mu, R, J2[m], J3[m], a, G, dJ2, dJ3, tmp)
+                else:
+                    _gravity_gradient(rs, mu, R, J2[m], J3[m], a, G, tmp)
                 for c in range(3):
                     acc[s, c] = a[c]
                     for j in range(p):
@@ -134,6 +145,7 @@ def _rkn8_variational(r, v, Sr, Sv, dt, mu, R, J2, J3, col_J2, col_J3, substeps,
 if _kernels.AVAILABLE:
     _nj = _kernels.numba.njit(cache=True, error_model="numpy")
     _potential_derivatives = _nj(_potential_derivatives)
+    _gravity_gradient = _nj(_gravity_gradient)
     _gravity = _nj(_gravity)
     _rkn8_variational = _nj(_rkn8_variational)
 

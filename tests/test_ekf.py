@@ -284,3 +284,12 @@ def test_the_service_answers_422_naming_the_filter_field(tmp_path):
         sc["estimator"]["filter"] = "ekf"
         ok = c.post("/api/scenarios", json=sc)
         assert ok.status_code in (200, 201), ok.text
+
+
+def test_bench_times_both_bank_filters_in_one_run():
+    from liaison.bench import bench_filters
+
+    out = bench_filters(small_scenario(), steps=2, repeats=1)
+    assert out["ukf_bank_microseconds_per_hypothesis_step"] > 0 and out["ekf_bank_microseconds_per_hypothesis_step"] > 0
+    assert out["ekf_over_ukf_cost"] == pytest.approx(out["ekf_bank_microseconds_per_hypothesis_step"]
+                                                     / out["ukf_bank_microseconds_per_hypothesis_step"])
