@@ -141,11 +141,14 @@ def relative_linearisation(x, P):
     return A, zbar - A @ x, Om
 
 
-def iterated_update(x, P, z, Rm, iterations: int, h=range_rangerate, rule: str = "cubature"):
+def iterated_update(x, P, z, Rm, iterations: int, h=range_rangerate, rule: str = "cubature",
+                    temper: float = 1.0):
     """Iterated posterior linearisation update (IPLF): re-linearise ``h`` over the current
     posterior iterate, then update the prior (x, P) with that linear model and R + Omega.
 
     x : (L,) predicted mean;  P : (L, L) predicted covariance;  z : (m,);  Rm : (m, m)
+    temper : the linear model's noise (R + Omega) is multiplied by it (1: the measurement
+      itself; see :func:`progressive_update`)
 
     Returns
     -------
@@ -158,7 +161,7 @@ def iterated_update(x, P, z, Rm, iterations: int, h=range_rangerate, rule: str =
             A, b, Om = relative_linearisation(xj, Pj)
         else:
             A, b, Om = statistical_linearisation(xj, Pj, spread, h)
-        Rj = Rm + Om
+        Rj = temper * (Rm + Om)
         S = A @ P @ A.T + Rj
         K = np.linalg.solve(S, A @ P).T
         e = z - (A @ x + b)
@@ -169,8 +172,29 @@ def iterated_update(x, P, z, Rm, iterations: int, h=range_rangerate, rule: str =
     return xj, Pj, e, S
 
 
+def progressive_update(x, P, z, Rm, parts: int, iterations: int, h=range_rangerate, rule: str = "cubature"):
+    """The measurement applied as ``parts`` tempered updates, each re-linearised.
+
+    The likelihood is split as p(z | x) = prod_i p(z | x)^(1 / parts): each part is an
+    iterated update with the linearised model's noise (R + Omega) times ``parts``, over
+    the moments the previous part left (recursive update filter, Zanetti 2012, with the
+    statistical linearisation of the IPLF). On a linear model it equals one update; where
+    h curves over the prior, later parts linearise over a tighter distribution.
+
+    Returns x_post, P_post, and the innovation (m,) and S (m, m) of the whole measurement
+    against the prior (for the NIS).
+    """
+    A, b, Om = statistical_linearisation(x, P, np.sqrt(x.size), h)
+    e0, S0 = z - (A @ x + b), A @ P @ A.T + Rm + Om
+    xj, Pj = x, P
+    for _ in range(parts):
+        xj, Pj, _, _ = iterated_update(xj, Pj, z, Rm, max(iterations, 1), h, rule, temper=float(parts))
+    return xj, Pj, e0, S0
+
+
 def augmented_step(a, P, dt, mu, radius, Q, Rm, z, config: AugmentedConfig, substeps: int,
-                   gate: float = 0.0, nis_gate: float = 0.0, iterations: int = 0, rule: str = "cubature"):
+                   gate: float = 0.0, nis_gate: float = 0.0, iterations: int = 0, rule: str = "cubature",
+                   parts: int = 1):
     """Predict over ``dt`` and update with ``z`` (skipped when the close-approach gate fires).
 
     Parameters
@@ -178,6 +202,7 @@ def augmented_step(a, P, dt, mu, radius, Q, Rm, z, config: AugmentedConfig, subs
     a : (12 + nJ,) state;  P : (12 + nJ, 12 + nJ);  Q : (12, 12) process noise over dt
     Rm : (2, 2);  z : (2,) km, km/s;  gate : sigmas (0 = never), see
     :func:`liaison.estimate.close_approach`
+    parts : >1 applies the measurement as that many tempered updates (:func:`progressive_update`)
 
     Returns
     -------
@@ -192,7 +217,12 @@ def augmented_step(a, P, dt, mu, radius, Q, Rm, z, config: AugmentedConfig, subs
     pred = ukf.predict(a[None], P[None], lambda chi: propagate_points(chi, dt, mu, radius, config, substeps),
                        Qa, config.weights)
     if iterations > 0:
-        x_i, P_i, e_i, S_i = iterated_update(pred.x[0], pred.P[0], np.asarray(z, float), Rm, iterations, rule=rule)
+        if parts > 1:
+            x_i, P_i, e_i, S_i = progressive_update(pred.x[0], pred.P[0], np.asarray(z, float), Rm, parts,
+                                                    iterations, rule=rule)
+        else:
+            x_i, P_i, e_i, S_i = iterated_update(pred.x[0], pred.P[0], np.asarray(z, float), Rm, iterations,
+                                                 rule=rule)
         post = ukf.Update(x=x_i[None], P=P_i[None], innovation=e_i[None], S=S_i[None],
                           z_pred=(np.asarray(z, float) - e_i)[None], loglik=np.zeros(1))
     else:

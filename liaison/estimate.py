@@ -266,10 +266,13 @@ def _hand_over(res: EstimateResult, k, w, bank_x, bank_P, J_bank, grid, config: 
 def _augmented_step(res: EstimateResult, k, t, handed, dt, Q, z, config: FilterConfig, on_step):
     """One step of the augmented filter; records step k like the bank does."""
     a, P, aug_config = handed
-    a, P, _, post, gated, repairs = (ekf if config.filter == "ekf" else augmented).augmented_step(
-        a, P, dt, config.mu, config.radius, Q, config.R, z, aug_config, config.substeps,
-        config.close_approach_gate, config.handover.nis_gate, config.handover.update_iterations,
-        config.handover.linearisation)
+    rule = config.handover
+    args = (a, P, dt, config.mu, config.radius, Q, config.R, z, aug_config, config.substeps,
+            config.close_approach_gate, rule.nis_gate, rule.update_iterations, rule.linearisation)
+    if config.filter == "ekf":
+        a, P, _, post, gated, repairs = ekf.augmented_step(*args)
+    else:
+        a, P, _, post, gated, repairs = augmented.augmented_step(*args, parts=rule.update_parts)
     if not (np.all(np.isfinite(a)) and np.all(np.isfinite(P))):
         raise DivergenceError(f"the augmented filter produced a non-finite state at step {k}")
     res.repairs += repairs

@@ -258,6 +258,9 @@ class HandoverSpec(_Strict):
         "cubature rule over the whole state, or the 3^6-point Gauss-Hermite rule over the relative state")
     update_iterations: int = Field(3, ge=0, le=20, description="0: the unscented update; n >= 1: n iterations "
                                    "of the iterated posterior-linearisation update (IPLF)")
+    update_parts: int = Field(1, ge=1, le=50, description="apply each measurement as this many tempered, "
+                              "re-linearised updates (recursive update filter, Zanetti 2012; 1 = one update); "
+                              "UKF only")
 
 
 class EstimatorSpec(_Strict):
@@ -273,6 +276,15 @@ class EstimatorSpec(_Strict):
     smoother: bool = Field(True, description="after the pass, a batch least-squares fit of (x0, J) started from "
                            "the filter's answer (liaison.smoother); its J becomes the pipeline's answer when it "
                            "converges (docs/reproduction.md: closer to the bound on every preset)")
+
+    @model_validator(mode="after")
+    def _parts_need_the_ukf(self) -> "EstimatorSpec":
+        """The tempered partial updates are a UKF-path option; the EKF would ignore them."""
+        if self.filter == "ekf" and self.handover != "none" and self.handover.update_parts > 1:
+            raise _located("EstimatorSpec", ("handover", "update_parts"),
+                           f"update_parts {self.handover.update_parts} needs filter 'ukf': the EKF applies each "
+                           "measurement in one (iterated) update", self.handover.update_parts)
+        return self
 
 
 class ConvergenceSpec(_Strict):

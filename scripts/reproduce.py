@@ -213,6 +213,11 @@ ARM_LABELS["smoother"] = "the default pipeline: the onboard stages, then the bat
 ARM_LABELS["previous-100"] = "previous default, first 100 trials again (the stop-rule study's baseline, with Psi kept)"
 ARM_LABELS["previous+hold20"] = "previous default with the stop rule: stop refining once Psi held 20 steps"
 ARM_LABELS["previous+shrink2"] = "previous default with the stop rule: stop when a refinement shrinks the span < 2x"
+ARM_LABELS["ukf-alpha0.01"] = "onboard stages with the paper's unscented spread (alpha 0.01 in the bank and the augmented filter)"
+ARM_LABELS["ekf"] = "onboard stages with the extended Kalman filter (bank and augmented filter; liaison.ekf)"
+ARM_LABELS["parts4"] = "onboard stages with each measurement of the augmented filter applied as 4 tempered updates"
+ARM_LABELS["grid10"] = "the default pipeline on a 10 x 10 (J2, J3) grid instead of 20 x 20"
+FILTER_ARMS = ("ukf-alpha0.01", "ekf", "robust+gate")  # the UKF-against-EKF study: only the filter differs
 DEFAULT_ARM = "smoother"  # the default pipeline: onboard stages, then the batch smoother
 ONBOARD_ARM = "robust+gate"  # the same trials' onboard answer (the 2 x 2 study's arms are onboard only)
 STOP_ARMS = ("previous-100", "previous+hold20", "previous+shrink2")
@@ -233,6 +238,11 @@ def arm_scenarios(name: str) -> dict[str, Scenario]:
         "previous-100": previous,
         "previous+hold20": edited(previous, **{"mmae.stop_rule": {"hold_steps": 20}}),
         "previous+shrink2": edited(previous, **{"mmae.stop_rule": {"min_shrink": 2.0}}),
+        "ukf-alpha0.01": edited(base, **{"ukf.alpha": 0.01, "estimator.handover.alpha": 0.01}),
+        "ekf": edited(base, **{"estimator.filter": "ekf"}),
+        "parts4": edited(base, **{"estimator.handover.update_parts": 4}),
+        **({"grid10": edited(base, **{"estimator.smoother": True, "mmae.grids.J2.count": 10, "mmae.grids.J3.count": 10})}
+           if "J3" in base.mmae.grids else {}),
     }
 
 
@@ -264,6 +274,31 @@ def run_arm(name: str, arm: str, scenario: Scenario, trials: int, seed: int, wor
     return {"results": results, "seconds": seconds, "rerun": rerun}
 
 
+def scenario_changes(stored: dict, current: dict, path: str = "") -> list[str]:
+    """Dotted paths where a cached arm's scenario differs from the arm's scenario now.
+
+    A field the cached scenario lacks (added to the model since) counts only when its
+    value now differs from ``NEUTRAL``, the value that reproduces the earlier computation.
+    """
+    if isinstance(stored, dict) and isinstance(current, dict):
+        out = []
+        for key, value in current.items():
+            sub = f"{path}.{key}" if path else key
+            if key not in stored:
+                if NEUTRAL.get(key, object()) != value:
+                    out.append(f"{sub} is new")
+            else:
+                out += scenario_changes(stored[key], value, sub)
+        return out
+    return [] if stored == current else [f"{path}: {stored!r} -> {current!r}"]
+
+
+# Fields added to the scenario after a cache was written, at the value that reproduces the
+# earlier computation (each was added switched off; tests check the "off" path is unchanged).
+NEUTRAL = {"filter": "ukf", "update_parts": 1, "stop_rule": "none", "smoother": False,
+           "linearisation": "cubature"}
+
+
 def cached_arms(name: str, trials: int, seed: int, workers: int, cache: Path) -> dict:
     out, twins = {}, {}
     for arm, scenario in arm_scenarios(name).items():
@@ -271,9 +306,13 @@ def cached_arms(name: str, trials: int, seed: int, workers: int, cache: Path) ->
         path = cache / f"{name}__{arm}__n{n_arm}__s{seed}.json"
         if path.exists() and not (arm in GATE_PAIRS.values() and any(
                 not (cache / f"{name}__{a}__n{trials}__s{seed}.json").exists() for a, b in GATE_PAIRS.items() if b == arm)):
-            out[arm] = json.loads(path.read_text())
-            print(f"{name} {arm}: cached", file=sys.stderr)
-            continue
+            stored = json.loads(path.read_text())
+            stale = scenario_changes(stored["results"]["scenario"], scenario.model_dump(mode="json"))
+            if not stale:
+                out[arm] = stored
+                print(f"{name} {arm}: cached", file=sys.stderr)
+                continue
+            print(f"{name} {arm}: cache is stale ({'; '.join(stale[:3])}), re-running", file=sys.stderr)
         out[arm] = run_arm(name, arm, scenario, n_arm, seed, workers, twins)
         if arm not in (DEFAULT_ARM, ONBOARD_ARM):  # only these arms' per-trial error series feed figures
             for key in ("err", "J_err"):
@@ -431,6 +470,41 @@ def _target_met(summary: dict, n: int) -> bool:
     st = summary["statistics"]["crlb5"]
     val = st["anees_second_half_per_dof"] if st else None
     return val is not None and 0.85 <= val <= 1.15 and len(summary["criteria"]["crlb5"]["outliers"]) <= 0.01 * n
+
+
+def onboard_consistency(summary: dict) -> tuple:
+    """(ANEES/12 over the crlb5 trials, crlb5 failures) of an arm's summary."""
+    st = summary["statistics"]["crlb5"]
+    return (st["anees_second_half_per_dof"] if st else None), len(summary["criteria"]["crlb5"]["outliers"])
+
+
+def paired_table(w, runs, presets, comparisons, n: int, workers: int) -> None:
+    """Rows of (preset, arm against its reference): the headline rate with its interval,
+    the exact McNemar test (Holm over a preset's comparisons), the efficiency over the
+    non-catastrophic trials and the catastrophic count, the paired bootstrap ratio of
+    efficiencies over all trials, the onboard consistency, and CPU-seconds per trial."""
+    w("| preset | arm | reference | converged: arm / reference | discordant (reference only / arm only) | p (Holm) | "
+      "RMS z without catastrophic (arm / reference) | catastrophic (arm / reference) | efficiency ratio arm / "
+      "reference, all trials [95 % CI] | ANEES/12 crlb5, crlb5 failures (arm; reference) | CPU-s / trial (arm / reference) |")
+    w("|---|---|---|---|---|---|---|---|---|---|---|")
+    for name in presets:
+        R = runs[name]
+        rows = [(a, b) for a, b in comparisons if a in R and b in R]
+        tests = [mcnemar(verdicts(R[b]), verdicts(R[a])) for a, b in rows]
+        adj = holm([t["p"] for t in tests]) if tests else []
+        for (a, b), t, pa in zip(rows, tests, adj):
+            sa, sb = R[a]["results"]["summary"], R[b]["results"]["summary"]
+            js = sa["J_names"]
+            eff = lambda su: "/".join(fnum(su["efficiency"][j]["without_catastrophic"]) for j in js)  # noqa: E731
+            cat = lambda su: str(su["efficiency"][js[0]]["catastrophic"])  # noqa: E731
+            ratios = efficiency_ratio_ci(z_matrix(R[b]), z_matrix(R[a]))
+            ratio = "; ".join(f"{j} {r:.3g} [{lo:.3g}, {hi:.3g}]" for j, (r, lo, hi) in zip(js, ratios))
+            (va, fa), (vb, fb) = onboard_consistency(sa), onboard_consistency(sb)
+            cpu = lambda arm: R[arm]["seconds"] * workers / max(len(R[arm]["rerun"] or R[arm]["results"]["trials"]), 1)  # noqa: E731
+            w(f"| `{name}` | {a} | {b} | {rate(sa['criteria']['converged'])} / {rate(sb['criteria']['converged'])} | "
+              f"{t['b_only']} / {t['a_only']} | {pa:.3g} | {eff(sa)} / {eff(sb)} | {cat(sa)} / {cat(sb)} | {ratio} | "
+              f"{fnum(va)}, {fa}; {fnum(vb)}, {fb} | {cpu(a):.2f} / {cpu(b):.2f} |")
+    w("")
 
 
 def render(runs, calibration, args, figs) -> str:
@@ -659,6 +733,28 @@ def render(runs, calibration, args, figs) -> str:
                 disc, p = f"{t_['a_only']} / {t_['b_only']}", f"{t_['p']:.3g}"
             w(f"| `{name}` | {arm} | {refs:.2f} | {settled_txt} | {pct(v.mean())} | {eff} | {disc} | {p} |")
     w("")
+    w("## UKF against EKF\n")
+    w("The onboard stages of the default pipeline (bank, then the augmented filter; no smoother) with only the "
+      "filter changed, on the same trials: the extended Kalman filter (`estimator.filter = \"ekf\"`: analytic "
+      "state-transition matrix from the variational equations, analytic measurement Jacobian; iterated EKF in the "
+      "augmented stage), the unscented filter with the paper's spread (alpha = 0.01: sigma points 0.035 sigma from "
+      "the centre, which sample almost no curvature) and the default unscented filter (alpha = 1). McNemar on the "
+      "headline verdicts, Holm over the two comparisons of a preset; efficiency ratio < 1: closer to the bound than "
+      "the reference.\n")
+    paired_table(w, runs, PRESETS, (("ekf", ONBOARD_ARM), ("ukf-alpha0.01", ONBOARD_ARM)), n, args.workers)
+    w("## Close passes: tempered updates\n")
+    w("A candidate for the close-pass failures of the augmented filter (docs/method.md, \"Consistency\"): each "
+      "measurement applied as 4 tempered, re-linearised updates (`estimator.handover.update_parts = 4`, the recursive "
+      "update filter). Decision rule, fixed before this seed was run: it becomes the default only if, on every "
+      "preset, its headline rate is not lower and the 95 % interval of its efficiency ratio lies below 1 for every "
+      "coefficient.\n")
+    paired_table(w, runs, PRESETS, (("parts4", ONBOARD_ARM),), n, args.workers)
+    grid_presets = [name for name in PRESETS if "grid10" in runs[name]]
+    if grid_presets:
+        w("## A coarser grid: 10 x 10\n")
+        w("The default pipeline (with the smoother) on a 10 x 10 (J2, J3) grid over the same bounds, against the "
+          "default 20 x 20, on the same trials (target: 95 % converged or more).\n")
+        paired_table(w, runs, grid_presets, (("grid10", DEFAULT_ARM),), n, args.workers)
     w("## Navigation accuracy, over all trials and over the converged ones\n")
     w("| preset | arm | set | trials | final position RMSE S/C 1, 2 (km) | final velocity RMSE S/C 1, 2 (km/s) |")
     w("|---|---|---|---|---|---|")

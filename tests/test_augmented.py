@@ -32,6 +32,28 @@ def test_iterated_update_of_a_linear_measurement_is_the_kalman_update():
     np.testing.assert_allclose(Om, 0.0, atol=1e-12)
 
 
+def test_progressive_update_of_a_linear_measurement_is_the_kalman_update():
+    """Tempered parts multiply to the whole likelihood: on h(x) = H x, n updates with the
+    noise n R each give the one Kalman update, and the reported innovation and S are the
+    whole measurement's against the prior."""
+    rng = np.random.default_rng(1)
+    L = 6
+    H = rng.standard_normal((2, L))
+    A = rng.standard_normal((L, L))
+    P = A @ A.T + L * np.eye(L)
+    x = rng.standard_normal(L)
+    R = np.diag([0.2, 0.5])
+    z = rng.standard_normal(2)
+    S_ref = H @ P @ H.T + R
+    K = P @ H.T @ np.linalg.inv(S_ref)
+    for parts in (2, 5):
+        xk, Pk, e, S = augmented.progressive_update(x, P, z, R, parts, iterations=2, h=lambda X: X @ H.T)
+        np.testing.assert_allclose(xk, x + K @ (z - H @ x), rtol=1e-10, atol=1e-11)
+        np.testing.assert_allclose(Pk, P - K @ S_ref @ K.T, rtol=1e-9, atol=1e-11)
+        np.testing.assert_allclose(e, z - H @ x, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(S, S_ref, rtol=1e-12)
+
+
 def test_statistical_linearisation_of_a_quadratic():
     """h(x) = (x0^2, x0) over N(0, s^2): the regression slope of x0^2 is 0 and its offset
     is E[x0^2] = s^2; x0 itself is fitted exactly. (The 1-D cubature rule puts both points
