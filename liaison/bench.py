@@ -19,7 +19,7 @@ from liaison.dynamics import acceleration, process_noise, propagate, propagate_r
 from liaison.estimate import FilterConfig
 from liaison.measurements import range_rangerate
 from liaison.montecarlo import run_trial
-from liaison.scenario import Scenario, get_preset
+from liaison.scenario import Scenario, get_preset, previous_default
 from liaison.simulate import initial_true_state, simulate, trial_rng
 
 REFERENCE_RK4_SUBSTEPS = 10
@@ -43,6 +43,23 @@ def bench_engine(scenario: Scenario, trials: int = 2, seed: int = 0) -> dict:
     hyp_steps = scenario.hypothesis_count * scenario.steps
     return {"seconds_per_trial": per_trial, "hypothesis_steps_per_second": hyp_steps / per_trial,
             "microseconds_per_hypothesis_step": 1e6 * per_trial / hyp_steps, "trial_seconds": times}
+
+
+def bench_pipelines(scenario: Scenario, trials: int = 2, seed: int = 0) -> dict:
+    """Seconds per trial of the default pipeline against the previous default
+    (:func:`liaison.scenario.previous_default`: the bank to the end), same trials,
+    interleaved in one run so that the machine's load falls on both alike; medians."""
+    previous = previous_default(scenario)
+    run_trial(previous.model_copy(update={"steps": 2}), 0, seed)  # warm-up of the alpha-0.01 path
+    now, before = [], []
+    for i in range(trials):
+        for arm, times in ((scenario, now), (previous, before)):
+            t0 = time.perf_counter()
+            run_trial(arm, i, seed)
+            times.append(time.perf_counter() - t0)
+    a, b = float(np.median(now)), float(np.median(before))
+    return {"pipeline_seconds_per_trial": a, "previous_pipeline_seconds_per_trial": b,
+            "pipeline_over_previous_time": a / b}
 
 
 def bench_filters(scenario: Scenario, steps: int = 20, repeats: int = 3, seed: int = 0) -> dict:
@@ -170,6 +187,7 @@ def run_bench(preset: str = "vesta-j2", trials: int = 2, reference: bool = False
     scenario = get_preset(preset)
     out = {"preset": preset, "hypotheses": scenario.hypothesis_count, "steps": scenario.steps}
     out.update(bench_engine(scenario, trials))
+    out.update(bench_pipelines(scenario, trials))
     out["peak_memory_mb"] = peak_memory_mb()
     out.update(bench_filters(scenario))
     out.update(propagation_accuracy(scenario))

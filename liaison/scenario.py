@@ -497,6 +497,16 @@ def paper_method(scenario: Scenario) -> Scenario:
     return Scenario.model_validate(d)
 
 
+def previous_default(scenario: Scenario) -> Scenario:
+    """The same study with the default pipeline as it was before the hand-over (issue 8's
+    baseline): alpha = 0.01, the robust rule and the gate kept, the bank to the end, no smoother."""
+    d = scenario.model_dump()
+    d["ukf"]["alpha"] = 0.01
+    d["estimator"]["handover"] = "none"
+    d["estimator"]["smoother"] = False
+    return Scenario.model_validate(d)
+
+
 def get_preset(name: str) -> Scenario:
     """A fresh copy of a named preset. Raises KeyError listing the known names."""
     try:

@@ -40,7 +40,7 @@ from liaison.calibration import (false_alarm_and_power, known_j_scenario, scaled
                                  window_statistics)
 from liaison.metrics import aggregate  # noqa: E402
 from liaison.montecarlo import _trial_job  # noqa: E402
-from liaison.scenario import Scenario, get_preset, paper_method  # noqa: E402
+from liaison.scenario import Scenario, get_preset, paper_method, previous_default  # noqa: E402
 
 PAPER = {  # what the paper reports (AAS 26-685, "Numerical Simulation")
     "ceres-j2": {"convergence": "about 80 %", "refinements": "about 4"},
@@ -226,7 +226,7 @@ STOP_TRIALS = 100  # the stop-rule study runs the first 100 trials of the same s
 
 def arm_scenarios(name: str) -> dict[str, Scenario]:
     base = edited(get_preset(name), **{"estimator.smoother": False})
-    previous = edited(base, **{"ukf.alpha": 0.01, "estimator.handover": "none"})
+    previous = previous_default(base)
     return {
         "paper": paper_method(base),
         "previous": previous,

@@ -171,6 +171,8 @@ def test_bench_json_and_table():
     assert out["preset"] == "vesta-j2" and out["hypotheses"] == 200 and out["steps"] == 100
     assert out["hypothesis_steps_per_second"] > 0 and out["seconds_per_trial"] > 0 and out["peak_memory_mb"] > 0
     assert out["rkn8_max_step_error_km"] < out["rk4x10_max_step_error_km"] < 1e-3 * out["range_sigma_km"]
+    assert out["pipeline_over_previous_time"] == pytest.approx(
+        out["pipeline_seconds_per_trial"] / out["previous_pipeline_seconds_per_trial"])
     text = bench_table(out)
     rows = {line[:34].strip(): line[34:].split() for line in text.splitlines()[3:]}
     assert rows["time per trial (median)"][1] == "s" and rows["throughput"][1] == "hypothesis-steps/s"
