@@ -55,23 +55,24 @@ def test_nees_nis_with_bands(campaign, ds):
     M = campaign.results["metrics"]
     f = figures.nees(ds)
     np.testing.assert_allclose(_y(f, "average NEES"), M["nees"], rtol=1e-12)
-    assert sorted(_y(f, "95 % band").tolist()) == pytest.approx([M["nees_band"][1]] * 2)
+    band = next(tr for tr in f.data if tr.name == "95 % χ² band")
+    assert list(band.y) == pytest.approx([M["nees_band"][0]] * 2 + [None] + [M["nees_band"][1]] * 2, nan_ok=True)
     f = figures.nis(ds)
     np.testing.assert_allclose(_y(f, "average NIS"), M["nis"], rtol=1e-12)
-    assert f.layout.yaxis.title.text == "NIS" and f.layout.xaxis.title.text == "time since t0 (h)"
+    assert f.layout.yaxis.title.text == "NIS" and f.layout.xaxis.title.text == figures.TIME_AXIS
 
 
 def test_psi_refinements_orbits_and_all(campaign, ds):
     tr = campaign.trials[1]
     f = figures.psi(ds, trial=1)
     np.testing.assert_array_equal(_y(f, "Ψ(t)"), tr.psi)
-    assert len(next(t for t in f.data if t.name == "grid refined").x) == len(tr.refine_steps)
+    assert len(next(t for t in f.data if t.name == "refinement").x) == len(tr.refine_steps)
     h = figures.refinement_histogram(ds)
     assert len(h.data[0].x) == sum(len(t.refine_steps) for t in campaign.trials)
     o = figures.orbits(ds)
     assert {t.name for t in o.data} == {"S/C 1 true", "S/C 1 estimated", "S/C 2 true", "S/C 2 estimated"}
     figs = figures.all_figures(ds)
-    assert len(figs) == 13 and all(isinstance(f, go.Figure) for f in figs.values())
+    assert len(figs) == 14 and all(isinstance(f, go.Figure) for f in figs.values())
     assert all(f.layout.title.text for f in figs.values())
     for f in figs.values():
         assert "NaN" not in f.to_json()  # serialisable to strict JSON (Psi is NaN after a hand-over)
@@ -94,3 +95,63 @@ def test_every_statistics_set_matches_the_json(campaign, ds, over):
 def test_unknown_set_is_refused(ds):
     with pytest.raises(ValueError, match="over must be one of"):
         figures.nees(ds, "best")
+
+
+# --- the same figures from the results JSON (the service's and the report's source) ------------
+
+def _ys(fig):
+    return [np.array(tr.y, dtype=float) for tr in fig.data]
+
+
+@pytest.mark.parametrize("name", [n for n in figures.DASHBOARD_FIGURES])
+def test_results_json_draws_the_same_figure_as_the_dataset(campaign, ds, name):
+    a, b = figures.figure(ds, name), figures.figure(campaign.results, name)
+    assert a.layout.title.text == b.layout.title.text
+    assert [tr.name for tr in a.data] == [tr.name for tr in b.data]
+    for ya, yb in zip(_ys(a), _ys(b)):
+        np.testing.assert_allclose(ya, yb, rtol=1e-9, atol=1e-300)
+
+
+def test_unknown_name_and_orbits_need_the_dataset(campaign, ds):
+    with pytest.raises(KeyError):
+        figures.figure(ds, "nope")
+    with pytest.raises(KeyError):
+        figures.figure(campaign.results, "orbits")
+    assert "orbits" in figures.figure_names(ds) and "orbits" not in figures.figure_names(campaign.results)
+
+
+def test_anees_has_both_sets_and_their_bands(campaign, ds):
+    M = campaign.results["metrics"]["sets"]
+    f = figures.anees(ds)
+    assert len(f.data) == 4
+    np.testing.assert_allclose(_y(f, f"ANEES/12, all ({M['all']['n']} trials)"), np.array(M["all"]["nees"]) / 12)
+    assert f.layout.yaxis.type == "log" and f.layout.shapes  # the second half shaded
+
+
+def test_report_figures_from_the_results_json(campaign):
+    figs = figures.report_figures(campaign.results)
+    assert list(figs) == ["rmse", "consistency", "jconsistency", "psi", "nees", "anees"]
+    name = campaign.results["scenario"]["name"]
+    assert all(f.layout.title.text.startswith(f"{name}: ") for f in figs.values())
+    assert len([tr for tr in figs["consistency"].data if tr.name == "Monte Carlo trials"]) == 12
+
+
+def test_figure_json_is_strict_with_plain_arrays(ds):
+    import json
+
+    text = figures.figure_json(figures.psi(ds))  # Psi is NaN after a hand-over
+    doc = json.loads(text)
+    assert "bdata" not in text and "NaN" not in text
+    assert isinstance(doc["data"][0]["y"], list) and len(doc["data"][0]["y"]) == ds.sizes["step"]
+    assert doc["layout"]["xaxis"]["title"]["text"] == figures.TIME_AXIS
+
+
+def test_write_images_writes_png(campaign, tmp_path):
+    why = figures.image_export_available()
+    if why is not None:
+        pytest.skip(f"Plotly image export unavailable here: {why}")
+    figs = {k: v for k, v in figures.report_figures(campaign.results).items() if k in ("rmse", "anees")}
+    paths = figures.write_images(figs, tmp_path, "tiny")
+    assert [p.name for p in paths] == ["tiny-rmse.png", "tiny-anees.png"]
+    for p in paths:
+        assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and p.stat().st_size > 10_000

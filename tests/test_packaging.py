@@ -39,7 +39,7 @@ def test_pyproject_lists_every_package_and_maps_the_data_dirs():
 
 def test_the_lean_install_has_no_test_tooling():
     core = " ".join(PYPROJECT["project"]["dependencies"]).lower()
-    for tool in ("pytest", "playwright", "schemathesis", "filterpy", "dask", "distributed", "matplotlib", "httpx",
+    for tool in ("pytest", "playwright", "schemathesis", "filterpy", "dask", "distributed", "kaleido", "httpx",
                  "swagger-ui-bundle"):
         assert tool not in core, tool
     extras = PYPROJECT["project"]["optional-dependencies"]
