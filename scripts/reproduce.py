@@ -8,7 +8,7 @@ For each preset it runs, on the same seeds and trials, the paper's exact method,
 previous default (the bank alone, alpha = 0.01), and the 2 x 2 paired study of the default
 pipeline (refinement rule x close-approach gate); every trial is judged by the evaluation
 protocol (liaison.protocol) against its own trial-matched Cramer-Rao bound. Then it writes
-the report and its figures (PNG, matplotlib) beside it. Every number in the report comes
+the report and its figures (PNG: liaison.figures through Plotly's image export) beside it. Every number in the report comes
 from this run; nothing is typed in except the paper's own figures. Each arm's results are
 cached under build/repro/ (keyed by preset, arm, trials and seed), so re-rendering costs
 nothing; delete the folder to recompute.
@@ -27,15 +27,11 @@ from pathlib import Path
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-import matplotlib  # noqa: E402
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from scipy.stats import binomtest  # noqa: E402
 
-from liaison import __version__, protocol  # noqa: E402
+from liaison import __version__, figures, protocol  # noqa: E402
 from liaison.calibration import (false_alarm_and_power, known_j_scenario, scaled_chi2_quantile,  # noqa: E402
                                  window_statistics)
 from liaison.metrics import aggregate  # noqa: E402
@@ -49,141 +45,16 @@ PAPER = {  # what the paper reports (AAS 26-685, "Numerical Simulation")
 }
 PRESETS = ("ceres-j2", "vesta-j2", "vesta-j2j3")
 PAPER_RATE = {"ceres-j2": 0.80, "vesta-j2": 0.90, "vesta-j2j3": 0.80}  # the paper's "about" figures
-COLORS = {"sc1": "tab:blue", "sc2": "tab:orange"}
 
 
 # --- figures ---------------------------------------------------------------------
 
-def _save(fig, path: Path, dpi: int = 90) -> None:
-    fig.tight_layout()
-    fig.savefig(path, dpi=dpi)
-    plt.close(fig)
-
-
-def fig_rmse(r: dict, path: Path) -> None:
-    m, s = r["metrics"], r["summary"]
-    t = np.array(m["t"]) / 3600
-    fig, ax = plt.subplots(3, 1, figsize=(7, 7.5), sharex=True)
-    for k, sc in enumerate(("sc1", "sc2")):
-        ax[0].semilogy(t, 1e3 * np.array(m["rmse_pos"][k]), color=COLORS[sc], label=f"S/C {k + 1}")
-        ax[1].semilogy(t, 1e6 * np.array(m["rmse_vel"][k]), color=COLORS[sc], label=f"S/C {k + 1}")
-    for c, name in enumerate(s["J_names"]):
-        ax[2].semilogy(t, np.array(m["rmse_J"][c]) / abs(s["J_true"][c]) * 100, label=name)
-    ax[0].set_ylabel("position RMSE (m)")
-    ax[1].set_ylabel("velocity RMSE (mm/s)")
-    ax[2].set_ylabel("J RMSE (% of truth)")
-    ax[2].set_xlabel("time (h)")
-    for a in ax:
-        a.legend(loc="upper right")
-        a.grid(alpha=0.3)
-    ax[0].set_title(f"{r['scenario']['name']}: RMSE over {s['n_converged']} converged trials")
-    _save(fig, path)
-
-
-def fig_consistency(r: dict, path: Path) -> None:
-    m = r["metrics"]
-    t = np.array(m["t"]) / 3600
-    err = np.array(m["err"])  # (trials, 12, K+1)
-    conv = np.array(m["err_converged"])
-    est, emp = np.array(m["sigma3_est"]), np.array(m["sigma3_emp"])
-    names = ["x", "y", "z"]
-    fig, axes = plt.subplots(4, 3, figsize=(11, 9), sharex=True)
-    for row, (label, offset, scale, unit) in enumerate([("S/C 1 position", 0, 1e3, "m"), ("S/C 2 position", 6, 1e3, "m"),
-                                                        ("S/C 1 velocity", 3, 1e6, "mm/s"), ("S/C 2 velocity", 9, 1e6, "mm/s")]):
-        for c in range(3):
-            i = offset + c
-            a = axes[row, c]
-            for e in err[conv, i]:
-                a.plot(t, scale * e, color="0.7", lw=0.5)
-            a.plot(t, scale * est[i], color="green", label="estimated ±3σ")
-            a.plot(t, -scale * est[i], color="green")
-            a.plot(t, scale * emp[i], color="deeppink", ls="--", label="empirical ±3σ")
-            a.plot(t, -scale * emp[i], color="deeppink", ls="--")
-            a.set_title(f"{label} {names[c]}", fontsize=9)
-            a.set_ylim(-1.5 * scale * est[i, 1:].max(), 1.5 * scale * est[i, 1:].max())
-            if c == 0:
-                a.set_ylabel(f"error ({unit})")
-    axes[0, 0].legend(fontsize=7, loc="upper right")
-    for a in axes[-1]:
-        a.set_xlabel("time (h)")
-    fig.suptitle(f"{r['scenario']['name']}: state errors of the converged trials (gray)")
-    _save(fig, path, dpi=80)
-
-
-def fig_j_consistency(r: dict, path: Path) -> None:
-    m, s = r["metrics"], r["summary"]
-    t = np.array(m["t"]) / 3600
-    J_err = np.array(m["J_err"])  # (trials, nJ, K+1)
-    conv = np.array(m["err_converged"])
-    nJ = len(s["J_names"])
-    fig, ax = plt.subplots(nJ, 1, figsize=(7, 3.2 * nJ), squeeze=False)
-    for c, name in enumerate(s["J_names"]):
-        a = ax[c, 0]
-        for e in J_err[conv, c]:
-            a.plot(t, e, color="0.7", lw=0.5)
-        a.plot(t, np.array(m["J_sigma3_est"][c]), color="tab:blue", label="±3σ_J (weighted spread)")
-        a.plot(t, -np.array(m["J_sigma3_est"][c]), color="tab:blue")
-        a.set_yscale("symlog", linthresh=abs(s["J_true"][c]) * 1e-4)
-        a.set_ylabel(f"{name} error")
-        a.legend(loc="upper right")
-        a.grid(alpha=0.3)
-    ax[-1, 0].set_xlabel("time (h)")
-    ax[0, 0].set_title(f"{r['scenario']['name']}: J estimation consistency")
-    _save(fig, path)
-
-
-def fig_psi(r: dict, path: Path) -> None:
-    m = r["metrics"]
-    t = np.array(m["t"]) / 3600
-    fig, ax = plt.subplots(2, 1, figsize=(7, 6))
-    ax[0].hist(np.array(m["refine_times"]) / 3600, bins=40, color="tab:purple")
-    ax[0].set_xlabel("refinement time (h)")
-    ax[0].set_ylabel("refinements")
-    ax[0].set_title(f"{r['scenario']['name']}: refinement events over {r['summary']['n_trials']} trials")
-    psi = np.array([np.nan if v is None else v for v in m["psi_example"]], float)  # NaN after the hand-over
-    ax[1].plot(t, psi, label=f"Psi(t), trial {m['psi_example_trial']} (ends at the hand-over)")
-    ax[1].axhline(m["psi_threshold"], color="red", ls="--", label="threshold")
-    ax[1].set_xlabel("time (h)")
-    ax[1].set_ylabel("Psi (%)")
-    ax[1].legend()
-    _save(fig, path)
-
-
-def fig_anees(r: dict, path: Path) -> None:
-    """Per-step ANEES / 12 with the 95 % band, over the crlb5 trials and over all trials."""
-    t = np.array(r["metrics"]["t"]) / 3600
-    fig, ax = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
-    for a, key, label in ((ax[0], "crlb5", "trials passing crlb5"), (ax[1], "all", "all trials")):
-        m = r["metrics"]["sets"][key]
-        if m is None:
-            continue
-        a.semilogy(t, np.array(m["nees"]) / 12, label=f"ANEES / 12 over {m['n']} {label}")
-        a.axhspan(*(np.array(m["nees_band"]) / 12), color="green", alpha=0.2, label="95 % χ² band")
-        a.axhline(1.0, color="green", lw=0.8)
-        a.axvspan(t[len(t) // 2], t[-1], color="0.9", zorder=-1, label="second half (the target's window)")
-        a.set_ylabel("ANEES / 12")
-        a.legend(loc="upper right", fontsize=8)
-    ax[1].set_xlabel("time (h)")
-    ax[0].set_title(f"{r['scenario']['name']}: per-step ANEES of the default pipeline")
-    _save(fig, path)
-
-
-def fig_nees(r: dict, path: Path) -> None:
-    m = r["metrics"]
-    t = np.array(m["t"]) / 3600
-    fig, ax = plt.subplots(2, 1, figsize=(7, 5.5), sharex=True)
-    ax[0].semilogy(t, m["nees"], label="mean NEES")
-    ax[0].axhspan(*m["nees_band"], color="green", alpha=0.2, label="95 % χ² band")
-    ax[0].axhline(m["nees_dof"], color="green", lw=0.8)
-    ax[1].plot(t[1:], m["nis"], label="mean NIS")
-    ax[1].axhspan(*m["nis_band"], color="green", alpha=0.2, label="95 % χ² band")
-    ax[0].set_ylabel("NEES (12 dof)")
-    ax[1].set_ylabel("NIS (2 dof)")
-    ax[1].set_xlabel("time (h)")
-    for a in ax:
-        a.legend(loc="upper right")
-    ax[0].set_title(f"{r['scenario']['name']}: consistency over the converged trials")
-    _save(fig, path)
+def write_figures(r: dict, fig_dir: Path, name: str) -> None:
+    """The report's images of one preset, ``{name}-{kind}.png``: liaison.figures (the
+    dashboard's figures, gathered in grids) through Plotly's image export (kaleido)."""
+    t0 = time.perf_counter()
+    paths = figures.write_images(figures.report_figures(r), fig_dir, name)
+    print(f"{name}: {len(paths)} figures in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
 
 
 # --- the runs ----------------------------------------------------------------------
@@ -377,9 +248,7 @@ def main(argv=None) -> int:
     calibration = cached_calibration(args.calibration_trials, 20261214, cache)
     for name in PRESETS:
         r = runs[name][ONBOARD_ARM]["results"]  # the per-step series: the smoother changes only J_final
-        for kind, fn in (("rmse", fig_rmse), ("consistency", fig_consistency), ("jconsistency", fig_j_consistency),
-                         ("psi", fig_psi), ("nees", fig_nees), ("anees", fig_anees)):
-            fn(r, fig_dir / f"{name}-{kind}.png")
+        write_figures(r, fig_dir, name)
     out.write_text(render(runs, calibration, args, fig_dir.relative_to(out.parent)))
     print(f"wrote {out}", file=sys.stderr)
     if args.readme:
