@@ -51,7 +51,8 @@ def job_links(job_id: int) -> dict[str, str]:
     base = f"/api/jobs/{job_id}"
     return {"self": base, "events": f"{base}/events", "results": f"{base}/results", "trials": f"{base}/trials",
             "scenario": f"{base}/scenario", "results_csv": f"{base}/results.csv",
-            "results_npz": f"{base}/results.npz", "results_nc": f"{base}/results.nc", "cancel": f"{base}/cancel",
+            "results_npz": f"{base}/results.npz", "results_nc": f"{base}/results.nc",
+            "figures": f"{base}/figures", "cancel": f"{base}/cancel",
             "dashboard": f"/jobs/{job_id}"}
 
 
