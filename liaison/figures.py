@@ -210,6 +210,17 @@ class _Campaign:
             refined[list(tr.get("refine_steps", []))] = True
         return index, psi, refined
 
+    def finals(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(trial index (n,), converged (n,), J_final (n, nJ), sigma_J_final (n, nJ), J_true (nJ,))."""
+        if self.is_ds:
+            d = self.src
+            return (d["trial"].values, d["converged"].values.astype(bool), d["J_final"].values,
+                    d["sigma_J_final"].values, d["J_true"].values)
+        tr = self.src["trials"]
+        return (np.array([t["index"] for t in tr]), np.array([bool(t["converged"]) for t in tr]),
+                np.array([t["J_final"] for t in tr], float), np.array([t["sigma_J_final"] for t in tr], float),
+                np.asarray(self.src["summary"]["J_true"], float))
+
     def refine_times_h(self) -> np.ndarray:
         if self.is_ds:
             return np.concatenate([self.t[np.flatnonzero(r)] for r in self.src["refined"].values.astype(bool)])
@@ -295,7 +306,7 @@ def _p_psi(fig, c: _Campaign, trial=None, row=None, col=None):
     _add(fig, go.Scatter(x=c.t, y=psi, name="Ψ(t)", mode="lines", line={"color": BLUE, "width": 2}),
          row, col)
     _add(fig, go.Scatter(x=c.t[refined], y=psi[refined], name="refinement", mode="markers",
-                         marker={"color": RED, "size": 10, "symbol": "triangle-down"}), row, col)
+                         marker={"color": RED, "size": 11, "symbol": "triangle-down"}), row, col)
     thr = c.psi_threshold
     if thr is not None:
         x, y = _hline(c.t, thr)
@@ -317,7 +328,7 @@ def _p_hist(fig, c: _Campaign, row=None, col=None):
 # --- the figures -----------------------------------------------------------------------------
 
 def _of(c: _Campaign, over: str, S: dict) -> str:
-    return f"{S['n']} {over} trials"
+    return f"all {S['n']} trials" if over == "all" else f"the {S['n']} {over} trials"
 
 
 def rmse_state(src, kind: str = "position", over: str = "converged") -> go.Figure:
@@ -431,6 +442,30 @@ def refinement_histogram(src) -> go.Figure:
                    xaxis=_axis(TIME_AXIS, range=[0, float(c.t[-1])]), bargap=0.05)
 
 
+def J_final(src) -> go.Figure:
+    """The pipeline's final estimate of each coefficient per trial with its ±3σ, converged
+    trials and outliers apart, and the true value."""
+    c = _campaign(src)
+    index, conv, J, sig, truth = c.finals()
+    nJ = len(c.names)
+    fig = make_subplots(rows=nJ, cols=1, shared_xaxes=True, vertical_spacing=0.08)
+    for k, n in enumerate(c.names):
+        for label, keep, color in (("converged trials", conv, BLUE), ("outliers", ~conv, RED)):
+            if not keep.any():
+                continue
+            fig.add_trace(go.Scatter(x=index[keep], y=J[keep, k], name=label, legendgroup=label, showlegend=k == 0,
+                                     mode="markers", marker={"color": color, "size": 6},
+                                     error_y={"type": "data", "array": 3 * sig[keep, k], "visible": True,
+                                              "color": color, "thickness": 1}), row=k + 1, col=1)
+        fig.add_trace(go.Scatter(x=[int(index.min()), int(max(index.max(), index.min() + 1))], y=[truth[k]] * 2,
+                                 name="true value", legendgroup="truth", showlegend=k == 0, mode="lines",
+                                 line={"color": INK, "dash": "dash"}), row=k + 1, col=1)
+        fig.update_yaxes(_axis(f"final {_jname(n)} (dimensionless)"), row=k + 1, col=1)
+        fig.update_xaxes(_axis("trial index" if k == nJ - 1 else "", **({"dtick": 1} if index.size <= 25 else {})),
+                         row=k + 1, col=1)
+    return _layout(fig, "Final estimate per trial with ±3σ, and the true value")
+
+
 def orbits(ds, trial: int | None = None) -> go.Figure:
     """3D true and estimated orbits of one trial (km); needs the Dataset (the results JSON
     keeps no trajectories)."""
@@ -453,7 +488,7 @@ def orbits(ds, trial: int | None = None) -> go.Figure:
 # --- the collections ------------------------------------------------------------------------
 
 DASHBOARD_FIGURES = ("rmse_position", "rmse_velocity", "rmse_J", "consistency_sc1_position", "consistency_sc2_position",
-                     "consistency_sc1_velocity", "consistency_sc2_velocity", "consistency_J", "nees", "nis", "anees",
+                     "consistency_sc1_velocity", "consistency_sc2_velocity", "consistency_J", "final_J", "nees", "nis", "anees",
                      "refinements", "psi")
 
 
@@ -465,7 +500,7 @@ def figure(src, name: str, over: str = "converged") -> go.Figure:
         "rmse_J": lambda: rmse_J(c, over),
         **{f"consistency_sc{sc}_{kind}": (lambda sc=sc, kind=kind: state_consistency(c, sc, kind, over))
            for sc in (1, 2) for kind in ("position", "velocity")},
-        "consistency_J": lambda: J_consistency(c, over), "nees": lambda: nees(c, over), "nis": lambda: nis(c, over),
+        "consistency_J": lambda: J_consistency(c, over), "final_J": lambda: J_final(c), "nees": lambda: nees(c, over), "nis": lambda: nis(c, over),
         "anees": lambda: anees(c), "psi": lambda: psi(c), "refinements": lambda: refinement_histogram(c),
         "orbits": lambda: orbits(c.src),
     }

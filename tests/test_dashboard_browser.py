@@ -152,6 +152,9 @@ def test_job_from_form_live_then_done(page, service):
     # done: every figure of the paper
     page.wait_for_selector("#convergence-table", timeout=120_000)
     page.wait_for_function("document.getElementById('plot-orbits-3d').data !== undefined", timeout=30_000)
+    # the static figures come from the server (liaison.figures), each in its own request
+    page.wait_for_function("(ids) => ids.every(id => { const g = document.getElementById('plot-' + id);"
+                           " return g && g.data; })", arg=DONE_FIGURES, timeout=60_000)
     report = plot_report(page)
     ids = {p["id"] for p in report}
     for fig in DONE_FIGURES:

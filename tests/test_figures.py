@@ -72,7 +72,7 @@ def test_psi_refinements_orbits_and_all(campaign, ds):
     o = figures.orbits(ds)
     assert {t.name for t in o.data} == {"S/C 1 true", "S/C 1 estimated", "S/C 2 true", "S/C 2 estimated"}
     figs = figures.all_figures(ds)
-    assert len(figs) == 14 and all(isinstance(f, go.Figure) for f in figs.values())
+    assert len(figs) == 15 and all(isinstance(f, go.Figure) for f in figs.values())
     assert all(f.layout.title.text for f in figs.values())
     for f in figs.values():
         assert "NaN" not in f.to_json()  # serialisable to strict JSON (Psi is NaN after a hand-over)
@@ -120,6 +120,15 @@ def test_unknown_name_and_orbits_need_the_dataset(campaign, ds):
     assert "orbits" in figures.figure_names(ds) and "orbits" not in figures.figure_names(campaign.results)
 
 
+def test_final_J_per_trial(campaign, ds):
+    f = figures.J_final(ds)
+    conv = next(tr for tr in f.data if tr.name == "converged trials")
+    ok = [t for t in campaign.trials if t.converged]
+    np.testing.assert_array_equal(conv.x, [t.index for t in ok])
+    np.testing.assert_allclose(conv.y, [t.J_final[0] for t in ok])
+    np.testing.assert_allclose(conv.error_y.array, [3 * t.sigma_J_final[0] for t in ok])
+
+
 def test_anees_has_both_sets_and_their_bands(campaign, ds):
     M = campaign.results["metrics"]["sets"]
     f = figures.anees(ds)
@@ -155,3 +164,17 @@ def test_write_images_writes_png(campaign, tmp_path):
     assert [p.name for p in paths] == ["tiny-rmse.png", "tiny-anees.png"]
     for p in paths:
         assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and p.stat().st_size > 10_000
+
+
+def test_the_palette_is_the_dashboards():
+    """One visual language: frontend/static/common.js (the live plots) holds liaison.figures' values."""
+    import json
+    import re
+    from pathlib import Path
+
+    js = (Path(__file__).resolve().parent.parent / "frontend" / "static" / "common.js").read_text()
+    assert json.loads("[" + re.search(r"export const COLORS = \[(.*?)\];", js).group(1) + "]") == figures.COLORS
+    for name in ("GREEN", "PINK", "GRAY", "BLUE", "RED", "PURPLE", "INK", "LINE_COLOR", "GRID_COLOR", "TIME_AXIS"):
+        assert re.search(rf"\b{name} = \"([^\"]*)\"", js).group(1) == getattr(figures, name), name
+    font = re.search(r"export const FONT = \{ family: \"(.*?)\", size: (\d+), color: \"(.*?)\" \};", js)
+    assert font.groups() == (figures.FONT["family"], str(figures.FONT["size"]), figures.FONT["color"])

@@ -155,11 +155,17 @@ export function durationSeconds(scenario) {
 export const JLABEL = { J2: "J₂", J3: "J₃" };
 
 // ---------------------------------------------------------------- figures
+// The visual language, the same values as liaison/figures.py (tests/test_figures.py checks
+// they are equal): the static figures of a finished job are drawn there, by Python, and
+// fetched (serverFigure); the live plots below use these to look the same.
 export const COLORS = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#17becf", "#bcbd22", "#7f7f7f"];
-export const GREEN = "#2ca02c", PINK = "#e377c2", GRAY = "rgba(100,100,100,0.5)", BLUE = "#1f77b4";
+export const GREEN = "#2ca02c", PINK = "#e377c2", GRAY = "rgba(100,100,100,0.5)", BLUE = "#1f77b4", RED = "#d62728", PURPLE = "#9467bd", INK = "#222";
+export const FONT = { family: "system-ui, 'DejaVu Sans', sans-serif", size: 12, color: "#1d2430" };
+export const LINE_COLOR = "#999", GRID_COLOR = "#e7e9ee";
+export const TIME_AXIS = "time since t₀ (h)";
 
 export function axis(title, extra = {}) {
-  return { title: { text: title }, automargin: true, zeroline: false, showline: true, linecolor: "#999", mirror: true, gridcolor: "#e7e9ee", exponentformat: "e", ...extra };
+  return { title: { text: title }, automargin: true, zeroline: false, showline: true, linecolor: LINE_COLOR, mirror: true, gridcolor: GRID_COLOR, exponentformat: "e", ...extra };
 }
 export function logAxis(title, extra = {}) {
   return axis(title, { type: "log", exponentformat: "power", dtick: "D2", ...extra });
@@ -172,7 +178,7 @@ export function baseLayout(title, extra = {}) {
     showlegend: true,
     legend: { orientation: "h", x: 0, xanchor: "left", y: 0.012, yref: "container", yanchor: "bottom", font: { size: 11 } },
     paper_bgcolor: "#fff", plot_bgcolor: "#fff",
-    font: { family: "system-ui, 'DejaVu Sans', sans-serif", size: 12, color: "#1d2430" },
+    font: FONT,
     hovermode: "closest",
     ...extra,
   };
@@ -253,6 +259,23 @@ export function figure(parent, { id, title, cls = "", note = "" }) {
     },
     error(msg) { gd.replaceChildren(el("div", { class: "fig-err", text: msg })); },
   };
+  return fig;
+}
+
+/**
+ * A figure card drawn by liaison.figures on the server: GET /api/jobs/{id}/figures/{name}?over=…
+ * gives Plotly JSON {data, layout}; the card's CSS decides the size. Returns the card (see figure()).
+ */
+export function serverFigure(parent, jobId, name, { id, title, cls = "", over = "converged" } = {}) {
+  const fig = figure(parent, { id, title, cls });
+  fig.card.dataset.serverFigure = name;            // data-server-figure="<name>": drawn by liaison.figures
+  fig.ready = api(`/api/jobs/${encodeURIComponent(jobId)}/figures/${encodeURIComponent(name)}?over=${encodeURIComponent(over)}`)
+    .then((f) => {
+      const layout = { ...f.layout };
+      delete layout.width; delete layout.height;   // the card's size, as every figure of the page
+      return fig.plot(f.data, layout);
+    })
+    .catch((e) => fig.error(`This figure could not be drawn: ${e.message || e}`));
   return fig;
 }
 

@@ -2,8 +2,8 @@
 // figure of the paper once it is done.
 import {
   $, el, api, badge, progressBar, fmt, pct, when, showError, subscribe, setConn,
-  figure, baseLayout, axis, logAxis, stackedAxes, axisRef, joinSeries, jTrue, durationSeconds,
-  HOUR, STATUS_DONE, JLABEL, COLORS, GREEN, PINK, GRAY, BLUE,
+  figure, serverFigure, baseLayout, axis, logAxis, jTrue, durationSeconds,
+  HOUR, STATUS_DONE, JLABEL, COLORS, BLUE, RED, INK, TIME_AXIS,
 } from "/static/common.js";
 import { renderProtocol, setSwitch, withSet, SETS as SETS_WORDS } from "/static/protocol.js";
 
@@ -129,13 +129,13 @@ let stepsSeen = 0, lastStepAt = 0;
 function liveLayoutPsi(trial, tEndH) {
   const thr = scenario ? scenario.mmae.psi_threshold : null;
   return baseLayout(`Ψ(t), hypothesis diversity of ${trial === null ? "the running trial" : `trial ${trial}`} (live)${thr !== null ? `, refinement when Ψ < ${thr} %` : ""}`, {
-    xaxis: axis("time since t₀ (h)", tEndH ? { range: [0, tEndH] } : {}),
+    xaxis: axis(TIME_AXIS, tEndH ? { range: [0, tEndH] } : {}),
     yaxis: axis("Ψ, hypothesis diversity (%)", { range: [0, 105] }),
   });
 }
 function liveLayoutJ(trial, name, tEndH) {
   return baseLayout(`${JLABEL[name] || name} estimate of ${trial === null ? "the running trial" : `trial ${trial}`} vs time, with ±3σ band and true value (live)`, {
-    xaxis: axis("time since t₀ (h)", tEndH ? { range: [0, tEndH] } : {}),
+    xaxis: axis(TIME_AXIS, tEndH ? { range: [0, tEndH] } : {}),
     yaxis: axis(`${JLABEL[name] || name} (dimensionless)`),
   });
 }
@@ -152,8 +152,8 @@ function startLive(trial) {
   $("#live-title").textContent = trial === null ? "Live: waiting for the first filter step…" : `Live: trial ${trial}`;
   const psiData = [
     { name: "Ψ(t)", x: [], y: [], mode: "lines+markers", line: { color: BLUE, width: 2 }, marker: { size: 4 } },
-    { name: "refinement", x: [], y: [], mode: "markers", marker: { symbol: "triangle-down", size: 11, color: "#d62728" } },
-    { name: thr !== null ? `threshold ${thr} %` : "threshold", x: tEndH ? [0, tEndH] : [], y: thr !== null ? [thr, thr] : [], mode: "lines", line: { color: "#d62728", dash: "dash", width: 1.5 } },
+    { name: "refinement", x: [], y: [], mode: "markers", marker: { symbol: "triangle-down", size: 11, color: RED } },
+    { name: thr !== null ? `threshold ${thr} %` : "threshold", x: tEndH ? [0, tEndH] : [], y: thr !== null ? [thr, thr] : [], mode: "lines", line: { color: RED, dash: "dash", width: 1.5 } },
   ];
   queue = queue.then(() => live.psi.plot(psiData, liveLayoutPsi(trial, tEndH)));
   jNames().forEach((name, k) => {
@@ -162,7 +162,7 @@ function startLive(trial) {
       { name: "+3σ", x: [], y: [], mode: "lines", line: { width: 0, color: "rgba(31,119,180,0.3)" }, showlegend: false, hoverinfo: "skip" },
       { name: "±3σ band", x: [], y: [], mode: "lines", fill: "tonexty", fillcolor: "rgba(31,119,180,0.18)", line: { width: 0, color: "rgba(31,119,180,0.3)" } },
       { name: `${JLABEL[name] || name} estimate (MMSE)`, x: [], y: [], mode: "lines", line: { color: BLUE, width: 2 } },
-      { name: "true value", x: tEndH && truth !== null ? [0, tEndH] : [], y: truth !== null ? [truth, truth] : [], mode: "lines", line: { color: "#222", dash: "dash", width: 1.5 } },
+      { name: "true value", x: tEndH && truth !== null ? [0, tEndH] : [], y: truth !== null ? [truth, truth] : [], mode: "lines", line: { color: INK, dash: "dash", width: 1.5 } },
     ];
     queue = queue.then(() => live.J[k].plot(data, liveLayoutJ(trial, name, tEndH)));
   });
@@ -285,14 +285,15 @@ async function finish() {
 
 function tH(t) { return t.map((x) => x / HOUR); }
 
-// The done view: every figure of the paper from the results JSON, one named piece each.
+// The done view: the summary and tables from the results JSON, every figure of the paper
+// from liaison.figures (py below), one named piece each.
 // `c` holds what they share: {R, R0, S: summary, M: metrics, trials, names, t (h), xT, outliers}.
 // R0 is the results as served; R the same with the statistics taken over the chosen set of
 // trials (protocol.js withSet: converged, all or crlb5).
 function renderDone(R0, setName = "converged") {
   const R = withSet(R0, setName) || withSet(R0, "all");
   const S = R.summary, M = R.metrics, trials = R.trials;
-  const c = { R, R0, S, M, trials, names: S.J_names, t: tH(M.t), xT: "time since t₀ (h)", outliers: new Set(S.outliers) };
+  const c = { R, R0, S, M, trials, names: S.J_names, t: tH(M.t), xT: TIME_AXIS, outliers: new Set(S.outliers) };
   doneSection.classList.remove("hidden");
   doneSection.replaceChildren();
   trials.forEach((tr) => setChip(tr.index, tr.converged ? "converged" : "outlier", null, trialTitle(tr)));
@@ -300,7 +301,7 @@ function renderDone(R0, setName = "converged") {
   renderSummaryTiles(c);
   renderRmse(c);
   renderStateConsistency(c);
-  renderJFinal(c, renderJConsistency(c));
+  renderJConsistency(c);
   renderFilterTests(c);
   renderRefinement(c);
   const orbitView = renderOrbitPicker(c);
@@ -310,9 +311,6 @@ function renderDone(R0, setName = "converged") {
 function sec(title, hint) {
   doneSection.append(el("h2", { text: title }), hint ? el("p", { class: "hint", text: hint }) : "");
   const g = el("div", { class: "figs" }); doneSection.append(g); return g;
-}
-function draw(fig, data, layout) {
-  return fig.plot(data, layout).catch((e) => fig.error(`This figure could not be drawn: ${e.message || e}`));
 }
 
 // Summary tiles: convergence, final J, RMSE, NEES/NIS, repairs.
@@ -338,140 +336,53 @@ function renderSummaryTiles(c) {
   doneSection.append(el("h2", { text: "Results" }),
     setSwitch(c.R0, S.set_name, (name) => renderDone(c.R0, name)),
     el("p", { class: "hint", text: `Statistics over ${SETS_WORDS[S.set_name]}: ${S.set_size} of ${S.n_trials} trials; ${S.n_converged} converged, the ${outliers.size} outlier(s) are listed in the convergence table below.` }),
-    tiles, renderProtocol(c.R0));
+    tiles, renderProtocol(c.R0, jobId));
 }
 
-// RMSE of position, velocity and J over the converged trials.
+// The paper's static figures are drawn by liaison.figures on the server (GET
+// /api/jobs/{id}/figures/{name}?over=…), the same figures the reproduction report exports;
+// each keeps its element id (plot-<id>). py(g, c, name, id, title, cls) adds one card.
+function py(g, c, name, id, title, cls = "") {
+  return serverFigure(g, jobId, name, { id, title, cls, over: c.S.set_name });
+}
+
+// RMSE of position, velocity and J over the chosen set of trials.
 function renderRmse(c) {
-  const { S, M, trials, names, t, xT, outliers } = c;
-  // ---- RMSE
-  const g = sec("Root-mean-square error", `Over ${SETS_WORDS[S.set_name]}, per spacecraft, on log axes (paper: Figures of RMSE).`);
-  draw(figure(g, { id: "rmse-pos", title: "Position RMSE" }), [0, 1].map((sc) => ({ name: `S/C ${sc + 1}`, x: t, y: M.rmse_pos[sc], mode: "lines", line: { color: COLORS[sc] } })),
-    baseLayout("Position RMSE per spacecraft", { xaxis: axis(xT), yaxis: logAxis("position RMSE (km)") }));
-  draw(figure(g, { id: "rmse-vel", title: "Velocity RMSE" }), [0, 1].map((sc) => ({ name: `S/C ${sc + 1}`, x: t, y: M.rmse_vel[sc], mode: "lines", line: { color: COLORS[sc] } })),
-    baseLayout("Velocity RMSE per spacecraft", { xaxis: axis(xT), yaxis: logAxis("velocity RMSE (km/s)") }));
-  draw(figure(g, { id: "rmse-J", title: "J RMSE" }), names.map((n, k) => ({ name: `${JLABEL[n] || n} RMSE`, x: t, y: M.rmse_J[k], mode: "lines", line: { color: COLORS[k + 2] } })),
-    baseLayout(`${names.map((n) => JLABEL[n] || n).join(" and ")} RMSE over the trials`, { xaxis: axis(xT), yaxis: logAxis("RMSE (dimensionless)") }));
+  const g = sec("Root-mean-square error", `Over ${SETS_WORDS[c.S.set_name]}, per spacecraft, on log axes (paper: Figures of RMSE).`);
+  py(g, c, "rmse_position", "rmse-pos", "Position RMSE");
+  py(g, c, "rmse_velocity", "rmse-vel", "Velocity RMSE");
+  py(g, c, "rmse_J", "rmse-J", "J RMSE");
 }
 
 // State errors of every trial with estimated and empirical +-3 sigma.
 function renderStateConsistency(c) {
-  const { S, M, trials, names, t, xT, outliers } = c;
-  // ---- state consistency
   const g = sec("State estimation consistency",
-    "Errors of every converged Monte Carlo trial (gray) with the estimated ±3σ (green, mean of 3√P) and the empirical ±3σ (pink, 3 × std of the errors). Outlier trials can be shown from the legend.");
-  const comps = ["x", "y", "z"];
-  for (const [kind, off, unit] of [["position", 0, "km"], ["velocity", 3, "km/s"]]) {
-    for (const sc of [0, 1]) {
-      const rows = comps.map((c, r) => sc * 6 + off + r);
-      const data = [];
-      rows.forEach((idx, r) => {
-        const ax = axisRef(r), first = r === 0;
-        const conv = M.err.filter((_, i) => !outliers.has(trials[i] ? trials[i].index : i)).map((e) => e[idx]);
-        const outl = M.err.filter((_, i) => outliers.has(trials[i] ? trials[i].index : i)).map((e) => e[idx]);
-        data.push({ name: "Monte Carlo trials", legendgroup: "trials", showlegend: first, ...joinSeries(t, conv), mode: "lines", line: { color: GRAY, width: 1 }, hoverinfo: "skip", ...ax });
-        if (outl.length) data.push({ name: "outlier trials", legendgroup: "outl", showlegend: first, visible: "legendonly", ...joinSeries(t, outl), mode: "lines", line: { color: "rgba(214,39,40,0.5)", width: 1 }, hoverinfo: "skip", ...ax });
-        const se = M.sigma3_est[idx], sm = M.sigma3_emp[idx];
-        data.push({ name: "estimated ±3σ", legendgroup: "est", showlegend: first, x: t, y: se, mode: "lines", line: { color: GREEN, width: 2 }, ...ax });
-        data.push({ name: "estimated -3σ", legendgroup: "est", showlegend: false, x: t, y: se.map((v) => -v), mode: "lines", line: { color: GREEN, width: 2 }, ...ax });
-        data.push({ name: "empirical ±3σ", legendgroup: "emp", showlegend: first, x: t, y: sm, mode: "lines", line: { color: PINK, width: 2, dash: "dash" }, ...ax });
-        data.push({ name: "empirical -3σ", legendgroup: "emp", showlegend: false, x: t, y: sm.map((v) => -v), mode: "lines", line: { color: PINK, width: 2, dash: "dash" }, ...ax });
-      });
-      const fig = figure(g, { id: `consistency-sc${sc + 1}-${kind}`, title: `S/C ${sc + 1} ${kind} consistency`, cls: "tall" });
-      draw(fig, data, baseLayout(`S/C ${sc + 1} ${kind} error and ±3σ bounds (x, y, z)`, {
-        ...stackedAxes(3, xT, comps.map((c) => `${c} error (${unit})`)),
-      }));
-    }
+    `Errors of ${SETS_WORDS[c.S.set_name]} (gray) with the estimated ±3σ (green, mean of 3√P) and the empirical ±3σ (pink, 3 × std of the errors).`);
+  for (const kind of ["position", "velocity"]) {
+    for (const sc of [1, 2]) py(g, c, `consistency_sc${sc}_${kind}`, `consistency-sc${sc}-${kind}`, `S/C ${sc} ${kind} consistency`, "tall");
   }
 }
 
-// J errors per trial with their +-3 sigma bounds.
+// J errors per trial with their +-3 sigma bounds, and the final J per trial.
 function renderJConsistency(c) {
-  const { S, M, trials, names, t, xT, outliers } = c;
-  // ---- J consistency
-  const g = sec("Gravity coefficient consistency", "Error of the MMSE estimate of each coefficient per trial (gray) with the estimated ±3σ (blue) and empirical ±3σ (pink).");
-  const data = [];
-  names.forEach((n, r) => {
-    const ax = axisRef(r), first = r === 0;
-    const conv = M.J_err.filter((_, i) => !outliers.has(trials[i] ? trials[i].index : i)).map((e) => e[r]);
-    data.push({ name: "Monte Carlo trials", legendgroup: "trials", showlegend: first, ...joinSeries(t, conv), mode: "lines", line: { color: GRAY, width: 1 }, hoverinfo: "skip", ...ax });
-    data.push({ name: "estimated ±3σ", legendgroup: "est", showlegend: first, x: t, y: M.J_sigma3_est[r], mode: "lines", line: { color: BLUE, width: 2 }, ...ax });
-    data.push({ name: "estimated -3σ", legendgroup: "est", showlegend: false, x: t, y: M.J_sigma3_est[r].map((v) => -v), mode: "lines", line: { color: BLUE, width: 2 }, ...ax });
-    data.push({ name: "empirical ±3σ", legendgroup: "emp", showlegend: first, x: t, y: M.J_sigma3_emp[r], mode: "lines", line: { color: PINK, width: 2, dash: "dash" }, ...ax });
-    data.push({ name: "empirical -3σ", legendgroup: "emp", showlegend: false, x: t, y: M.J_sigma3_emp[r].map((v) => -v), mode: "lines", line: { color: PINK, width: 2, dash: "dash" }, ...ax });
-  });
-  const fig = figure(g, { id: "consistency-J", title: "J consistency", cls: names.length > 1 ? "tall" : "" });
-  draw(fig, data, baseLayout(`${names.map((n) => JLABEL[n] || n).join(" and ")} estimation error with ±3σ bounds`, {
-    ...stackedAxes(names.length, xT, names.map((n) => `${JLABEL[n] || n} error (dimensionless)`)),
-  }));
-  return g;
-}
-
-// Final J estimate per trial with +-3 sigma and the true value.
-function renderJFinal(c, g) {
-  const { S, M, trials, names, t, xT, outliers } = c;
-  // final estimate per trial
-  const data = [];
-  names.forEach((n, r) => {
-    const ax = axisRef(r), first = r === 0;
-    for (const [label, pick, color] of [["converged trials", (tr) => tr.converged, BLUE], ["outliers", (tr) => !tr.converged, "#d62728"]]) {
-      const sel = trials.filter(pick);
-      if (!sel.length) continue;
-      data.push({
-        name: label, legendgroup: label, showlegend: first, type: "scatter", mode: "markers", ...ax,
-        x: sel.map((tr) => tr.index), y: sel.map((tr) => tr.J_final[r]),
-        error_y: { type: "data", array: sel.map((tr) => 3 * ((tr.sigma_J_final || [])[r] || 0)), visible: true, color: color, thickness: 1 },
-        marker: { color, size: 6 },
-      });
-    }
-    data.push({ name: "true value", legendgroup: "truth", showlegend: first, x: [0, Math.max(1, trials.length - 1)], y: [S.J_true[r], S.J_true[r]], mode: "lines", line: { color: "#222", dash: "dash" }, ...ax });
-  });
-  const fig = figure(g, { id: "J-final", title: "Final J per trial", cls: names.length > 1 ? "tall" : "" });
-  const axes = stackedAxes(names.length, "trial index", names.map((n) => `final ${JLABEL[n] || n} (dimensionless)`));
-  if (trials.length <= 25) for (const k of Object.keys(axes)) if (k.startsWith("xaxis")) axes[k].dtick = 1;
-  draw(fig, data, baseLayout("Final estimate per trial with ±3σ, and the true value", axes));
+  const g = sec("Gravity coefficient consistency", "Error of the MMSE estimate of each coefficient per trial (gray) with the estimated ±3σ (blue) and empirical ±3σ (pink); the final estimate per trial.");
+  const tall = c.names.length > 1 ? "tall" : "";
+  py(g, c, "consistency_J", "consistency-J", "J consistency", tall);
+  py(g, c, "final_J", "J-final", "Final J per trial", tall);
 }
 
 // Average NEES and NIS with their chi-square bands.
 function renderFilterTests(c) {
-  const { S, M, trials, names, t, xT, outliers } = c;
-  // ---- NEES / NIS
-  const g = sec("Filter consistency tests", `Average normalised estimation error squared (NEES) and innovation squared (NIS) over ${SETS_WORDS[S.set_name]}, with the 95 % χ² acceptance band for that average.`);
-  {
-    const [lo, hi] = M.nees_band;
-    draw(figure(g, { id: "nees", title: "NEES" }), [
-      { name: "average NEES", x: t, y: M.nees, mode: "lines", line: { color: BLUE } },
-      { name: `χ² band (${M.nees_dof} dof)`, x: [t[0], t[t.length - 1], null, t[0], t[t.length - 1]], y: [lo, lo, null, hi, hi], mode: "lines", line: { color: "#d62728", dash: "dash" } },
-    ], baseLayout(`Average state NEES (${M.nees_dof} dof) with χ² band`, { xaxis: axis(xT), yaxis: axis("NEES (dimensionless)", { rangemode: "tozero" }) }));
-    const [nlo, nhi] = M.nis_band;
-    const tn = t.slice(1, 1 + M.nis.length);
-    draw(figure(g, { id: "nis", title: "NIS" }), [
-      { name: "average NIS", x: tn, y: M.nis, mode: "lines", line: { color: COLORS[1] } },
-      { name: `χ² band (${M.nis_dof} dof)`, x: [tn[0], tn[tn.length - 1], null, tn[0], tn[tn.length - 1]], y: [nlo, nlo, null, nhi, nhi], mode: "lines", line: { color: "#d62728", dash: "dash" } },
-    ], baseLayout(`Average measurement NIS (${M.nis_dof} dof) with χ² band`, { xaxis: axis(xT), yaxis: axis("NIS (dimensionless)", { rangemode: "tozero" }) }));
-  }
+  const g = sec("Filter consistency tests", `Average normalised estimation error squared (NEES) and innovation squared (NIS) over ${SETS_WORDS[c.S.set_name]}, with the 95 % χ² acceptance band for that average.`);
+  py(g, c, "nees", "nees", "NEES");
+  py(g, c, "nis", "nis", "NIS");
 }
 
 // Refinement-time histogram and an example Psi(t).
 function renderRefinement(c) {
-  const { S, M, trials, names, t, xT, outliers } = c;
-  // ---- refinement
   const g = sec("Grid refinement", "When Ψ(t) falls below the threshold the hypothesis grid is re-centred and narrowed.");
-  {
-    const rt = (M.refine_times || []).map((x) => x / HOUR);
-    draw(figure(g, { id: "refine-hist", title: "Refinement time histogram" }), [
-      { name: `refinement events (${rt.length})`, type: "histogram", x: rt, marker: { color: COLORS[4], line: { color: "#fff", width: 1 } }, xbins: t.length > 1 ? { start: 0, end: t[t.length - 1], size: t[t.length - 1] / 40 } : undefined },
-    ], baseLayout(`Refinement event times over ${S.n_trials} Monte Carlo trials`, { xaxis: axis(xT, { range: [0, t[t.length - 1]] }), yaxis: axis("number of refinements", rt.length <= 12 ? { dtick: 1 } : {}), bargap: 0.05 }));
-    const ex = M.psi_example_trial;
-    const exTrial = trials.find((tr) => tr.index === ex);
-    const rs = exTrial ? (exTrial.refine_steps || []) : [];
-    const thr = scenario ? scenario.mmae.psi_threshold : null;
-    const data = [{ name: "Ψ(t)", x: t, y: M.psi_example, mode: "lines", line: { color: BLUE, width: 2 } }];
-    if (rs.length) data.push({ name: "refinement", x: rs.map((k) => t[k]), y: rs.map((k) => M.psi_example[k]), mode: "markers", marker: { symbol: "triangle-down", size: 11, color: "#d62728" } });
-    if (thr !== null) data.push({ name: `threshold ${thr} %`, x: [t[0], t[t.length - 1]], y: [thr, thr], mode: "lines", line: { color: "#d62728", dash: "dash" } });
-    draw(figure(g, { id: "psi-example", title: "Psi example" }), data,
-      baseLayout(`Example Ψ(t), hypothesis diversity of trial ${ex}, with the threshold`, { xaxis: axis(xT), yaxis: axis("Ψ, hypothesis diversity (%)", { range: [0, 105] }) }));
-  }
+  py(g, c, "refinements", "refine-hist", "Refinement time histogram");
+  py(g, c, "psi", "psi-example", "Psi example");
 }
 
 // 3D orbits of one trial, with a trial picker; returns {pick, orbitFig}.
@@ -591,7 +502,7 @@ async function drawOrbits(fig, index) {
       data.push({ name: `S/C ${sc + 1} 3σ (from P)`, x: th, y: s3, mode: "lines", line: { color: COLORS[sc], width: 1.5, dash: "dash" } });
     }
     fig.errFig.plot(data, baseLayout(`Position error of trial ${index} per spacecraft, with the filter's 3σ`, {
-      xaxis: axis("time since t₀ (h)"), yaxis: logAxis("position error (km)"),
+      xaxis: axis(TIME_AXIS), yaxis: logAxis("position error (km)"),
     })).catch((e) => fig.errFig.error(`This figure could not be drawn: ${e.message || e}`));
   }
 }

@@ -2,7 +2,7 @@
 // the efficiency against the trial-matched Cramér-Rao bound (per stage of the pipeline),
 // the per-step ANEES over the crlb5 trials and over all trials, and the switch that
 // redraws the statistics figures over another set of trials (results.metrics.sets).
-import { el, fmt, pct, figure, baseLayout, axis, logAxis, HOUR, JLABEL, COLORS, BLUE } from "/static/common.js";
+import { el, fmt, pct, serverFigure, JLABEL } from "/static/common.js";
 
 export const SETS = {
   converged: "the converged trials (headline verdict, as the paper plots them)",
@@ -84,25 +84,8 @@ function efficiencyTable(R) {
   return table(["estimate", "RMS z, all trials", "converged", "without catastrophic", "catastrophic (|z| > 10)"], rows, "efficiency-table");
 }
 
-function aneesFigure(parent, R) {
-  const t = R.metrics.t.map((x) => x / HOUR);
-  const fig = figure(parent, { id: "anees", title: "ANEES / 12 over the crlb5 trials and over all trials" });
-  const data = [];
-  [["crlb5", COLORS[0]], ["all", COLORS[1]]].forEach(([name, color]) => {
-    const m = R.metrics.sets[name];
-    if (!m) return;
-    data.push({ name: `ANEES/12, ${name} (${m.n} trials)`, x: t, y: m.nees.map((v) => v / 12), mode: "lines", line: { color } });
-    const [lo, hi] = m.nees_band.map((v) => v / 12);
-    data.push({ name: `95 % χ² band, ${name}`, x: [t[0], t[t.length - 1], null, t[0], t[t.length - 1]], y: [lo, lo, null, hi, hi],
-      mode: "lines", line: { color, dash: "dash", width: 1 } });
-  });
-  return fig.plot(data, baseLayout("Per-step ANEES / 12 with 95 % bands", {
-    xaxis: axis("time since t₀ (h)"), yaxis: logAxis("ANEES / 12 (1 = consistent)"),
-  })).catch((e) => fig.error(`This figure could not be drawn: ${e.message || e}`));
-}
-
-/** The protocol section of a finished job: tables and the ANEES figure. */
-export function renderProtocol(R) {
+/** The protocol section of a finished job: tables and the ANEES figure (drawn by liaison.figures). */
+export function renderProtocol(R, jobId) {
   const S = R.summary;
   const anees = (name) => (S.statistics[name] ? fmt(S.statistics[name].anees_second_half_per_dof, 3) : "—");
   const sec = el("section", { id: "protocol" },
@@ -115,6 +98,6 @@ export function renderProtocol(R) {
     el("p", { class: "hint", text: `Second-half ANEES / 12 (1 = consistent): ${anees("crlb5")} over the crlb5 trials, ${anees("all")} over all trials.` }));
   const g = el("div", { class: "figs" });
   sec.append(g);
-  aneesFigure(g, R);
+  serverFigure(g, jobId, "anees", { id: "anees", title: "ANEES / 12 over the crlb5 trials and over all trials" });
   return sec;
 }
