@@ -6,7 +6,7 @@ import sys
 
 def test_engine_imports_no_service_code():
     code = (
-        "import sys, liaison, liaison.montecarlo, liaison.metrics, liaison.crlb, liaison.fields, liaison.cli;"
+        "import sys, liaison, liaison.montecarlo, liaison.metrics, liaison.crlb, liaison.fields, liaison.figures, liaison.cli;"
         "bad = [m for m in ('app', 'fastapi', 'sqlmodel', 'sqlalchemy', 'uvicorn', 'starlette') if m in sys.modules];"
         "print(','.join(bad))"
     )

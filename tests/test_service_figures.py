@@ -61,6 +61,7 @@ def test_unknown_figure_set_and_job(finished):
     assert r.status_code == 404
     assert "no figure named 'nope'" in r.json()["detail"] and "rmse_position" in r.json()["detail"]
     assert c.get(f"/api/jobs/{job_id}/figures/nees", params={"over": "best"}).status_code == 422
+    assert c.get(f"/api/jobs/{queued}/figures/nope").status_code == 409  # the job's state comes first
     assert c.get("/api/jobs/999999/figures").status_code == 404
     r = c.get(f"/api/jobs/{queued}/figures/nees")
     assert r.status_code == 409 and "succeeded" in r.json()["detail"]

@@ -26,17 +26,19 @@ RESPONSES = {404: {"description": "job or figure not found"},
 
 # A succeeded job's files never change and its id is never reused, so its Dataset can be
 # kept: the job page asks for a dozen figures at once. A few jobs' worth, oldest dropped.
-_CACHE: OrderedDict[tuple[int, str], Any] = OrderedDict()
+_CACHE: OrderedDict[tuple[str, int, str], Any] = OrderedDict()
 _CACHE_SIZE = 4
 _LOCK = threading.Lock()
 
 
-def _dataset(session, settings, job_id: int):
+NAMES = [*figures.DASHBOARD_FIGURES, "orbits"]  # what liaison.figures draws from a Dataset
+
+
+def _dataset(session, settings, job_id: int, results: dict):
     from liaison.dataset import campaign_dataset
     from liaison.montecarlo import TrialResult
 
-    results = views.results(session, settings.data_dir, job_id)  # 404 / 409 / 410 first
-    key = (job_id, session.get(Job, job_id).results_sha256 or "")
+    key = (str(settings.data_dir), job_id, session.get(Job, job_id).results_sha256 or "")
     with _LOCK:
         if key in _CACHE:
             _CACHE.move_to_end(key)
@@ -53,9 +55,9 @@ def _dataset(session, settings, job_id: int):
 def list_figures(job_id: int, session: SessionDep, settings: SettingsDep,
                  over: OverQuery = "converged") -> dict[str, Any]:
     """The names of the job's figures (in the job page's order), each with its URL."""
-    names = figures.figure_names(_dataset(session, settings, job_id))
+    views.results(session, settings.data_dir, job_id)  # 404 / 409 / 410
     return {"job_id": job_id, "over": over,
-            "figures": [{"name": n, "url": f"/api/jobs/{job_id}/figures/{n}?over={over}"} for n in names]}
+            "figures": [{"name": n, "url": f"/api/jobs/{job_id}/figures/{n}?over={over}"} for n in NAMES]}
 
 
 @router.get("/{job_id}/figures/{name}", response_class=Response,
@@ -65,10 +67,10 @@ def read_figure(job_id: int, name: str, session: SessionDep, settings: SettingsD
                 over: OverQuery = "converged") -> Response:
     """One figure as Plotly JSON (``{data, layout}``, plain arrays, NaN as null), drawn by
     ``liaison.figures`` from the job's Dataset; statistics over the ``over`` set of trials."""
-    ds = _dataset(session, settings, job_id)
-    names = figures.figure_names(ds)
-    if name not in names:
-        raise HTTPException(404, f"no figure named {name!r}; this job's figures are: {', '.join(names)}")
+    results = views.results(session, settings.data_dir, job_id)  # 404 / 409 / 410 first
+    if name not in NAMES:
+        raise HTTPException(404, f"no figure named {name!r}; the figures are: {', '.join(NAMES)}")
+    ds = _dataset(session, settings, job_id, results)
     try:
         fig = figures.figure(ds, name, over)
     except ValueError as exc:  # an empty set of trials
