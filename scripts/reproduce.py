@@ -49,12 +49,15 @@ PAPER_RATE = {"ceres-j2": 0.80, "vesta-j2": 0.90, "vesta-j2j3": 0.80}  # the pap
 
 # --- figures ---------------------------------------------------------------------
 
-def write_figures(r: dict, fig_dir: Path, name: str) -> None:
-    """The report's images of one preset, ``{name}-{kind}.png``: liaison.figures (the
-    dashboard's figures, gathered in grids) through Plotly's image export (kaleido)."""
+def write_figures(by_preset: dict[str, dict], fig_dir: Path) -> None:
+    """The report's images, ``{preset}-{kind}.png`` from each preset's results:
+    liaison.figures (the dashboard's figures, gathered in grids) through Plotly's image
+    export (kaleido; one browser for them all)."""
     t0 = time.perf_counter()
-    paths = figures.write_images(figures.report_figures(r), fig_dir, name)
-    print(f"{name}: {len(paths)} figures in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
+    figs = {f"{name}-{kind}": fig for name, r in by_preset.items() for kind, fig in figures.report_figures(r).items()}
+    paths = figures.write_images(figs, fig_dir)
+    dt = time.perf_counter() - t0
+    print(f"{len(paths)} figures in {dt:.1f} s ({dt / len(paths):.2f} s each)", file=sys.stderr)
 
 
 # --- the runs ----------------------------------------------------------------------
@@ -246,9 +249,8 @@ def main(argv=None) -> int:
     cache.mkdir(parents=True, exist_ok=True)
     runs = {name: cached_arms(name, args.trials, args.seed, args.workers, cache) for name in PRESETS}
     calibration = cached_calibration(args.calibration_trials, 20261214, cache)
-    for name in PRESETS:
-        r = runs[name][ONBOARD_ARM]["results"]  # the per-step series: the smoother changes only J_final
-        write_figures(r, fig_dir, name)
+    # the per-step series are the onboard arm's: the smoother changes only J_final
+    write_figures({name: runs[name][ONBOARD_ARM]["results"] for name in PRESETS}, fig_dir)
     out.write_text(render(runs, calibration, args, fig_dir.relative_to(out.parent)))
     print(f"wrote {out}", file=sys.stderr)
     if args.readme:
