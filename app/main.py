@@ -16,7 +16,7 @@ from fastapi.responses import FileResponse, PlainTextResponse
 from fastapi.staticfiles import StaticFiles
 
 from app.api import errors
-from app.api.routes import bodies, events, figures, health, jobs, presets, scenarios
+from app.api.routes import bodies, events, health, jobs, presets, scenarios
 from app.core.config import Settings, get_settings
 from app.db import make_engine, write_engine
 from app.paths import frontend_dir
@@ -139,7 +139,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     errors.install(api)
 
-    for r in (health, presets, scenarios, jobs, figures, events, bodies):
+    for r in (health, presets, scenarios, jobs, events, bodies):
         api.include_router(r.router)
     _frontend(api)
     if offline_docs:

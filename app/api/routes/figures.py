@@ -17,7 +17,7 @@ from app.api.deps import SessionDep, SettingsDep
 from app.models import Job
 from liaison import figures
 
-router = APIRouter(prefix="/api/jobs", tags=["figures"])
+router = APIRouter(tags=["figures"])  # under /api/jobs: app/api/routes/jobs.py includes it
 OverQuery = Annotated[Literal["converged", "all", "crlb5"], Query(
     description="the trials the statistics are over: converged (the headline, as the paper), all, or crlb5")]
 RESPONSES = {404: {"description": "job or figure not found"},

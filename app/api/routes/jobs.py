@@ -195,3 +195,11 @@ def trial_npz(job_id: int, index: int, session: SessionDep, settings: SettingsDe
 def read_trial(job_id: int, index: int, session: SessionDep, settings: SettingsDep) -> dict[str, Any]:
     """A trial's status, summary and, once it has succeeded, its full time series."""
     return views.trial_with_series(session, settings.data_dir, job_id, index)
+
+
+# --- figures ----------------------------------------------------------------------------
+# GET /{job_id}/figures[/{name}]: the paper's figures drawn by liaison.figures (app/api/routes/figures.py)
+
+from app.api.routes import figures as _figures  # noqa: E402
+
+router.include_router(_figures.router)
