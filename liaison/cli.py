@@ -1,4 +1,4 @@
-"""The ``liaison`` command line: run, presets, estimate, simulate, crlb, bench, serve, worker.
+"""The ``liaison`` command line: run, presets, estimate, simulate, crlb, bench, serve, worker, study.
 
 Every error a user can cause (bad scenario field, unreadable file, job over budget)
 is printed as a plain message with exit status 2, never a traceback.
@@ -119,6 +119,10 @@ def _parser() -> argparse.ArgumentParser:
                         description="Claim and run queued trials from the service database until stopped.")
     wo.add_argument("--data-dir", default=None, help="data directory (default $LIAISON_DATA_DIR or ./data)")
     wo.set_defaults(func=cmd_worker)
+
+    from liaison import cli_study
+
+    cli_study.add_parser(sub)
     return p
 
 
