@@ -16,13 +16,13 @@ from fastapi.responses import FileResponse, PlainTextResponse
 from fastapi.staticfiles import StaticFiles
 
 from app.api import errors
-from app.api.routes import bodies, events, health, jobs, presets, scenarios
+from app.api.routes import bodies, events, health, jobs, presets, scenarios, studies
 from app.core.config import Settings, get_settings
 from app.db import make_engine, write_engine
 from app.paths import frontend_dir
 
 FRONTEND = frontend_dir()
-PAGES = {"/": "index.html", "/compare": "compare.html", "/body": "body.html"}
+PAGES = {"/": "index.html", "/compare": "compare.html", "/body": "body.html", "/studies": "study.html"}
 WRITE_METHODS = {"POST", "PUT", "PATCH", "DELETE"}
 CUSTOM_HEADERS = (b"x-requested-with", b"authorization")  # headers a cross-site page cannot send without a preflight
 
@@ -139,7 +139,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     errors.install(api)
 
-    for r in (health, presets, scenarios, jobs, events, bodies):
+    for r in (health, presets, scenarios, jobs, events, bodies, studies):
         api.include_router(r.router)
     _frontend(api)
     if offline_docs:
@@ -209,6 +209,12 @@ def _frontend(api: FastAPI) -> None:
     @api.get("/jobs/{job_id}", include_in_schema=False)
     def _job_page(job_id: int):
         return job_page()
+
+    study_page = _page("study.html")
+
+    @api.get("/studies/{study_id}", include_in_schema=False)
+    def _study_page(study_id: int):
+        return study_page()
 
     @api.get("/static/vendor/plotly.min.js", include_in_schema=False)
     def _plotly():

@@ -194,3 +194,5 @@ class Event(SQLModel, table=True):
     trial_index: int | None = None
     data: str = Field(sa_column=Column(Text, nullable=False))
     created_at: float  # unix time, s
+
+from app import study_models  # noqa: E402,F401  (registers the study tables on SQLModel.metadata)

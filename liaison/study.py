@@ -105,16 +105,29 @@ class StudySpec(_Strict):
 
 
 @dataclass(frozen=True)
-class Cell:
-    """One cell: its flat ``index``, multi-index ``ijk``, axis ``values`` and validated ``scenario``."""
+class CellKey:
+    """Where a cell sits: its flat ``index`` (C order), multi-index ``ijk`` and axis ``values``."""
 
     index: int
     ijk: tuple[int, ...]
     values: tuple
-    scenario: Scenario
 
     def coords(self, spec: StudySpec) -> dict[str, Any]:
         return {a.path: v for a, v in zip(spec.axes, self.values)}
+
+
+@dataclass(frozen=True)
+class Cell(CellKey):
+    """A cell and its validated ``scenario``."""
+
+    scenario: Scenario = None
+
+
+def cell_keys(grids: list[list]) -> list[CellKey]:
+    """The cells of axes with these values, in C order (the last axis fastest)."""
+    shape = tuple(len(g) for g in grids)
+    return [CellKey(index=k, ijk=ijk, values=tuple(g[i] for g, i in zip(grids, ijk)))
+            for k, ijk in enumerate(itertools.product(*(range(n) for n in shape)))]
 
 
 # --- expansion and validation ---------------------------------------------------------------
@@ -203,8 +216,8 @@ def expand(spec: StudySpec) -> list[Cell]:
     if math.prod(shape) > MAX_CELLS:
         raise StudyError(("axes",), f"{' x '.join(map(str, shape))} = {math.prod(shape):,} cells; at most {MAX_CELLS:,}")
     cells = []
-    for index, ijk in enumerate(itertools.product(*(range(n) for n in shape))):
-        values = tuple(g[i] for g, i in zip(grids, ijk))
+    for key in cell_keys(grids):
+        index, ijk, values = key.index, key.ijk, key.values
         payload = json.loads(json.dumps(base_json))
         for axis, v in zip(spec.axes, values):
             _assign(payload, _parts(axis.path), v)
@@ -225,7 +238,7 @@ def cell_name(study_name: str, index: int) -> str:
     return f"{study_name[:48]} cell {index}"
 
 
-def shape_of(spec: StudySpec, cells: list[Cell]) -> tuple[int, ...]:
+def shape_of(spec: StudySpec, cells: list[CellKey]) -> tuple[int, ...]:
     return tuple(max(c.ijk[k] for c in cells) + 1 for k in range(len(spec.axes)))
 
 
@@ -362,7 +375,7 @@ def dim_name(path: str) -> str:
     return path.replace(".", "_")
 
 
-def study_dataset(spec: StudySpec, cells: list[Cell], records: dict[int, dict],
+def study_dataset(spec: StudySpec, cells: list[CellKey], records: dict[int, dict],
                   extra: dict[int, dict] | None = None) -> xr.Dataset:
     """The study as one Dataset: one dimension per axis (coordinate = the axis values,
     with ``units`` and the dotted ``path``), one variable per record field (NaN where a
@@ -409,7 +422,7 @@ def study_dataset(spec: StudySpec, cells: list[Cell], records: dict[int, dict],
     return xr.Dataset(data_vars=data, coords=coords, attrs=attrs)
 
 
-def records_json(spec: StudySpec, cells: list[Cell], records: dict[int, dict],
+def records_json(spec: StudySpec, cells: list[CellKey], records: dict[int, dict],
                  extra: dict[int, dict] | None = None) -> list[dict]:
     """One JSON record per cell: ``cell``, ``index`` (multi-index), ``values`` (axis path -> value)
     and the record's fields (None where not computed yet)."""

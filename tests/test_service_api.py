@@ -64,7 +64,7 @@ def test_migration_matches_models_and_sqlite_pragmas(tmp_path):
         assert conn.exec_driver_sql("PRAGMA busy_timeout").scalar() >= 1000
         assert conn.exec_driver_sql("PRAGMA foreign_keys").scalar() == 1
         ver = conn.exec_driver_sql("SELECT version_num FROM alembic_version").scalar()
-    assert ver == "0002"
+    assert ver == "0003"
     upgrade(settings)  # idempotent
 
 

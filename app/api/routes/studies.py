@@ -1,0 +1,192 @@
+"""Design studies: create, list, read, cancel, delete, results (JSON, CSV, NetCDF) and SSE.
+
+Thin handlers over :mod:`app.studies`. A study is validated whole before anything is
+queued: a bad axis or a bad cell is a 422 naming the field (``axes.1.path``, or
+``cells.7.orbits.1.i`` with the cell's axis values in the message), and the whole study
+counts against the budget.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import csv
+import io
+import json
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Header, HTTPException, Query, Request, Response
+from fastapi.concurrency import run_in_threadpool
+from fastapi.sse import KEEPALIVE_COMMENT, EventSourceResponse, format_sse_event
+from sqlmodel import Session
+
+from app import studies
+from app.api.deps import SessionDep, SettingsDep, WriteAuth, WriteSessionDep
+from app.api.errors import located_error
+from app.lifecycle import FINAL
+from app.views import ID_MAX
+from liaison.study import StudyError, StudySpec, check_study_budget, expand
+
+router = APIRouter(prefix="/api/studies", tags=["studies"])
+RETRY_MS = 2000  # reconnection delay suggested to EventSource clients
+KEEPALIVE_S = 15.0  # idle seconds between ": ping" comments
+FINAL_WORDS = {s.value for s in FINAL}
+
+
+def _cells(spec: StudySpec, settings):
+    if spec.mode != "monte_carlo":
+        raise located_error(("mode",), "the service runs Monte Carlo studies; run a bounds-only study with "
+                            "`liaison study FILE.json --bounds-only` (it takes seconds)", "value_error")
+    if spec.trials > settings.max_trials:
+        raise located_error(("trials",), f"at most {settings.max_trials} trials per cell (LIAISON_MAX_TRIALS)",
+                            "less_than_equal")
+    try:
+        cells = expand(spec)
+        check_study_budget(spec, cells, work=settings.budget_work, memory_bytes=settings.budget_memory_bytes,
+                           stored_bytes=settings.budget_stored_bytes)
+    except StudyError as exc:
+        raise located_error(exc.loc, exc.msg, exc.type) from None
+    return cells
+
+
+@router.post("", status_code=201, dependencies=[WriteAuth])
+def create_study(body: StudySpec, session: WriteSessionDep, settings: SettingsDep) -> dict[str, Any]:
+    """Queue a study: one ordinary job per cell, all on the study's seed.
+
+    ``{"base": "vesta-j2", "axes": [{"path": "orbits.1.i", "values": [60, 90, 120]}], "trials": 20, "seed": 1}``
+    """
+    import liaison
+
+    cells = _cells(body, settings)
+    preset = body.base if isinstance(body.base, str) else None
+    study_id = studies.insert_study(session.connection(), spec=body, cells=cells, preset=preset,
+                                    engine_version=liaison.__version__)
+    session.commit()
+    return studies.read_study(session, study_id)
+
+
+@router.get("")
+def list_studies(session: SessionDep, limit: Annotated[int, Query(ge=1, le=500)] = 50,
+                 offset: Annotated[int, Query(ge=0, le=ID_MAX)] = 0) -> dict[str, Any]:
+    """Studies, newest first (without their cells)."""
+    return studies.list_studies(session, limit, offset)
+
+
+@router.get("/{study_id}")
+def read_study(study_id: int, session: SessionDep) -> dict[str, Any]:
+    """The study, its status, progress and every cell's job and progress."""
+    return studies.read_study(session, study_id)
+
+
+@router.post("/{study_id}/cancel", dependencies=[WriteAuth], responses={404: {"description": "Study not found"}})
+def cancel_study(study_id: int, session: WriteSessionDep) -> dict[str, Any]:
+    """Cancel every queued or running cell; finished cells keep their results."""
+    found = 0 < study_id < ID_MAX and studies.cancel_study(session.connection(), study_id=study_id)
+    session.commit()
+    if not found:
+        raise HTTPException(404, "Study not found")
+    return studies.read_study(session, study_id)
+
+
+@router.delete("/{study_id}", status_code=204, dependencies=[WriteAuth])
+def delete_study(study_id: int, session: WriteSessionDep, settings: SettingsDep) -> Response:
+    """Delete the study, its cells' jobs and their files (running cells are stopped)."""
+    studies.delete_study(session, settings.data_dir, study_id)
+    return Response(status_code=204)
+
+
+@router.get("/{study_id}/results")
+def read_results(study_id: int, session: SessionDep) -> dict[str, Any]:
+    """One record per cell with its axis values; a cell's numbers appear once its campaign has succeeded
+    (``complete`` says whether every cell has)."""
+    return studies.results(session, study_id)
+
+
+@router.get("/{study_id}/results.csv", response_class=Response, responses={200: {"content": {"text/csv": {}}}})
+def results_csv(study_id: int, session: SessionDep) -> Response:
+    """The records as CSV: one row per cell, one column per axis, then the numbers."""
+    res = studies.results(session, study_id)
+    paths = [a["path"] for a in res["axes"]]
+    keys = sorted({k for c in res["cells"] for k in c if k not in ("values", "index", "error", "dashboard_url")})
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    w.writerow(paths + keys)
+    for c in res["cells"]:
+        w.writerow([c["values"][p] for p in paths] + ["" if c.get(k) is None else c.get(k) for k in keys])
+    return Response(buf.getvalue(), media_type="text/csv",
+                    headers={"Content-Disposition": f'attachment; filename="study_{study_id}.csv"'})
+
+
+@router.get("/{study_id}/results.nc", response_class=Response,
+            responses={200: {"content": {"application/x-netcdf": {}}}})
+def results_nc(study_id: int, session: SessionDep) -> Response:
+    """The study as NetCDF-3: one dimension per axis (with units), NaN where a cell is not done yet;
+    the same layout as ``liaison study --out FILE.nc``."""
+    from liaison.dataset import netcdf_bytes
+
+    return Response(netcdf_bytes(studies.dataset(session, study_id)), media_type="application/x-netcdf",
+                    headers={"Content-Disposition": f'attachment; filename="study_{study_id}.nc"'})
+
+
+# --- live events ---------------------------------------------------------------------------
+
+def _poll(engine, study_id: int, after: int):
+    with Session(engine, expire_on_commit=False) as session:
+        status, rows = studies.changes(session, study_id, after)
+        summary = None
+        if rows:
+            public = studies.read_study(session, study_id)
+            summary = {"study_id": study_id, "status": public["status"], **public["progress"]}
+        session.rollback()
+    return status, rows, summary
+
+
+def _exists(engine, study_id: int) -> bool:
+    with Session(engine) as session:
+        from app.study_models import Study
+
+        return 0 < study_id < ID_MAX and session.get(Study, study_id) is not None
+
+
+@router.get("/{study_id}/events", response_model=None,
+            responses={200: {"content": {"text/event-stream": {}}}, 404: {"description": "Study not found"}})
+async def study_events(request: Request, study_id: int,
+                       last_event_id: Annotated[int | None, Header(ge=0, le=2**62)] = None,
+                       after: Annotated[int | None, Query(ge=0, le=2**62, description="same as Last-Event-ID")] = None,
+                       ) -> EventSourceResponse:
+    """``cell`` events (a cell's job, status, progress and, once done, its numbers) as cells change,
+    ``progress`` after each batch, and ``status`` when the study ends. Each ``cell`` event's id is
+    the id of its job's latest event, so ``Last-Event-ID`` resumes where a client left off."""
+    engine = request.app.state.engine
+    if not await run_in_threadpool(_exists, engine, study_id):
+        raise HTTPException(404, "Study not found")
+    period = request.app.state.settings.sse_poll_s
+    return EventSourceResponse(_stream(request, engine, study_id, last_event_id or after or 0, period),
+                               headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"})
+
+
+async def _stream(request: Request, engine, study_id: int, cursor: int, period: float):
+    first, idle = True, 0.0
+    while True:
+        status, rows, summary = await run_in_threadpool(_poll, engine, study_id, cursor)
+        if status is None:
+            return
+        chunks = []
+        for k, (event_id, cell) in enumerate(rows):
+            chunks.append(format_sse_event(data_str=json.dumps(cell, default=str), event="cell", id=str(event_id),
+                                           retry=RETRY_MS if first and k == 0 else None))
+            cursor = event_id
+        if rows:
+            chunks.append(format_sse_event(data_str=json.dumps(summary), event="progress"))
+            first, idle = False, 0.0
+            yield b"".join(chunks)
+        elif status in FINAL_WORDS:
+            yield format_sse_event(data_str=json.dumps({"study_id": study_id, "status": status}), event="status",
+                                   id=str(cursor))
+            return
+        if await request.is_disconnected():
+            return
+        await asyncio.sleep(period)
+        idle += period
+        if idle >= KEEPALIVE_S:
+            yield KEEPALIVE_COMMENT
+            idle = 0.0
