@@ -1,0 +1,70 @@
+"""A study on the durable queue with real worker processes: kill -9 mid-study, identical numbers;
+and the CLI (this machine, no database) gives the same numbers as the service."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from fastapi.testclient import TestClient
+
+from app.core.config import get_settings
+from app.main import create_app
+from service_utils import query, run_migrate, small_scenario, start_worker, stop, wait_for
+
+pytestmark = pytest.mark.slow
+
+LIAISON = str(Path(sys.executable).parent / "liaison")
+NOT_COMPARED = ("wall_time_s", "job_id", "dashboard_url", "status", "error", "trials_done", "trials_total")
+
+
+def body(name="kill"):
+    return {"name": name, "base": small_scenario(steps=30, count=16), "trials": 3, "seed": 11,
+            "axes": [{"path": "measurement_noise.range_variance", "start": 1e-6, "stop": 1e-4, "count": 2,
+                      "spacing": "log"}]}
+
+
+def numbers(cells):
+    return [{k: v for k, v in c.items() if k not in NOT_COMPARED} for c in cells]
+
+
+def test_kill9_mid_study_then_identical_to_the_cli(tmp_path):
+    d = tmp_path / "data"
+    run_migrate(d)
+    with TestClient(create_app(get_settings(data_dir=d)), headers={"X-Requested-With": "tests"}) as c:
+        st = c.post("/api/studies", json=body()).json()
+        first_job = st["cells"][0]["job_id"]
+        w1 = start_worker(d)
+        try:
+            wait_for(lambda: query(d, "SELECT 1 FROM job WHERE id = ? AND trials_done >= 1", (first_job,)) and
+                     query(d, "SELECT id FROM task WHERE status = 'running'"), timeout=90,
+                     what="a trial of the study running after the first one finished")
+        finally:
+            w1.send_signal(signal.SIGKILL)
+            w1.wait()
+        orphans = query(d, "SELECT id FROM task WHERE status = 'running'")
+        assert orphans, "the killed worker left its task running"
+        assert c.get(f"/api/studies/{st['id']}").json()["status"] == "running"
+        w2 = start_worker(d)
+        try:
+            wait_for(lambda: c.get(f"/api/studies/{st['id']}").json()["status"] == "succeeded", timeout=120,
+                     period=0.3, what="the study to finish after the kill")
+        finally:
+            assert stop(w2) == 0
+        attempts = dict(query(d, "SELECT id, attempts FROM task"))
+        assert all(attempts[t] == 2 for (t,) in orphans)
+        served = c.get(f"/api/studies/{st['id']}/results").json()["cells"]
+
+    study_file = tmp_path / "study.json"
+    study_file.write_text(json.dumps(body()))
+    out = tmp_path / "cli.json"
+    proc = subprocess.run([LIAISON, "study", str(study_file), "--out", str(out), "--out", str(tmp_path / "s.nc")],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert "[2/2] cell 1 (measurement_noise.range_variance=0.0001)" in proc.stderr  # progress per cell
+    local = json.loads(out.read_text())["cells"]
+    assert numbers(served) == numbers(local)  # the queue after a kill -9 and this machine: the same numbers
