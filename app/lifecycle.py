@@ -47,6 +47,10 @@ ACTIVE = (Status.queued, Status.running)
 class Kind(str, enum.Enum):
     trial = "trial"
     aggregate = "aggregate"
+    bound = "bound"  # a bounds-only study cell: the Cramer-Rao bound over the trials' anomalies, no trials
+
+
+FINAL_KINDS = (Kind.aggregate, Kind.bound)  # a task whose success finishes its job
 
 
 class Outcome(str, enum.Enum):
@@ -134,6 +138,23 @@ def insert_job(conn: Connection, *, scenario: Scenario, preset: str | None, scen
     return job_id
 
 
+def insert_bound_job(conn: Connection, *, scenario: Scenario, preset: str | None, engine_version: str) -> int:
+    """Insert a queued bounds-only job: no trials (``trials`` 0), one ``bound`` task that
+    computes the Cramer-Rao bound along the anomalies of the scenario's trials 0..N-1."""
+    canonical = canonical_json(scenario)
+    job_id = conn.execute(
+        text("INSERT INTO job (name, preset, trials, seed, engine_version, scenario_sha256, status, scenario_id, "
+             "scenario_json, trials_done, cancel_requested, created_at) "
+             "VALUES (:name, :preset, 0, :seed, :ev, :sha, :queued, NULL, :sj, 0, 0, :now) RETURNING id"),
+        _bind(name=scenario.name, preset=preset, seed=scenario.seed, ev=engine_version,
+              sha=content_sha256(canonical), sj=canonical, now=db_now()),
+    ).scalar_one()
+    conn.execute(text("INSERT INTO task (job_id, kind, trial_index, status, attempts, storage_failures) "
+                      "VALUES (:j, :k, -1, :queued, 0, 0)"), _bind(j=job_id, k=Kind.bound))
+    add_progress_event(conn, job_id=job_id)
+    return job_id
+
+
 def cancel_job(conn: Connection, *, job_id: int) -> Status | None:
     """Cancel a queued or running job. Returns the job's status before, or None if unknown.
 
@@ -172,7 +193,7 @@ class ClaimedTask:
 
     @property
     def what(self) -> str:
-        return f"trial {self.trial_index}" if self.kind is Kind.trial else "aggregation"
+        return {Kind.trial: f"trial {self.trial_index}", Kind.aggregate: "aggregation", Kind.bound: "bound"}[self.kind]
 
 
 _CLAIM_SQL = text("""
@@ -204,7 +225,7 @@ def reap_lost(conn: Connection, *, now: float, max_attempts: int) -> list[int]:
                       "AND job_id IN (SELECT id FROM job WHERE status IN (:succeeded, :failed, :cancelled))"),
                  _bind(now=now, dt=db_now()))
     for r in rows:
-        what = f"trial {r.trial_index}" if r.kind == Kind.trial.value else "aggregation"
+        what = {"trial": f"trial {r.trial_index}", "aggregate": "aggregation"}.get(r.kind, r.kind)
         error = f"{what}: its worker stopped without finishing {r.attempts} times (killed or out of memory?)"
         if r.error:
             error += f"; last recorded error: {r.error}"
@@ -336,7 +357,7 @@ def _succeed(conn: Connection, task: ClaimedTask, stored: Stored, *, worker_id: 
                  _bind(p=stored.rel if task.kind is Kind.trial else None,
                        s=stored.sha256 if task.kind is Kind.trial else None,
                        sj=dumps(stored.summary) if task.kind is Kind.trial else None, now=now, t=task.task_id))
-    if task.kind is Kind.aggregate:
+    if task.kind in FINAL_KINDS:
         conn.execute(text("UPDATE job SET status = :succeeded, finished_at = :now, results_path = :p, "
                           "results_sha256 = :s, summary_json = :sj WHERE id = :j"),
                      _bind(j=task.job_id, now=now, p=stored.rel, s=stored.sha256, sj=dumps(stored.summary)))

@@ -40,8 +40,12 @@ def insert_study(conn: Connection, *, spec: StudySpec, cells: list[Cell], preset
         {"n": spec.name, "m": spec.mode, "t": spec.trials, "s": spec.seed, "spec": spec.model_dump_json(),
          "axes": lifecycle.dumps(axes), "c": len(cells), "now": lifecycle.db_now()}).scalar_one()
     for cell in cells:
-        job_id = lifecycle.insert_job(conn, scenario=cell.scenario, preset=preset, scenario_id=None,
-                                      engine_version=engine_version)
+        if spec.mode == "bounds":
+            job_id = lifecycle.insert_bound_job(conn, scenario=cell.scenario, preset=preset,
+                                                engine_version=engine_version)
+        else:
+            job_id = lifecycle.insert_job(conn, scenario=cell.scenario, preset=preset, scenario_id=None,
+                                          engine_version=engine_version)
         conn.execute(text("INSERT INTO study_cell (study_id, cell_index, job_id, values_json) VALUES (:s, :i, :j, :v)"),
                      {"s": study_id, "i": cell.index, "j": job_id, "v": lifecycle.dumps(list(cell.values))})
     return study_id
@@ -80,6 +84,7 @@ def delete_study(session: Session, data_dir, study_id: int) -> None:
 class CellState:
     key: CellKey
     job: Job | None
+    mode: str = "monte_carlo"
 
     @property
     def status(self) -> Status:
@@ -95,7 +100,8 @@ class CellState:
         j = self.job
         if j is None or j.status != Status.succeeded.value or not j.summary_json:
             return {}
-        rec = campaign_record(json.loads(j.summary_json))
+        summary = json.loads(j.summary_json)
+        rec = dict(summary) if self.mode == "bounds" else campaign_record(summary)
         rec["wall_time_s"] = _seconds(j.started_at, j.finished_at)
         return rec
 
@@ -113,7 +119,7 @@ def cells_of(session: Session, study: Study) -> list[CellState]:
     keys = {k.index: k for k in cell_keys(grids)}
     rows = session.exec(select(StudyCell, Job).join(Job, Job.id == StudyCell.job_id, isouter=True)
                         .where(StudyCell.study_id == study.id).order_by(StudyCell.cell_index)).all()
-    return [CellState(key=keys[c.cell_index], job=j) for c, j in rows]
+    return [CellState(key=keys[c.cell_index], job=j, mode=study.mode) for c, j in rows]
 
 
 def study_status(study: Study, cells: list[CellState]) -> Status:
@@ -133,8 +139,9 @@ def study_status(study: Study, cells: list[CellState]) -> Status:
 
 def progress(cells: list[CellState]) -> dict[str, Any]:
     done = sum(c.status is Status.succeeded for c in cells)
-    trials_done = sum(c.info()["trials_done"] for c in cells)
-    trials_total = sum(c.info()["trials_total"] for c in cells)
+    # a bounds-only cell has no trials: it counts as one unit of work
+    trials_done = sum(c.info()["trials_done"] if c.mode != "bounds" else int(c.status is Status.succeeded) for c in cells)
+    trials_total = sum(c.info()["trials_total"] if c.mode != "bounds" else 1 for c in cells)
     return {"cells_done": done, "cells_total": len(cells), "trials_done": trials_done, "trials_total": trials_total,
             "fraction": trials_done / trials_total if trials_total else 0.0}
 

@@ -103,7 +103,6 @@ def test_cancel_stops_every_cell(svc):
     ({"axes": [{"path": "mmae.grids.J2.count", "values": [4, 12]}]}, "cells.0.mmae.psi_threshold", "can never trigger"),
     ({"axes": [{"path": "orbits.1.i", "start": 1}]}, "axes.0", "all of 'start', 'stop' and 'count'"),
     ({"trials": 5000, "axes": [{"path": "orbits.1.i", "start": 10, "stop": 170, "count": 100}]}, "trials", "(100 cells), over the limit"),
-    ({"mode": "bounds"}, "mode", "--bounds-only"),
 ])
 def test_bad_studies_are_422_naming_the_field_and_cell(svc, change, field, words):
     _, c = svc
@@ -113,3 +112,19 @@ def test_bad_studies_are_422_naming_the_field_and_cell(svc, change, field, words
     detail = r.json()["detail"][0]
     assert detail["field"] == field and words in detail["msg"], r.json()
     assert c.get("/api/studies").json()["total"] == 0  # nothing queued
+
+
+def test_bounds_only_study_on_the_queue_matches_the_monte_carlo_cells(svc):
+    settings, c = svc
+    mc = c.post("/api/studies", json=study_body()).json()
+    st = c.post("/api/studies", json=study_body(mode="bounds")).json()
+    assert st["mode"] == "bounds" and st["progress"]["trials_total"] == 4  # one unit per cell
+    Worker(settings).run(idle_exit=True)
+    bounds = c.get(f"/api/studies/{st['id']}/results").json()
+    assert bounds["status"] == "succeeded" and bounds["complete"]
+    campaign = c.get(f"/api/studies/{mc['id']}/results").json()["cells"]
+    for b, m in zip(bounds["cells"], campaign):  # the same anomalies (common random numbers), the same bound
+        assert b["values"] == m["values"] and b["crlb_sigma_J2"] == pytest.approx(m["crlb_sigma_J2"], rel=1e-12)
+        assert b["crlb_sigma_J2_min"] <= b["crlb_sigma_J2"] <= b["crlb_sigma_J2_max"]
+    ds = xr.open_dataset(io.BytesIO(c.get(f"/api/studies/{st['id']}/results.nc").content), engine="scipy")
+    assert ds.attrs["study_mode"] == "bounds" and "convergence_rate" not in ds

@@ -300,7 +300,9 @@ class Worker:
         return storage.results_rel(task.job_id)
 
     def _compute(self, task: ClaimedTask, keeper: LeaseKeeper) -> tuple[bytes, dict]:
-        data, summary = (self._compute_trial if task.kind is Kind.trial else self._compute_aggregate)(task, keeper)
+        compute = {Kind.trial: self._compute_trial, Kind.aggregate: self._compute_aggregate,
+                   Kind.bound: self._compute_bound}[task.kind]
+        data, summary = compute(task, keeper)
         check_finite(summary)
         return data, summary
 
@@ -331,6 +333,20 @@ class Worker:
             check_finite(results)
             raise
         return data, results["summary"]
+
+    def _compute_bound(self, task: ClaimedTask, keeper: LeaseKeeper):
+        """A bounds-only study cell: the trial-matched bound along the anomalies of its trials
+        0..N-1 (N = the scenario's trials), computed here (it takes milliseconds)."""
+        from liaison.scenario import Scenario
+        from liaison.study import bounds_record, cell_bounds
+
+        scenario = Scenario.model_validate_json(task.scenario_json)
+        sigma = cell_bounds(scenario, scenario.trials, task.seed)
+        record = bounds_record(scenario, sigma)
+        sigma_json = [[float(v) if math.isfinite(v) else None for v in row] for row in sigma]
+        data = json.dumps({"summary": record, "crlb_sigma_J": sigma_json, "J_names": scenario.estimated},
+                          separators=(",", ":"), allow_nan=False).encode()
+        return data, record
 
     def _write_temp(self, task: ClaimedTask, data: bytes, summary: dict) -> tuple[lifecycle.Stored, os.PathLike]:
         rel = self._rel(task)

@@ -33,9 +33,6 @@ FINAL_WORDS = {s.value for s in FINAL}
 
 
 def _cells(spec: StudySpec, settings):
-    if spec.mode != "monte_carlo":
-        raise located_error(("mode",), "the service runs Monte Carlo studies; run a bounds-only study with "
-                            "`liaison study FILE.json --bounds-only` (it takes seconds)", "value_error")
     if spec.trials > settings.max_trials:
         raise located_error(("trials",), f"at most {settings.max_trials} trials per cell (LIAISON_MAX_TRIALS)",
                             "less_than_equal")
