@@ -1,0 +1,190 @@
+"""Measure how design studies scale on the durable queue (issue 11), in one run.
+
+The same study runs three times through the real service path (Alembic schema, the
+study API, real ``worker`` processes): with 1 local worker, with 2 local workers, and
+with one dispatcher whose trials go to a ``distributed.LocalCluster`` of 2 worker
+processes (``LIAISON_DASK_SCHEDULER``). Before that, the study's trials run alone,
+serially in this process (``liaison.montecarlo.run_trial``, no queue, no files): the
+"trials alone" time. Prints, per configuration:
+
+* cells per minute, over the span from the first claim to the last cell's end (worker
+  start-up, mostly importing NumPy/Numba, excluded and printed separately);
+* the speed-up over 1 local worker;
+* the dispatch overhead per cell beyond the trials (1 worker: span / trials alone - 1);
+
+and checks that the three runs give identical numbers in every cell.
+
+    python scripts/study_scaling.py                    # 3 x 2 cells of vesta-j2, 10 trials a cell
+    python scripts/study_scaling.py --shape 7 5 --trials 20 --only 2   # the issue's 7 x 5 target
+    python scripts/study_scaling.py --bounds 20 20 --trials 16         # the bounds-only 20 x 20 map
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from datetime import datetime
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+NOT_COMPARED = ("wall_time_s", "job_id", "dashboard_url", "status", "error", "trials_done", "trials_total")
+
+
+def study_body(preset: str, shape: tuple[int, int], trials: int, seed: int, mode: str = "monte_carlo") -> dict:
+    axes = [{"path": "measurement_noise.range_variance", "start": 1e-7, "stop": 1e-3, "count": shape[0],
+             "spacing": "log"},
+            {"path": "orbits.1.i", "start": 45, "stop": 135, "count": shape[1]}]
+    return {"name": f"scaling {shape[0]}x{shape[1]}", "base": preset, "axes": axes, "trials": trials, "seed": seed,
+            "mode": mode}
+
+
+def trials_alone(body: dict) -> float:
+    """Seconds to run every trial of the study serially here (no queue)."""
+    from liaison.montecarlo import run_trial
+    from liaison.study import expand, load_study
+
+    cells = expand(load_study(body))
+    run_trial(cells[0].scenario, 0, seed=body["seed"])  # JIT warm-up, not timed
+    t0 = time.perf_counter()
+    for cell in cells:
+        for i in range(body["trials"]):
+            run_trial(cell.scenario, i, seed=body["seed"])
+    return time.perf_counter() - t0
+
+
+def _env(**extra) -> dict:
+    env = {**os.environ, "LIAISON_LOG_LEVEL": "WARNING", "LIAISON_POLL_S": "0.05", **extra}
+    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    return env
+
+
+def _span(db: Path, study_id: int) -> tuple[float, str, str]:
+    import sqlite3
+
+    con = sqlite3.connect(f"file:{db}?mode=ro", uri=True)
+    try:
+        first, last = con.execute(
+            "SELECT MIN(t.started_at), MAX(j.finished_at) FROM study_cell c JOIN job j ON j.id = c.job_id "
+            "JOIN task t ON t.job_id = j.id WHERE c.study_id = ?", (study_id,)).fetchone()
+    finally:
+        con.close()
+    parse = lambda s: datetime.fromisoformat(s)  # noqa: E731
+    return (parse(last) - parse(first)).total_seconds(), first, last
+
+
+def run_on_queue(body: dict, workers: int, dask_address: str | None = None) -> dict:
+    """Run the study through the service with ``workers`` worker processes; returns timings and records."""
+    from fastapi.testclient import TestClient
+
+    from app.core.config import get_settings
+    from app.main import create_app
+    from app.migrate import upgrade
+
+    root = Path(tempfile.mkdtemp(prefix="liaison-scaling-"))
+    settings = get_settings(data_dir=root / "data")
+    upgrade(settings)
+    with TestClient(create_app(settings), headers={"X-Requested-With": "scaling"}) as c:
+        r = c.post("/api/studies", json=body)
+        r.raise_for_status()
+        study_id = r.json()["id"]
+        extra = {"LIAISON_DASK_SCHEDULER": dask_address} if dask_address else {}
+        t0 = time.perf_counter()
+        procs = [subprocess.Popen([sys.executable, "-m", "app.cli", "worker", "--data-dir", str(settings.data_dir)],
+                                  env=_env(**extra), cwd=ROOT) for _ in range(workers)]
+        try:
+            while c.get(f"/api/studies/{study_id}").json()["status"] not in ("succeeded", "failed", "cancelled"):
+                time.sleep(0.2)
+            wall = time.perf_counter() - t0
+        finally:
+            for p in procs:
+                p.terminate()
+            for p in procs:
+                p.wait(timeout=30)
+        st = c.get(f"/api/studies/{study_id}").json()
+        if st["status"] != "succeeded":
+            raise RuntimeError(f"study ended {st['status']}")
+        cells = c.get(f"/api/studies/{study_id}/results").json()["cells"]
+    span, _, _ = _span(settings.db_path, study_id)
+    return {"wall_s": wall, "span_s": span, "startup_s": wall - span, "cells": cells}
+
+
+def numbers(cells: list[dict]) -> list[dict]:
+    return [{k: v for k, v in c.items() if k not in NOT_COMPARED} for c in cells]
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--preset", default="vesta-j2")
+    p.add_argument("--shape", type=int, nargs=2, default=(3, 2), metavar=("NOISE", "INCLINATION"))
+    p.add_argument("--trials", type=int, default=10)
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--only", type=int, choices=(1, 2), help="run only this many local workers (no Dask, no baseline)")
+    p.add_argument("--bounds", type=int, nargs=2, metavar=("NOISE", "INCLINATION"),
+                   help="time a bounds-only study of this shape on 2 local workers instead")
+    p.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
+    args = p.parse_args(argv)
+
+    if args.bounds:
+        body = study_body(args.preset, tuple(args.bounds), args.trials, args.seed, mode="bounds")
+        n = args.bounds[0] * args.bounds[1]
+        res = run_on_queue(body, 2)
+        print(f"bounds-only {args.bounds[0]} x {args.bounds[1]} = {n} cells, {args.trials} anomaly draws a cell, "
+              f"2 local workers: {res['wall_s']:.1f} s wall ({res['span_s']:.1f} s from first claim to last cell), "
+              f"{60 * n / res['span_s']:.0f} cells per minute")
+        return 0
+
+    body = study_body(args.preset, tuple(args.shape), args.trials, args.seed)
+    n = args.shape[0] * args.shape[1]
+    print(f"study: {args.preset}, {args.shape[0]} x {args.shape[1]} = {n} cells, {args.trials} trials a cell, "
+          f"seed {args.seed}", flush=True)
+    figures = {"cells": n, "trials_per_cell": args.trials, "preset": args.preset, "runs": {}}
+    if args.only:
+        res = run_on_queue(body, args.only)
+        print(f"{args.only} local worker(s): {res['wall_s']:.1f} s wall, {res['span_s']:.1f} s from first claim to "
+              f"last cell, {60 * n / res['span_s']:.2f} cells per minute")
+        return 0
+    alone = trials_alone(body)
+    figures["trials_alone_s"] = alone
+    print(f"trials alone (serial, in process): {alone:.1f} s = {alone / (n * args.trials):.3f} s per trial", flush=True)
+
+    from distributed import LocalCluster
+
+    runs = {}
+    for label, workers in (("1 local worker", 1), ("2 local workers", 2)):
+        runs[label] = run_on_queue(body, workers)
+        print(f"  {label}: done", flush=True)
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None, host="127.0.0.1",
+                      memory_limit="1GiB") as cluster:
+        runs["Dask LocalCluster, 2 workers"] = run_on_queue(body, 1, cluster.scheduler_address)
+        print("  Dask: done", flush=True)
+
+    ref = numbers(runs["1 local worker"]["cells"])
+    identical = all(numbers(r["cells"]) == ref for r in runs.values())
+    one = runs["1 local worker"]["span_s"]
+    print()
+    print(f"{'configuration':32s} {'cells/min':>10s} {'speed-up':>9s} {'span s':>8s} {'start-up s':>11s}")
+    for label, r in runs.items():
+        cpm = 60 * n / r["span_s"]
+        print(f"{label:32s} {cpm:10.2f} {one / r['span_s']:8.2f}x {r['span_s']:8.1f} {r['startup_s']:11.1f}")
+        figures["runs"][label] = {"cells_per_minute": cpm, "speedup": one / r["span_s"], "span_s": r["span_s"],
+                                  "startup_s": r["startup_s"]}
+    overhead = one / alone - 1
+    figures["dispatch_overhead_1_worker"] = overhead
+    figures["identical_numbers"] = identical
+    print(f"dispatch overhead per cell beyond the trials (1 worker): {100 * overhead:.1f} % "
+          f"({(one - alone) / n:.2f} s a cell)")
+    print(f"identical numbers in every cell across the three runs: {identical}")
+    if args.json:
+        Path(args.json).write_text(json.dumps(figures, indent=1))
+    return 0 if identical else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
