@@ -128,6 +128,9 @@ def main(argv=None) -> int:
     p.add_argument("--only", type=int, choices=(1, 2), help="run only this many local workers (no Dask, no baseline)")
     p.add_argument("--bounds", type=int, nargs=2, metavar=("NOISE", "INCLINATION"),
                    help="time a bounds-only study of this shape on 2 local workers instead")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="use this running Dask scheduler (e.g. a `dask scheduler` / `dask worker` pair) "
+                        "instead of a LocalCluster of 2")
     p.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
     args = p.parse_args(argv)
 
@@ -156,14 +159,17 @@ def main(argv=None) -> int:
 
     from distributed import LocalCluster
 
-    runs = {}
+    runs: dict[str, dict] = {}
     for label, workers in (("1 local worker", 1), ("2 local workers", 2)):
         runs[label] = run_on_queue(body, workers)
         print(f"  {label}: done", flush=True)
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None, host="127.0.0.1",
-                      memory_limit="1GiB") as cluster:
-        runs["Dask LocalCluster, 2 workers"] = run_on_queue(body, 1, cluster.scheduler_address)
-        print("  Dask: done", flush=True)
+    if args.scheduler:
+        runs[f"Dask at {args.scheduler}"] = run_on_queue(body, 1, args.scheduler)
+    else:
+        with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+                          host="127.0.0.1", memory_limit="1GiB") as cluster:
+            runs["Dask LocalCluster, 2 workers"] = run_on_queue(body, 1, cluster.scheduler_address)
+    print("  Dask: done", flush=True)
 
     ref = numbers(runs["1 local worker"]["cells"])
     identical = all(numbers(r["cells"]) == ref for r in runs.values())
