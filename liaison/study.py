@@ -65,7 +65,7 @@ class AxisSpec(_Strict):
     """One axis: a dotted scenario path and its values (a list, or a range)."""
 
     path: str = Field(min_length=1, max_length=200, description="dotted scenario path, e.g. orbits.1.i")
-    values: list[float | int | str | None] | None = Field(None, min_length=1, max_length=MAX_AXIS_VALUES)
+    values: list[bool | int | float | str | None] | None = Field(None, min_length=1, max_length=MAX_AXIS_VALUES)
     start: float | None = None
     stop: float | None = None
     count: WholeNumber | None = Field(None, ge=1, le=MAX_AXIS_VALUES)

@@ -68,3 +68,41 @@ def test_kill9_mid_study_then_identical_to_the_cli(tmp_path):
     assert "[2/2] cell 1 (measurement_noise.range_variance=0.0001)" in proc.stderr  # progress per cell
     local = json.loads(out.read_text())["cells"]
     assert numbers(served) == numbers(local)  # the queue after a kill -9 and this machine: the same numbers
+
+
+def test_study_on_a_real_dask_scheduler_and_worker_pair(tmp_path):
+    """`dask scheduler` and `dask worker` as their own processes on loopback; the dispatcher
+    (a liaison worker with LIAISON_DASK_SCHEDULER) is the only process that touches SQLite."""
+    pytest.importorskip("distributed")
+    from service_utils import env, free_port
+
+    dask = str(Path(sys.executable).parent / "dask")
+    port = free_port()
+    address = f"tcp://127.0.0.1:{port}"
+    d = tmp_path / "data"
+    run_migrate(d)
+    scheduler = subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", str(port),
+                                  "--dashboard-address", ":0", "--no-show"], env=env(), cwd=tmp_path,
+                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    workers = subprocess.Popen([dask, "worker", address, "--nthreads", "1", "--nworkers", "2", "--no-dashboard",
+                                "--local-directory", str(tmp_path / "dask")], env=env(), cwd=tmp_path,
+                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    dispatcher = None
+    try:
+        with TestClient(create_app(get_settings(data_dir=d)), headers={"X-Requested-With": "tests"}) as c:
+            b = {**body("dask"), "trials": 2}
+            st = c.post("/api/studies", json=b).json()
+            dispatcher = start_worker(d, LIAISON_DASK_SCHEDULER=address)
+            wait_for(lambda: c.get(f"/api/studies/{st['id']}").json()["status"] == "succeeded", timeout=180,
+                     period=0.3, what="the study to finish on Dask")
+            served = c.get(f"/api/studies/{st['id']}/results").json()["cells"]
+    finally:
+        for p in (dispatcher, workers, scheduler):
+            if p is not None:
+                stop(p)
+    study_file = tmp_path / "study.json"
+    study_file.write_text(json.dumps(b))
+    proc = subprocess.run([LIAISON, "study", str(study_file), "--out", str(tmp_path / "cli.json")],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert numbers(served) == numbers(json.loads((tmp_path / "cli.json").read_text())["cells"])
