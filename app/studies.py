@@ -51,17 +51,25 @@ def insert_study(conn: Connection, *, spec: StudySpec, cells: list[Cell], preset
     return study_id
 
 
-def cancel_study(conn: Connection, *, study_id: int) -> bool:
-    """Cancel every queued or running cell of the study; False if there is no such study."""
+def cancel_study(conn: Connection, *, study_id: int) -> Status | None:
+    """Cancel every queued or running cell of the study. Returns None if there is no such
+    study, else ``running`` if some cell was still queued or running, or the final status
+    of the cells that had all ended (then nothing changes)."""
     if conn.execute(text("SELECT 1 FROM study WHERE id = :s"), {"s": study_id}).one_or_none() is None:
-        return False
+        return None
+    ended = conn.execute(text("SELECT j.status FROM study_cell c JOIN job j ON j.id = c.job_id WHERE c.study_id = :s"),
+                         {"s": study_id}).scalars().all()
+    if all(Status(w) in lifecycle.FINAL for w in ended):
+        words = set(ended)
+        return Status.failed if Status.failed.value in words else (
+            Status.cancelled if Status.cancelled.value in words else Status.succeeded)
     conn.execute(text("UPDATE study SET cancel_requested = 1 WHERE id = :s"), {"s": study_id})
     rows = conn.execute(text("SELECT c.job_id FROM study_cell c JOIN job j ON j.id = c.job_id WHERE c.study_id = :s "
                              "AND j.status IN (:queued, :running) ORDER BY c.cell_index"),
                         {"s": study_id, "queued": Status.queued.value, "running": Status.running.value}).all()
     for r in rows:
         lifecycle.cancel_job(conn, job_id=r.job_id)
-    return True
+    return Status.running
 
 
 def delete_study(session: Session, data_dir, study_id: int) -> None:
@@ -160,8 +168,9 @@ def study_public(session: Session, study: Study, with_cells: bool = True) -> dic
            "progress": progress(cells), "created_at": study.created_at, "dashboard_url": f"/studies/{study.id}",
            "links": links(study.id)}
     if with_cells:
-        out["cells"] = [{"cell": c.key.index, "index": list(c.key.ijk), "values": c.key.coords(spec_of(study)),
-                         **c.info()} for c in cells]
+        spec = spec_of(study)
+        out["cells"] = [{"cell": c.key.index, "index": list(c.key.ijk), "values": c.key.coords(spec), **c.info()}
+                        for c in cells]
     return out
 
 

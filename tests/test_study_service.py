@@ -77,6 +77,7 @@ def test_study_runs_as_ordinary_jobs_with_common_random_numbers(svc):
     resumed = parse_sse(c.get(f"/api/studies/{st['id']}/events", headers={"Last-Event-ID": str(ids[-2])}).text)
     assert [json.loads(e["data"])["cell"] for e in resumed if e["event"] == "cell"] == [cells[-1]["cell"]]
 
+    assert c.post(f"/api/studies/{st['id']}/cancel").status_code == 409  # nothing left to cancel
     listed = c.get("/api/studies").json()
     assert listed["total"] == 1 and listed["items"][0]["id"] == st["id"]
     assert c.delete(f"/api/studies/{st['id']}").status_code == 204

@@ -22,7 +22,7 @@ from sqlmodel import Session
 from app import studies
 from app.api.deps import SessionDep, SettingsDep, WriteAuth, WriteSessionDep
 from app.api.errors import located_error
-from app.lifecycle import FINAL
+from app.lifecycle import FINAL, Status
 from app.views import ID_MAX
 from liaison.study import StudyError, StudySpec, check_study_budget, expand
 
@@ -74,13 +74,16 @@ def read_study(study_id: int, session: SessionDep) -> dict[str, Any]:
     return studies.read_study(session, study_id)
 
 
-@router.post("/{study_id}/cancel", dependencies=[WriteAuth], responses={404: {"description": "Study not found"}})
+@router.post("/{study_id}/cancel", dependencies=[WriteAuth],
+             responses={404: {"description": "Study not found"}, 409: {"description": "study already finished"}})
 def cancel_study(study_id: int, session: WriteSessionDep) -> dict[str, Any]:
     """Cancel every queued or running cell; finished cells keep their results."""
-    found = 0 < study_id < ID_MAX and studies.cancel_study(session.connection(), study_id=study_id)
+    before = studies.cancel_study(session.connection(), study_id=study_id) if 0 < study_id < ID_MAX else None
     session.commit()
-    if not found:
+    if before is None:
         raise HTTPException(404, "Study not found")
+    if before in (Status.succeeded, Status.failed):
+        raise HTTPException(409, f"study already {before.value}; nothing to cancel")
     return studies.read_study(session, study_id)
 
 
