@@ -91,3 +91,15 @@ def test_one_axis_line_plots_with_bands_and_a_bad_study(page, service):
     page.wait_for_function("!document.querySelector('#study-error').classList.contains('hidden')")
     msg = page.text_content("#study-error")
     assert "cells.1.orbits.1.i" in msg and "cell 1 (orbits.1.i = 200)" in msg, msg
+
+
+def test_bounds_only_map(page, service):
+    st = service.request("POST", "/api/studies", {**body([{"path": "orbits.1.i", "values": [60, 90]},
+                                                          {"path": "duration_periods", "values": [1, 2]}], "bounds"),
+                                                  "mode": "bounds"})
+    page.goto(service.base + st["dashboard_url"])
+    page.wait_for_function("document.querySelector('#cells-done').textContent.startsWith('4 of 4')", timeout=120_000)
+    page.wait_for_function("""() => { const gd = document.getElementById('plot-study-crlb-rel');
+        return gd && gd.data && gd.data[0].z.flat().every(v => v !== null); }""")
+    ids = sorted(r["id"] for r in plot_report(page))
+    assert ids == ["plot-study-crlb", "plot-study-crlb-rel"]

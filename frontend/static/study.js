@@ -79,6 +79,10 @@ async function refreshList() {
 }
 
 // ---------------------------------------------------------------- one study
+const BOUND_METRICS = [
+  { id: "crlb", title: "Cramér-Rao sigma (median over the anomaly draws)", key: (J) => `crlb_sigma_${J}`, band: null, fmt: (v) => fmt(v, 3), unit: "1", log: true },
+  { id: "crlb-rel", title: "Cramér-Rao sigma relative to the true value", key: (J) => `crlb_sigma_${J}_rel_percent`, fmt: (v) => `${fmt(v, 3)} %`, unit: "percent", log: true },
+];
 const METRICS = [
   { id: "convergence", title: "Convergence rate", key: () => "convergence_rate", band: ["convergence_ci_low", "convergence_ci_high"], fmt: pct, unit: "fraction of trials", range: [0, 1] },
   { id: "efficiency", title: "Efficiency (RMS z over all trials; 1 = at the bound)", key: (J) => `efficiency_${J}`, fmt: (v) => fmt(v, 3), unit: "1" },
@@ -116,7 +120,10 @@ async function showStudy(id) {
   $("#cancel-study").addEventListener("click", async () => {
     try { study = await api(`/api/studies/${id}/cancel`, { method: "POST" }); head(); } catch (e) { showError($("#page-error"), e); }
   });
-  const figs = METRICS.map((m) => ({ m, fig: figure($("#study-figs"), { id: `study-${m.id}`, title: m.title, note: "click a cell to open its campaign" }) }));
+  const bounds = study.mode === "bounds";
+  const figs = (bounds ? BOUND_METRICS : METRICS).map((m) => ({
+    m, fig: figure($("#study-figs"), { id: `study-${m.id}`, title: m.title, note: bounds ? "bounds only: no campaign per cell" : "click a cell to open its campaign" }),
+  }));
   $("#study-title").textContent = `Study #${id}: ${study.name}`;
   $("#fig-hint").textContent = study.axes.length === 1
     ? "Line plots over the axis; the band is the 95 % Wilson interval. Cells fill in as they finish."
@@ -173,6 +180,7 @@ function slice(study, cells) {
 }
 
 function openCell(study, cells, ijk) {
+  if (study.mode === "bounds") return;  // a bounds-only cell has no campaign to open
   const c = [...cells.values()].find((x) => x.index.slice(0, ijk.length).every((v, k) => v === ijk[k]) && x.index.slice(ijk.length).every((i) => i === 0));
   if (c && c.job_id) location.href = `/jobs/${c.job_id}`;
 }
