@@ -112,7 +112,21 @@ def run_on_queue(body: dict, workers: int, dask_address: str | None = None) -> d
             raise RuntimeError(f"study ended {st['status']}")
         cells = c.get(f"/api/studies/{study_id}/results").json()["cells"]
     span, _, _ = _span(settings.db_path, study_id)
-    return {"wall_s": wall, "span_s": span, "startup_s": wall - span, "cells": cells}
+    return {"wall_s": wall, "span_s": span, "startup_s": wall - span, "cells": cells,
+            "trial_task_s": _trial_task_seconds(settings.db_path, study_id)}
+
+
+def _trial_task_seconds(db: Path, study_id: int) -> float:
+    """Sum over the study's trial tasks of claim-to-finish time (the trial and its result write)."""
+    import sqlite3
+
+    con = sqlite3.connect(f"file:{db}?mode=ro", uri=True)
+    try:
+        rows = con.execute("SELECT t.started_at, t.finished_at FROM study_cell c JOIN task t ON t.job_id = c.job_id "
+                           "WHERE c.study_id = ? AND t.kind = 'trial'", (study_id,)).fetchall()
+    finally:
+        con.close()
+    return sum((datetime.fromisoformat(b) - datetime.fromisoformat(a)).total_seconds() for a, b in rows)
 
 
 def numbers(cells: list[dict]) -> list[dict]:
@@ -183,6 +197,11 @@ def main(argv=None) -> int:
                                   "startup_s": r["startup_s"]}
     overhead = one / alone - 1
     figures["dispatch_overhead_1_worker"] = overhead
+    tasks = runs["1 local worker"]["trial_task_s"]
+    queue_overhead = one / tasks - 1
+    figures["queue_overhead_1_worker"] = queue_overhead
+    print(f"queue overhead per cell beyond its trial tasks (1 worker, same run: claims, aggregation, gaps): "
+          f"{100 * queue_overhead:.1f} % ({(one - tasks) / n:.2f} s a cell)")
     figures["identical_numbers"] = identical
     print(f"dispatch overhead per cell beyond the trials (1 worker): {100 * overhead:.1f} % "
           f"({(one - alone) / n:.2f} s a cell)")
