@@ -31,8 +31,10 @@ from liaison.study import Cell, CellKey, StudySpec, axis_units, campaign_record,
 def insert_study(conn: Connection, *, spec: StudySpec, cells: list[Cell], preset: str | None,
                  engine_version: str) -> int:
     """Insert the study, one queued job per cell (trials and aggregate tasks) and the links."""
-    grids = [sorted({c.values[k] for c in cells}, key=lambda v, k=k: next(c.ijk[k] for c in cells if c.values[k] == v))
-             for k in range(len(spec.axes))]
+    grids = []
+    for k in range(len(spec.axes)):
+        by_index = {c.ijk[k]: c.values[k] for c in cells}
+        grids.append([by_index[i] for i in range(len(by_index))])
     axes = [{"path": a.path, "values": g, "units": axis_units(a.path)} for a, g in zip(spec.axes, grids)]
     study_id = conn.execute(
         text("INSERT INTO study (name, mode, trials, seed, spec_json, axes_json, cells_total, cancel_requested, "

@@ -190,6 +190,9 @@ def axis_values(spec: StudySpec, base: dict) -> list[list]:
             raise StudyError(("axes", k, "path"), f"{axis.path!r} is a group of fields, not one value; "
                              "name a field inside it")
         values = axis.grid()
+        keys = [(type(v).__name__, v) for v in values]  # True and 1 are different values here
+        if len(set(keys)) != len(keys):
+            raise StudyError(("axes", k, "values"), f"axis {axis.path!r} repeats a value: {values}")
         if isinstance(current, int) and not isinstance(current, bool) and axis.values is None:
             values = [int(round(v)) for v in values]
             if len(set(values)) != len(values):
@@ -411,7 +414,8 @@ def study_dataset(spec: StudySpec, cells: list[CellKey], records: dict[int, dict
     data["status"] = xr.Variable(dims, status.astype(str), attrs={"units": "1", "long_name": "the cell's status"})
     coords = {}
     for k, (axis, dim) in enumerate(zip(spec.axes, dims)):
-        values = sorted({c.values[k] for c in cells}, key=lambda v: next(c.ijk[k] for c in cells if c.values[k] == v))
+        by_index = {c.ijk[k]: c.values[k] for c in cells}
+        values = [by_index[i] for i in range(len(by_index))]
         arr = np.array(values) if not any(v is None for v in values) else np.array([str(v) for v in values])
         coords[dim] = xr.Variable((dim,), arr, attrs={"units": axis_units(axis.path), "long_name": axis.path,
                                                       "path": axis.path})

@@ -48,6 +48,7 @@ def test_whole_number_fields_get_whole_numbers():
     ([{"path": "mmae.grids.J3.count", "values": [1]}], ("axes", 0, "path"), "no field"),
     ([{"path": "trials", "values": [1]}], ("axes", 0, "path"), "common random numbers"),
     ([{"path": "orbits.1.i", "values": [1]}, {"path": "orbits.1.i", "values": [2]}], ("axes", 1, "path"), "twice"),
+    ([{"path": "orbits.1.i", "values": [60, 90, 60]}], ("axes", 0, "values"), "repeats a value"),
 ])
 def test_a_bad_cell_or_axis_is_named(axes, loc, words):
     with pytest.raises(StudyError) as e:
