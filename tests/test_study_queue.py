@@ -106,3 +106,24 @@ def test_study_on_a_real_dask_scheduler_and_worker_pair(tmp_path):
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     assert numbers(served) == numbers(json.loads((tmp_path / "cli.json").read_text())["cells"])
+
+
+def test_server_restart_mid_study_loses_nothing(tmp_path):
+    from service_utils import running_server
+
+    d = tmp_path / "data"
+    b = {**body("restart"), "base": small_scenario(steps=60, count=16), "trials": 4}
+    with running_server(d, workers=1) as server, server.client() as c:
+        st = c.post("/api/studies", json=b).json()
+        wait_for(lambda: c.get(f"/api/studies/{st['id']}").json()["progress"]["trials_done"] >= 1, timeout=90,
+                 what="the study under way")
+        assert server.stop() == 0  # SIGTERM: the worker hands its running trial back
+    assert query(d, "SELECT COUNT(*) FROM task WHERE status = 'running'")[0][0] == 0
+    with running_server(d, workers=2) as server, server.client() as c:
+        wait_for(lambda: c.get(f"/api/studies/{st['id']}").json()["status"] == "succeeded", timeout=180,
+                 period=0.3, what="the study to finish after the restart")
+        after = c.get(f"/api/studies/{st['id']}/results").json()["cells"]
+        ref = c.post("/api/studies", json=b).json()  # the same study, undisturbed
+        wait_for(lambda: c.get(f"/api/studies/{ref['id']}").json()["status"] == "succeeded", timeout=180,
+                 period=0.3, what="the reference study")
+        assert numbers(after) == numbers(c.get(f"/api/studies/{ref['id']}/results").json()["cells"])
