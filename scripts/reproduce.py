@@ -349,6 +349,65 @@ def onboard_consistency(summary: dict) -> tuple:
     return (st["anees_second_half_per_dof"] if st else None), len(summary["criteria"]["crlb5"]["outliers"])
 
 
+def _versus(R: dict, arm: str, ref: str) -> tuple:
+    """(arm's rate, reference's rate, Holm-free exact McNemar p, efficiency ratios with CI)."""
+    t = mcnemar(verdicts(R[ref]), verdicts(R[arm]))
+    ra = R[arm]["results"]["summary"]["criteria"]["converged"]["rate"]
+    rb = R[ref]["results"]["summary"]["criteria"]["converged"]["rate"]
+    return ra, rb, t["p"], efficiency_ratio_ci(z_matrix(R[ref]), z_matrix(R[arm]))
+
+
+def study_evidence(runs: dict) -> list[str]:
+    """The evidence section's sentences on the filter, tempered-update and grid studies."""
+    out, parts, favour = [], [], []
+    for name in PRESETS:
+        R = runs[name]
+        if "ekf" not in R:
+            continue
+        e = _versus(R, "ekf", ONBOARD_ARM)
+        a = _versus(R, "ukf-alpha0.01", ONBOARD_ARM)
+        anees = [onboard_consistency(R[arm]["results"]["summary"])[0] for arm in FILTER_ARMS]
+        cons = [fnum(v) for v in anees]
+        parts.append(f"`{name}` EKF {pct(e[0])} and UKF alpha 0.01 {pct(a[0])} against UKF alpha 1 {pct(e[1])} "
+                     f"(exact McNemar p {e[2]:.2g} and {a[2]:.2g}; ANEES/12 over the crlb5 trials, UKF alpha 0.01 / "
+                     f"EKF / UKF alpha 1: {' / '.join(cons)})")
+        best = max(FILTER_ARMS, key=lambda arm: R[arm]["results"]["summary"]["criteria"]["converged"]["rate"])
+        favour.append(best == ONBOARD_ARM and e[2] < 0.05 and None not in anees
+                      and anees[2] < min(anees[0], anees[1]))
+    if parts:
+        verdict = ("The data favour the UKF with alpha = 1 on every preset: it converges most often, the EKF "
+                   "significantly less everywhere, and both filters that linearise at the estimate (the EKF and the "
+                   "alpha-0.01 UKF, whose points sample almost no curvature) are the less consistent ones, as "
+                   "docs/method.md explains: they take information from the curvature of range and range-rate."
+                   if all(favour) else "The data do not favour one filter on every preset; see the table.")
+        out.append("- **UKF against EKF** (onboard stages, headline convergence): " + "; ".join(parts) + ". "
+                   + verdict)
+    adopt, rows = True, []
+    for name in PRESETS:
+        R = runs[name]
+        if "parts4" not in R:
+            adopt = False
+            continue
+        ra, rb, p, ratios = _versus(R, "parts4", ONBOARD_ARM)
+        ok = ra >= rb and all(hi < 1 for _, _, hi in ratios)
+        adopt &= ok
+        rows.append(f"`{name}` {pct(ra)} against {pct(rb)}, efficiency ratio "
+                    + ", ".join(f"{r:.3g} [{lo:.3g}, {hi:.3g}]" for r, lo, hi in ratios))
+    if rows:
+        out.append("- **Tempered updates (4 parts)**: " + "; ".join(rows) + ". By the rule fixed before this run "
+                   "(rate not lower and every efficiency interval below 1, on every preset) they are "
+                   + ("**adopted**." if adopt else "**not adopted**: the default keeps one update."))
+    for name in PRESETS:
+        R = runs[name]
+        if "grid10" in R:
+            ra, rb, p, _ = _versus(R, "grid10", DEFAULT_ARM)
+            c = R["grid10"]["results"]["summary"]["criteria"]["converged"]
+            out.append(f"- **10 x 10 grid** (`{name}`, default pipeline): converged {rate(c)} against {pct(rb)} on "
+                       f"20 x 20 (exact McNemar p {p:.2g}); the 95 % target is "
+                       + ("met." if c["rate"] >= 0.95 else "not met."))
+    return out
+
+
 def paired_table(w, runs, presets, comparisons, n: int, workers: int) -> None:
     """Rows of (preset, arm against its reference): the headline rate with its interval,
     the exact McNemar test (Holm over a preset's comparisons), the efficiency over the
@@ -373,7 +432,7 @@ def paired_table(w, runs, presets, comparisons, n: int, workers: int) -> None:
             (va, fa), (vb, fb) = onboard_consistency(sa), onboard_consistency(sb)
             cpu = lambda arm: R[arm]["seconds"] * workers / max(len(R[arm]["rerun"] or R[arm]["results"]["trials"]), 1)  # noqa: E731
             w(f"| `{name}` | {a} | {b} | {rate(sa['criteria']['converged'])} / {rate(sb['criteria']['converged'])} | "
-              f"{t['b_only']} / {t['a_only']} | {pa:.3g} | {eff(sa)} / {eff(sb)} | {cat(sa)} / {cat(sb)} | {ratio} | "
+              f"{t['a_only']} / {t['b_only']} | {pa:.3g} | {eff(sa)} / {eff(sb)} | {cat(sa)} / {cat(sb)} | {ratio} | "
               f"{fnum(va)}, {fa}; {fnum(vb)}, {fb} | {cpu(a):.2f} / {cpu(b):.2f} |")
     w("")
 
@@ -412,6 +471,8 @@ def render(runs, calibration, args, figs) -> str:
           f"J error against the trial-matched bound (RMS z over all trials, paper's method -> default): {effs}. "
           f"Consistency target of the onboard filter (ANEES/12 over the crlb5 trials in [0.85, 1.15], at most 1 % "
           f"crlb5 failures): {fnum(cons)} with {fails} failures: **{'met' if met else 'not met'}**.")
+    for line in study_evidence(runs):
+        w(line)
     w("")
     w("## The protocol\n")
     w("Fixed in `liaison/protocol.py` before any tuning (docs/method.md, \"The evaluation protocol\"). Each trial is judged on:\n")
