@@ -16,7 +16,6 @@ Screenshots go to ``artifacts/screenshots/``.
 
 from __future__ import annotations
 
-import os
 import sys
 import time
 from pathlib import Path
@@ -24,15 +23,11 @@ from pathlib import Path
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from dashboard_utils import CHROMIUM, CHROMIUM_ARGS, Guard, Service, plot_report, shot  # noqa: E402
+from dashboard_utils import CHROMIUM, CHROMIUM_ARGS, Guard, Service, plot_report, require_browser, shot  # noqa: E402
 
 pytestmark = [pytest.mark.browser, pytest.mark.timeout(400)]
 
-playwright_sync = pytest.importorskip("playwright.sync_api")
-if not Path(CHROMIUM).exists():
-    if os.environ.get("CI"):  # CI must run the browser tests: .ci/run installs Debian's chromium
-        raise RuntimeError(f"{CHROMIUM} is missing in CI; .ci/run should have installed it")
-    pytest.skip(f"{CHROMIUM} is not installed (apt-get install chromium)", allow_module_level=True)
+playwright_sync = require_browser()
 
 VIEWPORT = {"width": 1366, "height": 768}  # a laptop screen
 

@@ -8,7 +8,6 @@ import os
 import signal
 import sqlite3
 import subprocess
-import sys
 import time
 
 import pytest
@@ -18,7 +17,7 @@ from app.core.config import get_settings
 from app.main import create_app
 from app.migrate import upgrade
 from app.worker.runner import Worker
-from service_utils import ROOT, env, query, run_migrate, small_scenario, start_worker, stop, wait_for
+from service_utils import query, run_migrate, small_scenario, start_worker, stop, wait_for
 
 JSON_HDR = {"content-type": "application/json"}
 

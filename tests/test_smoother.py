@@ -9,7 +9,7 @@ from scipy.integrate import solve_ivp
 
 from conftest import small_scenario
 from liaison.dynamics import acceleration
-from liaison.estimate import FilterConfig, estimate
+from liaison.estimate import FilterConfig
 from liaison.measurements import range_rangerate
 from liaison.scenario import Scenario, get_preset
 from liaison.simulate import initial_true_state, simulate, trial_rng

@@ -3,23 +3,18 @@ a click on a cell opens its campaign, a bad study shows the message naming the f
 
 from __future__ import annotations
 
-import os
 import sys
 from pathlib import Path
 
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from dashboard_utils import CHROMIUM, CHROMIUM_ARGS, Guard, Service, plot_report, shot  # noqa: E402
+from dashboard_utils import CHROMIUM, CHROMIUM_ARGS, Guard, Service, plot_report, require_browser, shot  # noqa: E402
 from service_utils import small_scenario  # noqa: E402
 
 pytestmark = [pytest.mark.browser, pytest.mark.timeout(300)]
 
-playwright_sync = pytest.importorskip("playwright.sync_api")
-if not Path(CHROMIUM).exists():
-    if os.environ.get("CI"):
-        raise RuntimeError(f"{CHROMIUM} is missing in CI; .ci/run should have installed it")
-    pytest.skip(f"{CHROMIUM} is not installed (apt-get install chromium)", allow_module_level=True)
+playwright_sync = require_browser()
 
 FIGURES = ["plot-study-convergence", "plot-study-efficiency", "plot-study-crlb", "plot-study-rmse"]
 
