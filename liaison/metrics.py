@@ -44,6 +44,11 @@ def assert_finite(obj, path: str = "results") -> None:
         for k, v in obj.items():
             assert_finite(v, f"{path}.{k}")
     elif isinstance(obj, list):
+        if obj and all(type(v) is float for v in obj):  # a series: one vectorised test
+            bad = ~np.isfinite(np.fromiter(obj, float, len(obj)))
+            if bad.any():
+                raise ValueError(f"non-finite value at {path}[{int(np.argmax(bad))}]")
+            return
         for i, v in enumerate(obj):
             assert_finite(v, f"{path}[{i}]")
 

@@ -1,6 +1,9 @@
 """Statistical tier: Monte Carlo NEES and NIS inside their chi-square bands (seeded)."""
 
+import re
+
 import numpy as np
+import pytest
 from scipy.stats import chi2
 
 from conftest import small_scenario
@@ -74,3 +77,17 @@ def test_mmae_bank_nis_and_j2_converges():
     assert 1.6 < nis.mean() < 2.4
     rel = [abs(t.J_est[-1, 0] / t.J_true[0] - 1) for t in mc.trials]
     assert np.median(rel) < 0.01
+
+
+def test_assert_finite_names_the_first_non_finite_value():
+    """Results must be finite JSON: the check names the path of the first NaN/inf, in a
+    series (the vectorised path) or nested; None (JSON null, e.g. Psi after hand-over) passes."""
+    from liaison.metrics import assert_finite
+
+    assert_finite({"psi": [1.0, None, 2.0], "n": 3, "series": [0.5] * 1000})
+    for obj, where in (({"a": [1.0, float("nan"), float("inf")]}, "results.a[1]"),
+                       ({"a": [[1.0], [2.0, float("-inf")]]}, "results.a[1][1]"),
+                       ({"b": {"c": float("nan")}}, "results.b.c"),
+                       ({"d": [1, 2.0, float("nan")]}, "results.d[2]")):
+        with pytest.raises(ValueError, match=re.escape(f"non-finite value at {where}")):
+            assert_finite(obj)
