@@ -96,7 +96,7 @@ def test_validation_error_beside_the_field(page, service):
     page.fill("#f-orbits-0-e", "1.5")
     page.guard.allowed.append("status of 422")  # the browser logs the refused POST itself
     page.click("#submit-job")
-    page.wait_for_function("document.querySelector('#err-orbits-0-e').textContent.length > 0")
+    page.wait_for_function("document.querySelector('#err-orbits-0-e')?.textContent.length > 0")
     page.guard.allowed.clear()
     msg = page.text_content("#err-orbits-0-e")
     assert "less than 1" in msg, msg

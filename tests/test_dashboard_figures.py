@@ -58,7 +58,7 @@ def test_finished_job_page_draws_the_python_figures(tmp_path):
             assert report["plot-rmse-pos"]["xtitle"] == "time since t₀ (h)"
 
             page.select_option("#stats-set", "all")  # the switch asks the server for the other set
-            page.wait_for_function("document.querySelector('#done p.hint').textContent.includes('all trials')")
+            page.wait_for_function("document.querySelector('#done p.hint')?.textContent.includes('all trials')")
             page.wait_for_function("document.getElementById('plot-nees') && document.getElementById('plot-nees').data")
             title, traces = _expected(svc, job["id"], "nees", "all")
             assert page.evaluate("document.getElementById('plot-nees').layout.title.text") == title

@@ -47,7 +47,7 @@ def test_job_page_shows_the_protocol_and_switches_sets(tmp_path):
             assert f"{n_conv} of 4 trials" in hint
             before = page.evaluate("document.querySelector('#plot-rmse-pos').data[0].y.slice(-1)[0]")
             page.select_option("#stats-set", "all")
-            page.wait_for_function("document.querySelector('#done p.hint').textContent.includes('all trials')")
+            page.wait_for_function("document.querySelector('#done p.hint')?.textContent.includes('all trials')")
             page.wait_for_function("document.querySelector('#plot-rmse-pos') && document.querySelector('#plot-rmse-pos').data")
             after = page.evaluate("document.querySelector('#plot-rmse-pos').data[0].y.slice(-1)[0]")
             expected = results["metrics"]["sets"]["all"]["rmse_pos"][0][-1]

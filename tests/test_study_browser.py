@@ -71,7 +71,7 @@ def test_heatmaps_fill_in_live_and_a_click_opens_the_campaign(page, service):
 def test_one_axis_line_plots_with_bands_and_a_bad_study(page, service):
     st = service.request("POST", "/api/studies", body([{"path": "orbits.1.i", "values": [60, 90, 120]}], "line"))
     page.goto(service.base + st["dashboard_url"])
-    page.wait_for_function("document.querySelector('#cells-done').textContent.startsWith('3 of 3')", timeout=120_000)
+    page.wait_for_function("document.querySelector('#cells-done')?.textContent.startsWith('3 of 3')", timeout=120_000)
     page.wait_for_function("""() => { const gd = document.getElementById('plot-study-convergence');
         return gd && gd.data && gd.data.length === 3 && gd.data[2].y.every(v => v !== null); }""")
     bands = page.evaluate("document.getElementById('plot-study-convergence').data.map(t => t.y)")
@@ -83,7 +83,7 @@ def test_one_axis_line_plots_with_bands_and_a_bad_study(page, service):
     page.fill("#study-json", __import__("json").dumps(bad))
     page.guard.allowed.append("422")
     page.click("#submit-study")
-    page.wait_for_function("!document.querySelector('#study-error').classList.contains('hidden')")
+    page.wait_for_function("document.querySelector('#study-error') && !document.querySelector('#study-error').classList.contains('hidden')")
     msg = page.text_content("#study-error")
     assert "cells.1.orbits.1.i" in msg and "cell 1 (orbits.1.i = 200)" in msg, msg
 
@@ -93,7 +93,7 @@ def test_bounds_only_map(page, service):
                                                           {"path": "duration_periods", "values": [1, 2]}], "bounds"),
                                                   "mode": "bounds"})
     page.goto(service.base + st["dashboard_url"])
-    page.wait_for_function("document.querySelector('#cells-done').textContent.startsWith('4 of 4')", timeout=120_000)
+    page.wait_for_function("document.querySelector('#cells-done')?.textContent.startsWith('4 of 4')", timeout=120_000)
     page.wait_for_function("""() => { const gd = document.getElementById('plot-study-crlb-rel');
         return gd && gd.data && gd.data[0].z.flat().every(v => v !== null); }""")
     ids = sorted(r["id"] for r in plot_report(page))
