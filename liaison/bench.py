@@ -32,34 +32,25 @@ def peak_memory_mb() -> float:
 
 
 def bench_engine(scenario: Scenario, trials: int = 2, seed: int = 0) -> dict:
-    """Time full trials of ``scenario`` (the first one also warms caches, so it is excluded)."""
-    run_trial(scenario.model_copy(update={"steps": 2}), 0, seed)  # warm-up
-    times = []
-    for i in range(trials):
-        t0 = time.perf_counter()
-        run_trial(scenario, i, seed)
-        times.append(time.perf_counter() - t0)
-    per_trial = float(np.median(times))
-    hyp_steps = scenario.hypothesis_count * scenario.steps
-    return {"seconds_per_trial": per_trial, "hypothesis_steps_per_second": hyp_steps / per_trial,
-            "microseconds_per_hypothesis_step": 1e6 * per_trial / hyp_steps, "trial_seconds": times}
-
-
-def bench_pipelines(scenario: Scenario, trials: int = 2, seed: int = 0) -> dict:
-    """Seconds per trial of the default pipeline against the previous default
-    (:func:`liaison.scenario.previous_default`: the bank to the end), same trials,
-    interleaved in one run so that the machine's load falls on both alike; medians."""
+    """Time full trials of ``scenario`` and, interleaved with them in the same run, the same
+    trials under the previous default (:func:`liaison.scenario.previous_default`: the bank
+    to the end), so that the machine's load falls on both alike. A short warm-up trial of
+    each first fills the compile caches; medians are reported."""
     previous = previous_default(scenario)
-    run_trial(previous.model_copy(update={"steps": 2}), 0, seed)  # warm-up of the alpha-0.01 path
+    for arm in (scenario, previous):
+        run_trial(arm.model_copy(update={"steps": 2}), 0, seed)  # warm-up
     now, before = [], []
     for i in range(trials):
         for arm, times in ((scenario, now), (previous, before)):
             t0 = time.perf_counter()
             run_trial(arm, i, seed)
             times.append(time.perf_counter() - t0)
-    a, b = float(np.median(now)), float(np.median(before))
-    return {"pipeline_seconds_per_trial": a, "previous_pipeline_seconds_per_trial": b,
-            "pipeline_over_previous_time": a / b}
+    per_trial, previous_per_trial = float(np.median(now)), float(np.median(before))
+    hyp_steps = scenario.hypothesis_count * scenario.steps
+    return {"seconds_per_trial": per_trial, "hypothesis_steps_per_second": hyp_steps / per_trial,
+            "microseconds_per_hypothesis_step": 1e6 * per_trial / hyp_steps, "trial_seconds": now,
+            "pipeline_seconds_per_trial": per_trial, "previous_pipeline_seconds_per_trial": previous_per_trial,
+            "pipeline_over_previous_time": per_trial / previous_per_trial}
 
 
 def bench_filters(scenario: Scenario, steps: int = 20, repeats: int = 3, seed: int = 0) -> dict:
@@ -187,7 +178,6 @@ def run_bench(preset: str = "vesta-j2", trials: int = 2, reference: bool = False
     scenario = get_preset(preset)
     out = {"preset": preset, "hypotheses": scenario.hypothesis_count, "steps": scenario.steps}
     out.update(bench_engine(scenario, trials))
-    out.update(bench_pipelines(scenario, trials))
     out["peak_memory_mb"] = peak_memory_mb()
     out.update(bench_filters(scenario))
     out.update(propagation_accuracy(scenario))
