@@ -350,11 +350,13 @@ def onboard_consistency(summary: dict) -> tuple:
 
 
 def _versus(R: dict, arm: str, ref: str) -> tuple:
-    """(arm's rate, reference's rate, Holm-free exact McNemar p, efficiency ratios with CI)."""
+    """An arm against its reference on the same trials: (arm's headline rate, the reference's,
+    the exact McNemar test of :func:`mcnemar` with the reference first (uncorrected), the
+    efficiency ratios arm / reference with their paired bootstrap intervals)."""
     t = mcnemar(verdicts(R[ref]), verdicts(R[arm]))
     ra = R[arm]["results"]["summary"]["criteria"]["converged"]["rate"]
     rb = R[ref]["results"]["summary"]["criteria"]["converged"]["rate"]
-    return ra, rb, t["p"], efficiency_ratio_ci(z_matrix(R[ref]), z_matrix(R[arm]))
+    return ra, rb, t, efficiency_ratio_ci(z_matrix(R[ref]), z_matrix(R[arm]))
 
 
 def study_evidence(runs: dict) -> list[str]:
@@ -369,10 +371,10 @@ def study_evidence(runs: dict) -> list[str]:
         anees = [onboard_consistency(R[arm]["results"]["summary"])[0] for arm in FILTER_ARMS]
         cons = [fnum(v) for v in anees]
         parts.append(f"`{name}` EKF {pct(e[0])} and UKF alpha 0.01 {pct(a[0])} against UKF alpha 1 {pct(e[1])} "
-                     f"(exact McNemar p {e[2]:.2g} and {a[2]:.2g}; ANEES/12 over the crlb5 trials, UKF alpha 0.01 / "
+                     f"(exact McNemar p {e[2]['p']:.2g} and {a[2]['p']:.2g}; ANEES/12 over the crlb5 trials, UKF alpha 0.01 / "
                      f"EKF / UKF alpha 1: {' / '.join(cons)})")
         best = max(FILTER_ARMS, key=lambda arm: R[arm]["results"]["summary"]["criteria"]["converged"]["rate"])
-        favour.append(best == ONBOARD_ARM and e[2] < 0.05 and None not in anees
+        favour.append(best == ONBOARD_ARM and e[2]["p"] < 0.05 and None not in anees
                       and anees[2] < min(anees[0], anees[1]))
     if parts:
         verdict = ("The data favour the UKF with alpha = 1 on every preset: it converges most often, the EKF "
@@ -388,7 +390,7 @@ def study_evidence(runs: dict) -> list[str]:
         if "parts4" not in R:
             adopt = False
             continue
-        ra, rb, p, ratios = _versus(R, "parts4", ONBOARD_ARM)
+        ra, rb, _, ratios = _versus(R, "parts4", ONBOARD_ARM)
         ok = ra >= rb and all(hi < 1 for _, _, hi in ratios)
         adopt &= ok
         rows.append(f"`{name}` {pct(ra)} against {pct(rb)}, efficiency ratio "
@@ -400,10 +402,10 @@ def study_evidence(runs: dict) -> list[str]:
     for name in PRESETS:
         R = runs[name]
         if "grid10" in R:
-            ra, rb, p, _ = _versus(R, "grid10", DEFAULT_ARM)
+            ra, rb, t, _ = _versus(R, "grid10", DEFAULT_ARM)
             c = R["grid10"]["results"]["summary"]["criteria"]["converged"]
             out.append(f"- **10 x 10 grid** (`{name}`, default pipeline): converged {rate(c)} against {pct(rb)} on "
-                       f"20 x 20 (exact McNemar p {p:.2g}); the 95 % target is "
+                       f"20 x 20 (exact McNemar p {t['p']:.2g}); the 95 % target is "
                        + ("met." if c["rate"] >= 0.95 else "not met."))
     return out
 
@@ -420,14 +422,13 @@ def paired_table(w, runs, presets, comparisons, n: int, workers: int) -> None:
     for name in presets:
         R = runs[name]
         rows = [(a, b) for a, b in comparisons if a in R and b in R]
-        tests = [mcnemar(verdicts(R[b]), verdicts(R[a])) for a, b in rows]
-        adj = holm([t["p"] for t in tests]) if tests else []
-        for (a, b), t, pa in zip(rows, tests, adj):
+        compared = [_versus(R, a, b) for a, b in rows]
+        adj = holm([t["p"] for _, _, t, _ in compared]) if compared else []
+        for (a, b), (_, _, t, ratios), pa in zip(rows, compared, adj):
             sa, sb = R[a]["results"]["summary"], R[b]["results"]["summary"]
             js = sa["J_names"]
             eff = lambda su: "/".join(fnum(su["efficiency"][j]["without_catastrophic"]) for j in js)  # noqa: E731
             cat = lambda su: str(su["efficiency"][js[0]]["catastrophic"])  # noqa: E731
-            ratios = efficiency_ratio_ci(z_matrix(R[b]), z_matrix(R[a]))
             ratio = "; ".join(f"{j} {r:.3g} [{lo:.3g}, {hi:.3g}]" for j, (r, lo, hi) in zip(js, ratios))
             (va, fa), (vb, fb) = onboard_consistency(sa), onboard_consistency(sb)
             cpu = lambda arm: R[arm]["seconds"] * workers / max(len(R[arm]["rerun"] or R[arm]["results"]["trials"]), 1)  # noqa: E731
