@@ -54,6 +54,7 @@ class FilterConfig:
     handover: object = None  # None, or a liaison.scenario.HandoverSpec
     stop_rule: object = None  # None, or a liaison.scenario.StopRuleSpec
     smoother: bool = False
+    smoother_alpha: float = 0.0
     filter: str = "ukf"
     update_iterations: int = 0
 
@@ -69,7 +70,7 @@ class FilterConfig:
             close_approach_gate=s.ukf.close_approach_gate,
             handover=None if s.estimator.handover == "none" else s.estimator.handover,
             stop_rule=None if s.mmae.stop_rule == "none" else s.mmae.stop_rule,
-            smoother=s.estimator.smoother, filter=s.estimator.filter, update_iterations=s.ukf.update_iterations,
+            smoother=s.estimator.smoother, smoother_alpha=s.estimator.smoother_test_alpha, filter=s.estimator.filter, update_iterations=s.ukf.update_iterations,
         )
 
     def dynamics_coefficients(self, J: np.ndarray):
@@ -227,18 +228,19 @@ def estimate(times, z, x0, P0, config: FilterConfig, t0: float = 0.0,
 
 
 def _smooth(res: EstimateResult, times, z, x0, P0, t0, config: FilterConfig) -> None:
-    """The batch smoother from the filter's final answer (:mod:`liaison.smoother`)."""
+    """The batch smoother from the filter's answer (:func:`liaison.smoother.fit_pass`)."""
     dts = np.diff(np.concatenate([[t0], times]))
-    names = res.J_names
-    start = smoother.back_propagate(res.x[-1], res.J[-1], names, config.fixed, dts, config.mu, config.radius,
-                                    config.substeps)
-    fit = smoother.smooth(z, dts, x0, P0, start, res.J[-1], names, config.fixed, config.mu, config.radius,
-                          config.R, config.substeps)
-    res.stages["smoother"] = {"J": fit.J.copy(), "sigma_J": fit.sigma_J.copy(), "step": times.size}
-    # Levenberg-Marquardt only accepts steps that lower the cost, so the fit is never worse than the
-    # filter's answer it starts from (in chi-square), converged or not. Falling back to the filter's
-    # answer when the convergence test was not met measured worse (docs/method.md, "Batch smoother").
-    if np.all(np.isfinite(fit.J)) and np.all(np.isfinite(fit.sigma_J)):
+    found = smoother.fit_pass(z, dts, x0, P0, res.x, res.J[-1], res.J_names, config.fixed, config.mu, config.radius,
+                              config.R, config.substeps, config.smoother_alpha)
+    fit = found.fit
+    res.stages["smoother"] = {"J": fit.J.copy(), "sigma_J": fit.sigma_J.copy(), "step": times.size,
+                              "chi2": fit.cost, "chi2_limit": found.limit, "accepted": found.accepted,
+                              "starts": found.starts}
+    # Levenberg-Marquardt only accepts steps that lower the cost, so a fit is never worse in
+    # chi-square than the start it came from. Its answer replaces the filter's only when its
+    # chi-square passes the test: a fit that fails it has not found the minimum the data
+    # support, and the filter's own answer stands (docs/method.md, "Batch smoother").
+    if found.accepted and np.all(np.isfinite(fit.J)) and np.all(np.isfinite(fit.sigma_J)):
         res.J_final, res.sigma_J_final = fit.J.copy(), fit.sigma_J.copy()
 
 

@@ -28,6 +28,18 @@ _UNJUDGED = protocol.Verdict(False, "not judged (stored before the evaluation pr
 OPTIONAL_ARRAYS = ("P", "innovation")  # absent from trial files written by older versions
 
 
+# The smoother stage's chi-square test: its fit's cost, the limit, whether it passed, starts tried.
+SMOOTHER_TEST_KEYS = ("chi2", "chi2_limit", "accepted", "starts")
+
+
+def _json_scalar(v):
+    """A JSON-safe scalar: bools and ints as they are, finite floats, None for inf/nan."""
+    if isinstance(v, (bool, np.bool_)):
+        return bool(v)
+    if isinstance(v, (int, np.integer)):
+        return int(v)
+    return float(v) if np.isfinite(v) else None
+
 @dataclass
 class TrialResult:
     """Arrays of one trial (K steps, nJ estimated coefficients); see docs/engine-api.md."""
@@ -85,11 +97,13 @@ class TrialResult:
         return float(np.mean(window >= thr))
 
     def stages_json(self) -> dict:
-        """Each stage's own final J, sigma_J, step, and J error in trial-matched sigmas."""
+        """Each stage's own final J, sigma_J, step, and J error in trial-matched sigmas; the
+        smoother's also its fit's chi-square test (:data:`SMOOTHER_TEST_KEYS`)."""
         return {name: {"J": [float(v) for v in st["J"]], "sigma_J": [float(v) for v in st["sigma_J"]],
                        "step": int(st["step"]),
                        "crlb_z": [float(v) if np.isfinite(v) else None
-                                  for v in protocol.crlb_z(st["J"], self.J_true, self.crlb_sigma_J)]}
+                                  for v in protocol.crlb_z(st["J"], self.J_true, self.crlb_sigma_J)],
+                       **{k: _json_scalar(st[k]) for k in SMOOTHER_TEST_KEYS if k in st}}
                 for name, st in self.stages.items()}
 
     def to_arrays(self) -> dict[str, np.ndarray]:
@@ -119,7 +133,8 @@ class TrialResult:
         kw["handover_step"] = int(kw.get("handover_step", -1))
         kw["stop_step"] = int(kw.get("stop_step", -1))
         kw["psi_threshold"] = float(kw.get("psi_threshold", 10.0))
-        kw["stages"] = {k: {"J": np.asarray(v["J"], float), "sigma_J": np.asarray(v["sigma_J"], float), "step": v["step"]}
+        kw["stages"] = {k: {"J": np.asarray(v["J"], float), "sigma_J": np.asarray(v["sigma_J"], float), "step": v["step"],
+                            **{key: v[key] for key in SMOOTHER_TEST_KEYS if key in v}}
                         for k, v in json.loads(str(kw.get("stages", "{}"))).items()}
         kw.setdefault("J_final", kw["J_est"][-1])
         kw.setdefault("sigma_J_final", kw["sigma_J"][-1])

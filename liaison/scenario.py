@@ -308,8 +308,12 @@ class EstimatorSpec(_Strict):
         "dynamics, noise and gates; liaison.ekf, docs/method.md \"EKF\")")
     handover: Literal["none"] | HandoverSpec = HandoverSpec()
     smoother: bool = Field(True, description="after the pass, a batch least-squares fit of (x0, J) started from "
-                           "the filter's answer (liaison.smoother); its J becomes the pipeline's answer when it "
-                           "converges (docs/reproduction.md: closer to the bound on every preset)")
+                           "the filter's answer (liaison.smoother); its J becomes the pipeline's answer when its "
+                           "chi-square passes the test of smoother_test_alpha (docs/method.md, \"Batch smoother\")")
+    smoother_test_alpha: float = Field(
+        1e-3, ge=0, lt=1, description="false-alarm probability of the smoother fit's chi-square test (2K - nJ degrees "
+        "of freedom): a fit that fails it is re-started from a leading part of the pass, and when no start passes "
+        "the filter's answer stands. 0 turns the test off: one start, always accepted (the smoother before the test)")
 
     @model_validator(mode="after")
     def _parts_need_the_ukf(self) -> "EstimatorSpec":

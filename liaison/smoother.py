@@ -24,6 +24,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from scipy.stats import chi2
+
 from liaison.crlb import bound_from_fisher
 from liaison.dynamics import propagate
 from liaison.measurements import range_rangerate
@@ -111,3 +113,76 @@ def smooth(z, dts, x0_prior, P0, x0_start, J_start, names, fixed, mu, R, R_meas,
     return SmootherResult(x0=theta[:12], J=theta[12:], cov=cov,
                           sigma_J=np.sqrt(np.clip(np.diag(cov)[12:], 0.0, None)), cost=cost,
                           iterations=it, converged=converged)
+
+
+# The starts tried by fit_pass, in order: the fraction of the arc whose filter state is propagated
+# back to t0, then the arcs fitted in turn (the last is the whole pass). The first is the filter's
+# final answer over the whole pass; the others fit a leading part of the pass first, whose state
+# propagated back amplifies the filter's error far less (docs/method.md, "Batch smoother").
+STARTS = ((1.0,), (0.5, 1.0), (0.25, 0.5, 1.0), (0.75, 1.0))
+MIN_LEADING_ARC = 10  # steps: a re-start's first arc is at least this long
+
+
+@dataclass(frozen=True)
+class PassFit:
+    """The smoother's answer for a pass: ``fit`` is the accepted fit (or, when none is, the
+    one of lowest chi-square); ``accepted`` whether its chi-square passed the test;
+    ``limit`` the test's chi-square limit (inf when the test is off); ``starts`` the
+    number of starts tried."""
+
+    fit: SmootherResult
+    accepted: bool
+    limit: float
+    starts: int
+
+
+def chi2_limit(measurements: int, estimated: int, alpha: float) -> float:
+    """Upper chi-square limit of a fit's cost at false-alarm probability ``alpha``: the
+    cost of the minimum is chi-square with 2K + 12 - (12 + nJ) = 2K - nJ degrees of freedom
+    (K two-component measurements plus the 12 prior pseudo-measurements, less the
+    parameters) when the model and the noise are right. ``alpha`` 0 gives inf (no test)."""
+    return float(chi2.isf(alpha, 2 * measurements - estimated)) if alpha > 0 else np.inf
+
+
+def fit_pass(z, dts, x0_prior, P0, filter_x, J_start, names, fixed, mu, R, R_meas, substeps,
+             alpha: float) -> PassFit:
+    """The smoother over a pass, started from the filter, with a chi-square acceptance test.
+
+    The fit from the filter's final state propagated back to t0 can land in a distant
+    local minimum: over a long arc the back-propagation amplifies the filter's small
+    final error into kilometres. So when that fit's cost fails the test
+    (:func:`chi2_limit`), the other :data:`STARTS` are tried in turn, each fitting a
+    leading part of the pass first (from the filter's state there propagated back) and
+    then the whole pass from that solution; the first that passes is the answer. With
+    ``alpha`` 0 only the first start is tried and it is always accepted (the smoother as
+    it was before the test). Uses only the measurements and the filter's own estimates.
+
+    Parameters
+    ----------
+    filter_x : (K + 1, 12) the filter's state at t0 and after each step (km, km/s)
+    J_start : (nJ,) the filter's final J;  the rest as in :func:`smooth`
+    """
+    K = len(dts)
+    limit = chi2_limit(K, len(J_start), alpha)
+    best, tried = None, 0
+    for arcs in STARTS if alpha > 0 else STARTS[:1]:
+        if arcs[0] * K < MIN_LEADING_ARC and len(arcs) > 1:
+            continue  # too short to determine J: the normal equations would be singular
+        tried += 1
+        m = int(round(arcs[0] * K))
+        x0 = back_propagate(filter_x[m], J_start, names, fixed, dts[:m], mu, R, substeps)
+        J = np.asarray(J_start, float)
+        try:
+            for fraction in arcs:
+                m = int(round(fraction * K))
+                fit = smooth(z[:m], dts[:m], x0_prior, P0, x0, J, names, fixed, mu, R, R_meas, substeps)
+                x0, J = fit.x0, fit.J
+        except np.linalg.LinAlgError:
+            if len(arcs) == 1:
+                raise
+            continue  # a leading arc whose normal equations are singular: this start fails
+        if best is None or not np.isfinite(best.cost) or fit.cost < best.cost:
+            best = fit
+        if fit.cost <= limit:
+            return PassFit(fit, True, limit, tried)
+    return PassFit(best, alpha <= 0, limit, tried)

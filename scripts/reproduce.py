@@ -95,18 +95,23 @@ ARM_LABELS["bank-iplf"] = "the earlier default's onboard stages with the bank's 
 ARM_LABELS["bank-iplf+smoother"] = "the earlier default pipeline with the bank's update re-linearised twice"
 ARM_LABELS["iplf+elements"] = ("onboard stages of the default: the earlier default with the bank's update re-linearised "
                                "twice and the augmented filter in equinoctial elements")
-ARM_LABELS["iplf+elements+smoother"] = "the default pipeline: those onboard stages, then the batch smoother (the ground answer)"
+ARM_LABELS["iplf+elements+smoother"] = ("the default pipeline before the smoother's chi-square test: those onboard stages, "
+                                        "then the batch smoother from one start, always accepted")
+ARM_LABELS["iplf+elements+smoother-test"] = ("the default pipeline: those onboard stages, then the batch smoother (the ground "
+                                             "answer), re-started when its fit fails the chi-square test and kept only "
+                                             "when a fit passes it")
 ARM_LABELS["grid10"] = "the earlier default pipeline on a 10 x 10 (J2, J3) grid instead of 20 x 20"
 ARM_LABELS["grid10-default"] = "the default pipeline on a 10 x 10 (J2, J3) grid instead of 20 x 20"
 FILTER_ARMS = ("ukf-alpha0.01", "ekf", "robust+gate")  # the UKF-against-EKF study: only the filter differs
-DEFAULT_ARM = "iplf+elements+smoother"  # the default pipeline: onboard stages, then the batch smoother
+DEFAULT_ARM = "iplf+elements+smoother-test"  # the default pipeline: onboard stages, then the tested batch smoother
 ONBOARD_ARM = "iplf+elements"  # the same trials' onboard answer
 # The studies below (gate x rule, UKF against EKF, tempered updates, grid, smoother stages, the two
 # candidates) were run on the default as it was before the bank's re-linearised update and the
 # element coordinates were adopted: these two arms, pinned by STUDY_BASE, are their reference.
 STUDY_DEFAULT = "smoother"
 STUDY_ONBOARD = "robust+gate"
-STUDY_BASE = {"ukf.update_iterations": 0, "estimator.handover.coordinates": "cartesian"}
+STUDY_BASE = {"ukf.update_iterations": 0, "estimator.handover.coordinates": "cartesian",
+              "estimator.smoother_test_alpha": 0.0}
 STOP_ARMS = ("previous-100", "previous+hold20", "previous+shrink2")
 STOP_TRIALS = 100  # the stop-rule study runs the first 100 trials of the same seed
 
@@ -134,6 +139,8 @@ def arm_scenarios(name: str) -> dict[str, Scenario]:
         "iplf+elements": edited(base, **{"ukf.update_iterations": 2, "estimator.handover.coordinates": "elements"}),
         "iplf+elements+smoother": edited(base, **{"ukf.update_iterations": 2, "estimator.handover.coordinates": "elements",
                                                   "estimator.smoother": True}),
+        "iplf+elements+smoother-test": edited(base, **{"ukf.update_iterations": 2, "estimator.handover.coordinates": "elements",
+                                                       "estimator.smoother": True, "estimator.smoother_test_alpha": 1e-3}),
         **({"grid10": edited(base, **{"estimator.smoother": True, "mmae.grids.J2.count": 10, "mmae.grids.J3.count": 10}),
             "grid10-default": edited(default, **{"estimator.smoother": True, "mmae.grids.J2.count": 10,
                                                  "mmae.grids.J3.count": 10})}
@@ -192,7 +199,7 @@ def scenario_changes(stored: dict, current: dict, path: str = "") -> list[str]:
 # earlier computation (each was added switched off; tests check the "off" path is unchanged).
 NEUTRAL = {"filter": "ukf", "update_parts": 1, "stop_rule": "none", "smoother": False,
            "linearisation": "cubature", "update_iterations": 0, "coordinates": "cartesian",
-           "C22": 0.0, "S22": 0.0, "omega": 0.0, "W0": 0.0}
+           "C22": 0.0, "S22": 0.0, "omega": 0.0, "W0": 0.0, "smoother_test_alpha": 0.0}
 
 
 def cached_arms(name: str, trials: int, seed: int, workers: int, cache: Path) -> dict:
@@ -437,6 +444,13 @@ def study_evidence(runs: dict) -> list[str]:
                    "on every preset the default pipeline's convergence not lower at p < 0.05, no more onboard crlb5 "
                    "failures, and the onboard ANEES/12 in [0.85, 1.15] or closer to 1) the pair is "
                    + ("**adopted**: it is the default of this report." if adopt else "**not adopted**."))
+    adopt, rows = smoother_test_decision(runs)
+    if rows:
+        out.append("- **The smoother's chi-square test** (`estimator.smoother_test_alpha = 1e-3`: a fit whose chi-square "
+                   "fails the test is re-started from a leading part of the pass, and the filter's answer stands when no "
+                   "start passes): " + "; ".join(rows) + ". By the rule fixed before this run (on every preset at least "
+                   "as many converged trials and no more catastrophic ones) it is "
+                   + ("**adopted**: it is the default of this report." if adopt else "**not adopted**."))
     for name in PRESETS:
         R = runs[name]
         for arm, ref, which in (("grid10", STUDY_DEFAULT, "earlier default"), ("grid10-default", DEFAULT_ARM, "default")):
@@ -476,6 +490,25 @@ def elements_decision(runs: dict) -> tuple[bool, list[str]]:
     (docs/method.md, "Element coordinates"): ANEES/12 in [0.85, 1.15] or closer to 1."""
     return candidate_decision(runs, "iplf+elements", "iplf+elements+smoother",
                               lambda name, va, vb: (va is not None and 0.85 <= va <= 1.15) or _closer_to_one(va, vb))
+
+
+def smoother_test_decision(runs: dict) -> tuple[bool, list[str]]:
+    """The rule for the smoother's chi-square test (``estimator.smoother_test_alpha = 1e-3``,
+    docs/method.md, "Batch smoother"), fixed before its run: on every preset the default
+    pipeline with the test converges on at least as many trials as without it, and has no
+    more catastrophic trials. (The onboard stages are the same computation in both arms.)"""
+    adopt, rows, before = True, [], "iplf+elements+smoother"
+    for name in PRESETS:
+        R = runs[name]
+        if DEFAULT_ARM not in R or before not in R:
+            return False, []
+        ra, rb, t, _ = _versus(R, DEFAULT_ARM, before)
+        sa, sb = (R[arm]["results"]["summary"] for arm in (DEFAULT_ARM, before))
+        ca, cb = (su["efficiency"][su["J_names"][0]]["catastrophic"] for su in (sa, sb))
+        adopt &= ra >= rb and ca <= cb
+        rows.append(f"`{name}` converged {pct(ra)} against {pct(rb)} ({t['b_only']} trials gained, {t['a_only']} lost; "
+                    f"exact McNemar p {t['p']:.2g}), catastrophic {ca} against {cb}")
+    return adopt, rows
 
 
 def bank_iplf_decision(runs: dict) -> tuple[bool, list[str]]:
@@ -771,7 +804,8 @@ def render(runs, calibration, args, figs) -> str:
       "this seed was run: the pair becomes the default only if, on every preset, the default pipeline's convergence "
       "is not lower at McNemar p < 0.05, the onboard answer has no more crlb5 failures, and the onboard ANEES/12 "
       "over the crlb5 trials lies in [0.85, 1.15] or is closer to 1.\n")
-    paired_table(w, runs, PRESETS, (("iplf+elements", STUDY_ONBOARD), ("iplf+elements+smoother", STUDY_DEFAULT)), n,
+    paired_table(w, runs, PRESETS, (("iplf+elements", STUDY_ONBOARD), ("iplf+elements+smoother", STUDY_DEFAULT),
+                                  (DEFAULT_ARM, "iplf+elements+smoother")), n,
                  args.workers)
     grid_presets = [name for name in PRESETS if "grid10" in runs[name]]
     if grid_presets:

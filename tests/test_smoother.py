@@ -6,14 +6,15 @@ the fit itself on simulated data."""
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
+from scipy.stats import chi2
 
 from conftest import small_scenario
 from liaison.dynamics import acceleration
-from liaison.estimate import FilterConfig
+from liaison.estimate import FilterConfig, estimate
 from liaison.measurements import range_rangerate
 from liaison.scenario import Scenario, get_preset
 from liaison.simulate import initial_true_state, simulate, trial_rng
-from liaison.smoother import back_propagate, smooth
+from liaison.smoother import STARTS, back_propagate, chi2_limit, fit_pass, smooth
 from liaison.variational import gravity, measurement_jacobian, trajectory_sensitivities
 
 VESTA = get_preset("vesta-j2j3")
@@ -142,3 +143,72 @@ def test_pipeline_with_the_smoother_reports_it_as_the_final_answer():
     np.testing.assert_array_equal(tr.J_final, tr.stages["smoother"]["J"])
     assert tr.summary()["J_final"] == tr.J_final.tolist()
     assert abs(tr.crlb_z[0]) < 5 and tr.sigma_J_final[0] == pytest.approx(tr.crlb_sigma_J[0], rel=0.05)
+
+
+def _noise_free_pass(steps=40):
+    s = _short("vesta-j2", steps=steps)
+    x0 = initial_true_state(s, [10.0, 100.0])
+    dts = np.full(s.steps, s.dt)
+    X, _ = trajectory_sensitivities(x0, np.array([J2]), ["J2"], {"J3": 0.0}, dts, MU, RADIUS, 2)
+    P0 = np.diag([0.12] * 3 + [7.5e-9] * 3 + [0.12] * 3 + [7.5e-9] * 3)
+    return x0, X, dts, P0, np.diag([1e-5, 1e-7])
+
+
+def test_chi2_limit_is_the_upper_quantile_of_the_fit_cost():
+    assert chi2_limit(100, 1, 1e-3) == pytest.approx(chi2.isf(1e-3, 199), rel=1e-12)
+    assert chi2_limit(100, 2, 1e-3) == pytest.approx(chi2.isf(1e-3, 198), rel=1e-12)
+    assert chi2_limit(100, 1, 0.0) == np.inf
+
+
+def test_fit_pass_without_the_test_is_the_single_fit_from_the_final_state():
+    s = _short("vesta-j2", steps=40)
+    sim = simulate(s, trial_rng(5, 0))
+    cfg = FilterConfig.from_scenario(s)
+    dts = np.diff(sim.t)
+    rng = np.random.default_rng(2)
+    filter_x = sim.x_true + rng.standard_normal(sim.x_true.shape) * np.r_[[0.01] * 3, [1e-5] * 3] [np.r_[0:6, 0:6]]
+    J = np.array([1.001 * J2])
+    found = fit_pass(sim.z, dts, sim.x0_est, sim.P0, filter_x, J, ["J2"], {"J3": 0.0}, MU, RADIUS, cfg.R,
+                     s.propagator_substeps, alpha=0.0)
+    start = back_propagate(filter_x[-1], J, ["J2"], {"J3": 0.0}, dts, MU, RADIUS, s.propagator_substeps)
+    single = smooth(sim.z, dts, sim.x0_est, sim.P0, start, J, ["J2"], {"J3": 0.0}, MU, RADIUS, cfg.R,
+                    s.propagator_substeps)
+    assert found.accepted and found.starts == 1 and found.limit == np.inf
+    np.testing.assert_array_equal(found.fit.J, single.J)
+    np.testing.assert_array_equal(found.fit.x0, single.x0)
+
+
+def test_fit_pass_restarts_from_a_leading_arc_when_the_first_fit_fails_the_test():
+    """A filter whose final state is far off (the back-propagated start is kilometres away
+    after amplification) but whose mid-pass state is right: the first fit fails the
+    chi-square test, a later start passes it and recovers the truth."""
+    x0, X, dts, P0, R = _noise_free_pass()
+    filter_x = np.vstack([x0, X])  # (K + 1, 12): t0, then after each step
+    filter_x[-1, :3] += 40.0  # km
+    filter_x[-1, 6:9] -= 40.0
+    first = smooth(range_rangerate(X), dts, x0, P0,
+                   back_propagate(filter_x[-1], np.array([J2]), ["J2"], {"J3": 0.0}, dts, MU, RADIUS, 2),
+                   np.array([J2]), ["J2"], {"J3": 0.0}, MU, RADIUS, R, 2)
+    limit = chi2_limit(len(dts), 1, 1e-3)
+    assert first.cost > limit  # the premise: from this start the single fit misses the minimum
+    found = fit_pass(range_rangerate(X), dts, x0, P0, filter_x, np.array([J2]), ["J2"], {"J3": 0.0}, MU, RADIUS, R, 2,
+                     alpha=1e-3)
+    assert found.accepted and found.starts >= 2 and found.fit.cost <= found.limit == pytest.approx(limit)
+    assert abs(found.fit.J[0] - J2) < 1e-3 * found.fit.sigma_J[0]
+
+
+def test_no_start_passing_the_test_leaves_the_filter_answer_as_the_pipeline_answer():
+    """Measurements 3x noisier than the filter's R: no fit can pass the chi-square test, every
+    start is tried, the lowest-cost fit is reported as the rejected smoother stage, and the
+    pipeline's answer is the onboard one."""
+    s = _short("vesta-j2", steps=40)
+    sim = simulate(s, trial_rng(4, 0))
+    cfg = FilterConfig.from_scenario(s)
+    truth_z = range_rangerate(sim.x_true[1:])
+    z = truth_z + 3.0 * (sim.z - truth_z)
+    res = estimate(sim.t[1:], z, sim.x0_est, sim.P0, cfg)
+    st = res.stages["smoother"]
+    assert not st["accepted"] and st["starts"] == len(STARTS) and st["chi2"] > st["chi2_limit"]
+    onboard = res.stages["handover" if "handover" in res.stages else "bank"]["J"]
+    np.testing.assert_array_equal(res.J_final, onboard)
+    assert not np.array_equal(res.J_final, st["J"])
