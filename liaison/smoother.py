@@ -115,12 +115,19 @@ def smooth(z, dts, x0_prior, P0, x0_start, J_start, names, fixed, mu, R, R_meas,
                           iterations=it, converged=converged)
 
 
-# The starts tried by fit_pass, in order: the fraction of the arc whose filter state is propagated
-# back to t0, then the arcs fitted in turn (the last is the whole pass). The first is the filter's
-# final answer over the whole pass; the others fit a leading part of the pass first, whose state
-# propagated back amplifies the filter's error far less (docs/method.md, "Batch smoother").
-STARTS = ((1.0,), (0.5, 1.0), (0.25, 0.5, 1.0), (0.75, 1.0))
-MIN_LEADING_ARC = 10  # steps: a re-start's first arc is at least this long
+# The re-start of fit_pass: arc continuation. The first arc is the leading eighth of the pass
+# (at least MIN_LEADING_ARC steps), started from the filter's state there propagated back to t0;
+# each later arc adds an eighth, started from the previous arc's solution, up to the whole pass.
+# Propagated back over a short arc the filter's error is amplified far less than over the whole
+# pass, and each arc's minimum lies close to the next one's (docs/method.md, "Batch smoother").
+CONTINUATION_ARCS = 8
+MIN_LEADING_ARC = 10  # steps
+
+
+def continuation_arcs(steps: int) -> list[int]:
+    """The arc lengths (numbers of leading steps) of the re-start, increasing, ending at ``steps``."""
+    arcs = {max(MIN_LEADING_ARC, int(round(k * steps / CONTINUATION_ARCS))) for k in range(1, CONTINUATION_ARCS + 1)}
+    return sorted(m for m in arcs if m <= steps) or [steps]
 
 
 @dataclass(frozen=True)
@@ -128,7 +135,7 @@ class PassFit:
     """The smoother's answer for a pass: ``fit`` is the accepted fit (or, when none is, the
     one of lowest chi-square); ``accepted`` whether its chi-square passed the test;
     ``limit`` the test's chi-square limit (inf when the test is off); ``starts`` the
-    number of starts tried."""
+    number of starts tried (1, or 2 with the re-start)."""
 
     fit: SmootherResult
     accepted: bool
@@ -151,11 +158,13 @@ def fit_pass(z, dts, x0_prior, P0, filter_x, J_start, names, fixed, mu, R, R_mea
     The fit from the filter's final state propagated back to t0 can land in a distant
     local minimum: over a long arc the back-propagation amplifies the filter's small
     final error into kilometres. So when that fit's cost fails the test
-    (:func:`chi2_limit`), the other :data:`STARTS` are tried in turn, each fitting a
-    leading part of the pass first (from the filter's state there propagated back) and
-    then the whole pass from that solution; the first that passes is the answer. With
-    ``alpha`` 0 only the first start is tried and it is always accepted (the smoother as
-    it was before the test). Uses only the measurements and the filter's own estimates.
+    (:func:`chi2_limit`), it re-starts by arc continuation (:func:`continuation_arcs`):
+    the leading eighth of the pass from the filter's state there propagated back, then
+    each longer arc from the previous arc's solution, up to the whole pass. The first fit
+    that passes is the answer; when none does, ``accepted`` is False and ``fit`` is the
+    one of lower chi-square. With ``alpha`` 0 only the first fit is made and it is always
+    accepted (the smoother as it was before the test). Uses only the measurements and the
+    filter's own estimates.
 
     Parameters
     ----------
@@ -164,23 +173,22 @@ def fit_pass(z, dts, x0_prior, P0, filter_x, J_start, names, fixed, mu, R, R_mea
     """
     K = len(dts)
     limit = chi2_limit(K, len(J_start), alpha)
+    starts = [[K]] if alpha <= 0 else [[K], continuation_arcs(K)]
     best, tried = None, 0
-    for arcs in STARTS if alpha > 0 else STARTS[:1]:
-        if arcs[0] * K < MIN_LEADING_ARC and len(arcs) > 1:
-            continue  # too short to determine J: the normal equations would be singular
+    for arcs in starts:
+        if tried and len(arcs) == 1:
+            break  # the pass is too short for a continuation: nothing else to try
         tried += 1
-        m = int(round(arcs[0] * K))
-        x0 = back_propagate(filter_x[m], J_start, names, fixed, dts[:m], mu, R, substeps)
+        x0 = back_propagate(filter_x[arcs[0]], J_start, names, fixed, dts[:arcs[0]], mu, R, substeps)
         J = np.asarray(J_start, float)
         try:
-            for fraction in arcs:
-                m = int(round(fraction * K))
+            for m in arcs:
                 fit = smooth(z[:m], dts[:m], x0_prior, P0, x0, J, names, fixed, mu, R, R_meas, substeps)
                 x0, J = fit.x0, fit.J
         except np.linalg.LinAlgError:
-            if len(arcs) == 1:
+            if tried == 1:
                 raise
-            continue  # a leading arc whose normal equations are singular: this start fails
+            break  # a leading arc whose normal equations are singular: the re-start fails
         if best is None or not np.isfinite(best.cost) or fit.cost < best.cost:
             best = fit
         if fit.cost <= limit:

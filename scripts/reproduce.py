@@ -100,6 +100,9 @@ ARM_LABELS["iplf+elements+smoother"] = ("the default pipeline before the smoothe
 ARM_LABELS["iplf+elements+smoother-test"] = ("the default pipeline: those onboard stages, then the batch smoother (the ground "
                                              "answer), re-started when its fit fails the chi-square test and kept only "
                                              "when a fit passes it")
+ARM_LABELS["gate6"] = ("onboard stages with the close-approach gate at 6 relative-position sigmas instead of 3 (bank "
+                       "and augmented filter)")
+ARM_LABELS["gate6+smoother-test"] = "the default pipeline with the close-approach gate at 6 sigmas instead of 3"
 ARM_LABELS["grid10"] = "the earlier default pipeline on a 10 x 10 (J2, J3) grid instead of 20 x 20"
 ARM_LABELS["grid10-default"] = "the default pipeline on a 10 x 10 (J2, J3) grid instead of 20 x 20"
 FILTER_ARMS = ("ukf-alpha0.01", "ekf", "robust+gate")  # the UKF-against-EKF study: only the filter differs
@@ -141,6 +144,11 @@ def arm_scenarios(name: str) -> dict[str, Scenario]:
                                                   "estimator.smoother": True}),
         "iplf+elements+smoother-test": edited(base, **{"ukf.update_iterations": 2, "estimator.handover.coordinates": "elements",
                                                        "estimator.smoother": True, "estimator.smoother_test_alpha": 1e-3}),
+        "gate6": edited(base, **{"ukf.update_iterations": 2, "estimator.handover.coordinates": "elements",
+                                 "ukf.close_approach_gate": 6.0}),
+        "gate6+smoother-test": edited(base, **{"ukf.update_iterations": 2, "estimator.handover.coordinates": "elements",
+                                               "ukf.close_approach_gate": 6.0, "estimator.smoother": True,
+                                               "estimator.smoother_test_alpha": 1e-3}),
         **({"grid10": edited(base, **{"estimator.smoother": True, "mmae.grids.J2.count": 10, "mmae.grids.J3.count": 10}),
             "grid10-default": edited(default, **{"estimator.smoother": True, "mmae.grids.J2.count": 10,
                                                  "mmae.grids.J3.count": 10})}
@@ -508,6 +516,27 @@ def smoother_test_decision(runs: dict) -> tuple[bool, list[str]]:
         adopt &= ra >= rb and ca <= cb
         rows.append(f"`{name}` converged {pct(ra)} against {pct(rb)} ({t['b_only']} trials gained, {t['a_only']} lost; "
                     f"exact McNemar p {t['p']:.2g}), catastrophic {ca} against {cb}")
+    return adopt, rows
+
+
+def gate6_decision(runs: dict) -> tuple[bool, list[str]]:
+    """The rule for the close-approach gate at 6 sigmas (docs/method.md, "Close-approach
+    gate"), fixed before its run: on every preset the pipeline with it converges on at least
+    as many trials as with the gate at 3, its onboard stages have no more crlb5 failures, and
+    their ANEES/12 is in [0.85, 1.15] or closer to 1."""
+    adopt, rows = True, []
+    for name in PRESETS:
+        R = runs[name]
+        arms = ("gate6+smoother-test", "iplf+elements+smoother-test", "gate6", "iplf+elements")
+        if any(arm not in R for arm in arms):
+            return False, []
+        ra, rb, t, _ = _versus(R, arms[0], arms[1])
+        (va, fa), (vb, fb) = (onboard_consistency(R[arm]["results"]["summary"]) for arm in arms[2:])
+        ok_anees = (va is not None and 0.85 <= va <= 1.15) or _closer_to_one(va, vb)
+        adopt &= ra >= rb and fa <= fb and ok_anees
+        rows.append(f"`{name}` converged {pct(ra)} against {pct(rb)} ({t['b_only']} trials gained, {t['a_only']} lost; "
+                    f"exact McNemar p {t['p']:.2g}), onboard crlb5 failures {fa} against {fb}, ANEES/12 {fnum(va)} "
+                    f"against {fnum(vb)}")
     return adopt, rows
 
 

@@ -14,7 +14,7 @@ from liaison.estimate import FilterConfig, estimate
 from liaison.measurements import range_rangerate
 from liaison.scenario import Scenario, get_preset
 from liaison.simulate import initial_true_state, simulate, trial_rng
-from liaison.smoother import STARTS, back_propagate, chi2_limit, fit_pass, smooth
+from liaison.smoother import back_propagate, chi2_limit, continuation_arcs, fit_pass, smooth
 from liaison.variational import gravity, measurement_jacobian, trajectory_sensitivities
 
 VESTA = get_preset("vesta-j2j3")
@@ -160,6 +160,13 @@ def test_chi2_limit_is_the_upper_quantile_of_the_fit_cost():
     assert chi2_limit(100, 1, 0.0) == np.inf
 
 
+def test_continuation_arcs_grow_by_eighths_from_a_leading_arc_of_at_least_ten_steps():
+    assert continuation_arcs(200) == [25, 50, 75, 100, 125, 150, 175, 200]
+    assert continuation_arcs(100) == [12, 25, 38, 50, 62, 75, 88, 100]
+    assert continuation_arcs(40) == [10, 15, 20, 25, 30, 35, 40]
+    assert continuation_arcs(6) == [6]
+
+
 def test_fit_pass_without_the_test_is_the_single_fit_from_the_final_state():
     s = _short("vesta-j2", steps=40)
     sim = simulate(s, trial_rng(5, 0))
@@ -193,7 +200,7 @@ def test_fit_pass_restarts_from_a_leading_arc_when_the_first_fit_fails_the_test(
     assert first.cost > limit  # the premise: from this start the single fit misses the minimum
     found = fit_pass(range_rangerate(X), dts, x0, P0, filter_x, np.array([J2]), ["J2"], {"J3": 0.0}, MU, RADIUS, R, 2,
                      alpha=1e-3)
-    assert found.accepted and found.starts >= 2 and found.fit.cost <= found.limit == pytest.approx(limit)
+    assert found.accepted and found.starts == 2 and found.fit.cost <= found.limit == pytest.approx(limit)
     assert abs(found.fit.J[0] - J2) < 1e-3 * found.fit.sigma_J[0]
 
 
@@ -208,7 +215,7 @@ def test_no_start_passing_the_test_leaves_the_filter_answer_as_the_pipeline_answ
     z = truth_z + 3.0 * (sim.z - truth_z)
     res = estimate(sim.t[1:], z, sim.x0_est, sim.P0, cfg)
     st = res.stages["smoother"]
-    assert not st["accepted"] and st["starts"] == len(STARTS) and st["chi2"] > st["chi2_limit"]
+    assert not st["accepted"] and st["starts"] == 2 and st["chi2"] > st["chi2_limit"]
     onboard = res.stages["handover" if "handover" in res.stages else "bank"]["J"]
     np.testing.assert_array_equal(res.J_final, onboard)
     assert not np.array_equal(res.J_final, st["J"])
