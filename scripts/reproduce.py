@@ -452,6 +452,12 @@ def study_evidence(runs: dict) -> list[str]:
                    "on every preset the default pipeline's convergence not lower at p < 0.05, no more onboard crlb5 "
                    "failures, and the onboard ANEES/12 in [0.85, 1.15] or closer to 1) the pair is "
                    + ("**adopted**: it is the default of this report." if adopt else "**not adopted**."))
+    adopt, rows = gate6_decision(runs)
+    if rows:
+        out.append("- **A wider close-approach gate** (6 relative-position sigmas instead of 3, bank and augmented "
+                   "filter): " + "; ".join(rows) + ". By the rule fixed before this run (on every preset the pipeline "
+                   "converging on at least as many trials, no more onboard crlb5 failures, and the onboard ANEES/12 in "
+                   "[0.85, 1.15] or closer to 1) it is " + ("**adopted**." if adopt else "**not adopted**: the gate stays at 3."))
     adopt, rows = smoother_test_decision(runs)
     if rows:
         out.append("- **The smoother's chi-square test** (`estimator.smoother_test_alpha = 1e-3`: a fit whose chi-square "
@@ -523,20 +529,32 @@ def gate6_decision(runs: dict) -> tuple[bool, list[str]]:
     """The rule for the close-approach gate at 6 sigmas (docs/method.md, "Close-approach
     gate"), fixed before its run: on every preset the pipeline with it converges on at least
     as many trials as with the gate at 3, its onboard stages have no more crlb5 failures, and
-    their ANEES/12 is in [0.85, 1.15] or closer to 1."""
-    adopt, rows = True, []
+    their ANEES/12 is in [0.85, 1.15] or closer to 1.
+    The presets run in turn; once the onboard clauses fail on one, the rule cannot be met and
+    the others' arms are not run (the rows say so)."""
+    adopt, rows, complete = True, [], True
     for name in PRESETS:
         R = runs[name]
-        arms = ("gate6+smoother-test", "iplf+elements+smoother-test", "gate6", "iplf+elements")
-        if any(arm not in R for arm in arms):
-            return False, []
-        ra, rb, t, _ = _versus(R, arms[0], arms[1])
-        (va, fa), (vb, fb) = (onboard_consistency(R[arm]["results"]["summary"]) for arm in arms[2:])
+        if "gate6" not in R or "iplf+elements" not in R:
+            rows.append(f"`{name}` not run (the rule had already failed on another preset)")
+            complete = False
+            continue
+        (va, fa), (vb, fb) = (onboard_consistency(R[arm]["results"]["summary"]) for arm in ("gate6", "iplf+elements"))
         ok_anees = (va is not None and 0.85 <= va <= 1.15) or _closer_to_one(va, vb)
-        adopt &= ra >= rb and fa <= fb and ok_anees
-        rows.append(f"`{name}` converged {pct(ra)} against {pct(rb)} ({t['b_only']} trials gained, {t['a_only']} lost; "
-                    f"exact McNemar p {t['p']:.2g}), onboard crlb5 failures {fa} against {fb}, ANEES/12 {fnum(va)} "
-                    f"against {fnum(vb)}")
+        adopt &= fa <= fb and ok_anees
+        row = (f"onboard converged {pct(R['gate6']['results']['summary']['criteria']['converged']['rate'])} against "
+               f"{pct(R['iplf+elements']['results']['summary']['criteria']['converged']['rate'])}, onboard crlb5 failures "
+               f"{fa} against {fb}, ANEES/12 {fnum(va)} against {fnum(vb)}")
+        if "gate6+smoother-test" in R and DEFAULT_ARM in R:
+            ra, rb, t, _ = _versus(R, "gate6+smoother-test", DEFAULT_ARM)
+            adopt &= ra >= rb
+            row = (f"converged {pct(ra)} against {pct(rb)} ({t['b_only']} trials gained, {t['a_only']} lost; exact "
+                   f"McNemar p {t['p']:.2g}), " + row)
+        else:
+            complete = False
+        rows.append(f"`{name}` " + row)
+    if not complete and adopt:
+        return False, []  # arms missing and the rule not yet failed: no verdict
     return adopt, rows
 
 
