@@ -1,14 +1,23 @@
-"""The paper's Figures 1 and 2 as data: the J2/J3 gravitational field and the map of alpha.
+"""The paper's Figures 1 and 2 as data: the gravitational field and the map of alpha.
 
-Figure 1 ("Gravitational field from J2") is the acceleration magnitude with the zonal
-terms exaggerated to make the asymmetry visible; Figure 2 ("Map of alpha") is, without
-exaggeration, the relative strength (Hill 2007)
+Figure 1 ("Gravitational field from J2") is the acceleration magnitude with the
+non-central terms exaggerated to make the asymmetry visible; Figure 2 ("Map of alpha")
+is, without exaggeration, the relative strength (Hill 2007)
 
-    alpha_j(x, y, z) = |a_j| / sum_i |a_i|,   i over {two-body, J2, J3},
+    alpha_j(x, y, z) = |a_j| / sum_i |a_i|,   i over {two-body, J2, J3, (22)},
 
-evaluated on a square grid in one coordinate plane of the body frame. All
-accelerations come from :func:`liaison.dynamics.acceleration`, vectorised over the
-grid. Units: km, km/s^2.
+evaluated on a square grid in one coordinate plane. The paper's field is zonal (J2, J3);
+a rotating, triaxial body adds the degree-2 tesseral term "22" (C22 and S22 together,
+unnormalised, docs/method.md "A rotating body"), which joins the sum only when C22 or
+S22 is non-zero. All accelerations come from :func:`liaison.dynamics.acceleration`,
+vectorised over the grid. Units: km, km/s^2.
+
+Frame: the grid is fixed in the inertial frame (z along the spin axis) at the moment
+the body has turned by W = ``angle_deg`` (W = W0 + omega t): a body-fixed point r_b is
+drawn at Rz(W) r_b, so the maps are those of the body-fixed frame turned by W about z.
+At W = 0 (the default) the two frames coincide and the maps are the body-fixed ones. A
+zonal field is symmetric about z, so with C22 = S22 = 0 the angle changes nothing and
+is not applied (the output is exactly the zonal one).
 
 Grid layout: ``axis1`` and ``axis2`` are the two in-plane coordinates (``"xz"``: x and
 z, ``"xy"``: x and y, ``"yz"``: y and z; the third coordinate is 0). Every map is a
@@ -45,7 +54,7 @@ def _check_number(name: str, value, *, positive: bool = False, above: float | No
     return value
 
 
-def _check_args(mu, radius, J2, J3, plane, extent_radii, n, exaggeration):
+def _check_args(mu, radius, J2, J3, plane, extent_radii, n, exaggeration, C22, S22, angle_deg):
     """Validated arguments of :func:`field_maps` (ValueError naming the bad one)."""
     if plane not in PLANES:
         raise ValueError(f"plane must be one of {sorted(PLANES)}, got {plane!r}")
@@ -54,7 +63,8 @@ def _check_args(mu, radius, J2, J3, plane, extent_radii, n, exaggeration):
     return (_check_number("mu", mu, positive=True), _check_number("radius", radius, positive=True),
             _check_number("J2", J2), _check_number("J3", J3), plane,
             _check_number("extent_radii", extent_radii, above=1.0), int(n),
-            _check_number("exaggeration", exaggeration, nonnegative=True))
+            _check_number("exaggeration", exaggeration, nonnegative=True),
+            _check_number("C22", C22), _check_number("S22", S22), _check_number("angle_deg", angle_deg))
 
 
 def grid_points(plane: str, extent: float, n: int):
@@ -78,22 +88,37 @@ def grid_points(plane: str, extent: float, n: int):
     return axis, r
 
 
-def contributions(r, mu, radius, J2, J3):
-    """Two-body, J2 and J3 accelerations at ``r``.
+def contributions(r, mu, radius, J2, J3, C22=0.0, S22=0.0):
+    """Two-body, J2, J3 and degree-2 tesseral accelerations at body-fixed ``r``.
 
     Parameters
     ----------
-    r : (..., 3) km, nonzero;  mu km^3/s^2;  radius km;  J2, J3 dimensionless
+    r : (..., 3) km, body-fixed, nonzero;  mu km^3/s^2;  radius km (reference radius)
+    J2, J3, C22, S22 : dimensionless, unnormalised
 
     Returns
     -------
-    a_tb, a_j2, a_j3 : (..., 3) km/s^2. The zonal terms are linear in J, so each is
-    J times the unit-coefficient difference acceleration(J=1) - acceleration(J=0).
+    a_tb, a_j2, a_j3, a_22 : (..., 3) km/s^2, body-fixed. The zonal terms are linear in J,
+    so each is J times the unit-coefficient difference acceleration(J=1) -
+    acceleration(J=0); the tesseral term (C22 and S22 together) is
+    acceleration(C22, S22) - acceleration(0, 0), and exactly zero when both are 0.
     """
     a_tb = acceleration(r, mu, radius, 0.0, 0.0)
     a_j2 = J2 * (acceleration(r, mu, radius, 1.0, 0.0) - a_tb)
     a_j3 = J3 * (acceleration(r, mu, radius, 0.0, 1.0) - a_tb)
-    return a_tb, a_j2, a_j3
+    if C22 == 0.0 and S22 == 0.0:
+        a_22 = np.zeros_like(a_tb)
+    else:
+        a_22 = acceleration(r, mu, radius, 0.0, 0.0, C22, S22) - a_tb
+    return a_tb, a_j2, a_j3, a_22
+
+
+def to_body_frame(r, angle_deg: float):
+    """Inertial positions (..., 3) km to the body-fixed frame turned by ``angle_deg`` about
+    z: r_b = Rz(-W) r, W in degrees."""
+    w = math.radians(angle_deg)
+    c, s = math.cos(w), math.sin(w)
+    return np.stack([c * r[..., 0] + s * r[..., 1], -s * r[..., 0] + c * r[..., 1], r[..., 2]], axis=-1)
 
 
 def _masked(values: np.ndarray, inside: np.ndarray) -> list:
@@ -104,43 +129,60 @@ def _masked(values: np.ndarray, inside: np.ndarray) -> list:
 
 
 def field_maps(mu, radius, J2, J3, plane: str = "xz", extent_radii: float = 3.0,
-               n: int = 101, exaggeration: float = 1.0) -> dict:
+               n: int = 101, exaggeration: float = 1.0, C22: float = 0.0, S22: float = 0.0,
+               angle_deg: float = 0.0) -> dict:
     """Acceleration and alpha maps on an ``n x n`` grid (paper's Figures 1 and 2).
 
     Parameters
     ----------
     mu : km^3/s^2 (> 0);  radius : km (> 0), reference radius and mask radius
-    J2, J3 : dimensionless zonal coefficients (finite)
-    plane : "xz" (default, the paper's view), "xy" or "yz"
+    J2, J3 : dimensionless zonal coefficients, unnormalised (finite)
+    plane : "xz" (default, the paper's view), "xy" (the equator) or "yz"
     extent_radii : grid half-width in body radii (> 1)
     n : points per axis, 11..401 (odd n puts a grid line through the origin)
-    exaggeration : factor on J2 and J3 in ``g_total`` only (>= 0)
+    exaggeration : factor on the non-central terms (J2, J3 and the tesseral one) in
+        ``g_total`` only (>= 0)
+    C22, S22 : dimensionless degree-2 tesseral coefficients, unnormalised, at ``radius``
+        (finite; default 0, the paper's zonal body)
+    angle_deg : W, degrees (finite): the body's rotation angle W0 + omega t. The maps are
+        drawn in the inertial frame with the body turned by W about z (module docstring);
+        W = 0 is the body-fixed frame. Applied only when C22 or S22 is non-zero.
 
     Returns
     -------
     JSON-ready dict:
     ``plane``, ``axis1`` and ``axis2`` ((n,) km), ``radius`` (km), ``exaggeration``;
-    ``g_total``: |a_two-body + exaggeration (a_J2 + a_J3)|, km/s^2;
+    ``g_total``: |a_two-body + exaggeration (a_J2 + a_J3 + a_22)|, km/s^2;
     ``g_J2``, ``g_J3``: |a_J2|, |a_J3| (not exaggerated), km/s^2;
-    ``alpha_two_body``, ``alpha_J2``, ``alpha_J3``: |a_j| / (|a_tb| + |a_J2| + |a_J3|)
-    (not exaggerated, they sum to 1). Maps are n rows x n columns (row = axis2),
-    ``None`` inside the body.
+    ``alpha_two_body``, ``alpha_J2``, ``alpha_J3``: |a_j| / (|a_tb| + |a_J2| + |a_J3|
+    [+ |a_22|]) (not exaggerated, they sum to 1). When C22 or S22 is non-zero, also
+    ``angle_deg``, ``g_22`` (|a_22|, km/s^2) and ``alpha_22``; otherwise the output is
+    exactly the zonal one, without these keys. Maps are n rows x n columns
+    (row = axis2), ``None`` inside the body.
 
     Raises
     ------
     ValueError naming the argument if one is invalid.
     """
-    mu, radius, J2, J3, plane, extent_radii, n, exaggeration = _check_args(
-        mu, radius, J2, J3, plane, extent_radii, n, exaggeration)
+    mu, radius, J2, J3, plane, extent_radii, n, exaggeration, C22, S22, angle_deg = _check_args(
+        mu, radius, J2, J3, plane, extent_radii, n, exaggeration, C22, S22, angle_deg)
+    tesseral = C22 != 0.0 or S22 != 0.0
     axis, r = grid_points(plane, extent_radii * radius, n)
     dist = np.linalg.norm(r, axis=-1)
     inside = dist < radius
     r_eval = np.where(inside[..., None], [radius, 0.0, 0.0], r)  # finite values to mask later
-    a_tb, a_j2, a_j3 = contributions(r_eval, mu, radius, J2, J3)
+    if tesseral:  # magnitudes do not change under the rotation: only the points move
+        r_eval = to_body_frame(r_eval, angle_deg)
+    a_tb, a_j2, a_j3, a_22 = contributions(r_eval, mu, radius, J2, J3, C22, S22)
     g_tb, g_j2, g_j3 = (np.linalg.norm(a, axis=-1) for a in (a_tb, a_j2, a_j3))
-    g_total = np.linalg.norm(a_tb + exaggeration * (a_j2 + a_j3), axis=-1)
-    total = g_tb + g_j2 + g_j3
-    return {
+    if tesseral:
+        g_22 = np.linalg.norm(a_22, axis=-1)
+        g_total = np.linalg.norm(a_tb + exaggeration * (a_j2 + a_j3 + a_22), axis=-1)
+        total = g_tb + g_j2 + g_j3 + g_22
+    else:
+        g_total = np.linalg.norm(a_tb + exaggeration * (a_j2 + a_j3), axis=-1)
+        total = g_tb + g_j2 + g_j3
+    out = {
         "plane": plane,
         "axis1": axis.tolist(),
         "axis2": axis.tolist(),
@@ -153,3 +195,6 @@ def field_maps(mu, radius, J2, J3, plane: str = "xz", extent_radii: float = 3.0,
         "alpha_J2": _masked(g_j2 / total, inside),
         "alpha_J3": _masked(g_j3 / total, inside),
     }
+    if tesseral:
+        out.update(angle_deg=angle_deg, g_22=_masked(g_22, inside), alpha_22=_masked(g_22 / total, inside))
+    return out
