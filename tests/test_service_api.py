@@ -111,6 +111,56 @@ def test_body_field_maps(svc):
     assert bad.status_code == 422 and bad.json()["detail"][0]["field"] == "n"
     assert c.get("/api/bodies/field", params={"plane": "ab"}).status_code == 422
     assert c.get("/api/bodies/field", params={"mu": "nan"}).status_code == 422
+    assert "alpha_22" not in d and "g_22" not in d  # a zonal body: the paper's maps
+
+
+def test_body_field_maps_tesseral(svc):
+    """C22, S22 and angle_deg reach the engine through the real HTTP stack: the answer is
+    field_maps' own, and bad values get a 422 naming their query parameter."""
+    from liaison.bodies import VESTA
+    from liaison.fields import field_maps
+    from liaison.scenario import ILLUSTRATIVE_VESTA_C22, ILLUSTRATIVE_VESTA_S22
+
+    _, c = svc
+    params = {"n": 21, "plane": "xy", "C22": ILLUSTRATIVE_VESTA_C22, "S22": ILLUSTRATIVE_VESTA_S22, "angle_deg": 30}
+    r = c.get("/api/bodies/field", params=params)
+    assert r.status_code == 200, r.text
+    d = r.json()
+    assert d == json.loads(json.dumps(field_maps(VESTA.mu, VESTA.radius, VESTA.J2, VESTA.J3, plane="xy", n=21,
+                                                 C22=ILLUSTRATIVE_VESTA_C22, S22=ILLUSTRATIVE_VESTA_S22,
+                                                 angle_deg=30.0)))
+    assert d["angle_deg"] == 30.0 and len(d["alpha_22"]) == 21
+    turned = c.get("/api/bodies/field", params={**params, "angle_deg": 75}).json()
+    assert turned["g_total"] != d["g_total"]
+    for field, value, words in (("C22", "2", "less than or equal to 1"), ("S22", "x", "valid number"),
+                                ("C22", "nan", "finite number"), ("angle_deg", "400", "less than or equal to 360")):
+        bad = c.get("/api/bodies/field", params={**params, field: value})
+        assert bad.status_code == 422, (field, value)
+        item = bad.json()["detail"][0]
+        assert item["field"] == field and words in item["msg"] and field in bad.json()["message"], item
+
+
+def test_body_list(svc):
+    """The body page's list: the paper's bodies, the rotating presets' bodies and Dawn's
+    solutions, each with C22, S22, omega, W0 and where its values come from."""
+    from liaison.bodies import VESTA_DAWN
+    from liaison.scenario import ILLUSTRATIVE_VESTA_C22, ILLUSTRATIVE_VESTA_S22, get_preset
+
+    _, c = svc
+    r = c.get("/api/bodies")
+    assert r.status_code == 200, r.text
+    bodies = {b["key"]: b for b in r.json()}
+    assert {"vesta", "ceres", "vesta-mismatch", "vesta-dawn", "ceres-dawn"} <= set(bodies)
+    for b in bodies.values():
+        assert set(b["body"]) == {"name", "mu", "radius", "J2", "J3", "C22", "S22", "omega", "W0"} and b["source"]
+    assert bodies["vesta"]["body"]["C22"] == 0.0 and "Table 1" in bodies["vesta"]["source"]
+    mismatch = bodies["vesta-mismatch"]
+    assert mismatch["body"] == {**get_preset("vesta-mismatch").body.model_dump(), "name": "Vesta (vesta-mismatch)"}
+    assert (mismatch["body"]["C22"], mismatch["body"]["S22"]) == (ILLUSTRATIVE_VESTA_C22, ILLUSTRATIVE_VESTA_S22)
+    assert "illustrative" in mismatch["source"] and "not Dawn's" in mismatch["source"]
+    dawn = bodies["vesta-dawn"]
+    assert dawn["body"]["C22"] is None and dawn["body"]["omega"] == VESTA_DAWN.omega and "VESTA20H" in dawn["source"]
+    assert "/api/bodies" in c.get("/openapi.json").json()["paths"]
 
 
 # --- scenarios -------------------------------------------------------------------------------

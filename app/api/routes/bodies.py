@@ -8,29 +8,80 @@ from fastapi import APIRouter, Query
 from fastapi.concurrency import run_in_threadpool
 from fastapi.exceptions import RequestValidationError
 
-from liaison.bodies import VESTA
+from liaison.bodies import CERES, CERES_DAWN, VESTA, VESTA_DAWN, Body
+from liaison.scenario import PRESET_NAMES, get_preset
 
 router = APIRouter(prefix="/api/bodies", tags=["bodies"])
 N_CAP = 201  # points per axis served here (the engine allows up to 401)
+ANGLE_DOC = ("the body's rotation angle W = W0 + omega t, deg: the maps are drawn in the inertial frame with the body "
+             "turned by W (0: the body-fixed frame)")
+
+
+def _finite(**kw):
+    """A float Query whose NaN and infinity are refused by its own field name."""
+    return Query(allow_inf_nan=False, **kw)
+
+
+BODY_KEYS = ("name", "mu", "radius", "J2", "J3", "C22", "S22", "omega", "W0")
+_PAPER = ("The paper's Table 1 as printed (AAS 26-685): unnormalised J2 and J3 at the mean radius; a zonal body "
+          "(C22 = S22 = 0) fixed in inertial space.")
+_CERES = " Its J2 (0.011851) is Dawn's normalised -C20; the unnormalised J2 is 0.026499 (docs/method.md, \"Values\")."
+_DAWN = ("from Dawn's {sol} ({ref}): GM, the unnormalised J2 at the fit's {radius:g} km reference radius and the "
+         "spin rate. J3, C22 and S22 are not given (null): we found no published value we could cite "
+         "(docs/method.md, \"Values\"); the body page draws them as 0 until you enter your own.")
+
+
+def _entry(key: str, body: Body, source: str, W0: float = 0.0) -> dict[str, Any]:
+    values = {k: getattr(body, k) for k in BODY_KEYS if k != "W0"}
+    return {"key": key, "body": {**values, "W0": W0}, "source": source}
+
+
+def body_list() -> list[dict[str, Any]]:
+    """The bodies the body page offers: the paper's two, each preset's body that turns or is
+    triaxial (its values and their source in the preset's description), and Dawn's two
+    solutions (``None`` where no value is taken from them)."""
+    out = [_entry("vesta", VESTA, _PAPER), _entry("ceres", CERES, _PAPER + _CERES)]
+    for name in PRESET_NAMES:
+        preset = get_preset(name)
+        b = preset.body
+        if b.C22 or b.S22 or b.omega:
+            out.append({"key": name, "body": {"name": f"{b.name} ({name})", **b.model_dump(exclude={"name"})},
+                        "source": f"Preset {name}: {preset.description}"})
+    out.append(_entry("vesta-dawn", VESTA_DAWN, "Vesta " + _DAWN.format(
+        sol="VESTA20H", ref="Konopliv et al. 2014", radius=VESTA_DAWN.radius)))
+    out.append(_entry("ceres-dawn", CERES_DAWN, "Ceres " + _DAWN.format(
+        sol="CERES18D", ref="Konopliv et al. 2018", radius=CERES_DAWN.radius)))
+    return out
+
+
+@router.get("")
+def list_bodies() -> list[dict[str, Any]]:
+    """Bodies for the field maps: ``[{key, body: {name, mu km^3/s^2, radius km, J2, J3, C22, S22
+    (unnormalised, null where not given), omega rad/s, W0 rad}, source}]``."""
+    return body_list()
 
 
 @router.get("/field")
 async def body_field(
-    mu: Annotated[float, Query(ge=1e-9, le=1e12, description="km^3/s^2")] = VESTA.mu,
-    radius: Annotated[float, Query(ge=1e-3, le=1e6, description="reference radius, km")] = VESTA.radius,
-    J2: Annotated[float, Query(ge=-1, le=1)] = VESTA.J2,
-    J3: Annotated[float, Query(ge=-1, le=1)] = VESTA.J3,
+    mu: Annotated[float, _finite(ge=1e-9, le=1e12, description="km^3/s^2")] = VESTA.mu,
+    radius: Annotated[float, _finite(ge=1e-3, le=1e6, description="reference radius, km")] = VESTA.radius,
+    J2: Annotated[float, _finite(ge=-1, le=1)] = VESTA.J2,
+    J3: Annotated[float, _finite(ge=-1, le=1)] = VESTA.J3,
     plane: Annotated[Literal["xz", "xy", "yz"], Query()] = "xz",
-    extent_radii: Annotated[float, Query(gt=1, le=100, description="half-width in body radii")] = 3.0,
+    extent_radii: Annotated[float, _finite(gt=1, le=100, description="half-width in body radii")] = 3.0,
     n: Annotated[int, Query(ge=11, le=N_CAP, description="points per axis")] = 101,
-    exaggeration: Annotated[float, Query(ge=0, le=1e6, description="factor on J2, J3 in g_total")] = 1.0,
+    exaggeration: Annotated[float, _finite(ge=0, le=1e6, description="on non-central terms, g_total")] = 1.0,
+    C22: Annotated[float, _finite(ge=-1, le=1, description="degree-2 tesseral C22, unnormalised")] = 0.0,
+    S22: Annotated[float, _finite(ge=-1, le=1, description="degree-2 tesseral S22, unnormalised")] = 0.0,
+    angle_deg: Annotated[float, _finite(ge=-360, le=360, description=ANGLE_DOC)] = 0.0,
 ) -> dict[str, Any]:
-    """``liaison.fields.field_maps(...)``: |a| maps and alpha fractions on an n x n grid (km, km/s^2)."""
+    """``liaison.fields.field_maps(...)``: |a| maps and alpha fractions on an n x n grid (km, km/s^2);
+    with C22 or S22 non-zero also ``g_22``, ``alpha_22`` and ``angle_deg``."""
     from liaison.fields import field_maps
 
     try:
         return await run_in_threadpool(field_maps, mu, radius, J2, J3, plane=plane, extent_radii=extent_radii,
-                                       n=n, exaggeration=exaggeration)
+                                       n=n, exaggeration=exaggeration, C22=C22, S22=S22, angle_deg=angle_deg)
     except ValueError as exc:  # the Query bounds above name their field; this is what they cannot see
         raise RequestValidationError([{"type": "value_error", "loc": ("query",), "msg": str(exc),
                                        "input": None}]) from None
