@@ -310,3 +310,74 @@ def test_body_page(page, service):
     page.guard.allowed.clear()
     assert "must be greater than or equal to 11" in page.text_content("#err-b-n")
     assert not page.is_hidden("#page-error")
+
+
+def _plotted_z(page, plot_id):
+    """The z grid of a plot's first trace as a float array (NaN for the masked body)."""
+    import numpy as np
+
+    z = page.evaluate(f"Array.from(document.getElementById('{plot_id}').data[0].z, r => Array.from(r))")
+    return np.array([[np.nan if v is None else v for v in row] for row in z], float)
+
+
+def test_body_page_rotating_field(page, service):
+    """A triaxial body on the body page: the tesseral maps appear with C22, S22 from the
+    bodies list (and the hint says where they come from), turning the body by 90 degrees
+    turns the drawn equatorial map by 90 degrees on the grid, a C22 typed in changes the
+    maps, a bad C22 is refused beside its input, and a zonal body has no tesseral maps."""
+    import numpy as np
+
+    page.goto(service.base + "/body")
+    page.wait_for_function("document.getElementById('plot-field-alpha-J2')?.data")
+    assert page.input_value("#b-C22") == "0" and page.query_selector("#plot-field-alpha-22") is None
+    assert "Table 1" in page.text_content("#b-source")
+    # the rotating preset's body: its illustrative C22, S22 and Dawn's spin
+    page.select_option("#b-body", "vesta-mismatch")
+    page.wait_for_function("document.getElementById('plot-field-alpha-22')?.data &&"
+                           " document.getElementById('plot-field-g22')?.data")
+    assert page.input_value("#b-C22") == "0.003" and page.input_value("#b-S22") == "0.0005"
+    source = page.text_content("#b-source")
+    assert "illustrative" in source and "not Dawn's" in source and "VESTA20H" in source
+    assert "period 5.342 h" in page.text_content("#b-angle-info")
+    assert_plots_ok(plot_report(page), 6)
+    # the equator at W = 0 and at W = 90 degrees: M90[j, i] = M0[n-1-i, j]
+    page.select_option("#b-plane", "xy")
+    page.fill("#b-n", "41")
+    page.click("#field-form button[type=submit]")
+    page.wait_for_function("document.getElementById('plot-field-g').data[0].z.length === 41")
+    g0, a0 = _plotted_z(page, "plot-field-g"), _plotted_z(page, "plot-field-alpha-22")
+    shot(page, "body-vesta-c22-equator")
+    page.fill("#b-angle_deg", "90")  # a range input: fill sets it and fires input and change
+    page.wait_for_function("document.getElementById('plot-field-g').layout.title.text.includes('W = 90')")
+    assert "t = 1.336 h after W₀" in page.text_content("#b-angle-info")
+    g90, a90 = _plotted_z(page, "plot-field-g"), _plotted_z(page, "plot-field-alpha-22")
+    np.testing.assert_allclose(g90, g0[::-1, :].T, rtol=1e-12, equal_nan=True)
+    np.testing.assert_allclose(a90, a0[::-1, :].T, rtol=1e-12, equal_nan=True)
+    assert np.nanmax(np.abs(g90 - g0)) > 1e-3 * np.nanmax(g0)
+    shot(page, "body-vesta-c22-turned")
+    # a C22 of one's own: the body becomes custom and the tesseral share grows
+    page.fill("#b-C22", "0.01")
+    assert page.input_value("#b-body") == "" and "your own" in page.text_content("#b-source")
+    page.click("#field-form button[type=submit]")
+    page.wait_for_function("document.getElementById('plot-field-g').layout.title.text.includes('custom body')")
+    assert np.nanmax(_plotted_z(page, "plot-field-alpha-22")) > 2 * np.nanmax(a90)
+    card = page.locator('[data-figure="field-alpha-22"]')
+    with page.expect_download() as dl:
+        card.locator(".fig-bar button", has_text="CSV").click()
+    rows = Path(dl.value.path()).read_text().splitlines()
+    assert rows[0].startswith("trace,index,x (km),y (km),z") and len(rows) >= 1 + 41 * 41
+    with page.expect_download() as dl:
+        card.locator(".fig-bar button", has_text="PNG").click()
+    assert Path(dl.value.path()).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # a bad C22: the API's message beside the input
+    page.fill("#b-C22", "2")
+    page.guard.allowed.append("status of 422")
+    page.click("#field-form button[type=submit]")
+    page.wait_for_function("document.getElementById('err-b-C22').textContent.length > 0")
+    page.guard.allowed.clear()
+    assert "less than or equal to 1" in page.text_content("#err-b-C22")
+    # back to the paper's zonal Vesta: no tesseral maps
+    page.select_option("#b-body", "vesta")
+    page.wait_for_function("!document.getElementById('plot-field-alpha-22') &&"
+                           " document.getElementById('plot-field-g').layout.title.text.includes('J₂ and J₃ exaggerated')")
+    assert page.query_selector("#plot-field-g22") is None and page.input_value("#b-C22") == "0"

@@ -1,5 +1,6 @@
-// Body page: the paper's Figures 1 and 2 (gravity field with exaggerated zonal terms and
-// the maps of alpha), computed by the engine for any body and grid.
+// Body page: the paper's Figures 1 and 2 (gravity field with exaggerated non-central terms
+// and the maps of alpha), computed by the engine for any body and grid; a rotating, triaxial
+// body adds the degree-2 tesseral term (C22, S22), drawn at the body's rotation angle W.
 import { $, el, api, fmt, showError, figure, baseLayout, axis, plainMessage } from "/static/common.js";
 
 const main = document.getElementById("main");
@@ -10,10 +11,13 @@ const FIELDS = [
   ["radius", "Reference radius (km)", "261.385"],
   ["J2", "J₂", "0.031779"],
   ["J3", "J₃", "-0.00331055"],
+  ["C22", "C₂₂ (unnormalised)", "0"],
+  ["S22", "S₂₂ (unnormalised)", "0"],
   ["extent_radii", "Half-width (body radii)", "3"],
   ["n", "Grid points per axis", "101"],
-  ["exaggeration", "Exaggeration of J₂, J₃ in Figure 1", "50"],
+  ["exaggeration", "Exaggeration of J₂, J₃, C₂₂, S₂₂ in Figure 1", "50"],
 ];
+const DEG = 180 / Math.PI;
 
 const form = el("form", { id: "field-form", class: "job-form", novalidate: true },
   el("fieldset", {},
@@ -26,39 +30,69 @@ const form = el("form", { id: "field-form", class: "job-form", novalidate: true 
         el("div", { class: "err", id: `err-b-${k}` }))),
       el("div", { class: "field" }, el("label", { for: "b-plane", text: "Plane" }),
         el("select", { id: "b-plane", name: "plane" }, ...["xz", "xy", "yz"].map((p) => el("option", { value: p, text: `${p[0]}–${p[1]} plane` }))),
-        el("div", { class: "err", id: "err-b-plane" }))),
+        el("div", { class: "err", id: "err-b-plane" })),
+      el("div", { class: "field" }, el("label", { for: "b-angle_deg", text: "Rotation angle W (deg)" }),
+        el("input", { id: "b-angle_deg", name: "angle_deg", type: "range", min: "0", max: "360", step: "1", value: "0", style: "width: 100%" }),
+        el("div", { id: "b-angle-info", class: "muted", style: "font-size: 0.78rem" }),
+        el("div", { class: "err", id: "err-b-angle_deg" }))),
+    el("p", { id: "b-source", class: "hint" }),
     el("div", { class: "form-actions" }, el("button", { class: "primary", type: "submit", text: "Compute maps" }), el("span", { id: "field-info", class: "muted" }))));
 
 main.append(
   el("h1", { text: "Gravity field and α maps of a body" }),
-  el("p", { class: "hint", text: "Figure 1 of the paper shows the acceleration magnitude with the zonal terms exaggerated so the asymmetry is visible; Figure 2 shows α_j = |a_j| / Σ|a_i| (two-body, J₂, J₃) without exaggeration. The engine computes both on a grid in one plane of the body frame; the body itself is masked." }),
+  el("p", { class: "hint", text: "Figure 1 of the paper shows the acceleration magnitude with the zonal terms exaggerated so the asymmetry is visible; Figure 2 shows α_j = |a_j| / Σ|a_i| (two-body, J₂, J₃) without exaggeration. The engine computes both on a grid in one plane; the body itself is masked. A real asteroid turns and is triaxial: its degree-2 tesseral term (C₂₂, S₂₂, unnormalised at the reference radius) joins the sum and gets its own α map. The maps are drawn in the inertial frame (z along the spin axis) with the body turned by W = W₀ + ω t; at W = 0 this is the body-fixed frame, and a zonal field looks the same at every W. In the x–y plane a dotted line marks the body's x axis (its prime meridian)." }),
   el("div", { id: "page-error", class: "banner error hidden", role: "alert" }),
   el("section", { class: "card" }, form),
   el("div", { class: "figs", id: "body-figs" }));
 
-const bodies = new Map();
+const bodies = new Map();                     // key -> {key, body: {name, mu, …, omega, W0}, source}
 async function loadBodies() {
   try {
-    for (const { name } of await api("/api/presets")) {          // [{name, body, ...}]
-      const s = await api(`/api/presets/${encodeURIComponent(name)}`);  // a scenario
-      if (!bodies.has(s.body.name)) bodies.set(s.body.name, s.body);
-    }
+    for (const b of await api("/api/bodies")) bodies.set(b.key, b);
     const sel = $("#b-body");
-    for (const name of bodies.keys()) sel.append(el("option", { value: name, text: name }));
-    if (bodies.has("Vesta")) { sel.value = "Vesta"; useBody("Vesta"); }
+    for (const [key, b] of bodies) sel.append(el("option", { value: key, text: b.body.name }));
+    if (bodies.has("vesta")) { sel.value = "vesta"; useBody("vesta"); }
   } catch (e) { showError($("#page-error"), e); }
 }
-function useBody(name) {
-  const b = bodies.get(name);
-  if (!b) return;
-  for (const k of ["mu", "radius", "J2", "J3"]) $(`#b-${k}`).value = String(b[k]);
+function useBody(key) {
+  const entry = bodies.get(key);
+  showSource(entry);
+  if (!entry) return;
+  const b = entry.body;
+  for (const k of ["mu", "radius", "J2", "J3", "C22", "S22"]) $(`#b-${k}`).value = String(b[k] ?? 0);  // null: no value given
+  $("#b-angle_deg").value = String((((b.W0 || 0) * DEG) % 360 + 360) % 360);
+  angleInfo();
+}
+function showSource(entry) {
+  $("#b-source").textContent = entry ? `Values: ${entry.source}` : "Values: your own (custom body).";
+}
+// W = W0 + ω t: with the selected body's spin, the angle is also a time since its prime meridian was at W0
+function angleInfo() {
+  const W = Number($("#b-angle_deg").value);
+  const entry = bodies.get($("#b-body").value);
+  const omega = entry ? entry.body.omega : 0, W0 = entry ? (entry.body.W0 || 0) * DEG : 0;
+  let text = `W = ${W}°` + (W === 0 ? " (body-fixed frame)" : "");
+  if (omega > 0) {
+    const period = 360 / (omega * DEG);            // s
+    const t = ((((W - W0) % 360) + 360) % 360) / (omega * DEG);
+    text += `, t = ${fmt(t / 3600, 4)} h after W₀ (period ${fmt(period / 3600, 4)} h)`;
+  }
+  $("#b-angle-info").textContent = text;
 }
 $("#b-body").addEventListener("change", (e) => { useBody(e.target.value); compute(); });
+for (const k of ["mu", "radius", "J2", "J3", "C22", "S22"]) {   // an edited value is no longer the listed body's
+  $(`#b-${k}`).addEventListener("input", () => { $("#b-body").value = ""; showSource(null); angleInfo(); });
+}
+$("#b-angle_deg").addEventListener("input", angleInfo);
+$("#b-angle_deg").addEventListener("change", () => compute());
 
 const figs = {};
 function fig(id, title, cls = "square") {
   if (!figs[id]) figs[id] = figure($("#body-figs"), { id, title, cls });
   return figs[id];
+}
+function dropFig(id) {                       // a map the current body does not have (the tesseral ones)
+  if (figs[id]) { Plotly.purge(figs[id].gd); figs[id].card.remove(); delete figs[id]; }
 }
 
 async function compute(ev) {
@@ -69,6 +103,7 @@ async function compute(ev) {
   const q = new URLSearchParams();
   for (const [k] of FIELDS) q.set(k, $(`#b-${k}`).value.trim());
   q.set("plane", $("#b-plane").value);
+  q.set("angle_deg", $("#b-angle_deg").value);
   let d;
   $("#field-info").textContent = "computing…";
   try {
@@ -84,10 +119,16 @@ async function compute(ev) {
     showError($("#page-error"), e);
     return;
   }
-  const name = $("#b-body").value || "custom body";
+  const name = bodies.get($("#b-body").value)?.body.name || "custom body";
   const [a1, a2] = d.plane.split("");
   const R = d.radius;
+  const tesseral = Boolean(d.alpha_22);
+  const W = d.angle_deg ?? 0;
   const circle = [{ type: "circle", xref: "x", yref: "y", x0: -R, x1: R, y0: -R, y1: R, fillcolor: "#cdbf9e", line: { color: "#6b5d43", width: 1 } }];
+  if (tesseral && d.plane === "xy") {          // the body's x axis (prime meridian), turned by W
+    const c = Math.cos(W / DEG), s = Math.sin(W / DEG);
+    circle.push({ type: "line", xref: "x", yref: "y", x0: -R * c, y0: -R * s, x1: R * c, y1: R * s, line: { color: "#6b5d43", width: 2, dash: "dot" } });
+  }
   const lay = (title) => baseLayout(title, {
     xaxis: axis(`${a1} (km)`, { constrain: "domain" }), yaxis: axis(`${a2} (km)`, { scaleanchor: "x", constrain: "domain" }),
     shapes: circle, margin: { l: 70, r: 20, t: 44, b: 50 },
@@ -95,25 +136,30 @@ async function compute(ev) {
   const ex = d.exaggeration ?? Number($("#b-exaggeration").value);
   const base = { x: d.axis1, y: d.axis2, hoverongaps: false };
   const bodyTrace = { name: `${name} (R = ${fmt(R)} km)`, x: [null], y: [null], mode: "markers", marker: { symbol: "circle", size: 12, color: "#cdbf9e", line: { color: "#6b5d43", width: 1 } } };
-  $("#field-info").textContent = `${d.axis1.length} × ${d.axis2.length} grid, ${d.plane} plane`;
+  const atW = `, W = ${fmt(W)}°`;              // the tesseral titles are short: the angle must stay visible
+  $("#field-info").textContent = `${d.axis1.length} × ${d.axis2.length} grid, ${d.plane} plane` + (tesseral ? `, inertial frame at W = ${fmt(W)}°` : "");
 
   fig("field-g", "Gravity field").plot([
     { ...base, type: "contour", name: "|g|", showlegend: true, z: d.g_total, colorscale: "Viridis", ncontours: 30, contours: { coloring: "heatmap" }, line: { width: 0.5 }, colorbar: { title: { text: "|g| (km/s²)", side: "right" }, exponentformat: "e" } },
     bodyTrace,
-  ], lay(`Figure 1: gravitational acceleration |g| around ${name}, J₂ and J₃ exaggerated ×${fmt(ex)}`));
+  ], lay(tesseral ? `Figure 1: |g| around ${name}, J₂, J₃, C₂₂, S₂₂ ×${fmt(ex)}${atW}`
+    : `Figure 1: gravitational acceleration |g| around ${name}, J₂ and J₃ exaggerated ×${fmt(ex)}`));
 
-  for (const [id, key, label] of [["alpha-J2", "alpha_J2", "J₂"], ["alpha-J3", "alpha_J3", "J₃"]]) {
-    if (!d[key]) continue;
+  for (const [id, key, label] of [["alpha-J2", "alpha_J2", "J₂"], ["alpha-J3", "alpha_J3", "J₃"], ["alpha-22", "alpha_22", "C₂₂, S₂₂"]]) {
+    if (!d[key]) { dropFig(`field-${id}`); continue; }
     fig(`field-${id}`, `alpha ${label}`).plot([
       { ...base, type: "heatmap", name: `α of ${label}`, showlegend: true, z: d[key], colorscale: "Jet", colorbar: { title: { text: `α (${label}), dimensionless`, side: "right" }, exponentformat: "e" } },
       bodyTrace,
-    ], lay(`Figure 2: α map, relative strength of the ${label} acceleration around ${name}`));
+    ], lay(tesseral ? `Figure 2: α of ${label} around ${name}${atW}`
+      : `Figure 2: α map, relative strength of the ${label} acceleration around ${name}`));
   }
-  if (d.g_J2) {
-    fig("field-gJ2", "J2 acceleration").plot([
-      { ...base, type: "heatmap", name: "|a_J2|", showlegend: true, z: d.g_J2, colorscale: "Cividis", colorbar: { title: { text: "|a_J₂| (km/s²)", side: "right" }, exponentformat: "e" } },
+  for (const [id, key, label, trace] of [["gJ2", "g_J2", "J₂", "|a_J2|"], ["g22", "g_22", "C₂₂, S₂₂", "|a_22|"]]) {
+    if (!d[key]) { dropFig(`field-${id}`); continue; }
+    fig(`field-${id}`, `${label} acceleration`).plot([
+      { ...base, type: "heatmap", name: trace, showlegend: true, z: d[key], colorscale: "Cividis", colorbar: { title: { text: `${trace} (km/s²)`, side: "right" }, exponentformat: "e" } },
       bodyTrace,
-    ], lay(`Magnitude of the J₂ perturbing acceleration around ${name} (not exaggerated)`));
+    ], lay(tesseral ? `|a| of the ${label} term around ${name} (not exaggerated)${atW}`
+      : `Magnitude of the ${label} perturbing acceleration around ${name} (not exaggerated)`));
   }
 }
 
