@@ -4,8 +4,9 @@ A :class:`Scenario` holds everything one Monte Carlo study needs: the body, both
 orbits, the initial covariance P0, the process-noise spectral density, the measurement
 noise R, the UKF parameters, the MMAE grids and Psi threshold, the duration, which
 coefficients the truth contains (the zonal J2, J3 and, for a rotating body, the tesseral
-C22, S22) and which are estimated (J2, J3: the filters are zonal), the trial count and the
-seed. Every field has a unit and a default; bad values raise a pydantic
+C22, S22) and which are estimated (``estimator.estimate``: by default the grid's J2, J3;
+coefficients off the grid, C22 and S22 among them, with a prior in ``estimator.priors``),
+the trial count and the seed. Every field has a unit and a default; bad values raise a pydantic
 ``ValidationError`` naming the field.
 
 How the paper's Table 2 is read
@@ -38,9 +39,10 @@ from pydantic_core import InitErrorDetails, PydanticCustomError
 from liaison.bodies import CERES, VESTA, VESTA_DAWN
 from liaison.orbits import orbital_period
 
-COEFFICIENTS = ("J2", "J3")  # the coefficients the filters model and can estimate
-TESSERAL = ("C22", "S22")  # truth-only for now: the filters' model is zonal (issue 12)
+COEFFICIENTS = ("J2", "J3")  # the zonal coefficients: the ones a bank grid can hold
+TESSERAL = ("C22", "S22")  # degree-2 tesseral terms: estimated in the augmented state only (issue 12)
 TRUTH_COEFFICIENTS = COEFFICIENTS + TESSERAL  # what the truth model can contain
+ESTIMABLE = TRUTH_COEFFICIENTS  # what estimator.estimate can list (canonical order)
 DEFAULT_BUDGET_HYPOTHESIS_STEPS = 500_000_000  # trials x hypotheses x steps (check_budget)
 DEFAULT_BUDGET_WORK = 1_000_000_000  # trials x hypotheses x steps x propagator substeps (check_resources)
 DEFAULT_BUDGET_MEMORY_BYTES = 4 * 2**30  # estimated peak memory of one trial, bytes
@@ -240,9 +242,10 @@ class MMAESpec(_Strict):
             raise ValueError("at least one coefficient grid is needed")
         tesseral = sorted(set(grids) & set(TESSERAL))
         if tesseral:
-            raise ValueError(f"{', '.join(tesseral)} cannot be estimated yet: the filters' model is zonal "
-                             f"({', '.join(COEFFICIENTS)}); list {', '.join(tesseral)} in truth_coefficients to "
-                             "put it in the truth only")
+            raise ValueError(f"{', '.join(tesseral)} cannot be on the grid: the bank runs over "
+                             f"{', '.join(COEFFICIENTS)} only; estimate {', '.join(tesseral)} in the augmented state "
+                             f"(list it in estimator.estimate and give estimator.priors.{tesseral[0]}), or list it in "
+                             "truth_coefficients to put it in the truth only")
         unknown = set(grids) - set(COEFFICIENTS)
         if unknown:
             raise ValueError(f"unknown coefficient(s) {sorted(unknown)}; known: {list(COEFFICIENTS)}")
@@ -297,10 +300,30 @@ class HandoverSpec(_Strict):
 
 
 
+class PriorSpec(_Strict):
+    """Gaussian prior of an estimated coefficient that is not on the bank's grid: the
+    bank's model holds it at ``mean``; at the hand-over it enters the augmented state
+    with this mean and ``sigma``, uncorrelated (docs/method.md, "Estimating C22 and S22")."""
+
+    mean: float = Field(ge=-1, le=1, description="prior mean, unnormalised, at body.radius")
+    sigma: float = Field(gt=0, le=1, description="prior standard deviation, unnormalised")
+
+
 class EstimatorSpec(_Strict):
     """The estimation pipeline after (or instead of) the bank: ``handover`` is "none"
     (the paper: the bank runs to the end) or a :class:`HandoverSpec`; ``smoother`` adds
-    the batch smoother after the pass."""
+    the batch smoother after the pass. ``estimate`` lists the estimated coefficients
+    (null: the grid's keys, the paper's case); those not on the grid need a prior in
+    ``priors`` and are estimated by the hand-over filter (checked in
+    :class:`Scenario`, which knows the grid and the body)."""
+
+    estimate: list[Literal["J2", "J3", "C22", "S22"]] | None = Field(
+        None, description="the estimated coefficients (null: the grid's keys). Every grid coefficient must be "
+        "listed; a listed coefficient that is not on the grid (C22, S22, or a zonal one) needs a prior in "
+        "estimator.priors, stays at its prior mean in the bank and is estimated in the augmented state from the "
+        "hand-over on")
+    priors: dict[Literal["J2", "J3", "C22", "S22"], PriorSpec] = Field(
+        {}, description="prior mean and sigma of each estimated coefficient that is not on the grid")
 
     filter: Literal["ukf", "ekf"] = Field(
         "ukf", description="the filter of the bank and of the augmented stage: the unscented filter (the paper), "
@@ -342,7 +365,7 @@ class ConvergenceSpec(_Strict):
     """
 
     window_fraction: float = Field(0.2, gt=0, le=1)
-    J_rel_tolerance: dict[Literal["J2", "J3"], float] = Field({"J2": 0.01, "J3": 0.10})
+    J_rel_tolerance: dict[Literal["J2", "J3", "C22", "S22"], float] = Field({"J2": 0.01, "J3": 0.10})
     state_sigma_bound: float = Field(3.0, gt=0)
 
     @field_validator("J_rel_tolerance")
@@ -371,7 +394,7 @@ class Scenario(_Strict):
     steps: WholeNumber = Field(100, ge=1, le=100_000, description="filter steps (measurements after t0)")
     truth_coefficients: list[Literal["J2", "J3", "C22", "S22"]] = Field(
         ["J2"], description="terms of the truth model (its values: body.J2, J3, C22, S22); C22 and S22 turn "
-        "with the body (body.omega, body.W0) and are truth only: the filters' model is zonal")
+        "with the body (body.omega, body.W0); the filters' model has them only when estimator.estimate lists them")
     propagator_substeps: WholeNumber = Field(
         2, ge=1, le=100,
         description="RKN8 substeps per filter step; 2 keeps the integration error (3e-11 km per step) below "
@@ -391,13 +414,73 @@ class Scenario(_Strict):
                                f"(radius {self.body.radius:.6g} km)", orbit.model_dump())
         if len(set(self.truth_coefficients)) != len(self.truth_coefficients):
             raise _located("Scenario", ("truth_coefficients",), "duplicate entries", self.truth_coefficients)
+        self._check_estimated_set()
         return self
+
+    def _check_estimated_set(self) -> None:
+        """The explicit estimated set (``estimator.estimate``) against the grid, the priors,
+        the body and the pipeline; each error names the field to change."""
+        est, grid = self.estimator.estimate, list(self.mmae.grids)
+        priors = self.estimator.priors
+        if est is None:
+            if priors:
+                name = sorted(priors)[0]
+                raise _located("Scenario", ("estimator", "priors", name),
+                               f"{name} has a prior but estimator.estimate is not set: list the estimated "
+                               f"coefficients there (the grid's {', '.join(grid)} and {name})", priors[name].model_dump())
+            return
+        if len(set(est)) != len(est):
+            raise _located("Scenario", ("estimator", "estimate"), "duplicate entries", est)
+        for name in grid:
+            if name not in est:
+                raise _located("Scenario", ("estimator", "estimate"),
+                               f"{name} has a grid (mmae.grids.{name}) but is not estimated: list it in "
+                               "estimator.estimate, or remove its grid", est)
+        for name in priors:
+            if name in grid:
+                raise _located("Scenario", ("estimator", "priors", name),
+                               f"{name} is on the grid (mmae.grids.{name}), whose span is its prior: remove its "
+                               "entry from estimator.priors", priors[name].model_dump())
+            if name not in est:
+                raise _located("Scenario", ("estimator", "priors", name),
+                               f"{name} has a prior but is not estimated: list it in estimator.estimate or remove "
+                               "the prior", priors[name].model_dump())
+        extra = [name for name in est if name not in grid]
+        for name in extra:
+            if name not in priors:
+                raise _located("Scenario", ("estimator", "priors"),
+                               f"{name} is estimated but not on the grid: give its prior mean and sigma in "
+                               f"estimator.priors.{name} (the bank holds it at the mean, the hand-over filter "
+                               "starts from both)", dict(priors))
+        if not extra:
+            return
+        tesseral = [name for name in extra if name in TESSERAL]
+        if tesseral and self.body.omega == 0.0:
+            raise _located("Scenario", ("estimator", "estimate"),
+                           f"estimating {', '.join(tesseral)} needs a rotating body (body.omega != 0): the "
+                           "tesseral terms are estimated in the field that turns with the body", est)
+        if self.estimator.handover == "none":
+            raise _located("Scenario", ("estimator", "handover"),
+                           f"{', '.join(extra)} {'is' if len(extra) == 1 else 'are'} estimated off the grid, in the "
+                           "augmented state of the hand-over filter: estimator.handover cannot be 'none'", "none")
+        if tesseral and self.estimator.filter == "ekf":
+            raise _located("Scenario", ("estimator", "filter"),
+                           f"estimating {', '.join(tesseral)} needs filter 'ukf': the EKF's transition matrix "
+                           "models a zonal field", "ekf")
 
     # --- derived quantities -----------------------------------------------------
     @property
     def estimated(self) -> list[str]:
-        """Names of the estimated coefficients, in canonical order."""
-        return list(self.mmae.grids)
+        """Names of the estimated coefficients in the filters' state order: the grid's
+        (canonical order J2, J3), then the off-grid ones of ``estimator.estimate``
+        (canonical order J2, J3, C22, S22)."""
+        return list(self.mmae.grids) + self.estimated_off_grid
+
+    @property
+    def estimated_off_grid(self) -> list[str]:
+        """Estimated coefficients that are not on the grid (each has a prior), canonical order."""
+        est = self.estimator.estimate or []
+        return [name for name in ESTIMABLE if name in est and name not in self.mmae.grids]
 
     @property
     def hypothesis_count(self) -> int:
@@ -414,8 +497,10 @@ class Scenario(_Strict):
         return self.duration_periods * self.period_s / self.steps
 
     def true_coefficients(self) -> dict[str, float]:
-        """Truth-model J values (the coefficients a filter can estimate); terms absent from the truth are 0."""
-        return {c: (getattr(self.body, c) if c in self.truth_coefficients else 0.0) for c in COEFFICIENTS}
+        """Truth-model values of the zonal J2, J3 and of every estimated coefficient (so C22
+        and S22 when estimated); terms absent from the truth are 0."""
+        names = [c for c in ESTIMABLE if c in COEFFICIENTS or c in self.estimated]
+        return {c: (getattr(self.body, c) if c in self.truth_coefficients else 0.0) for c in names}
 
     def true_field(self) -> dict[str, float]:
         """Every truth-model coefficient, J2, J3, C22 and S22 (unnormalised, at
@@ -423,9 +508,20 @@ class Scenario(_Strict):
         return {c: (getattr(self.body, c) if c in self.truth_coefficients else 0.0) for c in TRUTH_COEFFICIENTS}
 
     def filter_fixed_coefficients(self) -> dict[str, float]:
-        """Non-estimated coefficients the filter uses: the truth value (known a priori)."""
+        """Non-estimated zonal coefficients the filter uses: the truth value (known a priori).
+        A tesseral term the filter does not estimate is absent from its model (0)."""
         truth = self.true_coefficients()
         return {c: truth[c] for c in COEFFICIENTS if c not in self.estimated}
+
+    def prior_of(self, name: str) -> tuple[float, float]:
+        """(mean, sigma) of an off-grid estimated coefficient (``estimator.priors``)."""
+        p = self.estimator.priors[name]
+        return float(p.mean), float(p.sigma)
+
+    @property
+    def filter_rotates(self) -> bool:
+        """Whether the filters' model contains C22 or S22, so turns with the body."""
+        return any(c in TESSERAL for c in self.estimated)
 
     def hypothesis_steps(self, trials: int | None = None) -> int:
         """Compute size, trials x hypotheses x steps."""

@@ -162,7 +162,7 @@ def test_a_grid_cannot_estimate_a_tesseral_coefficient(name):
     payload = get_preset("vesta-mismatch").model_dump()
     payload["mmae"]["grids"][name] = {"min": 1e-4, "max": 1e-2, "count": 5}
     msg = _errors(payload)
-    assert msg.startswith("mmae.grids:") and f"{name} cannot be estimated yet" in msg and "truth_coefficients" in msg
+    assert msg.startswith("mmae.grids:") and f"{name} cannot be on the grid" in msg and "truth_coefficients" in msg
 
 
 def test_truth_coefficients_take_the_tesseral_terms_and_the_body_its_spin():
