@@ -1,4 +1,5 @@
-"""Compiled hot-path kernels (Numba): the RKN8 step (zonal, and rotating with C22/S22), and the bank step.
+"""Compiled hot-path kernels (Numba): the RKN8 step (zonal, and rotating with C22/S22), and the bank step
+(zonal, and rotating: :func:`bank_step_rotating`, for a filter whose model has C22/S22).
 
 Numba is an optional accelerator. :func:`liaison.dynamics.propagate_components` uses
 the RKN8 kernel when Numba imports and ``LIAISON_NUMBA=0`` is not set; otherwise it runs
@@ -443,19 +444,14 @@ def _gaussian_loglik2(e, S):
     return -0.5 * (maha + np.log(det) + 2.0 * np.log(2.0 * np.pi))
 
 
-def _bank_step(x, P, J2, J3, z, dt, mu, R, Q, Rm, spread, w, extra, substeps, A2, C, B, BBAR):
-    """One unscented predict + update of every hypothesis, compiled (same sums as liaison.ukf).
+def _bank_posterior(mr, mv, ok, z, Q, Rm, w, extra):
+    """The moments and the update of every hypothesis from its propagated sigma states.
 
-    x : (M, 12) km, km/s;  P : (M, 12, 12) km^2, km^2/s, km^2/s^2;  J2, J3 : (M,);
-    z : (2,) km, km/s;  dt : s;  mu : km^3/s^2;  R : km;  Q : (12, 12) as P;
-    Rm : (2, 2) km^2, km^2/s^2;  spread, w, extra : see liaison.ukf.Weights;
-    substeps, A2, C, B, BBAR : the RKN8 step (:func:`_rkn8`).
-    Returns x_pred, P_pred, x_post, P_post, z_pred (M, 2), S (M, 2, 2), innovation (M, 2),
-    loglik (M,), ok (M,) False where the Cholesky factor failed (the caller repairs those).
+    mr (3, 38 M) km, mv (3, 38 M) km/s : the propagated points of :func:`_sigma_inputs`'
+    layout;  ok (M,) : its Cholesky flags, passed through;  z, Q, Rm, w, extra : as
+    :func:`_bank_step`. Returns what :func:`_bank_step` returns.
     """
-    M = x.shape[0]
-    pr, pv, pj2, pj3, ok = _sigma_inputs(x, P, J2, J3, spread)
-    mr, mv = _rkn8(pr, pv, dt, mu, R, pj2, pj3, substeps, A2, C, B, BBAR)
+    M = mr.shape[1] // N_POINTS
     x_pred = np.empty((M, L_STATE))
     P_pred = np.empty((M, L_STATE, L_STATE))
     x_post = np.empty((M, L_STATE))
@@ -482,10 +478,42 @@ def _bank_step(x, P, J2, J3, z, dt, mu, R, Q, Rm, spread, w, extra, substeps, A2
     return x_pred, P_pred, x_post, P_post, z_pred, S, innov, loglik, ok
 
 
+def _bank_step(x, P, J2, J3, z, dt, mu, R, Q, Rm, spread, w, extra, substeps, A2, C, B, BBAR):
+    """One unscented predict + update of every hypothesis, compiled (same sums as liaison.ukf).
+
+    x : (M, 12) km, km/s;  P : (M, 12, 12) km^2, km^2/s, km^2/s^2;  J2, J3 : (M,);
+    z : (2,) km, km/s;  dt : s;  mu : km^3/s^2;  R : km;  Q : (12, 12) as P;
+    Rm : (2, 2) km^2, km^2/s^2;  spread, w, extra : see liaison.ukf.Weights;
+    substeps, A2, C, B, BBAR : the RKN8 step (:func:`_rkn8`).
+    Returns x_pred, P_pred, x_post, P_post, z_pred (M, 2), S (M, 2, 2), innovation (M, 2),
+    loglik (M,), ok (M,) False where the Cholesky factor failed (the caller repairs those).
+    """
+    pr, pv, pj2, pj3, ok = _sigma_inputs(x, P, J2, J3, spread)
+    mr, mv = _rkn8(pr, pv, dt, mu, R, pj2, pj3, substeps, A2, C, B, BBAR)
+    return _bank_posterior(mr, mv, ok, z, Q, Rm, w, extra)
+
+
+def _bank_step_rotating(x, P, J2, J3, C22, S22, z, t0, dt, mu, R, omega, W0, Q, Rm, spread, w, extra, substeps,
+                        A2, C, B, BBAR):
+    """:func:`_bank_step` in a field that turns with the body: each hypothesis' sigma states
+    propagated by :func:`_rkn8_rotating` with its own J2, J3, C22, S22 (M,) each, from the
+    absolute time t0 (s) of the step's start (omega rad/s, W0 rad). Same returns."""
+    pr, pv, pj2, pj3, ok = _sigma_inputs(x, P, J2, J3, spread)
+    n = pr.shape[1]
+    pc = np.empty(n)
+    ps = np.empty(n)
+    for p in range(n):
+        pc[p] = C22[p // N_POINTS]
+        ps[p] = S22[p // N_POINTS]
+    mr, mv = _rkn8_rotating(pr, pv, t0, dt, mu, R, pj2, pj3, pc, ps, omega, W0, substeps, A2, C, B, BBAR)
+    return _bank_posterior(mr, mv, ok, z, Q, Rm, w, extra)
+
+
 if AVAILABLE:  # compile the pieces and rebind their names before bank_step is compiled
     _jit = numba.njit(cache=True, error_model="numpy")
     _inl = numba.njit(cache=True, error_model="numpy", inline="always")  # inlined into the caller
     _rkn8 = rkn8
+    _rkn8_rotating = rkn8_rotating
     _cholesky_lower = _inl(_cholesky_lower)
     _range_rangerate = _inl(_range_rangerate)
     _correlation_cholesky = _inl(_correlation_cholesky)
@@ -499,6 +527,8 @@ if AVAILABLE:  # compile the pieces and rebind their names before bank_step is c
     _kalman_gain = _inl(_kalman_gain)
     _joseph_update = _inl(_joseph_update)
     _gaussian_loglik2 = _inl(_gaussian_loglik2)
+    _bank_posterior = _inl(_bank_posterior)
     bank_step = _jit(_bank_step)
+    bank_step_rotating = _jit(_bank_step_rotating)
 else:  # pragma: no cover
-    bank_step = None
+    bank_step = bank_step_rotating = None

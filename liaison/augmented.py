@@ -19,6 +19,13 @@ construction. The spread of J is floored at the grid's local spacing at the winn
 node (the bank cannot resolve J below its spacing, and its weighted spread goes to 0
 when the weights collapse), then multiplied by ``inflation``.
 
+Coefficients that are not on the grid (``estimator.estimate``, e.g. C22 and S22) join
+the state after the grid's with their prior mean and sigma, uncorrelated
+(:func:`with_off_grid_priors`; the estimator then restarts the filter from t0, see
+:func:`liaison.estimate._replay_from_t0`). Every sigma point carries its own J2, J3,
+C22, S22 through the propagation (:func:`field_columns`), in the field that turns with
+the body (``AugmentedConfig.omega``, ``W0``) from each step's start time ``t``.
+
 Units: km, km/s, s; J dimensionless. Shapes: ``L = 12 + nJ``.
 """
 
@@ -31,18 +38,22 @@ import numpy as np
 from liaison import elements, mmae, ukf
 from liaison.dynamics import propagate_components
 from liaison.measurements import range_rangerate
-from liaison.scenario import COEFFICIENTS
+from liaison.scenario import COEFFICIENTS, TRUTH_COEFFICIENTS
 
 
 @dataclass(frozen=True)
 class AugmentedConfig:
     """What the augmented filter needs. ``names``: estimated coefficients in state order
-    (columns 12..); ``fixed``: the other coefficients' known values; ``weights``: the
-    unscented weights for L = 12 + nJ."""
+    (columns 12..; J2, J3, C22, S22 may appear); ``fixed``: the other coefficients' known
+    values (a coefficient in neither is 0); ``weights``: the unscented weights for
+    L = 12 + nJ; ``omega`` rad/s and ``W0`` rad: the body's rotation
+    (:func:`liaison.dynamics.rotation_angle`), which turns C22/S22 when they are nonzero."""
 
     names: tuple[str, ...]
     fixed: dict
     weights: ukf.Weights
+    omega: float = 0.0
+    W0: float = 0.0
 
 
 def augmented_weights(n_coefficients: int, alpha: float, beta: float, kappa: float) -> ukf.Weights:
@@ -57,19 +68,46 @@ def coefficient_columns(chi: np.ndarray, config: AugmentedConfig) -> tuple[np.nd
     return tuple(cols.get(n, np.full(shape, config.fixed.get(n, 0.0))) for n in COEFFICIENTS)
 
 
-def propagate_points(chi: np.ndarray, dt: float, mu: float, radius: float, config: AugmentedConfig,
-                     substeps: int) -> np.ndarray:
-    """Propagate augmented points, each spacecraft with the point's own J (J is constant).
+def field_columns(chi: np.ndarray, config: AugmentedConfig) -> tuple[np.ndarray, ...]:
+    """(J2, J3, C22, S22) of each sigma point: chi (..., 12 + nJ) -> four (...,) arrays."""
+    shape = chi.shape[:-1]
+    cols = {name: chi[..., ukf.L_STATE + c] for c, name in enumerate(config.names)}
+    return tuple(cols.get(n, np.full(shape, config.fixed.get(n, 0.0))) for n in TRUTH_COEFFICIENTS)
 
-    chi : (M, S, 12 + nJ) km, km/s, dimensionless -> the same shape after ``dt`` s.
+
+def with_off_grid_priors(a, P, mean, sigma):
+    """The hand-over state extended by coefficients that were not on the grid.
+
+    a : (12 + nG,);  P : (12 + nG, 12 + nG);  mean, sigma : (nE,) their priors.
+    Returns a (12 + nG + nE,) and P with the new block diag(sigma^2), uncorrelated.
+    """
+    mean, sigma = np.asarray(mean, float), np.asarray(sigma, float)
+    if mean.size == 0:
+        return a, P
+    n = a.size
+    out = np.zeros((n + mean.size, n + mean.size))
+    out[:n, :n] = P
+    out[n:, n:] = np.diag(sigma ** 2)
+    return np.concatenate([a, mean]), out
+
+
+def propagate_points(chi: np.ndarray, dt: float, mu: float, radius: float, config: AugmentedConfig,
+                     substeps: int, t: float = 0.0) -> np.ndarray:
+    """Propagate augmented points, each spacecraft with the point's own coefficients (constant).
+
+    chi : (M, S, 12 + nJ) km, km/s, dimensionless -> the same shape after ``dt`` s;
+    t : s, the absolute time of the step's start (the field turns when C22 or S22 is nonzero).
     """
     M, S, L = chi.shape
-    J2, J3 = coefficient_columns(chi, config)  # (M, S)
+    J2, J3, C22, S22 = field_columns(chi, config)  # (M, S) each
+
+    def both(c):  # one value per propagated 6-state: spacecraft 1's points, then spacecraft 2's
+        return np.concatenate([c, c], axis=1).reshape(-1)
+
     sc = np.concatenate([chi[..., 0:6], chi[..., 6:12]], axis=1).reshape(-1, 6)  # (M*2S, 6)
-    j2 = np.concatenate([J2, J2], axis=1).reshape(-1)
-    j3 = np.concatenate([J3, J3], axis=1).reshape(-1)
     flat = np.ascontiguousarray(sc.T)
-    r, v = propagate_components(flat[:3], flat[3:], dt, mu, radius, j2, j3, substeps)
+    r, v = propagate_components(flat[:3], flat[3:], dt, mu, radius, both(J2), both(J3), substeps, C22=both(C22),
+                                S22=both(S22), t=t, omega=config.omega, W0=config.W0)
     moved = np.concatenate([r, v]).T.reshape(M, 2 * S, 6)
     out = chi.copy()
     out[..., 0:6], out[..., 6:12] = moved[:, :S], moved[:, S:]
@@ -233,11 +271,12 @@ def element_process_noise(a, Q, mu: float) -> np.ndarray:
     return 0.5 * (out + out.T)
 
 
-def propagate_element_points(chi, dt, mu, radius, config: AugmentedConfig, substeps: int) -> np.ndarray:
+def propagate_element_points(chi, dt, mu, radius, config: AugmentedConfig, substeps: int,
+                             t: float = 0.0) -> np.ndarray:
     """Propagate element-space augmented points (M, S, 12 + nJ): to Cartesian, the same
     RKN8 flow as :func:`propagate_points`, back to elements, each mean longitude kept
     continuous (within pi of its value plus the mean motion times dt)."""
-    moved = to_elements(propagate_points(to_cartesian(chi, mu), dt, mu, radius, config, substeps), mu)
+    moved = to_elements(propagate_points(to_cartesian(chi, mu), dt, mu, radius, config, substeps, t), mu)
     for c in LAMBDAS:
         a = chi[..., c - elements.ANGLE]
         moved[..., c] = elements.unwrap_near(moved[..., c], chi[..., c] + np.sqrt(mu / np.abs(a) ** 3) * dt)
@@ -266,7 +305,7 @@ def progressive_update(x, P, z, Rm, parts: int, iterations: int, h=range_rangera
 
 def augmented_step(a, P, dt, mu, radius, Q, Rm, z, config: AugmentedConfig, substeps: int,
                    gate: float = 0.0, nis_gate: float = 0.0, iterations: int = 0, rule: str = "cubature",
-                   parts: int = 1, coordinates: str = "cartesian"):
+                   parts: int = 1, coordinates: str = "cartesian", t: float = 0.0):
     """Predict over ``dt`` and update with ``z`` (skipped when the close-approach gate fires).
 
     Parameters
@@ -279,6 +318,7 @@ def augmented_step(a, P, dt, mu, radius, Q, Rm, z, config: AugmentedConfig, subs
       equinoctial elements instead of its position and velocity (:mod:`liaison.elements`);
       the prediction runs in elements, the measurement is h(to_cartesian(.)), and the
       gate tests the Cartesian moments
+    t : s, the absolute time of the step's start (matters when the model has C22 or S22)
 
     Returns
     -------
@@ -289,7 +329,7 @@ def augmented_step(a, P, dt, mu, radius, Q, Rm, z, config: AugmentedConfig, subs
 
     L = a.size
     if coordinates == "elements":  # Q is Cartesian at the predicted state: mapped there, after the flow
-        pred = ukf.predict(a[None], P[None], lambda chi: propagate_element_points(chi, dt, mu, radius, config, substeps),
+        pred = ukf.predict(a[None], P[None], lambda chi: propagate_element_points(chi, dt, mu, radius, config, substeps, t),
                            np.zeros((L, L)), config.weights)
         Qa = element_process_noise(pred.x[0], Q, mu)
         pred = ukf.Prediction(chi0=pred.chi0, D=pred.D, x=pred.x, P=pred.P + Qa, repairs=pred.repairs)
@@ -299,7 +339,7 @@ def augmented_step(a, P, dt, mu, radius, Q, Rm, z, config: AugmentedConfig, subs
     else:
         Qa = np.zeros((L, L))
         Qa[:12, :12] = Q
-        pred = ukf.predict(a[None], P[None], lambda chi: propagate_points(chi, dt, mu, radius, config, substeps),
+        pred = ukf.predict(a[None], P[None], lambda chi: propagate_points(chi, dt, mu, radius, config, substeps, t),
                            Qa, config.weights)
         h = range_rangerate
     if iterations > 0:

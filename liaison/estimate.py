@@ -12,10 +12,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from liaison import augmented, ekf, mmae, smoother, ukf
-from liaison.dynamics import process_noise
+from liaison import _kernels, augmented, ekf, mmae, smoother, ukf
+from liaison.dynamics import RKN_A, RKN_B, RKN_BBAR, RKN_C, process_noise, propagate_components
 from liaison.measurements import measurement_noise
-from liaison.scenario import COEFFICIENTS, Scenario
+from liaison.scenario import COEFFICIENTS, TRUTH_COEFFICIENTS, Scenario
 
 
 class Cancelled(Exception):
@@ -38,6 +38,10 @@ class FilterConfig:
     filter : "ukf" or "ekf" (:mod:`liaison.ekf`), for the bank and the augmented stage;
     update_iterations : re-linearisations of each hypothesis' measurement update over its
       own posterior (:func:`liaison.ukf.iterated_bank_update`; 0 = the filter's own update)
+    off_grid : estimated coefficients not on the grid (after the grid's in the state order);
+    prior_mean, prior_sigma : their priors (the bank's model holds them at the mean, the
+      augmented filter starts from both; docs/method.md, "Estimating C22 and S22")
+    omega : rad/s, W0 : rad, the body's rotation: it turns the model's C22/S22 when nonzero
     """
 
     mu: float
@@ -57,6 +61,11 @@ class FilterConfig:
     smoother_alpha: float = 0.0
     filter: str = "ukf"
     update_iterations: int = 0
+    off_grid: tuple[str, ...] = ()
+    prior_mean: tuple[float, ...] = ()
+    prior_sigma: tuple[float, ...] = ()
+    omega: float = 0.0
+    W0: float = 0.0
 
     @classmethod
     def from_scenario(cls, s: Scenario) -> "FilterConfig":
@@ -71,13 +80,32 @@ class FilterConfig:
             handover=None if s.estimator.handover == "none" else s.estimator.handover,
             stop_rule=None if s.mmae.stop_rule == "none" else s.mmae.stop_rule,
             smoother=s.estimator.smoother, smoother_alpha=s.estimator.smoother_test_alpha, filter=s.estimator.filter, update_iterations=s.ukf.update_iterations,
+            off_grid=tuple(s.estimated_off_grid), prior_mean=tuple(s.prior_of(n)[0] for n in s.estimated_off_grid),
+            prior_sigma=tuple(s.prior_of(n)[1] for n in s.estimated_off_grid), omega=s.body.omega, W0=s.body.W0,
         )
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """Every estimated coefficient in state order: the grid's, then the off-grid ones."""
+        return self.grid.names + self.off_grid
 
     def dynamics_coefficients(self, J: np.ndarray):
         """(N, nJ) estimated values -> (J2, J3) arrays (N,) for the dynamics model."""
         cols = {name: J[:, c] for c, name in enumerate(self.grid.names)}
         n = J.shape[0]
         return tuple(cols.get(name, np.full(n, self.fixed.get(name, 0.0))) for name in COEFFICIENTS)
+
+    def field_coefficients(self, J: np.ndarray):
+        """(N, nG) grid values -> the bank's model (J2, J3, C22, S22), four (N,) arrays: the
+        grid's columns, the off-grid coefficients at their prior mean, the fixed ones, else 0."""
+        values = {**self.fixed, **dict(zip(self.off_grid, self.prior_mean))}
+        cols = {name: J[:, c] for c, name in enumerate(self.grid.names)}
+        n = J.shape[0]
+        return tuple(cols.get(name, np.full(n, values.get(name, 0.0))) for name in TRUTH_COEFFICIENTS)
+
+    def with_priors(self, J: np.ndarray, sigma_J: np.ndarray):
+        """The bank's fused (nG,) J and sigma_J, extended by the off-grid priors: (nJ,) each."""
+        return (np.concatenate([J, self.prior_mean]), np.concatenate([sigma_J, self.prior_sigma]))
 
 
 @dataclass
@@ -97,6 +125,8 @@ class EstimateResult:
     gated_steps : steps whose measurement was skipped at a close approach;
     repairs : covariance repairs plus non-finite hypotheses dropped;
     grids : list of (step, axes) for every grid used, the initial one at step 0.
+    J_names lists every estimated coefficient, the grid's then the off-grid ones; until the
+    hand-over an off-grid coefficient's J and sigma_J are its prior mean and sigma.
     """
 
     J_names: tuple[str, ...]
@@ -146,8 +176,8 @@ def estimate(times, z, x0, P0, config: FilterConfig, t0: float = 0.0,
     bank_P = np.tile(np.asarray(P0, float), (N, 1, 1))
     log_w = mmae.uniform_log_weights(N)
     J_bank = grid.values
-    res = _start_result(K, grid, x0, P0, t0)
-    J2, J3 = config.dynamics_coefficients(J_bank)
+    res = _start_result(K, grid, x0, P0, t0, config)
+    model = config.field_coefficients(J_bank)  # (J2, J3, C22, S22) of each hypothesis
     t_prev = t0
     handed = None  # (a, P, AugmentedConfig, coordinates) once the bank has handed over
     dt_Q = None  # the step of the cached process noise Q
@@ -156,15 +186,19 @@ def estimate(times, z, x0, P0, config: FilterConfig, t0: float = 0.0,
     for k in range(1, K + 1):
         if should_stop is not None and should_stop():
             raise Cancelled(f"stopped before step {k}")
-        dt = times[k - 1] - t_prev
+        t_start = t_prev
+        dt = times[k - 1] - t_start
         t_prev = times[k - 1]
         if dt != dt_Q:
             Q, dt_Q = process_noise(dt, config.sigma_a2), dt
         if handed is not None:
-            handed = _augmented_step(res, k, times[k - 1], handed, dt, Q, z[k - 1], config, on_step)
+            handed = _augmented_step(res, k, t_start, times[k - 1], handed, dt, Q, z[k - 1], config, on_step)
             continue
-        step = bank_filter.bank_step(bank_x, bank_P, dt, J2, J3, config.mu, config.radius, Q, config.R, z[k - 1],
-                                     config.weights, config.substeps)
+        if _rotates(model):
+            step = rotating_bank_step(bank_x, bank_P, dt, t_start, model, Q, z[k - 1], config)
+        else:
+            step = bank_filter.bank_step(bank_x, bank_P, dt, model[0], model[1], config.mu, config.radius, Q,
+                                         config.R, z[k - 1], config.weights, config.substeps)
         post = step.post
         res.repairs += step.repairs
         w_prior = np.exp(log_w)
@@ -183,14 +217,15 @@ def estimate(times, z, x0, P0, config: FilterConfig, t0: float = 0.0,
                 bank_x, bank_P = _replace_nonfinite(bank_x, bank_P, w)
         x_f, P_f, J_f, sJ_f = mmae.fuse(w, bank_x, bank_P, J_bank)
         psi_k = mmae.psi(w)
-        _record(res, k, times[k - 1], x_f, P_f, J_f, sJ_f, psi_k, *_fused_innovation(w_prior, post, z[k - 1]))
+        J_all, sJ_all = config.with_priors(J_f, sJ_f)
+        _record(res, k, times[k - 1], x_f, P_f, J_all, sJ_all, psi_k, *_fused_innovation(w_prior, post, z[k - 1]))
         if config.handover is not None and augmented.handover_due(config.handover, grid, w, J_f, sJ_f,
                                                                   len(res.refine_steps)):
-            handed = _hand_over(res, k, w, bank_x, bank_P, J_bank, grid, config)
+            handed = _hand_over(res, k, w, bank_x, bank_P, J_bank, grid, config, (times, z, x0, P0, t0))
             res.final_weights = w
             if on_step is not None:
-                on_step({"step": k, "steps": K, "t": float(times[k - 1]), "psi": psi_k, "J": J_f.tolist(),
-                         "sigma_J": sJ_f.tolist(), "refined": False, "stage": "handover"})
+                on_step({"step": k, "steps": K, "t": float(times[k - 1]), "psi": psi_k, "J": J_all.tolist(),
+                         "sigma_J": sJ_all.tolist(), "refined": False, "stage": "handover"})
             continue
         held = held + 1 if psi_k >= config.psi_threshold else 0
         if res.stop_step is None and _stop_refining(config.stop_rule, held):
@@ -208,14 +243,14 @@ def estimate(times, z, x0, P0, config: FilterConfig, t0: float = 0.0,
             else:
                 bank_x = np.tile(x_f, (N, 1))
             J_bank = J_new
-            J2, J3 = config.dynamics_coefficients(J_bank)
+            model = config.field_coefficients(J_bank)
             log_w = mmae.uniform_log_weights(N)
             bank_P = np.tile(P_f, (N, 1, 1))
             res.refine_steps.append(k)
             res.grids.append((k, grid.axes))
         if on_step is not None:
             on_step({"step": k, "steps": K, "t": float(times[k - 1]), "psi": psi_k,
-                     "J": J_f.tolist(), "sigma_J": sJ_f.tolist(), "refined": bool(refined), "stage": "bank"})
+                     "J": J_all.tolist(), "sigma_J": sJ_all.tolist(), "refined": bool(refined), "stage": "bank"})
     if handed is None:
         res.final_weights = np.exp(log_w)
         res.stages["bank"] = {"J": res.J[-1].copy(), "sigma_J": res.sigma_J[-1].copy(), "step": K}
@@ -258,15 +293,20 @@ def _stop_refining(rule, held: int, grid=None, new_grid=None) -> bool:
     return max(shrink) < rule.min_shrink
 
 
-def _hand_over(res: EstimateResult, k, w, bank_x, bank_P, J_bank, grid, config: FilterConfig):
-    """Start the augmented filter from the bank at step k (:mod:`liaison.augmented`)."""
+def _hand_over(res: EstimateResult, k, w, bank_x, bank_P, J_bank, grid, config: FilterConfig, replay=None):
+    """Start the augmented filter from the bank at step k (:mod:`liaison.augmented`).
+
+    With off-grid coefficients they join the state with their priors, and the filter
+    restarts from t0 over measurements 1..k (:func:`_replay_from_t0`; ``replay`` is
+    (times, z, x0, P0, t0))."""
     rule = config.handover
     a, P, _ = augmented.initial_augmented(w, bank_x, bank_P, J_bank, grid, rule.inflation)
-    aug_config = augmented.AugmentedConfig(
-        names=grid.names, fixed=config.fixed,
-        weights=augmented.augmented_weights(len(grid.names), rule.alpha, rule.beta, rule.kappa))
+    a, P = augmented.with_off_grid_priors(a, P, config.prior_mean, config.prior_sigma)
+    aug_config = _aug_config(config, rule)
     res.handover_step = k
     res.stages["bank"] = {"J": res.J[k].copy(), "sigma_J": res.sigma_J[k].copy(), "step": k}
+    if config.off_grid:
+        return _replay_from_t0(res, k, a, P, *replay, config)
     if _in_elements(config):
         ae, Pe = augmented.cartesian_to_elements_gaussian(a, P, config.mu, aug_config.weights)
         if _finite(ae, Pe):
@@ -284,12 +324,13 @@ def _finite(a, P) -> bool:
     return bool(np.all(np.isfinite(a)) and np.all(np.isfinite(P)))
 
 
-def _augmented_step(res: EstimateResult, k, t, handed, dt, Q, z, config: FilterConfig, on_step):
-    """One step of the augmented filter; records step k like the bank does.
+def _advance(handed, k, t_start, dt, Q, z, config: FilterConfig):
+    """One predict + update of the augmented filter from t_start over dt (s), unrecorded.
 
     In elements, a step whose points leave the bound orbits (a non-finite result) is
     redone in Cartesian from the Cartesian moments of the filter's Gaussian, and the
-    filter stays Cartesian for the rest of the pass."""
+    filter stays Cartesian for the rest of the pass. Returns the new ``handed`` tuple,
+    the update (:class:`liaison.ukf.Update`), gated (bool) and the repairs."""
     a0, P0, aug_config, coordinates = handed
     rule = config.handover
 
@@ -298,7 +339,7 @@ def _augmented_step(res: EstimateResult, k, t, handed, dt, Q, z, config: FilterC
                 config.close_approach_gate, rule.nis_gate, rule.update_iterations, rule.linearisation)
         if config.filter == "ekf":
             return ekf.augmented_step(*args)
-        return augmented.augmented_step(*args, parts=rule.update_parts, coordinates=coordinates)
+        return augmented.augmented_step(*args, parts=rule.update_parts, coordinates=coordinates, t=t_start)
 
     a, P, _, post, gated, repairs = step(a0, P0, coordinates)
     if coordinates == "elements" and not _finite(a, P):
@@ -307,6 +348,13 @@ def _augmented_step(res: EstimateResult, k, t, handed, dt, Q, z, config: FilterC
         a, P, _, post, gated, repairs = step(a0, P0, coordinates)
     if not _finite(a, P):
         raise DivergenceError(f"the augmented filter produced a non-finite state at step {k}")
+    return (a, P, aug_config, coordinates), post, gated, repairs
+
+
+def _augmented_step(res: EstimateResult, k, t_start, t, handed, dt, Q, z, config: FilterConfig, on_step):
+    """One step of the augmented filter from t_start to t (s); records step k like the bank does."""
+    handed, post, gated, repairs = _advance(handed, k, t_start, dt, Q, z, config)
+    a, P, aug_config, coordinates = handed
     res.repairs += repairs
     if gated:
         res.gated_steps.append(k)
@@ -320,7 +368,49 @@ def _augmented_step(res: EstimateResult, k, t, handed, dt, Q, z, config: FilterC
     if on_step is not None:
         on_step({"step": k, "steps": res.t.size - 1, "t": float(t), "psi": None, "J": J.tolist(),
                  "sigma_J": sJ.tolist(), "refined": False, "stage": "handover"})
-    return a, P, aug_config, coordinates
+    return handed
+
+
+def _replay_from_t0(res: EstimateResult, k, a, P, times, z, x0, P0, t0, config: FilterConfig):
+    """The augmented filter restarted at t0 and run over measurements 1..k (unrecorded).
+
+    Used when coefficients off the grid join at the hand-over. The bank ran with them at
+    their prior mean, so its states carry the error of that mismatch, uncorrelated with
+    them and beyond its covariance (measured: NEES/12 of 100-1500 at the hand-over on a
+    vesta-c22 trial, against about 1 when their true values are known). Restarting from
+    the filter's own initial estimate (x0, P0), with the bank's J (a[12:], P[12:, 12:],
+    inflated) and the priors, uncorrelated with x0, gives a state at step k consistent with
+    every coefficient's uncertainty. The bank's J uses measurements 1..k again: its
+    inflation (``handover.inflation``, 3: 9 times the variance) keeps that mild.
+    Returns the ``handed`` tuple at step k.
+    """
+    rule = config.handover
+    n = a.size
+    a0 = np.concatenate([np.asarray(x0, float), a[12:]])
+    Pa = np.zeros((n, n))
+    Pa[:12, :12], Pa[12:, 12:] = P0, P[12:, 12:]
+    handed = (a0, Pa, _aug_config(config, rule), "cartesian")
+    if _in_elements(config):
+        ae, Pe = augmented.cartesian_to_elements_gaussian(a0, Pa, config.mu, handed[2].weights)
+        if _finite(ae, Pe):
+            handed = (ae, Pe, handed[2], "elements")
+    t_prev, dt_Q, Q = t0, None, None
+    for j in range(1, k + 1):
+        dt = times[j - 1] - t_prev
+        if dt != dt_Q:
+            Q, dt_Q = process_noise(dt, config.sigma_a2), dt
+        handed, _, _, repairs = _advance(handed, j, t_prev, dt, Q, z[j - 1], config)
+        res.repairs += repairs
+        t_prev = times[j - 1]
+    return handed
+
+
+def _aug_config(config: FilterConfig, rule) -> augmented.AugmentedConfig:
+    """The augmented filter's configuration: every estimated coefficient in the state."""
+    return augmented.AugmentedConfig(
+        names=config.names, fixed=config.fixed,
+        weights=augmented.augmented_weights(len(config.names), rule.alpha, rule.beta, rule.kappa),
+        omega=config.omega, W0=config.W0)
 
 
 def _check_inputs(times, z, x0, P0, t0):
@@ -356,6 +446,65 @@ def close_approach(x, P, w, gate: float) -> bool:
     rho = np.linalg.norm(x[:, 0:3] - x[:, 6:9], axis=1)
     sigma = np.sqrt(np.clip(np.trace(P_rel, axis1=1, axis2=2), 0.0, None))
     return bool(w @ (rho < gate * sigma) > 0.5)
+
+
+def _rotates(model) -> bool:
+    """Whether the bank's model (J2, J3, C22, S22) has a tesseral term, so turns with the body."""
+    return bool(np.any(model[2] != 0.0) or np.any(model[3] != 0.0))
+
+
+def rotating_bank_step(x, P, dt, t, model, Q, z, config: FilterConfig) -> ukf.BankStep:
+    """:func:`liaison.ukf.bank_step` for a bank whose model has C22/S22: the field turns.
+
+    x : (M, 12) km, km/s;  P : (M, 12, 12);  dt : s;  t : s, absolute time of the step's start;
+    model : (J2, J3, C22, S22), four (M,) arrays;  Q : (12, 12);  z : (2,) km, km/s.
+    Through the compiled :func:`liaison._kernels.bank_step_rotating` when Numba is there;
+    hypotheses whose Cholesky factor fails there (and every one without Numba) through
+    :func:`rotating_bank_step_numpy`, which repairs and counts them. UKF only.
+    """
+    if not _kernels.AVAILABLE:
+        return rotating_bank_step_numpy(x, P, dt, t, model, Q, z, config)
+    J2, J3, C22, S22 = (np.ascontiguousarray(np.broadcast_to(np.asarray(c, float), x.shape[:1])) for c in model)
+    w = config.weights
+    x_pred, P_pred, x_post, P_post, z_pred, S, e, loglik, ok = _kernels.bank_step_rotating(
+        np.ascontiguousarray(x), np.ascontiguousarray(P), J2, J3, C22, S22, np.asarray(z, float), float(t), float(dt),
+        float(config.mu), float(config.radius), float(config.omega), float(config.W0), Q, config.R, w.spread, w.w,
+        w.extra, int(config.substeps), RKN_A, RKN_C, RKN_B, RKN_BBAR)
+    repairs = 0
+    if not ok.all():
+        bad = ~ok
+        redo = rotating_bank_step_numpy(x[bad], P[bad], dt, t, (J2[bad], J3[bad], C22[bad], S22[bad]), Q, z, config)
+        x_pred[bad], P_pred[bad] = redo.x_pred, redo.P_pred
+        x_post[bad], P_post[bad], z_pred[bad], S[bad] = redo.post.x, redo.post.P, redo.post.z_pred, redo.post.S
+        e[bad], loglik[bad] = redo.post.innovation, redo.post.loglik
+        repairs = redo.repairs
+    return ukf.BankStep(x_pred=x_pred, P_pred=P_pred, repairs=repairs,
+                        post=ukf.Update(x=x_post, P=P_post, innovation=e, S=S, z_pred=z_pred, loglik=loglik))
+
+
+def rotating_bank_step_numpy(x, P, dt, t, model, Q, z, config: FilterConfig) -> ukf.BankStep:
+    """The NumPy reference of :func:`rotating_bank_step` (same arguments): the generic
+    unscented prediction (:func:`liaison.ukf.predict`) with the rotating propagator, then
+    :func:`liaison.ukf.update`."""
+    J2, J3, C22, S22 = (np.broadcast_to(np.asarray(c, float), x.shape[:1]) for c in model)
+
+    def flow(chi):  # (M, 25, 12) -> the same after dt
+        M, n_pts, _ = chi.shape
+        sc = np.concatenate([chi[..., 0:6], chi[..., 6:12]], axis=1).reshape(-1, 6)  # (M * 2 n_pts, 6)
+        flat = np.ascontiguousarray(sc.T)
+
+        def per_point(c):
+            return np.repeat(c, 2 * n_pts)
+
+        r, v = propagate_components(flat[:3], flat[3:], dt, config.mu, config.radius, per_point(J2), per_point(J3),
+                                    config.substeps, C22=per_point(C22), S22=per_point(S22), t=t, omega=config.omega,
+                                    W0=config.W0)
+        moved = np.concatenate([r, v]).T.reshape(M, 2 * n_pts, 6)
+        return np.concatenate([moved[:, :n_pts], moved[:, n_pts:]], axis=-1)
+
+    pred = ukf.predict(np.asarray(x, float), np.asarray(P, float), flow, Q, config.weights)
+    return ukf.BankStep(x_pred=pred.x, P_pred=pred.P, post=ukf.update(pred, z, config.R, Q, config.weights),
+                        repairs=pred.repairs)
 
 
 def _finite_loglik(post: ukf.Update):
@@ -405,14 +554,15 @@ def _fused_innovation(w_prior, post: ukf.Update, z):
     return float(e @ np.linalg.solve(S, e)), e
 
 
-def _start_result(K, grid: mmae.Grid, x0, P0, t0) -> EstimateResult:
-    """An :class:`EstimateResult` with preallocated per-step arrays and step 0 filled in."""
-    nJ = len(grid.names)
+def _start_result(K, grid: mmae.Grid, x0, P0, t0, config: FilterConfig) -> EstimateResult:
+    """An :class:`EstimateResult` with preallocated per-step arrays and step 0 filled in
+    (the off-grid coefficients at their prior)."""
+    nJ = len(config.names)
     w = np.full(grid.size, 1.0 / grid.size)
     J0 = w @ grid.values
-    sJ0 = np.sqrt(w @ (grid.values - J0) ** 2)
+    J0, sJ0 = config.with_priors(J0, np.sqrt(w @ (grid.values - J0) ** 2))
     res = EstimateResult(
-        J_names=grid.names, t=np.empty(K + 1), x=np.empty((K + 1, 12)), P=np.empty((K + 1, 12, 12)),
+        J_names=config.names, t=np.empty(K + 1), x=np.empty((K + 1, 12)), P=np.empty((K + 1, 12, 12)),
         J=np.empty((K + 1, nJ)), sigma_J=np.empty((K + 1, nJ)), psi=np.empty(K + 1),
         nis=np.empty(K), innovation=np.empty((K, 2)), grids=[(0, grid.axes)],
     )

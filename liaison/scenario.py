@@ -463,6 +463,10 @@ class Scenario(_Strict):
             raise _located("Scenario", ("estimator", "handover"),
                            f"{', '.join(extra)} {'is' if len(extra) == 1 else 'are'} estimated off the grid, in the "
                            "augmented state of the hand-over filter: estimator.handover cannot be 'none'", "none")
+        if self.estimator.smoother:
+            raise _located("Scenario", ("estimator", "smoother"),
+                           f"the batch smoother does not estimate off-grid coefficients ({', '.join(extra)}) yet: "
+                           "set estimator.smoother to false", True)
         if tesseral and self.estimator.filter == "ekf":
             raise _located("Scenario", ("estimator", "filter"),
                            f"estimating {', '.join(tesseral)} needs filter 'ukf': the EKF's transition matrix "

@@ -19,7 +19,7 @@ def _c22_payload(**estimator) -> dict:
     """vesta-mismatch's rotating truth with a J2-only grid, estimating J2, C22, S22."""
     d = get_preset("vesta-mismatch").model_dump(mode="json")
     d["mmae"]["grids"].pop("J3")
-    d["estimator"].update(estimate=["J2", "C22", "S22"],
+    d["estimator"].update(estimate=["J2", "C22", "S22"], smoother=False,
                           priors={"C22": {"mean": 0.0, "sigma": 5e-3}, "S22": {"mean": 0.0, "sigma": 5e-3}})
     d["estimator"].update(estimator)
     return d
@@ -65,6 +65,7 @@ def test_off_grid_coefficients_follow_the_grid_in_the_state_order():
      "estimator.priors.C22.sigma", "greater than 0"),
     ({"handover": "none"}, "estimator.handover", "cannot be 'none'"),
     ({"filter": "ekf"}, "estimator.filter", "needs filter 'ukf'"),
+    ({"smoother": True}, "estimator.smoother", "does not estimate off-grid coefficients"),
 ])
 def test_refusals_name_the_field(change, field, fragment):
     msg = _errors(_c22_payload(**change))
@@ -94,7 +95,7 @@ def test_a_tesseral_grid_points_to_the_augmented_state():
 def test_an_off_grid_zonal_coefficient_needs_no_rotation():
     d = get_preset("vesta-j2j3").model_dump()
     d["mmae"]["grids"].pop("J3")
-    d["estimator"].update(estimate=["J2", "J3"], priors={"J3": {"mean": -3e-3, "sigma": 1e-3}})
+    d["estimator"].update(estimate=["J2", "J3"], priors={"J3": {"mean": -3e-3, "sigma": 1e-3}}, smoother=False)
     s = Scenario.model_validate(d)
     assert s.estimated == ["J2", "J3"] and s.estimated_off_grid == ["J3"] and not s.filter_rotates
 

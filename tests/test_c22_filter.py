@@ -1,0 +1,193 @@
+"""The filters' model rotates (issue 12, point 3): a bank whose model has C22/S22 propagates
+in the turning field, the hand-over filter carries the off-grid coefficients in its state,
+and the paper's presets are bit-identical to the engine before this change."""
+
+import hashlib
+
+import numpy as np
+import pytest
+
+from liaison import _kernels, augmented, ukf
+from liaison.dynamics import process_noise, propagate
+from liaison.estimate import FilterConfig, estimate, rotating_bank_step, rotating_bank_step_numpy
+from liaison.montecarlo import run_trial
+from liaison.scenario import Scenario, get_preset, paper_method
+from liaison.simulate import simulate, trial_rng
+
+
+def c22_scenario(count=40, coordinates="elements", **changes) -> Scenario:
+    """vesta-mismatch's rotating truth, a J2-only grid, estimating J2, C22, S22 (no smoother)."""
+    d = get_preset("vesta-mismatch").model_dump()
+    d["mmae"]["grids"].pop("J3")
+    d["mmae"]["grids"]["J2"]["count"] = count
+    d["estimator"].update(estimate=["J2", "C22", "S22"], smoother=False,
+                          priors={"C22": {"mean": 0.0, "sigma": 5e-3}, "S22": {"mean": 0.0, "sigma": 5e-3}})
+    d["estimator"]["handover"]["coordinates"] = coordinates
+    d.update(changes)
+    return Scenario.model_validate(d)
+
+
+# --- bit-identity of the paper's presets ----------------------------------------------------------
+
+def _digest(tr) -> str:
+    h = hashlib.sha256()
+    for name in ("x_est", "P_diag", "J_est", "sigma_J", "psi", "nees", "nis", "J_final", "sigma_J_final",
+                 "crlb_sigma_J"):
+        h.update(np.ascontiguousarray(getattr(tr, name), dtype=float).tobytes())
+    return h.hexdigest()
+
+
+def _short(name: str, method: str) -> Scenario:
+    d = get_preset(name).model_dump()
+    d["steps"] = {"ceres-j2": 60, "vesta-j2": 60, "vesta-j2j3": 80}[name]
+    d["duration_periods"] = {"ceres-j2": 1.2, "vesta-j2": 1.2, "vesta-j2j3": 1.6}[name]
+    for g in d["mmae"]["grids"].values():
+        g["count"] = 8 if name == "vesta-j2j3" else 40
+    s = Scenario.model_validate(d)
+    return paper_method(s) if method == "paper" else s
+
+
+# sha256 of one trial's arrays (seed 3, trial 0), computed with the engine of commit 7643366,
+# before the estimated set existed (x86-64, NumPy 2 / Numba on this project's venv).
+BEFORE = {
+    "ceres-j2/default": "f7d33664abc0653b475fe448d4416a027980f770449aa190f172623ac24dc61b",
+    "ceres-j2/paper": "eefcafb8501d2c41058e4142eb2461a21cfc5719a8571c39514fef21ec89b275",
+    "vesta-j2/default": "0ab7e408398bfc2804584b6433ed0671c9724ab015bad838d93edb61c15be333",
+    "vesta-j2/paper": "956d0663084c5a729ff886016dda2102f635766efbc6b8d331763f3d3e950edb",
+    "vesta-j2j3/default": "28412d369989f24353618aafb54723932ebd0433a5486da3123045381accff80",
+    "vesta-j2j3/paper": "90e497ff2a0138d5e832e66929fc181d919c2639da320a1041255d8637cd711b",
+}
+
+
+@pytest.mark.skipif(not _kernels.AVAILABLE, reason="the digests were taken on the compiled path")
+@pytest.mark.parametrize("key", sorted(BEFORE))
+def test_paper_presets_are_bit_identical_to_the_engine_before(key):
+    """Default pipeline (hand-over in elements, smoother) and the paper's method; the
+    paper's presets do not rotate and estimate J only, so nothing of this change may move
+    a bit. (Digests are of this machine's floating point: regenerate them with the code
+    of commit 7643366 if the platform changes.)"""
+    name, method = key.split("/")
+    assert _digest(run_trial(_short(name, method), 0, seed=3)) == BEFORE[key]
+
+
+def test_an_explicit_estimated_set_equal_to_the_grid_changes_nothing():
+    s = _short("vesta-j2j3", "default")
+    d = s.model_dump()
+    d["estimator"]["estimate"] = ["J2", "J3"]
+    a, b = run_trial(s, 1, seed=4), run_trial(Scenario.model_validate(d), 1, seed=4)
+    assert _digest(a) == _digest(b)
+
+
+# --- the rotating bank ---------------------------------------------------------------------------
+
+def _bank_inputs(M=5, seed=0):
+    s = c22_scenario()
+    cfg = FilterConfig.from_scenario(s)
+    rng = np.random.default_rng(seed)
+    sim = simulate(s, trial_rng(2, 0))
+    x = sim.x0_est + 0.1 * rng.standard_normal((M, 12)) * np.array([1, 1, 1, 1e-3, 1e-3, 1e-3] * 2)
+    P = np.tile(sim.P0, (M, 1, 1))
+    model = (np.linspace(0.02, 0.04, M), np.full(M, -3e-3), np.linspace(1e-3, 4e-3, M), np.full(M, 5e-4))
+    return s, cfg, sim, x, P, model, process_noise(s.dt, s.process_noise.spectral_density)
+
+
+@pytest.mark.skipif(not _kernels.AVAILABLE, reason="compares the compiled kernel with the NumPy path")
+def test_the_compiled_rotating_bank_step_is_the_numpy_reference():
+    s, cfg, sim, x, P, model, Q = _bank_inputs()
+    t = 7 * s.dt
+    fast = rotating_bank_step(x, P, s.dt, t, model, Q, sim.z[0], cfg)
+    ref = rotating_bank_step_numpy(x, P, s.dt, t, model, Q, sim.z[0], cfg)
+    assert np.allclose(fast.x_pred, ref.x_pred, rtol=0, atol=1e-10)
+    assert np.allclose(fast.P_pred, ref.P_pred, rtol=1e-7, atol=1e-18)
+    assert np.allclose(fast.post.x, ref.post.x, rtol=0, atol=1e-10)
+    assert np.allclose(fast.post.P, ref.post.P, rtol=1e-7, atol=1e-18)
+    assert np.allclose(fast.post.loglik, ref.post.loglik, rtol=1e-9, atol=1e-9)
+
+
+def test_the_rotating_bank_propagates_each_hypothesis_in_the_turning_field():
+    """Each hypothesis' predicted centre is its mean propagated by the rotating propagator
+    with its own C22/S22, from the step's start time (a bank that ignored t would be off)."""
+    s, cfg, sim, x, P, model, Q = _bank_inputs()
+    t = 11 * s.dt
+    pred = rotating_bank_step_numpy(x, P, s.dt, t, model, Q, sim.z[0], cfg)
+    step = rotating_bank_step(x, P, s.dt, t, model, Q, sim.z[0], cfg)
+    J2, J3, C22, S22 = model
+    for m in range(x.shape[0]):
+        centre = propagate(x[m].reshape(2, 6), s.dt, s.body.mu, s.body.radius, J2[m], J3[m], s.propagator_substeps,
+                           C22=C22[m], S22=S22[m], t=t, omega=s.body.omega, W0=s.body.W0).reshape(12)
+        assert np.allclose(pred.x_pred[m], step.x_pred[m], atol=1e-9)
+        # x_pred is the centre plus the sigma points' mean deviation, which is small here
+        assert np.max(np.abs(step.x_pred[m, [0, 1, 2, 6, 7, 8]] - centre[[0, 1, 2, 6, 7, 8]])) < 1e-2
+        wrong_t = propagate(x[m].reshape(2, 6), s.dt, s.body.mu, s.body.radius, J2[m], J3[m],
+                            s.propagator_substeps, C22=C22[m], S22=S22[m], t=0.0, omega=s.body.omega).reshape(12)
+        assert np.max(np.abs(wrong_t - centre)) > 1e-6
+
+
+def test_the_banks_model_holds_off_grid_coefficients_at_their_prior_mean():
+    d = c22_scenario().model_dump()
+    d["estimator"]["priors"]["C22"]["mean"] = 2.5e-3
+    cfg = FilterConfig.from_scenario(Scenario.model_validate(d))
+    J2, J3, C22, S22 = cfg.field_coefficients(cfg.grid.values)
+    assert np.array_equal(J2, cfg.grid.values[:, 0]) and np.all(J3 == -3.31055e-3)  # J3 known: the truth
+    assert np.all(C22 == 2.5e-3) and np.all(S22 == 0.0)
+    assert cfg.names == ("J2", "C22", "S22")
+
+
+# --- the hand-over with off-grid coefficients ----------------------------------------------------
+
+def test_off_grid_priors_enter_the_augmented_state_uncorrelated():
+    a = np.arange(13.0)
+    P = np.diag(np.arange(1.0, 14.0))
+    P[0, 12] = P[12, 0] = 0.5
+    a2, P2 = augmented.with_off_grid_priors(a, P, [1e-3, 2e-3], [3e-3, 4e-3])
+    assert np.array_equal(a2, np.concatenate([a, [1e-3, 2e-3]])) and P2.shape == (15, 15)
+    assert np.array_equal(P2[:13, :13], P) and np.array_equal(P2[13:, 13:], np.diag([9e-6, 16e-6]))
+    assert not P2[:13, 13:].any() and not P2[13:, :13].any()
+
+
+def test_augmented_points_carry_their_own_tesseral_coefficients():
+    s = c22_scenario()
+    cfg = augmented.AugmentedConfig(names=("J2", "C22", "S22"), fixed={"J3": -3e-3},
+                                    weights=augmented.augmented_weights(3, 1.0, 2.0, 0.0), omega=s.body.omega, W0=0.3)
+    sim = simulate(s, trial_rng(2, 0))
+    chi = np.empty((1, 3, 15))
+    chi[0, :, :12] = sim.x_true[0]
+    chi[0, :, 12:] = [[0.03, 3e-3, 5e-4], [0.03, 1e-3, -5e-4], [0.03, 0.0, 0.0]]
+    out = augmented.propagate_points(chi, s.dt, s.body.mu, s.body.radius, cfg, 2, t=5 * s.dt)
+    for p in range(3):
+        J2, C22, S22 = chi[0, p, 12:]
+        ref = propagate(sim.x_true[0].reshape(2, 6), s.dt, s.body.mu, s.body.radius, J2, -3e-3, 2, C22=C22, S22=S22,
+                        t=5 * s.dt, omega=s.body.omega, W0=0.3).reshape(12)
+        assert np.allclose(out[0, p, :12], ref, rtol=0, atol=1e-12)
+        assert np.array_equal(out[0, p, 12:], chi[0, p, 12:])
+    assert np.max(np.abs(out[0, 0, :3] - out[0, 1, :3])) > 1e-6  # the coefficients matter
+
+
+@pytest.mark.parametrize("coordinates", ["elements", "cartesian"])
+def test_the_pipeline_estimates_C22_and_S22_after_the_hand_over(coordinates):
+    s = c22_scenario(coordinates=coordinates)
+    sim = simulate(s, trial_rng(1, 2))
+    est = estimate(sim.t[1:], sim.z, sim.x0_est, sim.P0, FilterConfig.from_scenario(s))
+    assert est.J_names == ("J2", "C22", "S22") and est.J.shape == (s.steps + 1, 3)
+    k = est.handover_step
+    assert k is not None and k < s.steps // 4
+    assert np.all(est.J[:k + 1, 1] == 0.0) and np.all(est.sigma_J[:k + 1, 1] == 5e-3)  # the bank: the prior
+    truth = np.array([s.body.J2, s.body.C22, s.body.S22])
+    err = np.abs(est.J[-1] - truth)
+    assert np.all(err < 5 * est.sigma_J[-1] + 1e-7), (est.J[-1], est.sigma_J[-1])
+    assert np.all(est.sigma_J[-1, 1:] < 1e-5)  # from a 5e-3 prior to a few 1e-7
+
+
+def test_a_zero_prior_mean_bank_is_the_zonal_bank():
+    """With C22 and S22 at a zero prior mean the bank's field is zonal: it runs the zonal
+    kernel, and up to the hand-over its records equal a J2-only filter on the same data."""
+    s = c22_scenario()
+    d = s.model_dump()
+    d["estimator"].update(estimate=None, priors={})
+    zonal = Scenario.model_validate(d)
+    sim = simulate(s, trial_rng(1, 0))
+    a = estimate(sim.t[1:], sim.z, sim.x0_est, sim.P0, FilterConfig.from_scenario(s))
+    b = estimate(sim.t[1:], sim.z, sim.x0_est, sim.P0, FilterConfig.from_scenario(zonal))
+    k = a.handover_step
+    assert k == b.handover_step
+    assert np.array_equal(a.x[:k + 1], b.x[:k + 1]) and np.array_equal(a.J[:k + 1, 0], b.J[:k + 1, 0])
