@@ -1,4 +1,4 @@
-"""Cramer-Rao lower bound on the zonal coefficients: an observability diagnostic.
+"""Cramer-Rao lower bound on the estimated coefficients (J2, J3, C22, S22): an observability diagnostic.
 
 For a scenario and its two initial true anomalies, the batch Fisher information of the
 inter-satellite range and range-rate measurements at steps ``k = 1..K`` (``t_k = k dt``)
@@ -8,9 +8,11 @@ is
 
 with ``H_k = d z_k / d theta`` (2 x (12 + nJ)), ``theta = [x0 (12), J (nJ)]`` the
 initial two-spacecraft state ``[r1, v1, r2, v2]`` and the estimated coefficients, all
-evaluated along the TRUE trajectory (truth model coefficients of
-:meth:`Scenario.true_coefficients`). The prior P0 acts on the 12 states only; there is
-no prior on J. Process noise is ignored (deterministic dynamics): with the paper's
+evaluated along the TRUE trajectory: the whole truth field of :meth:`Scenario.true_field`
+(J2, J3 and, when the truth has them, C22 and S22 turning with the body from t = 0), so
+the estimated coefficients may include C22 and S22. The prior P0 acts on the 12 states;
+a coefficient on the grid has no prior, and one estimated off the grid
+(``estimator.priors``) has the filter's own, 1 / sigma^2 on its diagonal. Process noise is ignored (deterministic dynamics): with the paper's
 ``Q`` it is many orders of magnitude below the measurement information. The bound is
 ``cov(theta_hat) >= F^-1`` for any unbiased estimator using the same data and prior.
 
@@ -83,6 +85,11 @@ def _step_sizes(x0, J_true, rel_step) -> np.ndarray:
     return rel_step * np.concatenate([state_scale, j_scale], axis=-1)
 
 
+def _truth_field(scenario) -> dict[str, float]:
+    """J2, J3, C22, S22 of the true trajectory (terms absent from the truth are 0)."""
+    return scenario.true_field()
+
+
 def _perturbed_batch(scenario, x0, h):
     """Nominal and +-perturbed initial states and coefficients per spacecraft.
 
@@ -95,30 +102,34 @@ def _perturbed_batch(scenario, x0, h):
 
     Returns
     -------
-    states (..., 2, 1 + 2p, 6), J2 and J3 (..., 2, 1 + 2p).
+    states (..., 2, 1 + 2p, 6), and coefficients: a dict J2, J3, C22, S22 -> (..., 2, 1 + 2p).
     """
     p = h.shape[-1]
     names = scenario.estimated
-    truth = scenario.true_coefficients()
+    truth = _truth_field(scenario)
     m = 1 + 2 * p
     states = np.repeat(x0[..., None, :], m, axis=-2).copy()
-    coeffs = {c: np.full(x0.shape[:-1] + (m,), truth[c]) for c in ("J2", "J3")}
+    coeffs = {c: np.full(x0.shape[:-1] + (m,), value) for c, value in truth.items()}
     for i in range(p):
         for col, sign in ((1 + 2 * i, 1.0), (2 + 2 * i, -1.0)):
             if i < 6:
                 states[..., col, i] += sign * h[..., i]
             else:
                 coeffs[names[i - 6]][..., col] += sign * h[..., i]
-    return states, coeffs["J2"], coeffs["J3"]
+    return states, coeffs
 
 
-def _propagate_steps(scenario, states, J2, J3) -> np.ndarray:
-    """States at steps 1..K with the project's propagator. (..., 6) -> (K, ..., 6)."""
+def _propagate_steps(scenario, states, coeffs) -> np.ndarray:
+    """States at steps 1..K with the project's propagator, each step from its absolute time
+    (k - 1) dt in the field that turns with the body (zonal: the time does not matter).
+    states (..., 6), coeffs: J2, J3, C22, S22 -> (...) -> (K, ..., 6)."""
     out = np.empty((scenario.steps,) + states.shape)
     x = states
+    body = scenario.body
     for k in range(scenario.steps):
-        x = propagate(x, scenario.dt, scenario.body.mu, scenario.body.radius, J2, J3,
-                      substeps=scenario.propagator_substeps)
+        x = propagate(x, scenario.dt, body.mu, body.radius, coeffs["J2"], coeffs["J3"],
+                      substeps=scenario.propagator_substeps, C22=coeffs["C22"], S22=coeffs["S22"],
+                      t=k * scenario.dt, omega=body.omega, W0=body.W0)
         out[k] = x
     return out
 
@@ -138,13 +149,13 @@ def measurement_sensitivities(scenario, nu0_deg, rel_step: float = DEFAULT_REL_S
     H : (K, ..., 2, 12 + nJ) dz/dtheta, theta = [r1, v1, r2, v2, J...]
     """
     names = scenario.estimated
-    truth = scenario.true_coefficients()
+    truth = _truth_field(scenario)
     J_true = np.array([truth[c] for c in names])
     nJ = len(names)
     x0 = initial_states(scenario, nu0_deg)
     h = _step_sizes(x0, J_true, rel_step)
-    states, J2, J3 = _perturbed_batch(scenario, x0, h)
-    traj = _propagate_steps(scenario, states, J2, J3)  # (K, ..., 2, m, 6)
+    states, coeffs = _perturbed_batch(scenario, x0, h)
+    traj = _propagate_steps(scenario, states, coeffs)  # (K, ..., 2, m, 6)
     sc1, sc2 = traj[..., 0, :, :], traj[..., 1, :, :]  # (K, ..., m, 6)
     nom1, nom2 = sc1[..., :1, :], sc2[..., :1, :]
     z = range_rangerate(np.concatenate([nom1, nom2], axis=-1))[..., 0, :]
@@ -166,10 +177,14 @@ def measurement_sensitivities(scenario, nu0_deg, rel_step: float = DEFAULT_REL_S
 # --- Fisher information and the bound --------------------------------------------------
 
 def prior_information(scenario, nJ: int) -> np.ndarray:
-    """blkdiag(P0^-1, 0): (12 + nJ, 12 + nJ), P0 from ``scenario.initial_covariance``."""
+    """blkdiag(P0^-1, I_J): (12 + nJ, 12 + nJ), P0 from ``scenario.initial_covariance``;
+    I_J is 0 for the grid's coefficients and 1 / sigma^2 for the off-grid ones (their
+    ``estimator.priors``; ``nJ`` is ``len(scenario.estimated)``)."""
     p0 = scenario.initial_covariance
     per_sc = [1.0 / p0.position_variance] * 3 + [1.0 / p0.velocity_variance] * 3
-    return np.diag(per_sc * 2 + [0.0] * nJ)
+    per_J = [1.0 / scenario.prior_of(c)[1] ** 2 if c in scenario.estimated_off_grid else 0.0
+             for c in scenario.estimated]
+    return np.diag(per_sc * 2 + per_J[:nJ] + [0.0] * (nJ - len(per_J)))
 
 
 def fisher_information(scenario, nu0_deg=None, rel_step: float = DEFAULT_REL_STEP,
@@ -229,7 +244,7 @@ def default_anomalies(scenario) -> np.ndarray:
 def _summary(scenario, F, nu0) -> dict:
     """JSON-ready bound for one Fisher matrix (see :func:`crlb`)."""
     names = scenario.estimated
-    truth = scenario.true_coefficients()
+    truth = _truth_field(scenario)
     J_true = [float(truth[c]) for c in names]
     nJ = len(names)
     cov, cond = bound_from_fisher(F)
