@@ -265,8 +265,10 @@ def estimate(times, z, x0, P0, config: FilterConfig, t0: float = 0.0,
 def _smooth(res: EstimateResult, times, z, x0, P0, t0, config: FilterConfig) -> None:
     """The batch smoother from the filter's answer (:func:`liaison.smoother.fit_pass`)."""
     dts = np.diff(np.concatenate([[t0], times]))
+    priors = dict(zip(config.off_grid, zip(config.prior_mean, config.prior_sigma)))
+    rotation = (float(t0), config.omega, config.W0) if config.omega != 0.0 else None
     found = smoother.fit_pass(z, dts, x0, P0, res.x, res.J[-1], res.J_names, config.fixed, config.mu, config.radius,
-                              config.R, config.substeps, config.smoother_alpha)
+                              config.R, config.substeps, config.smoother_alpha, priors=priors, rotation=rotation)
     fit = found.fit
     res.stages["smoother"] = {"J": fit.J.copy(), "sigma_J": fit.sigma_J.copy(), "step": times.size,
                               "chi2": fit.cost, "chi2_limit": found.limit, "accepted": found.accepted,

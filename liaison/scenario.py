@@ -334,8 +334,8 @@ class EstimatorSpec(_Strict):
                            "the filter's answer (liaison.smoother); its J becomes the pipeline's answer when its "
                            "chi-square passes the test of smoother_test_alpha (docs/method.md, \"Batch smoother\")")
     smoother_test_alpha: float = Field(
-        1e-3, ge=0, lt=1, description="false-alarm probability of the smoother fit's chi-square test (2K - nJ degrees "
-        "of freedom): a fit that fails it is re-started from a leading part of the pass, and when no start passes "
+        1e-3, ge=0, lt=1, description="false-alarm probability of the smoother fit's chi-square test (2K - nJ + nP degrees "
+        "of freedom, nP the off-grid priors): a fit that fails it is re-started from a leading part of the pass, and when no start passes "
         "the filter's answer stands. 0 turns the test off: one start, always accepted (the smoother before the test)")
 
     @model_validator(mode="after")
@@ -463,10 +463,6 @@ class Scenario(_Strict):
             raise _located("Scenario", ("estimator", "handover"),
                            f"{', '.join(extra)} {'is' if len(extra) == 1 else 'are'} estimated off the grid, in the "
                            "augmented state of the hand-over filter: estimator.handover cannot be 'none'", "none")
-        if self.estimator.smoother:
-            raise _located("Scenario", ("estimator", "smoother"),
-                           f"the batch smoother does not estimate off-grid coefficients ({', '.join(extra)}) yet: "
-                           "set estimator.smoother to false", True)
         if tesseral and self.estimator.filter == "ekf":
             raise _located("Scenario", ("estimator", "filter"),
                            f"estimating {', '.join(tesseral)} needs filter 'ukf': the EKF's transition matrix "

@@ -4,7 +4,8 @@ Minimises, over theta = [x0 (12), J (nJ)],
 
     sum_k (z_k - h(x_k(theta)))^T R^-1 (z_k - h(x_k(theta))) + (x0 - x0_prior)^T P0^-1 (x0 - x0_prior)
 
-with the P0 prior on the initial state only (the filter's own prior; no prior on J), by
+with the P0 prior on the initial state (the filter's own prior; no prior on a grid
+coefficient, and an off-grid one's own prior, + sum ((J_e - m_e) / s_e)^2), by
 Levenberg-Marquardt on the Gauss-Newton normal equations. The sensitivities dx_k/dtheta
 come from the variational equations (:mod:`liaison.variational`), exact for the discrete
 propagator; no finite differences. It starts from the filter's answer: the filter's final
@@ -52,18 +53,28 @@ class SmootherResult:
     converged: bool
 
 
-def back_propagate(x_final, J, names, fixed, dts, mu, R, substeps) -> np.ndarray:
-    """(12,) state at t0 from the state after the steps ``dts`` (K,) s (same propagator)."""
+def back_propagate(x_final, J, names, fixed, dts, mu, R, substeps, rotation=None) -> np.ndarray:
+    """(12,) state at t0 from the state after the steps ``dts`` (K,) s (same propagator).
+
+    rotation : None (a zonal field), or (t0 s, omega rad/s, W0 rad): the absolute time of
+    the first step's start and the body's spin, for a field with C22/S22."""
     values = {**fixed, **dict(zip(names, J))}
     x = np.asarray(x_final, float).reshape(2, 6)
-    for dt in np.asarray(dts, float)[::-1]:
-        x = propagate(x, -dt, mu, R, values.get("J2", 0.0), values.get("J3", 0.0), substeps)
+    dts = np.asarray(dts, float)
+    t0, omega, W0 = (0.0, 0.0, 0.0) if rotation is None else rotation
+    ends = t0 + np.cumsum(dts)
+    for k in range(dts.size - 1, -1, -1):
+        x = propagate(x, -dts[k], mu, R, values.get("J2", 0.0), values.get("J3", 0.0), substeps,
+                      C22=values.get("C22", 0.0), S22=values.get("S22", 0.0), t=ends[k], omega=omega, W0=W0)
     return x.reshape(12)
 
 
-def _normal_equations(theta, z, x0_prior, P0_inv, R_inv, names, fixed, dts, mu, R, substeps):
-    """Cost, information F and gradient g at theta (all over the K measurements)."""
-    X, D = trajectory_sensitivities(theta[:12], theta[12:], names, fixed, dts, mu, R, substeps)
+def _normal_equations(theta, z, x0_prior, P0_inv, R_inv, names, fixed, dts, mu, R, substeps, priors, rotation):
+    """Cost, information F and gradient g at theta (all over the K measurements), with the
+    Gaussian ``priors`` {name: (mean, sigma)} of off-grid coefficients."""
+    t0, omega, W0 = (0.0, 0.0, 0.0) if rotation is None else rotation
+    X, D = trajectory_sensitivities(theta[:12], theta[12:], names, fixed, dts, mu, R, substeps, t0=t0, omega=omega,
+                                    W0=W0)
     H = measurement_jacobian(X) @ D  # (K, 2, 12 + nJ)
     res = z - range_rangerate(X)  # (K, 2)
     d0 = theta[:12] - x0_prior
@@ -72,11 +83,18 @@ def _normal_equations(theta, z, x0_prior, P0_inv, R_inv, names, fixed, dts, mu, 
     F[:12, :12] += P0_inv
     g = np.einsum("kai,a,ka->i", H, R_inv, res)
     g[:12] -= P0_inv @ d0
+    for c, name in enumerate(names):
+        if name in priors:
+            mean, sigma = priors[name]
+            dJ = theta[12 + c] - mean
+            cost += float(dJ * dJ / sigma ** 2)
+            F[12 + c, 12 + c] += 1.0 / sigma ** 2
+            g[12 + c] -= dJ / sigma ** 2
     return cost, 0.5 * (F + F.T), g
 
 
 def smooth(z, dts, x0_prior, P0, x0_start, J_start, names, fixed, mu, R, R_meas, substeps,
-           max_iterations: int = MAX_ITERATIONS) -> SmootherResult:
+           max_iterations: int = MAX_ITERATIONS, priors=None, rotation=None) -> SmootherResult:
     """Levenberg-Marquardt batch fit of (x0, J) to the measurements after the steps ``dts``.
 
     Parameters
@@ -84,10 +102,13 @@ def smooth(z, dts, x0_prior, P0, x0_start, J_start, names, fixed, mu, R, R_meas,
     z : (K, 2) km, km/s;  dts : (K,) s, t_k - t_(k-1) with t_0 the prior's epoch;  x0_prior : (12,) and P0 : (12, 12), the prior at t0
     x0_start : (12,), J_start : (nJ,) the starting point;  names : estimated coefficients
     fixed : the other coefficients' values;  R_meas : (2, 2) diagonal measurement noise
+    priors : {name: (mean, sigma)} Gaussian priors of off-grid coefficients (None: none)
+    rotation : None, or (t0 s, omega rad/s, W0 rad) for a field with C22/S22 (:func:`back_propagate`)
     """
     P0_inv = np.linalg.inv(P0)
     R_inv = 1.0 / np.diag(R_meas)
-    args = (z, np.asarray(x0_prior, float), P0_inv, R_inv, list(names), fixed, dts, mu, R, substeps)
+    args = (z, np.asarray(x0_prior, float), P0_inv, R_inv, list(names), fixed, dts, mu, R, substeps,
+            dict(priors or {}), rotation)
     theta = np.concatenate([x0_start, J_start]).astype(float)
     cost, F, g = _normal_equations(theta, *args)
     lam, converged, it = 0.0, False, 0  # pure Gauss-Newton until a step fails to lower the cost
@@ -136,16 +157,17 @@ class PassFit:
     starts: int
 
 
-def chi2_limit(measurements: int, estimated: int, alpha: float) -> float:
+def chi2_limit(measurements: int, estimated: int, alpha: float, priors: int = 0) -> float:
     """Upper chi-square limit of a fit's cost at false-alarm probability ``alpha``: the
-    cost of the minimum is chi-square with 2K + 12 - (12 + nJ) = 2K - nJ degrees of freedom
-    (K two-component measurements plus the 12 prior pseudo-measurements, less the
-    parameters) when the model and the noise are right. ``alpha`` 0 gives inf (no test)."""
-    return float(chi2.isf(alpha, 2 * measurements - estimated)) if alpha > 0 else np.inf
+    cost of the minimum is chi-square with 2K + 12 + nP - (12 + nJ) = 2K - nJ + nP degrees
+    of freedom (K two-component measurements plus the 12 prior pseudo-measurements and the
+    nP priors of off-grid coefficients, less the parameters) when the model and the noise
+    are right. ``alpha`` 0 gives inf (no test)."""
+    return float(chi2.isf(alpha, 2 * measurements - estimated + priors)) if alpha > 0 else np.inf
 
 
 def fit_pass(z, dts, x0_prior, P0, filter_x, J_start, names, fixed, mu, R, R_meas, substeps,
-             alpha: float) -> PassFit:
+             alpha: float, priors=None, rotation=None) -> PassFit:
     """The smoother over a pass, started from the filter, with a chi-square acceptance test.
 
     The fit from the filter's final state propagated back to t0 can land in a distant
@@ -160,22 +182,23 @@ def fit_pass(z, dts, x0_prior, P0, filter_x, J_start, names, fixed, mu, R, R_mea
     Parameters
     ----------
     filter_x : (K + 1, 12) the filter's state at t0 and after each step (km, km/s)
-    J_start : (nJ,) the filter's final J;  the rest as in :func:`smooth`
+    J_start : (nJ,) the filter's final J;  the rest (priors, rotation too) as in :func:`smooth`
     """
     K = len(dts)
-    limit = chi2_limit(K, len(J_start), alpha)
+    limit = chi2_limit(K, len(J_start), alpha, len(priors or {}))
     best, tried = None, 0
     for arcs in STARTS if alpha > 0 else STARTS[:1]:
         if arcs[0] * K < MIN_LEADING_ARC and len(arcs) > 1:
             continue  # too short to determine J: the normal equations would be singular
         tried += 1
         m = int(round(arcs[0] * K))
-        x0 = back_propagate(filter_x[m], J_start, names, fixed, dts[:m], mu, R, substeps)
+        x0 = back_propagate(filter_x[m], J_start, names, fixed, dts[:m], mu, R, substeps, rotation)
         J = np.asarray(J_start, float)
         try:
             for fraction in arcs:
                 m = int(round(fraction * K))
-                fit = smooth(z[:m], dts[:m], x0_prior, P0, x0, J, names, fixed, mu, R, R_meas, substeps)
+                fit = smooth(z[:m], dts[:m], x0_prior, P0, x0, J, names, fixed, mu, R, R_meas, substeps,
+                             priors=priors, rotation=rotation)
                 x0, J = fit.x0, fit.J
         except np.linalg.LinAlgError:
             if len(arcs) == 1:

@@ -17,6 +17,11 @@ and the partial derivatives of the paper's potentials written out in :func:`_pot
 ``tests/test_smoother.py`` checks G against central differences of the acceleration and
 the whole sensitivity against finite differences through SciPy's DOP853 at rtol 1e-12.
 
+A body that turns (issue 12) adds the degree-2 tesseral field: its gradient and its C22,
+S22 partials are analytic in the body frame (:func:`_tesseral_gravity`) and rotated into
+the inertial one at each stage's time (:func:`_rotating_gravity`,
+:func:`_rkn8_variational_rotating`, the derivative of ``_kernels.rkn8_rotating``).
+
 Units: km, s, km/s, km/s^2; J dimensionless. The kernel is compiled with Numba when it
 is available (a core dependency); the same Python code runs without it, slowly.
 """
@@ -142,12 +147,151 @@ def _rkn8_variational(r, v, Sr, Sv, dt, mu, R, J2, J3, col_J2, col_J3, substeps,
                         Sv[m, c, j] += b * K[s, c, j]
 
 
+def _tesseral_gravity(rb, mu, R, C22, S22, a, G, dC, dS):
+    """The degree-2 tesseral acceleration a (3,), its gradient G = da/dr (3, 3) and its
+    partials dC = da/dC22, dS = da/dS22 (3,) at a body-fixed position rb (3,) km.
+
+    With U = k g / r^5 (a = grad U), k = 3 mu R^2 and g = C22 (x^2 - y^2) + 2 S22 x y:
+    a_i = k (g_i / r^5 - 5 g x_i / r^7) and
+    G_ij = k (g_ij / r^5 - 5 (g_i x_j + g_j x_i + g delta_ij) / r^7 + 35 g x_i x_j / r^9),
+    g_i = 2 (C22 x + S22 y, S22 x - C22 y, 0), g_ij = 2 [[C22, S22, 0], [S22, -C22, 0], [0, 0, 0]].
+    a is linear in (C22, S22), so dC and dS are a at (1, 0) and (0, 1).
+    """
+    x, y = rb[0], rb[1]
+    ir2 = 1.0 / (rb[0] * rb[0] + rb[1] * rb[1] + rb[2] * rb[2])
+    k = 3.0 * mu * R * R
+    k5 = k * ir2 * ir2 * np.sqrt(ir2)
+    k7 = k5 * ir2
+    k9 = k7 * ir2
+    for which in range(3):  # 0: the field (C22, S22); 1: unit C22; 2: unit S22
+        c = C22 if which == 0 else (1.0 if which == 1 else 0.0)
+        sn = S22 if which == 0 else (1.0 if which == 2 else 0.0)
+        g = c * (x * x - y * y) + 2.0 * sn * x * y
+        g0 = 2.0 * (c * x + sn * y)
+        g1 = 2.0 * (sn * x - c * y)
+        out0 = k5 * g0 - 5.0 * k7 * g * x
+        out1 = k5 * g1 - 5.0 * k7 * g * y
+        out2 = -5.0 * k7 * g * rb[2]
+        if which == 0:
+            a[0], a[1], a[2] = out0, out1, out2
+            gi = (g0, g1, 0.0)
+            gij = ((2.0 * c, 2.0 * sn, 0.0), (2.0 * sn, -2.0 * c, 0.0), (0.0, 0.0, 0.0))
+            for i in range(3):
+                for j in range(3):
+                    h = k5 * gij[i][j] - 5.0 * k7 * (gi[i] * rb[j] + gi[j] * rb[i])
+                    if i == j:
+                        h -= 5.0 * k7 * g
+                    G[i, j] = h + 35.0 * k9 * g * rb[i] * rb[j]
+        elif which == 1:
+            dC[0], dC[1], dC[2] = out0, out1, out2
+        else:
+            dS[0], dS[1], dS[2] = out0, out1, out2
+
+
+def _rotating_gravity(r, th, mu, R, J2, J3, C22, S22, a, G, dJ2, dJ3, dC, dS, tmp, at, Gt, dCb, dSb, rb):
+    """Acceleration, gradient and the four coefficient partials at an inertial r (3,) km in
+    the field turned by the prime-meridian angle th (rad): the zonal part in the inertial
+    frame (it is symmetric about the spin axis), the tesseral part in the body frame,
+    rotated back (G_t = Rz(th) G_body Rz(th)^T)."""
+    _gravity(r, mu, R, J2, J3, a, G, dJ2, dJ3, tmp)
+    ct, st = np.cos(th), np.sin(th)
+    rb[0] = ct * r[0] + st * r[1]
+    rb[1] = ct * r[1] - st * r[0]
+    rb[2] = r[2]
+    _tesseral_gravity(rb, mu, R, C22, S22, at, Gt, dCb, dSb)
+    rot = ((ct, -st, 0.0), (st, ct, 0.0), (0.0, 0.0, 1.0))  # body -> inertial
+    for i in range(3):
+        a[i] += rot[i][0] * at[0] + rot[i][1] * at[1] + rot[i][2] * at[2]
+        dC[i] = rot[i][0] * dCb[0] + rot[i][1] * dCb[1] + rot[i][2] * dCb[2]
+        dS[i] = rot[i][0] * dSb[0] + rot[i][1] * dSb[1] + rot[i][2] * dSb[2]
+        for j in range(3):
+            h = 0.0
+            for p in range(3):
+                for q in range(3):
+                    h += rot[i][p] * Gt[p, q] * rot[j][q]
+            G[i, j] += h
+
+
+def _rkn8_variational_rotating(r, v, Sr, Sv, t0, dt, mu, R, J2, J3, C22, S22, omega, W0, col_J2, col_J3, col_C22,
+                               col_S22, substeps, A2, C, B, BBAR):
+    """:func:`_rkn8_variational` in the field that turns with the body (J2, J3, C22, S22).
+
+    r, v : (n, 3) inertial km, km/s at the absolute time t0 (s);  Sr, Sv : (n, 3, p);
+    J2, J3, C22, S22 : (n,);  omega rad/s, W0 rad;  col_* : column of theta holding that
+    coefficient, or -1. Each stage is evaluated at its time t0 + (i + C_s) h, like
+    :func:`liaison._kernels._rkn8_rotating`, whose states these are (to round-off).
+    """
+    n_stages = C.shape[0]
+    n, _, p = Sr.shape
+    h = dt / substeps
+    acc = np.empty((n_stages, 3))
+    K = np.empty((n_stages, 3, p))
+    rs = np.empty(3)
+    Ss = np.empty((3, p))
+    a = np.empty(3)
+    G = np.empty((3, 3))
+    dJ2 = np.empty(3)
+    dJ3 = np.empty(3)
+    dC = np.empty(3)
+    dS = np.empty(3)
+    tmp = np.empty(5)
+    at = np.empty(3)
+    Gt = np.empty((3, 3))
+    dCb = np.empty(3)
+    dSb = np.empty(3)
+    rb = np.empty(3)
+    for m in range(n):
+        for i in range(substeps):
+            for s in range(n_stages):
+                th = W0 + omega * (t0 + (i + C[s]) * h)
+                for c in range(3):
+                    rs[c] = r[m, c] + h * C[s] * v[m, c]
+                    for j in range(p):
+                        Ss[c, j] = Sr[m, c, j] + h * C[s] * Sv[m, c, j]
+                for q in range(s):
+                    w = h * h * A2[s, q]
+                    for c in range(3):
+                        rs[c] += w * acc[q, c]
+                        for j in range(p):
+                            Ss[c, j] += w * K[q, c, j]
+                _rotating_gravity(rs, th, mu, R, J2[m], J3[m], C22[m], S22[m], a, G, dJ2, dJ3, dC, dS, tmp, at, Gt,
+                                  dCb, dSb, rb)
+                for c in range(3):
+                    acc[s, c] = a[c]
+                    for j in range(p):
+                        K[s, c, j] = G[c, 0] * Ss[0, j] + G[c, 1] * Ss[1, j] + G[c, 2] * Ss[2, j]
+                    if col_J2 >= 0:
+                        K[s, c, col_J2] += dJ2[c]
+                    if col_J3 >= 0:
+                        K[s, c, col_J3] += dJ3[c]
+                    if col_C22 >= 0:
+                        K[s, c, col_C22] += dC[c]
+                    if col_S22 >= 0:
+                        K[s, c, col_S22] += dS[c]
+            for c in range(3):
+                r[m, c] += h * v[m, c]
+                for j in range(p):
+                    Sr[m, c, j] += h * Sv[m, c, j]
+            for s in range(n_stages):
+                bb = h * h * BBAR[s]
+                b = h * B[s]
+                for c in range(3):
+                    r[m, c] += bb * acc[s, c]
+                    v[m, c] += b * acc[s, c]
+                    for j in range(p):
+                        Sr[m, c, j] += bb * K[s, c, j]
+                        Sv[m, c, j] += b * K[s, c, j]
+
+
 if _kernels.AVAILABLE:
     _nj = _kernels.numba.njit(cache=True, error_model="numpy")
     _potential_derivatives = _nj(_potential_derivatives)
     _gravity_gradient = _nj(_gravity_gradient)
     _gravity = _nj(_gravity)
     _rkn8_variational = _nj(_rkn8_variational)
+    _tesseral_gravity = _nj(_tesseral_gravity)
+    _rotating_gravity = _nj(_rotating_gravity)
+    _rkn8_variational_rotating = _nj(_rkn8_variational_rotating)
 
 
 def gravity(r, mu, R, J2=0.0, J3=0.0):
@@ -157,13 +301,27 @@ def gravity(r, mu, R, J2=0.0, J3=0.0):
     return a, G, d2, d3
 
 
-def trajectory_sensitivities(x0, J, names, fixed, dts, mu, R, substeps):
+def rotating_gravity(r, t, mu, R, J2=0.0, J3=0.0, C22=0.0, S22=0.0, omega=0.0, W0=0.0):
+    """At one inertial r (3,) km and time t (s) in the turning field: the acceleration (3,)
+    km/s^2, its Jacobian (3, 3) 1/s^2, and da/dJ2, da/dJ3, da/dC22, da/dS22 (3,) each."""
+    a, G = np.empty(3), np.empty((3, 3))
+    d = [np.empty(3) for _ in range(4)]
+    _rotating_gravity(np.asarray(r, float), float(W0 + omega * t), float(mu), float(R), float(J2), float(J3),
+                      float(C22), float(S22), a, G, d[0], d[1], d[2], d[3], np.empty(5), np.empty(3),
+                      np.empty((3, 3)), np.empty(3), np.empty(3), np.empty(3))
+    return a, G, *d
+
+
+def trajectory_sensitivities(x0, J, names, fixed, dts, mu, R, substeps, *, t0=0.0, omega=0.0, W0=0.0):
     """States and sensitivities of both spacecraft at steps 1..K.
 
     Parameters
     ----------
-    x0 : (12,) km, km/s at t0 ([r1, v1, r2, v2]);  J : (nJ,) values of ``names``
+    x0 : (12,) km, km/s at t0 ([r1, v1, r2, v2]);  J : (nJ,) values of ``names`` (J2, J3, C22, S22)
     fixed : non-estimated coefficients' values;  dts : (K,) s, the steps;  substeps : RKN8 per step
+    t0 : s, absolute time of x0;  omega : rad/s, W0 : rad, the body's rotation. When C22 or
+      S22 is in the field or among ``names`` the rotating kernel runs, each step from its
+      absolute time; otherwise the zonal one (time and rotation cannot matter)
 
     Returns
     -------
@@ -171,6 +329,8 @@ def trajectory_sensitivities(x0, J, names, fixed, dts, mu, R, substeps):
     """
     values = {**fixed, **dict(zip(names, J))}
     J2, J3 = float(values.get("J2", 0.0)), float(values.get("J3", 0.0))
+    C22, S22 = float(values.get("C22", 0.0)), float(values.get("S22", 0.0))
+    rotating = C22 != 0.0 or S22 != 0.0 or "C22" in names or "S22" in names
     nJ = len(names)
     p = 6 + nJ
     r = np.array([x0[0:3], x0[6:9]], float)
@@ -186,9 +346,18 @@ def trajectory_sensitivities(x0, J, names, fixed, dts, mu, R, substeps):
     D = np.zeros((n_steps, 12, 12 + nJ))
     j2 = np.full(2, J2)
     j3 = np.full(2, J3)
+    c22, s22 = np.full(2, C22), np.full(2, S22)
+    t = float(t0)
     for k in range(n_steps):
-        _rkn8_variational(r, v, Sr, Sv, float(dts[k]), float(mu), float(R), j2, j3, col.get("J2", -1), col.get("J3", -1),
-                          int(substeps), RKN_A, RKN_C, RKN_B, RKN_BBAR)
+        if rotating:
+            _rkn8_variational_rotating(r, v, Sr, Sv, t, float(dts[k]), float(mu), float(R), j2, j3, c22, s22,
+                                       float(omega), float(W0), col.get("J2", -1), col.get("J3", -1),
+                                       col.get("C22", -1), col.get("S22", -1), int(substeps), RKN_A, RKN_C, RKN_B,
+                                       RKN_BBAR)
+        else:
+            _rkn8_variational(r, v, Sr, Sv, float(dts[k]), float(mu), float(R), j2, j3, col.get("J2", -1),
+                              col.get("J3", -1), int(substeps), RKN_A, RKN_C, RKN_B, RKN_BBAR)
+        t += float(dts[k])
         X[k] = np.concatenate([r[0], v[0], r[1], v[1]])
         for sc in range(2):
             rows = slice(6 * sc, 6 * sc + 6)

@@ -65,7 +65,6 @@ def test_off_grid_coefficients_follow_the_grid_in_the_state_order():
      "estimator.priors.C22.sigma", "greater than 0"),
     ({"handover": "none"}, "estimator.handover", "cannot be 'none'"),
     ({"filter": "ekf"}, "estimator.filter", "needs filter 'ukf'"),
-    ({"smoother": True}, "estimator.smoother", "does not estimate off-grid coefficients"),
 ])
 def test_refusals_name_the_field(change, field, fragment):
     msg = _errors(_c22_payload(**change))
