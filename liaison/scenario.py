@@ -334,8 +334,9 @@ class EstimatorSpec(_Strict):
                            "the filter's answer (liaison.smoother); its J becomes the pipeline's answer when its "
                            "chi-square passes the test of smoother_test_alpha (docs/method.md, \"Batch smoother\")")
     smoother_test_alpha: float = Field(
-        1e-3, ge=0, lt=1, description="false-alarm probability of the smoother fit's chi-square test (2K - nJ + nP degrees "
-        "of freedom, nP the off-grid priors): a fit that fails it is re-started from a leading part of the pass, and when no start passes "
+        1e-3, ge=0, lt=1, description="false-alarm probability of the smoother fit's chi-square test (2K - nJ + nP "
+        "degrees of freedom, nP the off-grid priors): a fit that fails it is re-started from a leading part of the "
+        "pass, and when no start passes "
         "the filter's answer stands. 0 turns the test off: one start, always accepted (the smoother before the test)")
 
     @model_validator(mode="after")
@@ -653,11 +654,39 @@ def _preset_vesta_mismatch() -> Scenario:
     return Scenario.model_validate(d)
 
 
+# The prior of vesta-c22's off-grid C22 and S22 (unnormalised, at 261.385 km): centred on a
+# spherical body (0), wide against any plausible Vesta value (Dawn's shape gives C22 of about
+# 1.2e-3, the preset's truth is 3e-3: docs/method.md).
+VESTA_C22_PRIOR = PriorSpec(mean=0.0, sigma=5.0e-3)
+
+
+def _preset_vesta_c22() -> Scenario:
+    """vesta-mismatch's rotating, triaxial truth; the filter estimates J2, C22 and S22 (issue 12):
+    the bank over J2 only (vesta-j2's 200 log-spaced values), C22 and S22 in the hand-over state."""
+    d = _preset_vesta_mismatch().model_dump()
+    d.update(
+        name="vesta-c22",
+        description=(
+            "Estimating the tesseral terms, Vesta: the truth is vesta-mismatch's (the paper's Vesta J2 0.031779 and J3 "
+            f"-3.31055e-3 plus the illustrative C22 {ILLUSTRATIVE_VESTA_C22:g} and S22 {ILLUSTRATIVE_VESTA_S22:g}, all "
+            "unnormalised at the 261.385 km reference radius, not Dawn's values; Dawn's spin, omega "
+            f"{VESTA_DAWN.omega:.7g} rad/s; W0 0). The filter estimates J2, C22 and S22 with the rotating field: the bank "
+            "over J2 only (200 log-spaced values, 1e-3 to 1e-1), C22 and S22 held at their prior mean 0 there and "
+            f"estimated in the hand-over filter's state from their prior (sigma {VESTA_C22_PRIOR.sigma:g} each); J3 is "
+            "known (its true value). 4T, 200 steps."),
+    )
+    d["mmae"]["grids"] = {"J2": GridSpec(min=1e-3, max=1e-1, count=200, spacing="log").model_dump()}
+    d["estimator"].update(estimate=["J2", "C22", "S22"],
+                          priors={"C22": VESTA_C22_PRIOR.model_dump(), "S22": VESTA_C22_PRIOR.model_dump()})
+    return Scenario.model_validate(d)
+
+
 _PRESET_FACTORIES = {
     "ceres-j2": lambda: _preset_j2("ceres-j2", CERES, 777.778),
     "vesta-j2": lambda: _preset_j2("vesta-j2", VESTA, 388.889),
     "vesta-j2j3": _preset_vesta_j2j3,
     "vesta-mismatch": _preset_vesta_mismatch,
+    "vesta-c22": _preset_vesta_c22,
 }
 PRESET_NAMES = tuple(_PRESET_FACTORIES)
 PAPER_PRESET_NAMES = ("ceres-j2", "vesta-j2", "vesta-j2j3")  # the paper's scenarios, a zonal truth the filter models

@@ -37,7 +37,7 @@ def test_presets_list_and_one_as_json():
     for name in ("ceres-j2", "vesta-j2", "vesta-j2j3", "vesta-mismatch"):
         assert any(line.startswith(name + " ") for line in out.splitlines())
     listed = json.loads(cli("presets", "--json").stdout)
-    assert [p["name"] for p in listed] == ["ceres-j2", "vesta-j2", "vesta-j2j3", "vesta-mismatch"]
+    assert [p["name"] for p in listed] == ["ceres-j2", "vesta-j2", "vesta-j2j3", "vesta-mismatch", "vesta-c22"]
     assert listed[2]["hypotheses"] == listed[3]["hypotheses"] == 400
     preset = json.loads(cli("presets", "vesta-j2j3").stdout)
     assert preset["mmae"]["grids"]["J3"]["count"] == 20

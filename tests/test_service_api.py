@@ -73,7 +73,7 @@ def test_migration_matches_models_and_sqlite_pragmas(tmp_path):
 def test_presets_health_docs(svc):
     _, c = svc
     names = [p["name"] for p in c.get("/api/presets").json()]
-    assert names == ["ceres-j2", "vesta-j2", "vesta-j2j3", "vesta-mismatch"]
+    assert names == ["ceres-j2", "vesta-j2", "vesta-j2j3", "vesta-mismatch", "vesta-c22"]
     p = c.get("/api/presets/vesta-j2").json()
     assert p["name"] == "vesta-j2" and p["steps"] == 100
     assert c.get("/api/presets/nope").status_code == 404
