@@ -91,6 +91,39 @@ def with_off_grid_priors(a, P, mean, sigma):
     return np.concatenate([a, mean]), out
 
 
+def considered_prior(H, R_inv, P0, P_grid, P_off):
+    """The prior of [grid coefficients, off-grid ones] for a filter restarted at t0, when the
+    grid's came from a bank that held the off-grid ones at their prior mean.
+
+    Such a bank is a consider filter: its grid estimate absorbs the off-grid coefficients'
+    error, to first order J_hat - J = B (C - C_mean) + noise, with B the batch least-squares
+    map of the same data (Schmidt's consider analysis; Tapley, Schutz & Born, "Statistical
+    Orbit Determination", sec. 6.3): over theta = [x0, J] with the P0 prior on x0,
+    B = F^-1 H_theta^T W H_C, F = H_theta^T W H_theta + blkdiag(P0^-1, 0). So the joint
+    prior is [[P_grid + B_J P_off B_J^T, -B_J P_off], [-P_off B_J^T, P_off]]: the grid's
+    variance grows by what the off-grid uncertainty can shift it, and the two are
+    correlated along the direction the data cannot separate. It is positive definite
+    whenever P_grid and P_off are.
+
+    H : (k, 2, 12 + nG + nE) sensitivities of the first k measurements to [x0, J_grid, J_off]
+    R_inv : (2,) inverse measurement variances;  P0 : (12, 12);  P_grid : (nG, nG) the bank's
+    (inflated) covariance;  P_off : (nE, nE) the off-grid priors'
+
+    Returns (nG + nE, nG + nE).
+    """
+    nG = P_grid.shape[0]
+    n_theta = 12 + nG
+    Ht, Hc = H[..., :n_theta], H[..., n_theta:]
+    F = np.einsum("kai,a,kaj->ij", Ht, R_inv, Ht)
+    F[:12, :12] += np.linalg.inv(P0)
+    cross = np.einsum("kai,a,kaj->ij", Ht, R_inv, Hc)
+    B = np.linalg.lstsq(F, cross, rcond=None)[0][12:]  # (nG, nE): the grid rows
+    top = P_grid + B @ P_off @ B.T
+    side = -B @ P_off
+    out = np.block([[top, side], [side.T, P_off]])
+    return 0.5 * (out + out.T)
+
+
 def propagate_points(chi: np.ndarray, dt: float, mu: float, radius: float, config: AugmentedConfig,
                      substeps: int, t: float = 0.0) -> np.ndarray:
     """Propagate augmented points, each spacecraft with the point's own coefficients (constant).

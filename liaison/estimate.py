@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from liaison import _kernels, augmented, ekf, mmae, smoother, ukf
+from liaison import _kernels, augmented, ekf, mmae, smoother, ukf, variational
 from liaison.dynamics import RKN_A, RKN_B, RKN_BBAR, RKN_C, process_noise, propagate_components
 from liaison.measurements import measurement_noise
 from liaison.scenario import COEFFICIENTS, TRUTH_COEFFICIENTS, Scenario
@@ -380,17 +380,30 @@ def _replay_from_t0(res: EstimateResult, k, a, P, times, z, x0, P0, t0, config: 
     their prior mean, so its states carry the error of that mismatch, uncorrelated with
     them and beyond its covariance (measured: NEES/12 of 100-1500 at the hand-over on a
     vesta-c22 trial, against about 1 when their true values are known). Restarting from
-    the filter's own initial estimate (x0, P0), with the bank's J (a[12:], P[12:, 12:],
+    the filter's own initial estimate (x0, P0), with the bank's J (a[12:], its covariance
     inflated) and the priors, uncorrelated with x0, gives a state at step k consistent with
-    every coefficient's uncertainty. The bank's J uses measurements 1..k again: its
-    inflation (``handover.inflation``, 3: 9 times the variance) keeps that mild.
-    Returns the ``handed`` tuple at step k.
+    every coefficient's uncertainty. The bank's grid estimate absorbed the off-grid error
+    too (vesta-c22, seed 1, trial 26: J2 29 of the bank's sigmas off at the hand-over), so
+    its prior is the consider covariance of :func:`liaison.augmented.considered_prior`,
+    from the variational sensitivities of measurements 1..k at (x0, J): on the 5 worst of
+    30 trials it brought the steady NEES/12 from 3-450 down to 0.5-4.6. The bank's J uses
+    measurements 1..k again: its inflation (``handover.inflation``, 3: 9 times the
+    variance) keeps that mild. Returns the ``handed`` tuple at step k.
     """
     rule = config.handover
     n = a.size
-    a0 = np.concatenate([np.asarray(x0, float), a[12:]])
+    x0 = np.asarray(x0, float)
+    a0 = np.concatenate([x0, a[12:]])
+    dts = np.diff(np.concatenate([[t0], times[:k]]))
+    X, D = variational.trajectory_sensitivities(x0, a[12:], config.names, config.fixed, dts, config.mu,
+                                                config.radius, config.substeps, t0=t0, omega=config.omega,
+                                                W0=config.W0)
+    H = variational.measurement_jacobian(X) @ D  # (k, 2, n): the first k measurements against [x0, J]
+    nG = len(config.grid.names)
     Pa = np.zeros((n, n))
-    Pa[:12, :12], Pa[12:, 12:] = P0, P[12:, 12:]
+    Pa[:12, :12] = P0
+    Pa[12:, 12:] = augmented.considered_prior(H, 1.0 / np.diag(config.R), P0, P[12:12 + nG, 12:12 + nG],
+                                              P[12 + nG:, 12 + nG:])
     handed = (a0, Pa, _aug_config(config, rule), "cartesian")
     if _in_elements(config):
         ae, Pe = augmented.cartesian_to_elements_gaussian(a0, Pa, config.mu, handed[2].weights)

@@ -695,8 +695,9 @@ PAPER_PRESET_NAMES = ("ceres-j2", "vesta-j2", "vesta-j2j3")  # the paper's scena
 def paper_method(scenario: Scenario) -> Scenario:
     """The same study with the paper's exact method: alpha = 0.01 and the unscented update,
     the paper's refinement rule, no close-approach gate, no hand-over (the bank runs to the
-    end), no smoother."""
-    d = scenario.model_dump()
+    end), no smoother. Without a hand-over nothing estimates off-grid coefficients, so the
+    estimated set becomes the grid's (:func:`_grid_only`)."""
+    d = _grid_only(scenario.model_dump())
     d["ukf"].update(alpha=0.01, close_approach_gate=0.0, update_iterations=0)
     d["mmae"]["refinement"] = "paper"
     d["estimator"]["handover"] = "none"
@@ -704,11 +705,19 @@ def paper_method(scenario: Scenario) -> Scenario:
     return Scenario.model_validate(d)
 
 
+def _grid_only(d: dict) -> dict:
+    """A scenario dump whose estimated set is the grid's: off-grid coefficients (and their
+    priors) dropped, so the filter's model leaves them out (0, like a truth-only term)."""
+    d["estimator"].update(estimate=None, priors={})
+    return d
+
+
 def previous_default(scenario: Scenario) -> Scenario:
     """The same study with the default pipeline as it was before the hand-over (issue 8's
     baseline): alpha = 0.01 and the unscented update, the robust rule and the gate kept, the bank
-    to the end (so no augmented filter, in any coordinates), no smoother."""
-    d = scenario.model_dump()
+    to the end (so no augmented filter, in any coordinates), no smoother; the estimated set
+    becomes the grid's, as in :func:`paper_method`."""
+    d = _grid_only(scenario.model_dump())
     d["ukf"].update(alpha=0.01, update_iterations=0)
     d["estimator"]["handover"] = "none"
     d["estimator"]["smoother"] = False

@@ -191,3 +191,34 @@ def test_a_zero_prior_mean_bank_is_the_zonal_bank():
     k = a.handover_step
     assert k == b.handover_step
     assert np.array_equal(a.x[:k + 1], b.x[:k + 1]) and np.array_equal(a.J[:k + 1, 0], b.J[:k + 1, 0])
+
+
+def test_the_considered_prior_is_the_linear_estimators_error_covariance():
+    """On a linear model z = H_theta theta + H_C C + noise, the batch estimate of theta made with
+    C held at its mean has the error B (C - C_mean) + noise: the joint covariance of
+    (J - J_hat, C - C_mean) over many draws is augmented.considered_prior's."""
+    rng = np.random.default_rng(7)
+    k, nG, nE = 12, 1, 2
+    H = rng.standard_normal((k, 2, 12 + nG + nE))
+    R_inv = np.array([4.0, 9.0])
+    P0 = np.diag(rng.uniform(0.5, 2.0, 12))
+    P_off = np.array([[0.3, 0.05], [0.05, 0.2]])
+    Ht, Hc = H[..., :12 + nG], H[..., 12 + nG:]
+    F = np.einsum("kai,a,kaj->ij", Ht, R_inv, Ht)
+    F[:12, :12] += np.linalg.inv(P0)
+    P_grid = np.linalg.inv(F)[12:, 12:]  # the estimate's own covariance (what a bank would report)
+    n = 40_000
+    theta = np.concatenate([rng.multivariate_normal(np.zeros(12), P0, n), rng.standard_normal((n, nG))], axis=1)
+    C = rng.multivariate_normal(np.zeros(nE), P_off, n)
+    noise = rng.standard_normal((n, k, 2)) / np.sqrt(R_inv)
+    z = np.einsum("kai,ni->nka", Ht, theta) + np.einsum("kai,ni->nka", Hc, C) + noise
+    # the estimate with C at its mean 0: prior mean 0 on x0, no prior on J
+    g = np.einsum("kai,a,nka->ni", Ht, R_inv, z)
+    est = np.linalg.solve(F, g.T).T
+    err = np.concatenate([theta[:, 12:] - est[:, 12:], C], axis=1)
+    emp = err.T @ err / n
+    expected = augmented.considered_prior(H, R_inv, P0, P_grid, P_off)
+    np.testing.assert_allclose(emp, expected, rtol=0.05, atol=0.02 * np.abs(expected).max())
+    assert np.all(np.linalg.eigvalsh(expected) > 0)
+    # ignoring the consider term (the bank's own covariance) is overconfident here
+    assert expected[0, 0] > 1.5 * P_grid[0, 0]

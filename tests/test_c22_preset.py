@@ -81,3 +81,13 @@ def test_the_preset_runs_from_the_service(tmp_path):
     _check_protocol(res["summary"], res["trials"])
     again = run_trial(get_preset("vesta-c22"), 0, seed=5)  # the service's trial is the engine's
     assert np.allclose(res["trials"][0]["J_final"], again.J_final, rtol=0, atol=0)
+
+
+def test_the_paper_method_and_the_previous_default_estimate_the_grid_only():
+    """Without a hand-over nothing estimates C22/S22: those variants keep the grid's J2."""
+    from liaison.scenario import paper_method, previous_default
+
+    for variant in (paper_method, previous_default):
+        s = variant(get_preset("vesta-c22"))
+        assert s.estimated == ["J2"] and s.estimator.priors == {} and s.estimator.handover == "none"
+        assert s.body == get_preset("vesta-c22").body
