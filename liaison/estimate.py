@@ -378,8 +378,8 @@ def _replay_from_t0(res: EstimateResult, k, a, P, times, z, x0, P0, t0, config: 
 
     Used when coefficients off the grid join at the hand-over. The bank ran with them at
     their prior mean, so its states carry the error of that mismatch, uncorrelated with
-    them and beyond its covariance (measured: NEES/12 of 100-1500 at the hand-over on a
-    vesta-c22 trial, against about 1 when their true values are known). Restarting from
+    them and beyond its covariance (measured: NEES/12 of 57-1550 at the hand-over on four
+    vesta-c22 trials, against about 1 when their true values are known). Restarting from
     the filter's own initial estimate (x0, P0), with the bank's J (a[12:], its covariance
     inflated) and the priors, uncorrelated with x0, gives a state at step k consistent with
     every coefficient's uncertainty. The bank's grid estimate absorbed the off-grid error
