@@ -47,27 +47,121 @@ def _short(name: str, method: str) -> Scenario:
     return paper_method(s) if method == "paper" else s
 
 
-# sha256 of one trial's arrays (seed 3, trial 0), computed with the engine of commit 7643366,
-# before the estimated set existed (x86-64, NumPy 2 / Numba on this project's venv).
-BEFORE = {
-    "ceres-j2/default": "f7d33664abc0653b475fe448d4416a027980f770449aa190f172623ac24dc61b",
-    "ceres-j2/paper": "eefcafb8501d2c41058e4142eb2461a21cfc5719a8571c39514fef21ec89b275",
-    "vesta-j2/default": "0ab7e408398bfc2804584b6433ed0671c9724ab015bad838d93edb61c15be333",
-    "vesta-j2/paper": "956d0663084c5a729ff886016dda2102f635766efbc6b8d331763f3d3e950edb",
-    "vesta-j2j3/default": "28412d369989f24353618aafb54723932ebd0433a5486da3123045381accff80",
-    "vesta-j2j3/paper": "90e497ff2a0138d5e832e66929fc181d919c2639da320a1041255d8637cd711b",
-}
+# One trial's answer (seed 3, trial 0) computed with the engine of commit 7643366, before the
+# estimated set existed. (At the merge the sha256 of every array of these trials was checked
+# equal to that engine's on the development machine; the figures are kept rather than the
+# digests, since the last bits can differ between machines.)
+BEFORE = {'ceres-j2/default': {'J_final': [0.011857406364433463],
+                      'nees_sum': 503.6757696288529,
+                      'psi_sum': 893.3980957358112,
+                      'sigma_J_final': [8.379885198521675e-06],
+                      'x_final': [-328.6691510708173,
+                                  -518.3934305863714,
+                                  -527.8473934113972,
+                                  0.26961544539764415,
+                                  -0.02980534571241643,
+                                  -0.019513334979479605,
+                                  -708.7024141819039,
+                                  -703.3747355891932,
+                                  -39.08209639704511,
+                                  -0.10003596494416576,
+                                  0.11176753015776462,
+                                  -0.14976903953046017]},
+ 'ceres-j2/paper': {'J_final': [0.01180766090253675],
+                    'nees_sum': 599.561254114502,
+                    'psi_sum': 2246.7732311183554,
+                    'sigma_J_final': [0.00010540510696234294],
+                    'x_final': [-328.69838625982317,
+                                -518.4498882244244,
+                                -527.7541077700087,
+                                0.2696201408739663,
+                                -0.029787008558642893,
+                                -0.019547322008850423,
+                                -708.6569368351384,
+                                -703.3941717549606,
+                                -38.9166709165907,
+                                -0.10005742683181686,
+                                0.11175050848248944,
+                                -0.14977106984968974]},
+ 'vesta-j2/default': {'J_final': [0.031787504979949734],
+                      'nees_sum': 436.9600316874337,
+                      'psi_sum': 830.5127345220538,
+                      'sigma_J_final': [2.101093078862387e-05],
+                      'x_final': [-136.25624961641202,
+                                  -259.19829179529825,
+                                  -270.14700567610873,
+                                  0.20335224861510381,
+                                  -0.02090666093181416,
+                                  0.005844513792233659,
+                                  -347.74403809574653,
+                                  -353.26349520407035,
+                                  -54.71103109039217,
+                                  -0.06932687836870473,
+                                  0.08936810429844294,
+                                  -0.11073000849447452]},
+ 'vesta-j2/paper': {'J_final': [0.031801406497141554],
+                    'nees_sum': 603.2395493149412,
+                    'psi_sum': 3237.829668686728,
+                    'sigma_J_final': [3.9285958223350535e-05],
+                    'x_final': [-136.2447048894988,
+                                -259.18656621201734,
+                                -270.15424207780234,
+                                0.20335587946101677,
+                                -0.020892669902538744,
+                                0.0058423400713184465,
+                                -347.72149321125414,
+                                -353.3116551924783,
+                                -54.73369413465361,
+                                -0.06933776432413151,
+                                0.08936551050504331,
+                                -0.11071515019029657]},
+ 'vesta-j2j3/default': {'J_final': [0.03178679382719216, -0.003313190565175483],
+                        'nees_sum': 7258.658995000865,
+                        'psi_sum': 1762.8945181284312,
+                        'sigma_J_final': [9.379766097692735e-06, 1.0465069419270173e-05],
+                        'x_final': [-95.19162783613781,
+                                    268.8036385935406,
+                                    236.31130145784314,
+                                    -0.2172852065707065,
+                                    0.02982864626366941,
+                                    -0.018104062081142833,
+                                    -6.819342644507078,
+                                    261.2797350152241,
+                                    -157.15158540596855,
+                                    0.21166975398644072,
+                                    0.036356590199033346,
+                                    0.15189767455155637]},
+ 'vesta-j2j3/paper': {'J_final': [0.026826959797212092, -0.011961572244552457],
+                      'nees_sum': 2663382816.0390434,
+                      'psi_sum': 1454.663912021613,
+                      'sigma_J_final': [2.8329779231003272e-09, 5.988265439070439e-15],
+                      'x_final': [-122.3609695069685,
+                                  259.37698983845416,
+                                  240.20685929641544,
+                                  -0.21954345538987569,
+                                  0.004588035042915843,
+                                  -0.011906457259733343,
+                                  -36.760950280209656,
+                                  257.8235419808618,
+                                  -154.62451069727493,
+                                  0.20894859396722748,
+                                  0.061003777981087144,
+                                  0.15436719665073267]}}
 
 
-@pytest.mark.skipif(not _kernels.AVAILABLE, reason="the digests were taken on the compiled path")
 @pytest.mark.parametrize("key", sorted(BEFORE))
-def test_paper_presets_are_bit_identical_to_the_engine_before(key):
+def test_paper_presets_give_the_engine_before_s_answers(key):
     """Default pipeline (hand-over in elements, smoother) and the paper's method; the
     paper's presets do not rotate and estimate J only, so nothing of this change may move
-    a bit. (Digests are of this machine's floating point: regenerate them with the code
-    of commit 7643366 if the platform changes.)"""
+    their answers beyond round-off."""
     name, method = key.split("/")
-    assert _digest(run_trial(_short(name, method), 0, seed=3)) == BEFORE[key]
+    tr = run_trial(_short(name, method), 0, seed=3)
+    ref = BEFORE[key]
+    np.testing.assert_allclose(tr.J_final, ref["J_final"], rtol=1e-9)
+    np.testing.assert_allclose(tr.sigma_J_final, ref["sigma_J_final"], rtol=1e-7)
+    np.testing.assert_allclose(tr.x_est[-1], ref["x_final"], rtol=0, atol=1e-7)
+    assert np.sum(tr.nees) == pytest.approx(ref["nees_sum"], rel=1e-7)
+    assert np.nansum(tr.psi) == pytest.approx(ref["psi_sum"], rel=1e-7)
 
 
 def test_an_explicit_estimated_set_equal_to_the_grid_changes_nothing():
