@@ -102,7 +102,6 @@ ARM_LABELS["iplf+elements+smoother-test"] = ("the default pipeline: those onboar
                                              "when a fit passes it")
 ARM_LABELS["gate6"] = ("onboard stages with the close-approach gate at 6 relative-position sigmas instead of 3 (bank "
                        "and augmented filter)")
-ARM_LABELS["gate6+smoother-test"] = "the default pipeline with the close-approach gate at 6 sigmas instead of 3"
 ARM_LABELS["grid10"] = "the earlier default pipeline on a 10 x 10 (J2, J3) grid instead of 20 x 20"
 ARM_LABELS["grid10-default"] = "the default pipeline on a 10 x 10 (J2, J3) grid instead of 20 x 20"
 FILTER_ARMS = ("ukf-alpha0.01", "ekf", "robust+gate")  # the UKF-against-EKF study: only the filter differs
@@ -144,11 +143,10 @@ def arm_scenarios(name: str) -> dict[str, Scenario]:
                                                   "estimator.smoother": True}),
         "iplf+elements+smoother-test": edited(base, **{"ukf.update_iterations": 2, "estimator.handover.coordinates": "elements",
                                                        "estimator.smoother": True, "estimator.smoother_test_alpha": 1e-3}),
-        "gate6": edited(base, **{"ukf.update_iterations": 2, "estimator.handover.coordinates": "elements",
-                                 "ukf.close_approach_gate": 6.0}),
-        "gate6+smoother-test": edited(base, **{"ukf.update_iterations": 2, "estimator.handover.coordinates": "elements",
-                                               "ukf.close_approach_gate": 6.0, "estimator.smoother": True,
-                                               "estimator.smoother_test_alpha": 1e-3}),
+        # the gate at 6 sigmas was run on vesta-j2 first; its rule failed there, so the other
+        # presets and its pipeline arm were not run (gate6_decision)
+        **({"gate6": edited(base, **{"ukf.update_iterations": 2, "estimator.handover.coordinates": "elements",
+                                     "ukf.close_approach_gate": 6.0})} if name == "vesta-j2" else {}),
         **({"grid10": edited(base, **{"estimator.smoother": True, "mmae.grids.J2.count": 10, "mmae.grids.J3.count": 10}),
             "grid10-default": edited(default, **{"estimator.smoother": True, "mmae.grids.J2.count": 10,
                                                  "mmae.grids.J3.count": 10})}
@@ -207,7 +205,8 @@ def scenario_changes(stored: dict, current: dict, path: str = "") -> list[str]:
 # earlier computation (each was added switched off; tests check the "off" path is unchanged).
 NEUTRAL = {"filter": "ukf", "update_parts": 1, "stop_rule": "none", "smoother": False,
            "linearisation": "cubature", "update_iterations": 0, "coordinates": "cartesian",
-           "C22": 0.0, "S22": 0.0, "omega": 0.0, "W0": 0.0, "smoother_test_alpha": 0.0}
+           "C22": 0.0, "S22": 0.0, "omega": 0.0, "W0": 0.0, "smoother_test_alpha": 0.0,
+           "estimate": None, "priors": {}}
 
 
 def cached_arms(name: str, trials: int, seed: int, workers: int, cache: Path) -> dict:
@@ -324,8 +323,12 @@ def main(argv=None) -> int:
     fig_dir.mkdir(parents=True, exist_ok=True)
     cache.mkdir(parents=True, exist_ok=True)
     for name in PRESETS:  # the report's "default" must be the code's
-        if arm_scenarios(name)[ONBOARD_ARM] != edited(get_preset(name), **{"estimator.smoother": False}):
-            raise SystemExit(f"{name}: the report's default arm {ONBOARD_ARM!r} is not the code's default scenario")
+        arms, default = arm_scenarios(name), get_preset(name)
+        # (the smoother's test acts only with the smoother: the onboard arm keeps it at 0, as cached)
+        onboard = edited(default, **{"estimator.smoother": False, "estimator.smoother_test_alpha": 0.0})
+        for arm, expected in ((DEFAULT_ARM, default), (ONBOARD_ARM, onboard)):
+            if arms[arm] != expected:
+                raise SystemExit(f"{name}: the report's arm {arm!r} is not the code's default scenario")
     runs = {name: cached_arms(name, args.trials, args.seed, args.workers, cache) for name in PRESETS}
     calibration = cached_calibration(args.calibration_trials, 20261214, cache)
     # the per-step series are the onboard arm's: the smoother changes only J_final
