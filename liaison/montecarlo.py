@@ -215,7 +215,7 @@ def judge_trial(tr: TrialResult, scenario: Scenario) -> dict:
     """Every protocol criterion's verdict on a trial (:func:`liaison.protocol.judge`)."""
     return protocol.judge(J_names=tr.J_names, J_final=tr.J_final, J_true=tr.J_true,
                           sigma_J_final=tr.sigma_J_final, crlb_sigma_J=tr.crlb_sigma_J, err=tr.error,
-                          P_diag=tr.P_diag, nees=tr.nees, spec=scenario.convergence)
+                          P_diag=tr.P_diag, nees=tr.nees, nis=tr.nis, spec=scenario.convergence)
 
 
 @dataclass

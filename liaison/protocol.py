@@ -1,7 +1,7 @@
 """The pre-registered evaluation protocol: how every trial and campaign is judged.
 
 Fixed in code before any tuning (docs/method.md, "The evaluation protocol"). Each trial is
-judged on four criteria, each with the reason when it fails; the headline is their
+judged on five criteria, each with the reason when it fails; the headline is their
 conjunction ``converged = nees and crlb5``:
 
 ``rule``
@@ -21,6 +21,15 @@ conjunction ``converged = nees and crlb5``:
     known-J UKF in the near-linear regime), to a false-alarm rate of 0.1 % or less.
     One-sided: it flags a covariance too small (overconfidence), the failure that
     matters to a user of the estimate.
+``nis``
+    A model-mismatch test on the innovations, beside the headline (not part of it): over
+    the steady window, the sum of the W NIS values (2 degrees of freedom each) must not
+    exceed the chi-square upper ``NIS_FALSE_ALARM`` point with 2 W degrees of freedom.
+    Unlike the NEES, the innovations of a consistent filter are white (lag-1
+    autocorrelation of NIS 0.04 on vesta-j2), so the plain chi-square test holds its
+    false-alarm rate; it needs no truth, so a navigator can run it. It flags innovations
+    larger than the filter predicts: a dynamics model that misses part of the field (a
+    rotating, triaxial truth with a zonal filter), wrong noise, or a diverged filter.
 ``crlb5``
     Every estimated coefficient within 5 trial-matched Cramer-Rao sigmas of the truth:
     ``|J_hat - J_true| <= 5 crlb_sigma_J`` with the bound of the trial's own geometry.
@@ -37,9 +46,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.stats import norm
+from scipy.stats import chi2, norm
 
-CRITERIA = ("rule", "paper_3sigma", "nees", "crlb5", "converged")
+CRITERIA = ("rule", "paper_3sigma", "nees", "nis", "crlb5", "converged")
 HEADLINE = "converged"
 CRLB_SIGMAS = 5.0  # crlb5: |J error| <= 5 trial-matched sigmas
 CATASTROPHIC_Z = 10.0  # a trial with any |z| above this is catastrophic
@@ -49,6 +58,8 @@ NEES_DOF = 12
 # known-J UKF in the near-linear regime, rounded up.
 NEES_WINDOW_THRESHOLD = 2.9
 INTERVAL_PROBABILITY = 0.95
+NIS_DOF = 2  # range and range-rate
+NIS_FALSE_ALARM = 1e-3  # the nis test's false-alarm probability per trial
 
 
 @dataclass(frozen=True)
@@ -116,6 +127,21 @@ def nees_verdict(nees_window, threshold: float = NEES_WINDOW_THRESHOLD) -> Verdi
     return Verdict(False, f"steady-window mean NEES/12 = {stat:.3g} > {threshold:g} (overconfident)")
 
 
+def nis_verdict(nis_window, false_alarm: float = NIS_FALSE_ALARM) -> Verdict:
+    """``nis``: the steady window's NIS sum at most the chi-square (2 W dof) upper
+    ``false_alarm`` point. nis_window : (W,), one NIS per step (steps without an
+    update, NaN, are left out; a window without any fails)."""
+    values = np.asarray(nis_window, float)
+    values = values[np.isfinite(values)]
+    if values.size == 0:
+        return Verdict(False, "no innovation in the steady window")
+    limit = float(chi2.isf(false_alarm, NIS_DOF * values.size))
+    if values.sum() <= limit:
+        return Verdict(True)
+    return Verdict(False, f"steady-window mean NIS/2 = {values.mean() / NIS_DOF:.3g} > "
+                          f"{limit / (NIS_DOF * values.size):.3g} (innovations larger than predicted)")
+
+
 def crlb_z(J_final, J_true, crlb_sigma_J) -> np.ndarray:
     """(nJ,) J error in trial-matched Cramer-Rao sigmas (NaN where the bound is missing)."""
     sigma = np.asarray(crlb_sigma_J, float)
@@ -135,14 +161,15 @@ def crlb5_verdict(J_final, J_true, crlb_sigma_J, J_names) -> Verdict:
     return Verdict(not reasons, "; ".join(reasons))
 
 
-def judge(*, J_names, J_final, J_true, sigma_J_final, crlb_sigma_J, err, P_diag, nees, spec) -> dict:
+def judge(*, J_names, J_final, J_true, sigma_J_final, crlb_sigma_J, err, P_diag, nees, nis, spec) -> dict:
     """Every criterion's :class:`Verdict` for one trial.
 
     Parameters
     ----------
     J_names : coefficient names;  J_final, J_true, sigma_J_final, crlb_sigma_J : (nJ,)
     err, P_diag : (K+1, 12) estimate minus truth and fused variances, step 0 first
-    nees : (K+1,) fused NEES;  spec : :class:`liaison.scenario.ConvergenceSpec`
+    nees : (K+1,) fused NEES;  nis : (K,) NIS of steps 1..K
+    spec : :class:`liaison.scenario.ConvergenceSpec`
 
     Returns
     -------
@@ -153,6 +180,7 @@ def judge(*, J_names, J_final, J_true, sigma_J_final, crlb_sigma_J, err, P_diag,
         "rule": rule_verdict(J_final, J_true, sigma_J_final, J_names, err[window], P_diag[window], spec),
         "paper_3sigma": paper_3sigma_verdict(err[window], P_diag[window]),
         "nees": nees_verdict(nees[window]),
+        "nis": nis_verdict(np.asarray(nis, float)[window.start - 1:window.stop - 1]),
         "crlb5": crlb5_verdict(J_final, J_true, crlb_sigma_J, J_names),
     }
     failed = [f"{name}: {v[name].reason}" for name in ("nees", "crlb5") if not v[name].passed]
@@ -180,12 +208,18 @@ def criteria_summary(verdicts: list[dict], indices: list[int]) -> dict:
     verdicts : per trial, a dict name -> Verdict (as :func:`judge`);  indices : trial indices
     """
     out = {}
-    n = len(verdicts)
     for name in CRITERIA:
-        passed = [bool(v[name].passed) for v in verdicts]
-        lo, hi = wilson_interval(sum(passed), n)
-        out[name] = {"rate": sum(passed) / n if n else 0.0, "ci_low": lo, "ci_high": hi,
-                     "outliers": [i for i, ok in zip(indices, passed) if not ok]}
+        # (a trial stored before a criterion existed has no verdict on it: the rate is over
+        # the trials that have one, and a criterion none has is left out)
+        judged = [(i, bool(v[name].passed)) for i, v in zip(indices, verdicts) if name in v]
+        if not judged and verdicts:
+            continue
+        n, passes = len(judged), sum(ok for _, ok in judged)
+        lo, hi = wilson_interval(passes, n)
+        out[name] = {"rate": passes / n if n else 0.0, "ci_low": lo, "ci_high": hi,
+                     "outliers": [i for i, ok in judged if not ok]}
+        if n < len(verdicts):
+            out[name]["judged"] = n
     return out
 
 

@@ -38,6 +38,8 @@ from liaison.metrics import aggregate  # noqa: E402
 from liaison.montecarlo import _trial_job  # noqa: E402
 from liaison.scenario import Scenario, get_preset, paper_method, previous_default  # noqa: E402
 
+import rotating_study  # noqa: E402  (scripts/, beside this file)
+
 PAPER = {  # what the paper reports (AAS 26-685, "Numerical Simulation")
     "ceres-j2": {"convergence": "about 80 %", "refinements": "about 4"},
     "vesta-j2": {"convergence": "about 90 %", "refinements": "about 4"},
@@ -331,9 +333,10 @@ def main(argv=None) -> int:
                 raise SystemExit(f"{name}: the report's arm {arm!r} is not the code's default scenario")
     runs = {name: cached_arms(name, args.trials, args.seed, args.workers, cache) for name in PRESETS}
     calibration = cached_calibration(args.calibration_trials, 20261214, cache)
+    rotating = rotating_study.cached(args.trials, args.seed, args.workers, cache)
     # the per-step series are the onboard arm's: the smoother changes only J_final
     write_figures({name: runs[name][ONBOARD_ARM]["results"] for name in PRESETS}, fig_dir)
-    out.write_text(render(runs, calibration, args, fig_dir.relative_to(out.parent)))
+    out.write_text(render(runs, calibration, args, fig_dir.relative_to(out.parent), rotating))
     print(f"wrote {out}", file=sys.stderr)
     if args.readme:
         update_readme(Path(args.readme), readme_block(runs, args))
@@ -596,7 +599,7 @@ def paired_table(w, runs, presets, comparisons, n: int, workers: int) -> None:
     w("")
 
 
-def render(runs, calibration, args, figs) -> str:
+def render(runs, calibration, args, figs, rotating=None) -> str:
     L = []
     w = L.append
     n = args.trials
@@ -673,13 +676,15 @@ def render(runs, calibration, args, figs) -> str:
       "the machine was shared, so compare arms within this run only).\n")
 
     w("## Every criterion, every arm\n")
+    w("`nis` (the innovation test for model mismatch, beside the headline) was added to the protocol after "
+      "these arms were run; their cached results do not carry it ('–'). The mismatch study below has it.\n")
     for name in PRESETS:
         w(f"### `{name}`\n")
-        w("| arm | rule | paper_3sigma | nees | crlb5 | converged |")
-        w("|---|---|---|---|---|---|")
+        w("| arm | " + " | ".join(protocol.CRITERIA) + " |")
+        w("|---" * (len(protocol.CRITERIA) + 1) + "|")
         for arm, a in runs[name].items():
             cr = a["results"]["summary"]["criteria"]
-            w(f"| {arm} | " + " | ".join(rate(cr[c]) for c in protocol.CRITERIA) + " |")
+            w(f"| {arm} | " + " | ".join(rate(cr[c]) if c in cr else "–" for c in protocol.CRITERIA) + " |")
         d = runs[name][DEFAULT_ARM]["results"]["summary"]
         w(f"\nDefault pipeline's outliers under the headline ({len(d['outliers'])}): " + (", ".join(
             f"trial {i}: {d['outlier_reasons'][str(i)]}" for i in d["outliers"][:12]) or "none")
@@ -876,6 +881,8 @@ def render(runs, calibration, args, figs) -> str:
                 w(f"| `{name}` | {arm} | {key} | {st['n']} | {st['pos_rmse_final_km'][0]:.3g}, {st['pos_rmse_final_km'][1]:.3g} | "
                   f"{st['vel_rmse_final_km_s'][0]:.3g}, {st['vel_rmse_final_km_s'][1]:.3g} |")
     w("")
+    if rotating:
+        L.extend(rotating_study.section(rotating, n, args.seed))
     w("## Figures of the default pipeline\n")
     w("Time series over the converged trials, as the paper plots them (the same series over all trials are in each "
       "results file's `metrics.sets.all`).\n")

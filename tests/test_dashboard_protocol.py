@@ -33,7 +33,7 @@ def test_job_page_shows_the_protocol_and_switches_sets(tmp_path):
             page.wait_for_selector("#criteria-table tbody tr")
             rows = page.locator("#criteria-table tbody tr")
             assert rows.count() == 5
-            for name in ("rule", "paper_3sigma", "nees", "crlb5", "converged"):
+            for name in ("rule", "paper_3sigma", "nees", "nis", "crlb5", "converged"):
                 assert page.locator("#criteria-table").inner_text().count(name) >= 1
             conv = results["summary"]["criteria"]["converged"]
             assert f"{100 * conv['rate']:.1f} %" in rows.nth(4).inner_text()

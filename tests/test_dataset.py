@@ -38,7 +38,7 @@ def test_dims_coords_and_units_everywhere(campaign):
         assert var.attrs.get("units") and var.attrs.get("long_name"), name
     assert json.loads(ds.attrs["scenario_json"]) == campaign.scenario.model_dump(mode="json")
     assert ds.attrs["seed"] == 4 and ds.attrs["engine_version"] == liaison.__version__
-    assert list(ds["criterion"].values) == ["rule", "paper_3sigma", "nees", "crlb5", "converged"]
+    assert list(ds["criterion"].values) == ["rule", "paper_3sigma", "nees", "nis", "crlb5", "converged"]
     np.testing.assert_array_equal(ds["verdict"].sel(criterion="converged").values, ds["converged"].values)
     assert ds["crlb_sigma_J"].dims == ("trial", "coefficient") and (ds["crlb_sigma_J"].values > 0).all()
 

@@ -109,3 +109,30 @@ def test_nees_test_false_alarm_rate_and_power_on_a_consistent_filter():
     assert np.mean(T > naive) > 0.15
     # and the test does catch a grossly overconfident filter (covariance 4x too small)
     assert false_alarm_and_power(T, protocol.NEES_WINDOW_THRESHOLD, shrink=4.0)[1] > 0.5
+
+
+def test_nis_verdict_is_the_chi_square_test_of_the_window_sum():
+    rng = np.random.default_rng(11)
+    W = 40
+    limit = chi2.isf(protocol.NIS_FALSE_ALARM, 2 * W)
+    assert protocol.nis_verdict(np.full(W, limit / W)).passed  # exactly at the limit
+    bad = protocol.nis_verdict(np.full(W, limit / W * 1.001))
+    assert not bad.passed and "innovations larger than predicted" in bad.reason
+    assert protocol.nis_verdict(np.r_[np.full(W, 1.0), np.nan]).passed  # steps without an update are left out
+    assert not protocol.nis_verdict(np.full(3, np.nan)).passed
+    # its false-alarm rate on white chi-square(2) innovations, and its power against an innovation covariance
+    # 2x too small (0.93 at W = 40)
+    draws = rng.chisquare(2, size=(20000, W))
+    fa = np.mean([not protocol.nis_verdict(d).passed for d in draws])
+    assert fa < 3 * protocol.NIS_FALSE_ALARM
+    power = np.mean([not protocol.nis_verdict(2.0 * d).passed for d in draws[:2000]])
+    assert power > 0.85
+
+
+def test_criteria_summary_of_trials_stored_before_a_criterion():
+    old = {name: protocol.Verdict(True) for name in protocol.CRITERIA if name != "nis"}
+    new = {**old, "nis": protocol.Verdict(False, "x")}
+    summary = protocol.criteria_summary([old, new, new], [0, 1, 2])
+    assert summary["nis"]["judged"] == 2 and summary["nis"]["rate"] == 0.0 and summary["nis"]["outliers"] == [1, 2]
+    assert summary["converged"]["rate"] == 1.0 and "judged" not in summary["converged"]
+    assert "nis" not in protocol.criteria_summary([old], [0])

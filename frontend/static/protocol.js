@@ -13,6 +13,7 @@ const CRITERIA = {
   rule: "earlier rule (J within 1 % / 10 %, RMS e/σ ≤ 3)",
   paper_3sigma: "paper's own: every state error inside its 3σ over the last 20 %",
   nees: "calibrated NEES test (window mean NEES/12 ≤ 2.9)",
+  nis: "model-mismatch test: steady-window NIS inside its χ² band (not part of the headline)",
   crlb5: "J within 5 trial-matched Cramér-Rao σ",
   converged: "headline: nees and crlb5",
 };
