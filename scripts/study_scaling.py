@@ -254,10 +254,10 @@ def _s(seconds: float | None) -> str:
     return "n/a" if seconds is None else f"{seconds:.2f} s"
 
 
-def _spread(values: list[float]) -> str:
+def _spread(values: list[float], unit: str = "%") -> str:
     import statistics
 
-    return f"median {statistics.median(values):.1f} % (min {min(values):.1f}, max {max(values):.1f})"
+    return f"median {statistics.median(values):.1f} {unit} (min {min(values):.1f}, max {max(values):.1f})"
 
 
 def numbers(cells: list[dict]) -> list[dict]:
@@ -313,6 +313,9 @@ def main(argv=None) -> int:
         unq = lambda arm: [100 * ((r[arm] - r[arm + "_queued"]) / (r["alone"] - r["alone_queued"]) - 1)  # noqa: E731
                            for r in rows if r[arm + "_queued"] is not None and r["alone_queued"] is not None]
         queue = lambda arm: [100 * (r[arm] / r[arm + "_tasks"] - 1) for r in rows]  # noqa: E731
+        per_cell = lambda arm: [1000 * ((r[arm] - r[arm + "_queued"]) - (r["alone"] - r["alone_queued"])) / n  # noqa: E731
+                                for r in rows if r[arm + "_queued"] is not None and r["alone_queued"] is not None]
+        cell_s = [(r["alone"] - r["alone_queued"]) / n for r in rows if r["alone_queued"] is not None]
         print(f"dispatch overhead per cell beyond the trials (1-worker span / trials alone - 1), {len(rows)} "
               f"interleaved repetitions: wall {_spread(pct('worker'))}; CPU {_spread(cpu('worker'))}; "
               f"wall less the main thread's wait for a CPU {_spread(unq('worker')) if unq('worker') else 'n/a'}; "
@@ -324,6 +327,13 @@ def main(argv=None) -> int:
             for what, key in (("span", ""), ("CPU", "_cpu")):
                 ratio = [100 * (r["worker" + key] / r["against" + key] - 1) for r in rows]
                 print(f"  1-worker {what}, this checkout against {args.against}: {_spread(ratio)}")
+        if cell_s:  # the same figure in time: it does not depend on how long the trials take
+            import statistics
+
+            arms = ["worker"] + (["against"] if args.against else [])
+            print(f"  per cell, wall less the waits for a CPU (trials alone: {statistics.median(cell_s):.2f} s a "
+                  f"cell): " + "; ".join(f"{'this checkout' if a == 'worker' else args.against} "
+                                         f"{_spread(per_cell(a), 'ms')}" for a in arms))
         if args.json:
             Path(args.json).write_text(json.dumps(res, indent=1))
         return 0
