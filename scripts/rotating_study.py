@@ -22,6 +22,7 @@ import numpy as np
 
 from liaison.metrics import aggregate
 from liaison.misspecified import pseudo_true
+from liaison.protocol import NIS_FALSE_ALARM
 from liaison.montecarlo import _trial_job
 from liaison.scenario import Scenario, get_preset
 
@@ -75,9 +76,12 @@ def cached(trials: int, seed: int, workers: int, cache: Path) -> dict:
     return out
 
 
+def _pct(x: float) -> str:
+    return f"{100 * x:.3g} %" if x > 1e-9 else "0 %"  # (a Wilson bound of 0 passes, in float, as 1e-19)
+
+
 def _rate(c: dict) -> str:
-    p = lambda x: f"{100 * x:.3g} %"  # noqa: E731
-    return f"{p(c['rate'])} [{p(c['ci_low'])}, {p(c['ci_high'])}]"
+    return f"{_pct(c['rate'])} [{_pct(c['ci_low'])}, {_pct(c['ci_high'])}]"
 
 
 def _g(v) -> str:
@@ -135,14 +139,28 @@ def section(runs: dict, trials: int, seed: int) -> list[str]:
                     if i == 0 else "| | | | ")
             L.append(head + f"| {r['name']} | {_g(r['mean_z'])} | {_g(r['rms_z'])} | {_g(r['bias_star'])} | "
                      f"{_g(r['sigma_ratio'])} | {_g(r['rms_z_star'])} | {r['pseudo_converged']} / {trials} |")
-        flagged = 1 - cr["nis"]["rate"]
-        words.append(f"`{name}`: the NIS test flags the mismatch on {100 * flagged:.3g} % of the trials; "
-                     f"{100 * cr['crlb5']['rate']:.3g} % of the J answers are within 5 ordinary bound sigmas of the truth")
+        rows = mismatch_rows(run)
+        text = (f"`{name}`: the NIS test flags the mismatch on {_pct(1 - cr['nis']['rate'])} of the trials, and "
+                f"{_pct(cr['crlb5']['rate'])} of the J answers are within 5 ordinary bound sigmas of the truth "
+                f"(RMS z {', '.join(r['name'] + ' ' + _g(r['rms_z']) for r in rows)})")
+        if rows[0]["pseudo_converged"]:
+            text += (f"; an efficient zonal estimator would itself be biased by "
+                     f"{', '.join(r['name'] + ' ' + _g(r['bias_star']) for r in rows)} ordinary sigmas (median), and "
+                     f"the pipeline is {', '.join(r['name'] + ' ' + _g(r['rms_z_star']) for r in rows)} sandwich sigmas "
+                     "(RMS) from that pseudo-true value, so it does not reach even the misspecified bound: its filter "
+                     f"fails the NEES test on {_pct(1 - cr['nees']['rate'])} of the trials")
+        else:
+            cost = float(np.median([q["cost"] for q in run["pseudo_true"]]))
+            components = 2 * (len(run["results"]["trials"][0]["nees"]) - 1)
+            text += (f"; the zonal model's fit to the noise-free truth does not converge on any trial (median "
+                     f"chi-square {cost:.2g} over {components} measurement components): no pseudo-true value is "
+                     "meaningful")
+        words.append(text)
     L.append("")
     if words:
-        L.append("In words: " + "; ".join(words) + ". Where the pseudo-true fit converges, its bias in ordinary "
-                 "sigmas says how far an efficient zonal estimator would be from the truth; the RMS of the error about "
-                 "J* in sandwich sigmas says whether the pipeline reaches that misspecified bound (1 when it does).\n")
+        L.append("In words: " + "; ".join(words) + ". The NIS test needs no truth, so a navigator sees the mismatch "
+                 "on board. A zonal filter at a body with a degree-2 tesseral field of even J2 / 1000 does not give "
+                 "slightly biased coefficients: it fails. C22 and S22 must be estimated (below).\n")
     if "vesta-c22" in runs:
         su = runs["vesta-c22"]["results"]["summary"]
         L += ["### Estimation: J2, C22 and S22 (`vesta-c22`)\n",
@@ -159,5 +177,17 @@ def section(runs: dict, trials: int, seed: int) -> list[str]:
                                 and t["stages"]["handover"]["crlb_z"][j] is not None], float)
             L.append(f"| {name} | {_g(e['all'])} | {_g(e['converged'])} | {_g(e['without_catastrophic'])} | "
                      f"{e['catastrophic']} | {_g(float(np.sqrt(np.mean(onboard ** 2))) if onboard.size else None)} |")
+        cr = su["criteria"]
         L.append("")
+        L.append(f"In words: estimating J2, C22 and S22 together, the pipeline converges on {_rate(cr['converged'])} of "
+                 f"the trials (J within 5 bound sigmas: {_rate(cr['crlb5'])}); over the trials that are not "
+                 "catastrophic its error is "
+                 + ", ".join(f"{n} {_g(su['efficiency'][n]['without_catastrophic'])}" for n in su["J_names"])
+                 + " times the trial-matched bound (RMS z), and "
+                 + f"{su['efficiency'][su['J_names'][0]]['catastrophic']} of {trials} trial(s) end with a coefficient "
+                 "beyond 10 bound sigmas, which decides the RMS over all trials. The NIS test passes on "
+                 f"{_rate(cr['nis'])} with the right model; it flags {len(cr['nis']['outliers'])} trial(s) where a "
+                 f"consistent filter would give {NIS_FALSE_ALARM * trials:.2g} false alarms on average, "
+                 f"{len(set(cr['nis']['outliers']) & set(cr['nees']['outliers']))} of them among the "
+                 f"{len(cr['nees']['outliers'])} trials whose filter fails the NEES test.\n")
     return L
