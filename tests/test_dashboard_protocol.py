@@ -32,11 +32,11 @@ def test_job_page_shows_the_protocol_and_switches_sets(tmp_path):
             page.goto(f"{svc.base}/jobs/{job['id']}")
             page.wait_for_selector("#criteria-table tbody tr")
             rows = page.locator("#criteria-table tbody tr")
-            assert rows.count() == 5
+            assert rows.count() == 6
             for name in ("rule", "paper_3sigma", "nees", "nis", "crlb5", "converged"):
                 assert page.locator("#criteria-table").inner_text().count(name) >= 1
             conv = results["summary"]["criteria"]["converged"]
-            assert f"{100 * conv['rate']:.1f} %" in rows.nth(4).inner_text()
+            assert f"{100 * conv['rate']:.1f} %" in rows.nth(5).inner_text()
             eff = page.locator("#efficiency-table").inner_text()
             assert "augmented filter stage" in eff and "bank (at the hand-over)" in eff and "batch smoother (ground)" in eff
             page.wait_for_function("document.querySelector('#plot-anees') && document.querySelector('#plot-anees').data")
