@@ -55,6 +55,17 @@ def bench_engine(scenario: Scenario, trials: int = 2, seed: int = 0) -> dict:
             "pipeline_over_previous_time": per_trial / previous_per_trial}
 
 
+def _interleaved_medians(run_a, run_b, steps: int, repeats: int) -> tuple[float, float]:
+    """Median seconds of ``run_a(steps)`` and ``run_b(steps)``, alternated ``repeats`` times
+    after one warm-up step each (compiling, warming caches)."""
+    run_a(1), run_b(1)
+    t_a, t_b = [], []
+    for _ in range(repeats):
+        t_a.append(run_a(steps))
+        t_b.append(run_b(steps))
+    return float(np.median(t_a)), float(np.median(t_b))
+
+
 def bench_filters(scenario: Scenario, steps: int = 20, repeats: int = 3, seed: int = 0) -> dict:
     """Cost per hypothesis-step of the bank step alone, UKF (:func:`liaison.ukf.bank_step`)
     against EKF (:func:`liaison.ekf.bank_step`), on the scenario's initial bank and first
@@ -77,13 +88,9 @@ def bench_filters(scenario: Scenario, steps: int = 20, repeats: int = 3, seed: i
             x, P = step.post.x, step.post.P
         return time.perf_counter() - t0
 
-    run(ukf, 1), run(ekf, 1)  # compile / warm caches
-    t_ukf, t_ekf = [], []
-    for _ in range(repeats):
-        t_ukf.append(run(ukf, steps))
-        t_ekf.append(run(ekf, steps))
-    us_ukf = 1e6 * float(np.median(t_ukf)) / (N * steps)
-    us_ekf = 1e6 * float(np.median(t_ekf)) / (N * steps)
+    t_ukf, t_ekf = _interleaved_medians(lambda n: run(ukf, n), lambda n: run(ekf, n), steps, repeats)
+    us_ukf = 1e6 * t_ukf / (N * steps)
+    us_ekf = 1e6 * t_ekf / (N * steps)
     return {"ukf_bank_microseconds_per_hypothesis_step": us_ukf, "ekf_bank_microseconds_per_hypothesis_step": us_ekf,
             "ekf_over_ukf_cost": us_ekf / us_ukf}
 
@@ -120,12 +127,7 @@ def bench_rotation(scenario: Scenario, steps: int = 10, repeats: int = 5, seed: 
                                         scenario.propagator_substeps, t=k * scenario.dt, **kw)
         return time.perf_counter() - t0
 
-    run(False, 1), run(True, 1)  # compile / warm caches
-    t_zonal, t_rot = [], []
-    for _ in range(repeats):
-        t_zonal.append(run(False, steps))
-        t_rot.append(run(True, steps))
-    zonal, rot = float(np.median(t_zonal)), float(np.median(t_rot))
+    zonal, rot = _interleaved_medians(lambda n: run(False, n), lambda n: run(True, n), steps, repeats)
     return {"propagation_zonal_hypothesis_steps_per_second": N * steps / zonal,
             "propagation_rotating_hypothesis_steps_per_second": N * steps / rot,
             "rotating_over_zonal_propagation_cost": rot / zonal}
