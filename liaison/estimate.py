@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.stats import chi2
 
 from liaison import _kernels, augmented, ekf, mmae, smoother, ukf, variational
 from liaison.dynamics import RKN_A, RKN_B, RKN_BBAR, RKN_C, process_noise, propagate_components
@@ -309,11 +310,37 @@ def _hand_over(res: EstimateResult, k, w, bank_x, bank_P, J_bank, grid, config: 
     res.stages["bank"] = {"J": res.J[k].copy(), "sigma_J": res.sigma_J[k].copy(), "step": k}
     if config.off_grid:
         return _replay_from_t0(res, k, a, P, *replay, config)
+    if rule.restart == "t0":
+        handed = _replay_from_t0(res, k, a, P, *replay, config)
+        distance = _restart_distance(handed, a, P, config)
+        res.stages["bank"]["restart_distance"] = distance
+        if distance <= chi2.isf(RESTART_TEST_ALPHA, a.size):
+            return handed
     if _in_elements(config):
         ae, Pe = augmented.cartesian_to_elements_gaussian(a, P, config.mu, aug_config.weights)
         if _finite(ae, Pe):
             return ae, Pe, aug_config, "elements"
     return a, P, aug_config, "cartesian"  # (elements: a sigma point was no bound orbit)
+
+
+RESTART_TEST_ALPHA = 1e-3  # false-alarm probability of the restart's agreement test
+
+
+def _restart_distance(handed, a, P, config: FilterConfig) -> float:
+    """The squared Mahalanobis distance of the restarted filter's augmented mean at the
+    hand-over from the bank's, in the bank's (inflated) covariance P: (12 + nJ) degrees of
+    freedom when both estimate the same state. The restarted estimate uses the same data
+    and more of its information, so the difference varies less than P says and the test
+    is conservative; a large distance means one of the two diverged (the restart, at a
+    close pass it met with the broad prior), and the bank's state is kept."""
+    a_r, P_r, aug_config, coordinates = handed
+    if coordinates == "elements":
+        a_r, _ = augmented.elements_to_cartesian_gaussian(a_r, P_r, config.mu, aug_config.weights)
+    d = a_r - a
+    try:
+        return float(d @ np.linalg.solve(P, d))
+    except np.linalg.LinAlgError:
+        return float("inf")
 
 
 def _in_elements(config: FilterConfig) -> bool:
@@ -395,15 +422,17 @@ def _replay_from_t0(res: EstimateResult, k, a, P, times, z, x0, P0, t0, config: 
     x0 = np.asarray(x0, float)
     a0 = np.concatenate([x0, a[12:]])
     dts = np.diff(np.concatenate([[t0], times[:k]]))
-    X, D = variational.trajectory_sensitivities(x0, a[12:], config.names, config.fixed, dts, config.mu,
-                                                config.radius, config.substeps, t0=t0, omega=config.omega,
-                                                W0=config.W0)
-    H = variational.measurement_jacobian(X) @ D  # (k, 2, n): the first k measurements against [x0, J]
-    nG = len(config.grid.names)
     Pa = np.zeros((n, n))
     Pa[:12, :12] = P0
-    Pa[12:, 12:] = augmented.considered_prior(H, 1.0 / np.diag(config.R), P0, P[12:12 + nG, 12:12 + nG],
-                                              P[12 + nG:, 12 + nG:])
+    Pa[12:, 12:] = P[12:, 12:]
+    if config.off_grid:
+        X, D = variational.trajectory_sensitivities(x0, a[12:], config.names, config.fixed, dts, config.mu,
+                                                    config.radius, config.substeps, t0=t0, omega=config.omega,
+                                                    W0=config.W0)
+        H = variational.measurement_jacobian(X) @ D  # (k, 2, n): the first k measurements against [x0, J]
+        nG = len(config.grid.names)
+        Pa[12:, 12:] = augmented.considered_prior(H, 1.0 / np.diag(config.R), P0, P[12:12 + nG, 12:12 + nG],
+                                                  P[12 + nG:, 12 + nG:])
     handed = (a0, Pa, _aug_config(config, rule), "cartesian")
     if _in_elements(config):
         ae, Pe = augmented.cartesian_to_elements_gaussian(a0, Pa, config.mu, handed[2].weights)

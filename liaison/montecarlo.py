@@ -28,8 +28,10 @@ _UNJUDGED = protocol.Verdict(False, "not judged (stored before the evaluation pr
 OPTIONAL_ARRAYS = ("P", "innovation")  # absent from trial files written by older versions
 
 
-# The smoother stage's chi-square test: its fit's cost, the limit, whether it passed, starts tried.
-SMOOTHER_TEST_KEYS = ("chi2", "chi2_limit", "accepted", "starts")
+# The stages' own tests, kept in the results: the smoother's chi-square test (its fit's cost,
+# the limit, whether it passed, the starts tried) and the bank's hand-over with restart "t0"
+# (the restarted state's distance from the bank's, liaison.estimate._restart_distance).
+STAGE_TEST_KEYS = ("chi2", "chi2_limit", "accepted", "starts", "restart_distance")
 
 
 def _json_scalar(v):
@@ -98,12 +100,12 @@ class TrialResult:
 
     def stages_json(self) -> dict:
         """Each stage's own final J, sigma_J, step, and J error in trial-matched sigmas; the
-        smoother's also its fit's chi-square test (:data:`SMOOTHER_TEST_KEYS`)."""
+        smoother's also its fit's chi-square test, the bank's the restart's distance (:data:`STAGE_TEST_KEYS`)."""
         return {name: {"J": [float(v) for v in st["J"]], "sigma_J": [float(v) for v in st["sigma_J"]],
                        "step": int(st["step"]),
                        "crlb_z": [float(v) if np.isfinite(v) else None
                                   for v in protocol.crlb_z(st["J"], self.J_true, self.crlb_sigma_J)],
-                       **{k: _json_scalar(st[k]) for k in SMOOTHER_TEST_KEYS if k in st}}
+                       **{k: _json_scalar(st[k]) for k in STAGE_TEST_KEYS if k in st}}
                 for name, st in self.stages.items()}
 
     def to_arrays(self) -> dict[str, np.ndarray]:
@@ -134,7 +136,7 @@ class TrialResult:
         kw["stop_step"] = int(kw.get("stop_step", -1))
         kw["psi_threshold"] = float(kw.get("psi_threshold", 10.0))
         kw["stages"] = {k: {"J": np.asarray(v["J"], float), "sigma_J": np.asarray(v["sigma_J"], float), "step": v["step"],
-                            **{key: v[key] for key in SMOOTHER_TEST_KEYS if key in v}}
+                            **{key: v[key] for key in STAGE_TEST_KEYS if key in v}}
                         for k, v in json.loads(str(kw.get("stages", "{}"))).items()}
         kw.setdefault("J_final", kw["J_est"][-1])
         kw.setdefault("sigma_J_final", kw["sigma_J"][-1])

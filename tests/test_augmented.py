@@ -140,3 +140,48 @@ def test_a_gate_that_never_fires_changes_nothing():
         assert not a.gated_steps
         for k, v in a.to_arrays().items():
             assert np.array_equal(v, b.to_arrays()[k], equal_nan=v.dtype.kind == "f"), k
+
+
+def _restarting(s: Scenario) -> Scenario:
+    d = s.model_dump()
+    d["estimator"]["handover"]["restart"] = "t0"
+    return Scenario.model_validate(d)
+
+
+def test_the_restart_at_t0_re_runs_the_pass_and_agrees_with_the_bank():
+    """restart "t0": the augmented filter starts again from (x0, P0) with the bank's J as its
+    prior, over the measurements up to the hand-over. On a healthy trial it agrees with the
+    bank's state within the test's chi-square limit, and its answer replaces the bank-started one."""
+    s = small_scenario(steps=30, count=30)
+    plain, restarted = run_trial(s, 0, seed=2), run_trial(_restarting(s), 0, seed=2)
+    assert restarted.handover_step == plain.handover_step  # the bank's run is the same up to the hand-over
+    k = plain.handover_step
+    np.testing.assert_array_equal(restarted.nees[:k + 1], plain.nees[:k + 1])
+    distance = restarted.stages["bank"]["restart_distance"]
+    from liaison.estimate import RESTART_TEST_ALPHA
+    from scipy.stats import chi2
+    assert 0 <= distance <= chi2.isf(RESTART_TEST_ALPHA, 13)
+    assert not np.array_equal(restarted.stages["handover"]["J"], plain.stages["handover"]["J"])
+    assert "restart_distance" not in plain.stages["bank"]
+    assert restarted.stages_json()["bank"]["restart_distance"] == distance  # kept in the results
+
+
+def test_a_restart_that_disagrees_with_the_bank_is_dropped(monkeypatch):
+    """When the restarted state is far from the bank's (one of them diverged), the
+    augmented filter starts from the bank's state as without the restart."""
+    from liaison import estimate
+    real = estimate._replay_from_t0
+
+    def displaced(*args, **kwargs):
+        a, P, aug_config, coordinates = real(*args, **kwargs)
+        a = a.copy()
+        a[12] += 1e3 * np.sqrt(P[12, 12])  # J2 a thousand sigmas away
+        return a, P, aug_config, coordinates
+
+    s = small_scenario(steps=30, count=30)
+    plain = run_trial(s, 0, seed=2)
+    monkeypatch.setattr(estimate, "_replay_from_t0", displaced)
+    dropped = run_trial(_restarting(s), 0, seed=2)
+    assert dropped.stages["bank"]["restart_distance"] > 1e5
+    np.testing.assert_array_equal(dropped.stages["handover"]["J"], plain.stages["handover"]["J"])
+    np.testing.assert_array_equal(dropped.nees, plain.nees)
