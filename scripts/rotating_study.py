@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import json
 import sys
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +24,7 @@ from liaison.misspecified import pseudo_true
 from liaison.protocol import NIS_FALSE_ALARM
 from liaison.montecarlo import _trial_job
 from liaison.scenario import Scenario, get_preset
+from report_helpers import pct, pool_map, rate, scenario_changes  # (scripts/, beside this file)
 
 MISMATCH_SCALE = 0.01  # the second mismatch arm: C22 and S22 times this
 
@@ -45,13 +45,6 @@ def _pseudo_job(args):
             "converged": bool(p.converged)}
 
 
-def _pool_map(fn, jobs, workers):
-    if workers <= 1:
-        return [fn(j) for j in jobs]
-    with ProcessPoolExecutor(max_workers=workers) as pool:
-        return list(pool.map(fn, jobs, chunksize=1))
-
-
 def cached(trials: int, seed: int, workers: int, cache: Path) -> dict:
     """Each arm's results (and, for the mismatch arms, the per-trial pseudo-true fits)."""
     out = {}
@@ -60,28 +53,20 @@ def cached(trials: int, seed: int, workers: int, cache: Path) -> dict:
         payload = scenario.model_dump(mode="json")
         if path.exists():
             stored = json.loads(path.read_text())
-            if stored["results"]["scenario"] == payload:
+            if not scenario_changes(stored["results"]["scenario"], payload):
                 out[name] = stored
                 print(f"{name}: cached", file=sys.stderr)
                 continue
-        trs = _pool_map(_trial_job, [(payload, i, seed) for i in range(trials)], workers)
+        trs = pool_map(_trial_job, [(payload, i, seed) for i in range(trials)], workers)
         run = {"results": aggregate(scenario, trs, seed=seed)}
         for key in ("err", "J_err"):
             run["results"]["metrics"].pop(key, None)
         if name.startswith("vesta-mismatch"):
-            run["pseudo_true"] = _pool_map(_pseudo_job, [(payload, tr.nu0_deg.tolist()) for tr in trs], workers)
+            run["pseudo_true"] = pool_map(_pseudo_job, [(payload, tr.nu0_deg.tolist()) for tr in trs], workers)
         path.write_text(json.dumps(run))
         out[name] = run
         print(f"{name}: {trials} trials run", file=sys.stderr)
     return out
-
-
-def _pct(x: float) -> str:
-    return f"{100 * x:.3g} %" if x > 1e-9 else "0 %"  # (a Wilson bound of 0 passes, in float, as 1e-19)
-
-
-def _rate(c: dict) -> str:
-    return f"{_pct(c['rate'])} [{_pct(c['ci_low'])}, {_pct(c['ci_high'])}]"
 
 
 def _g(v) -> str:
@@ -135,20 +120,20 @@ def section(runs: dict, trials: int, seed: int) -> list[str]:
         run = runs[name]
         cr = run["results"]["summary"]["criteria"]
         for i, r in enumerate(mismatch_rows(run)):
-            head = (f"| `{name}` | {_rate(cr['nis'])} | {_rate(cr['converged'])} | {_rate(cr['crlb5'])} "
+            head = (f"| `{name}` | {rate(cr['nis'])} | {rate(cr['converged'])} | {rate(cr['crlb5'])} "
                     if i == 0 else "| | | | ")
             L.append(head + f"| {r['name']} | {_g(r['mean_z'])} | {_g(r['rms_z'])} | {_g(r['bias_star'])} | "
                      f"{_g(r['sigma_ratio'])} | {_g(r['rms_z_star'])} | {r['pseudo_converged']} / {trials} |")
         rows = mismatch_rows(run)
-        text = (f"`{name}`: the NIS test flags the mismatch on {_pct(1 - cr['nis']['rate'])} of the trials, and "
-                f"{_pct(cr['crlb5']['rate'])} of the J answers are within 5 ordinary bound sigmas of the truth "
+        text = (f"`{name}`: the NIS test flags the mismatch on {pct(1 - cr['nis']['rate'])} of the trials, and "
+                f"{pct(cr['crlb5']['rate'])} of the J answers are within 5 ordinary bound sigmas of the truth "
                 f"(RMS z {', '.join(r['name'] + ' ' + _g(r['rms_z']) for r in rows)})")
         if rows[0]["pseudo_converged"]:
             text += (f"; an efficient zonal estimator would itself be biased by "
                      f"{', '.join(r['name'] + ' ' + _g(r['bias_star']) for r in rows)} ordinary sigmas (median), and "
                      f"the pipeline is {', '.join(r['name'] + ' ' + _g(r['rms_z_star']) for r in rows)} sandwich sigmas "
                      "(RMS) from that pseudo-true value, so it does not reach even the misspecified bound: its filter "
-                     f"fails the NEES test on {_pct(1 - cr['nees']['rate'])} of the trials")
+                     f"fails the NEES test on {pct(1 - cr['nees']['rate'])} of the trials")
         else:
             cost = float(np.median([q["cost"] for q in run["pseudo_true"]]))
             components = 2 * (len(run["results"]["trials"][0]["nees"]) - 1)
@@ -167,7 +152,7 @@ def section(runs: dict, trials: int, seed: int) -> list[str]:
               "The bank runs over J2 only; C22 and S22 enter the augmented state at the hand-over with their prior "
               "(docs/method.md, \"Estimating C22 and S22\").\n",
               "| criterion | rate [95 % CI] |", "|---|---|"]
-        L += [f"| {k} | {_rate(v)} |" for k, v in su["criteria"].items()]
+        L += [f"| {k} | {rate(v)} |" for k, v in su["criteria"].items()]
         L += ["", "| coefficient | RMS z, all trials | converged trials | without catastrophic | catastrophic | "
               "RMS z of the onboard answer (augmented filter), all trials |", "|---|---|---|---|---|---|"]
         trials_c22 = runs["vesta-c22"]["results"]["trials"]
@@ -179,14 +164,14 @@ def section(runs: dict, trials: int, seed: int) -> list[str]:
                      f"{e['catastrophic']} | {_g(float(np.sqrt(np.mean(onboard ** 2))) if onboard.size else None)} |")
         cr = su["criteria"]
         L.append("")
-        L.append(f"In words: estimating J2, C22 and S22 together, the pipeline converges on {_rate(cr['converged'])} of "
-                 f"the trials (J within 5 bound sigmas: {_rate(cr['crlb5'])}); over the trials that are not "
+        L.append(f"In words: estimating J2, C22 and S22 together, the pipeline converges on {rate(cr['converged'])} of "
+                 f"the trials (J within 5 bound sigmas: {rate(cr['crlb5'])}); over the trials that are not "
                  "catastrophic its error is "
                  + ", ".join(f"{n} {_g(su['efficiency'][n]['without_catastrophic'])}" for n in su["J_names"])
                  + " times the trial-matched bound (RMS z), and "
                  + f"{su['efficiency'][su['J_names'][0]]['catastrophic']} of {trials} trial(s) end with a coefficient "
                  "beyond 10 bound sigmas, which decides the RMS over all trials. The NIS test passes on "
-                 f"{_rate(cr['nis'])} with the right model; it flags {len(cr['nis']['outliers'])} trial(s) where a "
+                 f"{rate(cr['nis'])} with the right model; it flags {len(cr['nis']['outliers'])} trial(s) where a "
                  f"consistent filter would give {NIS_FALSE_ALARM * trials:.2g} false alarms on average, "
                  f"{len(set(cr['nis']['outliers']) & set(cr['nees']['outliers']))} of them among the "
                  f"{len(cr['nees']['outliers'])} trials whose filter fails the NEES test.\n")
