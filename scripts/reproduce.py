@@ -22,7 +22,6 @@ import os
 import platform
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
@@ -39,6 +38,7 @@ from liaison.montecarlo import _trial_job  # noqa: E402
 from liaison.scenario import Scenario, get_preset, paper_method, previous_default  # noqa: E402
 
 import rotating_study  # noqa: E402  (scripts/, beside this file)
+from report_helpers import pct, pool_map, rate, scenario_changes  # noqa: E402
 
 PAPER = {  # what the paper reports (AAS 26-685, "Numerical Simulation")
     "ceres-j2": {"convergence": "about 80 %", "refinements": "about 4"},
@@ -102,6 +102,8 @@ ARM_LABELS["iplf+elements+smoother"] = ("the default pipeline before the smoothe
 ARM_LABELS["iplf+elements+smoother-test"] = ("the default pipeline: those onboard stages, then the batch smoother (the ground "
                                              "answer), re-started when its fit fails the chi-square test and kept only "
                                              "when a fit passes it")
+ARM_LABELS["restart"] = ("onboard stages with the augmented filter restarted at t0 at the hand-over (the bank's J as "
+                         "its prior, over the stored measurements), kept when it agrees with the bank's state")
 ARM_LABELS["gate6"] = ("onboard stages with the close-approach gate at 6 relative-position sigmas instead of 3 (bank "
                        "and augmented filter)")
 ARM_LABELS["grid10"] = "the earlier default pipeline on a 10 x 10 (J2, J3) grid instead of 20 x 20"
@@ -145,6 +147,10 @@ def arm_scenarios(name: str) -> dict[str, Scenario]:
                                                   "estimator.smoother": True}),
         "iplf+elements+smoother-test": edited(base, **{"ukf.update_iterations": 2, "estimator.handover.coordinates": "elements",
                                                        "estimator.smoother": True, "estimator.smoother_test_alpha": 1e-3}),
+        # the restart at t0 was run on vesta-j2 first (onboard arm); its rule failed there, so the
+        # other presets and its pipeline arm were not run (restart_decision)
+        **({"restart": edited(base, **{"ukf.update_iterations": 2, "estimator.handover.coordinates": "elements",
+                                       "estimator.handover.restart": "t0"})} if name == "vesta-j2" else {}),
         # the gate at 6 sigmas was run on vesta-j2 first; its rule failed there, so the other
         # presets and its pipeline arm were not run (gate6_decision)
         **({"gate6": edited(base, **{"ukf.update_iterations": 2, "estimator.handover.coordinates": "elements",
@@ -158,11 +164,7 @@ def arm_scenarios(name: str) -> dict[str, Scenario]:
 
 def run_trials(scenario: Scenario, indices, seed: int, workers: int) -> list:
     payload = scenario.model_dump(mode="json")
-    jobs = [(payload, int(i), seed) for i in indices]
-    if workers <= 1:
-        return [_trial_job(j) for j in jobs]
-    with ProcessPoolExecutor(max_workers=workers) as pool:
-        return list(pool.map(_trial_job, jobs, chunksize=1))
+    return pool_map(_trial_job, [(payload, int(i), seed) for i in indices], workers)
 
 
 def run_arm(name: str, arm: str, scenario: Scenario, trials: int, seed: int, workers: int, twins: dict) -> dict:
@@ -182,33 +184,6 @@ def run_arm(name: str, arm: str, scenario: Scenario, trials: int, seed: int, wor
     twins[arm] = trs
     results = aggregate(scenario, trs, seed=seed)
     return {"results": results, "seconds": seconds, "rerun": rerun}
-
-
-def scenario_changes(stored: dict, current: dict, path: str = "") -> list[str]:
-    """Dotted paths where a cached arm's scenario differs from the arm's scenario now.
-
-    A field the cached scenario lacks (added to the model since) counts only when its
-    value now differs from ``NEUTRAL``, the value that reproduces the earlier computation.
-    """
-    if isinstance(stored, dict) and isinstance(current, dict):
-        out = []
-        for key, value in current.items():
-            sub = f"{path}.{key}" if path else key
-            if key not in stored:
-                if NEUTRAL.get(key, object()) != value:
-                    out.append(f"{sub} is new")
-            else:
-                out += scenario_changes(stored[key], value, sub)
-        return out
-    return [] if stored == current else [f"{path}: {stored!r} -> {current!r}"]
-
-
-# Fields added to the scenario after a cache was written, at the value that reproduces the
-# earlier computation (each was added switched off; tests check the "off" path is unchanged).
-NEUTRAL = {"filter": "ukf", "update_parts": 1, "stop_rule": "none", "smoother": False,
-           "linearisation": "cubature", "update_iterations": 0, "coordinates": "cartesian",
-           "C22": 0.0, "S22": 0.0, "omega": 0.0, "W0": 0.0, "smoother_test_alpha": 0.0,
-           "estimate": None, "priors": {}}
 
 
 def cached_arms(name: str, trials: int, seed: int, workers: int, cache: Path) -> dict:
@@ -297,14 +272,6 @@ def efficiency_ratio_ci(za: np.ndarray, zb: np.ndarray, seed: int = 0, n_boot: i
 
 
 # --- report --------------------------------------------------------------------------
-
-def pct(x: float, digits: int = 3) -> str:
-    return f"{100 * x:.{digits}g} %"
-
-
-def rate(c: dict) -> str:
-    return f"{pct(c['rate'])} [{pct(c['ci_low'])}, {pct(c['ci_high'])}]"
-
 
 def fnum(v, digits: int = 3) -> str:
     return "n/a" if v is None else f"{v:.{digits}g}"
@@ -464,6 +431,14 @@ def study_evidence(runs: dict) -> list[str]:
                    "filter): " + "; ".join(rows) + ". By the rule fixed before this run (on every preset the pipeline "
                    "converging on at least as many trials, no more onboard crlb5 failures, and the onboard ANEES/12 in "
                    "[0.85, 1.15] or closer to 1) it is " + ("**adopted**." if adopt else "**not adopted**: the gate stays at 3."))
+    adopt, rows = restart_decision(runs)
+    if rows:
+        out.append("- **The augmented filter restarted at t0** (`estimator.handover.restart = \"t0\"`: at the hand-over it "
+                   "starts again from the filter's initial estimate with the bank's J as its prior and re-runs the stored "
+                   "measurements, kept when its state agrees with the bank's): " + "; ".join(rows) + ". By the rule fixed "
+                   "before this run (on every preset the onboard stages converging on at least as many trials with no "
+                   "more crlb5 failures and no more catastrophic trials, and the pipeline likewise) it is "
+                   + ("**adopted**." if adopt else "**not adopted**: the augmented filter starts from the bank's state."))
     adopt, rows = smoother_test_decision(runs)
     if rows:
         out.append("- **The smoother's chi-square test** (`estimator.smoother_test_alpha = 1e-3`: a fit whose chi-square "
@@ -535,25 +510,62 @@ def gate6_decision(runs: dict) -> tuple[bool, list[str]]:
     """The rule for the close-approach gate at 6 sigmas (docs/method.md, "Close-approach
     gate"), fixed before its run: on every preset the pipeline with it converges on at least
     as many trials as with the gate at 3, its onboard stages have no more crlb5 failures, and
-    their ANEES/12 is in [0.85, 1.15] or closer to 1.
+    their ANEES/12 is in [0.85, 1.15] or closer to 1."""
+    def onboard_ok(sa, sb):
+        (va, fa), (vb, fb) = onboard_consistency(sa), onboard_consistency(sb)
+        ok = fa <= fb and ((va is not None and 0.85 <= va <= 1.15) or _closer_to_one(va, vb))
+        return ok, f"onboard crlb5 failures {fa} against {fb}, ANEES/12 {fnum(va)} against {fnum(vb)}"
+
+    return onboard_first_decision(runs, "gate6", onboard_ok, lambda sa, sb: True)
+
+
+def restart_decision(runs: dict) -> tuple[bool, list[str]]:
+    """The rule for the hand-over's restart at t0 (docs/method.md, "Restart at t0"), fixed
+    before its run on this seed: :func:`_no_worse_onboard` and :func:`_no_more_catastrophic`."""
+    return onboard_first_decision(runs, "restart", _no_worse_onboard, _no_more_catastrophic)
+
+
+def _counts(su: dict) -> tuple:
+    """(headline rate, crlb5 failures, catastrophic trials) of an arm's summary."""
+    return (su["criteria"]["converged"]["rate"], len(su["criteria"]["crlb5"]["outliers"]),
+            su["efficiency"][su["J_names"][0]]["catastrophic"])
+
+
+def _no_worse_onboard(sa: dict, sb: dict) -> tuple[bool, str]:
+    """The candidate's onboard stages converge on at least as many trials as the reference's,
+    with no more crlb5 failures and no more catastrophic trials."""
+    (ra, fa, ca), (rb, fb, cb) = _counts(sa), _counts(sb)
+    return ra >= rb and fa <= fb and ca <= cb, f"onboard crlb5 failures {fa} against {fb}, catastrophic {ca} against {cb}"
+
+
+def _no_more_catastrophic(sa: dict, sb: dict) -> bool:
+    return _counts(sa)[2] <= _counts(sb)[2]
+
+
+def onboard_first_decision(runs: dict, arm: str, onboard_ok, pipeline_ok) -> tuple[bool, list[str]]:
+    """A candidate of the onboard stages judged against ``iplf+elements``, and its pipeline
+    arm ``ARM+smoother-test`` against the default: adopted when, on every preset,
+    ``onboard_ok(candidate's summary, reference's)`` holds (it returns (bool, text)), the
+    pipeline converges on at least as many trials and ``pipeline_ok`` holds too.
     The presets run in turn; once the onboard clauses fail on one, the rule cannot be met and
-    the others' arms are not run (the rows say so)."""
+    the other presets' arms are not run (the rows say so). Returns (adopted, rows); no rows
+    while arms are missing and the rule has not failed."""
     adopt, rows, complete = True, [], True
     for name in PRESETS:
         R = runs[name]
-        if "gate6" not in R or "iplf+elements" not in R:
+        if arm not in R or ONBOARD_ARM not in R:
             rows.append(f"`{name}` not run (the rule had already failed on another preset)")
             complete = False
             continue
-        (va, fa), (vb, fb) = (onboard_consistency(R[arm]["results"]["summary"]) for arm in ("gate6", "iplf+elements"))
-        ok_anees = (va is not None and 0.85 <= va <= 1.15) or _closer_to_one(va, vb)
-        adopt &= fa <= fb and ok_anees
-        row = (f"onboard converged {pct(R['gate6']['results']['summary']['criteria']['converged']['rate'])} against "
-               f"{pct(R['iplf+elements']['results']['summary']['criteria']['converged']['rate'])}, onboard crlb5 failures "
-               f"{fa} against {fb}, ANEES/12 {fnum(va)} against {fnum(vb)}")
-        if "gate6+smoother-test" in R and DEFAULT_ARM in R:
-            ra, rb, t, _ = _versus(R, "gate6+smoother-test", DEFAULT_ARM)
-            adopt &= ra >= rb
+        sa, sb = R[arm]["results"]["summary"], R[ONBOARD_ARM]["results"]["summary"]
+        ok, text = onboard_ok(sa, sb)
+        adopt &= ok
+        row = (f"onboard converged {pct(sa['criteria']['converged']['rate'])} against "
+               f"{pct(sb['criteria']['converged']['rate'])}, " + text)
+        pipeline = arm + "+smoother-test"
+        if pipeline in R and DEFAULT_ARM in R:
+            ra, rb, t, _ = _versus(R, pipeline, DEFAULT_ARM)
+            adopt &= ra >= rb and pipeline_ok(R[pipeline]["results"]["summary"], R[DEFAULT_ARM]["results"]["summary"])
             row = (f"converged {pct(ra)} against {pct(rb)} ({t['b_only']} trials gained, {t['a_only']} lost; exact "
                    f"McNemar p {t['p']:.2g}), " + row)
         else:
