@@ -9,7 +9,9 @@ serially in this process (``liaison.montecarlo.run_trial``, no queue, no files):
 
 * cells per minute, over the span from the first claim to the last cell's end (worker
   start-up, mostly importing NumPy/Numba and the worker's warm-up, excluded and printed
-  separately);
+  separately). The span is timed on this process's monotonic clock, polling the database
+  (every 10 ms for the first claim, 0.2 s for the end); the span between the database's
+  own timestamps (the system's wall clock, which can be stepped) is printed beside it;
 * the speed-up over 1 local worker;
 * the dispatch overhead per cell beyond the trials (1 worker: span / trials alone - 1);
 
@@ -121,11 +123,13 @@ def run_on_queue(body: dict, workers: int, dask_address: str | None = None, tree
                 if all(p.poll() is not None for p in procs):
                     raise RuntimeError("the workers exited before claiming anything")
                 time.sleep(0.01)
+            t_claim = time.perf_counter()  # the span is timed on this monotonic clock, polled (10 ms, 0.2 s)
             cpu_start = _cpu_seconds(procs)  # the workers' CPU seconds at the first claim (start-up, warm-up)
             queued_start = _runqueue_wait_s(procs[0].pid)
             while _active_cells(settings.db_path, study_id):  # read straight from SQLite: the API's study
                 time.sleep(0.2)  # view costs CPU that the workers would compete with on a small machine
-            wall = time.perf_counter() - t0
+            t_end = time.perf_counter()
+            wall, span = t_end - t0, t_end - t_claim
             cpu = _cpu_seconds(procs)
             cpu_span = None if cpu is None or cpu_start is None else cpu - cpu_start
             queued_end = _runqueue_wait_s(procs[0].pid)
@@ -139,8 +143,8 @@ def run_on_queue(body: dict, workers: int, dask_address: str | None = None, tree
         if st["status"] != "succeeded":
             raise RuntimeError(f"study ended {st['status']}")
         cells = c.get(f"/api/studies/{study_id}/results").json()["cells"]
-    span, _, _ = _span(settings.db_path, study_id)
-    res = {"wall_s": wall, "span_s": span, "startup_s": wall - span, "cells": cells,
+    db_span, _, _ = _span(settings.db_path, study_id)
+    res = {"wall_s": wall, "span_s": span, "db_span_s": db_span, "startup_s": wall - span, "cells": cells,
            "trial_task_s": _trial_task_seconds(settings.db_path, study_id), "cpu_span_s": cpu_span,
            "queued_s": queued}
     shutil.rmtree(root, ignore_errors=True)  # a 7 x 5 study leaves some 50 MB of trial files and events
@@ -231,7 +235,7 @@ def overhead_runs(body: dict, reps: int, against: Path | None) -> dict:
             else:
                 r = run_on_queue(body, 1, tree=ROOT if arm == "worker" else against)
                 row[arm], row[arm + "_tasks"], row[arm + "_cpu"] = r["span_s"], r["trial_task_s"], r["cpu_span_s"]
-                row[arm + "_queued"] = r["queued_s"]
+                row[arm + "_queued"], row[arm + "_db_span"] = r["queued_s"], r["db_span_s"]
                 if ref is None:
                     ref = numbers(r["cells"])
                 elif numbers(r["cells"]) != ref:
@@ -312,7 +316,7 @@ def main(argv=None) -> int:
         cpu = lambda arm: [100 * (r[arm + "_cpu"] / r["alone_cpu"] - 1) for r in rows]  # noqa: E731
         unq = lambda arm: [100 * ((r[arm] - r[arm + "_queued"]) / (r["alone"] - r["alone_queued"]) - 1)  # noqa: E731
                            for r in rows if r[arm + "_queued"] is not None and r["alone_queued"] is not None]
-        queue = lambda arm: [100 * (r[arm] / r[arm + "_tasks"] - 1) for r in rows]  # noqa: E731
+        queue = lambda arm: [100 * (r[arm + "_db_span"] / r[arm + "_tasks"] - 1) for r in rows]  # noqa: E731
         per_cell = lambda arm: [1000 * ((r[arm] - r[arm + "_queued"]) - (r["alone"] - r["alone_queued"])) / n  # noqa: E731
                                 for r in rows if r[arm + "_queued"] is not None and r["alone_queued"] is not None]
         cell_s = [(r["alone"] - r["alone_queued"]) / n for r in rows if r["alone_queued"] is not None]
@@ -364,19 +368,21 @@ def main(argv=None) -> int:
     identical = all(numbers(r["cells"]) == ref for r in runs.values())
     one = runs["1 local worker"]["span_s"]
     print()
-    print(f"{'configuration':32s} {'cells/min':>10s} {'speed-up':>9s} {'span s':>8s} {'start-up s':>11s}")
+    print(f"{'configuration':32s} {'cells/min':>10s} {'speed-up':>9s} {'span s':>8s} {'start-up s':>11s} "
+          f"{'DB span s':>10s}")
     for label, r in runs.items():
         cpm = 60 * n / r["span_s"]
-        print(f"{label:32s} {cpm:10.2f} {one / r['span_s']:8.2f}x {r['span_s']:8.1f} {r['startup_s']:11.1f}")
+        print(f"{label:32s} {cpm:10.2f} {one / r['span_s']:8.2f}x {r['span_s']:8.1f} {r['startup_s']:11.1f} "
+              f"{r['db_span_s']:10.1f}")
         figures["runs"][label] = {"cells_per_minute": cpm, "speedup": one / r["span_s"], "span_s": r["span_s"],
-                                  "startup_s": r["startup_s"]}
+                                  "startup_s": r["startup_s"], "db_span_s": r["db_span_s"]}
     overhead = one / alone - 1
     figures["dispatch_overhead_1_worker"] = overhead
     tasks = runs["1 local worker"]["trial_task_s"]
-    queue_overhead = one / tasks - 1
+    queue_overhead = runs["1 local worker"]["db_span_s"] / tasks - 1  # both from the database's timestamps
     figures["queue_overhead_1_worker"] = queue_overhead
     print(f"queue overhead per cell beyond its trial tasks (1 worker, same run: claims, aggregation, gaps): "
-          f"{100 * queue_overhead:.1f} % ({(one - tasks) / n:.2f} s a cell)")
+          f"{100 * queue_overhead:.1f} % ({(runs['1 local worker']['db_span_s'] - tasks) / n:.2f} s a cell)")
     figures["identical_numbers"] = identical
     print(f"dispatch overhead per cell beyond the trials (1 worker): {100 * overhead:.1f} % "
           f"({(one - alone) / n:.2f} s a cell)")
