@@ -331,8 +331,10 @@ def _restart_distance(handed, a, P, config: FilterConfig) -> float:
     hand-over from the bank's, in the bank's (inflated) covariance P: (12 + nJ) degrees of
     freedom when both estimate the same state. The restarted estimate uses the same data
     and more of its information, so the difference varies less than P says and the test
-    is conservative; a large distance means one of the two diverged (the restart, at a
-    close pass it met with the broad prior), and the bank's state is kept."""
+    is conservative. A large distance means one of the two diverged, and the test cannot
+    tell which (on vesta-j2 it dropped restarts whose bank had diverged as well as restarts
+    that diverged at an early close pass); the bank's state is kept (docs/method.md,
+    "Restart at t0")."""
     a_r, P_r, aug_config, coordinates = handed
     if coordinates == "elements":
         a_r, _ = augmented.elements_to_cartesian_gaussian(a_r, P_r, config.mu, aug_config.weights)

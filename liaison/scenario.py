@@ -296,7 +296,8 @@ class HandoverSpec(_Strict):
         "none", description="'t0': the augmented filter starts at t0 from the filter's own initial estimate (x0, P0) "
         "with the bank's J as its prior, and re-runs the stored measurements up to the hand-over, so the state "
         "errors the bank made at early close passes are not carried on (docs/method.md, \"Restart at t0\"); "
-        "'none': it starts from the bank's fused state at the hand-over. Off-grid coefficients always restart")
+        "'none' (the default; the restart was tried and refused by its paired test): it starts from the bank's "
+        "fused state at the hand-over. Off-grid coefficients always restart")
     coordinates: Literal["cartesian", "elements"] = Field(
         "elements", description="the augmented UKF's state for each spacecraft: equinoctial elements (the default; "
         "liaison.elements), in which the orbit's uncertainty stays Gaussian under the flow, or position and velocity "
