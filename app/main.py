@@ -7,12 +7,13 @@ schema (``liaison serve`` applies the Alembic migrations first).
 from __future__ import annotations
 
 from pathlib import Path
+from string import Template
 
 import json
 
 from fastapi import FastAPI
 from fastapi.middleware.cors import CORSMiddleware
-from fastapi.responses import FileResponse, PlainTextResponse
+from fastapi.responses import FileResponse, HTMLResponse, PlainTextResponse
 from fastapi.staticfiles import StaticFiles
 
 from app.api import errors
@@ -22,7 +23,13 @@ from app.db import make_engine, write_engine
 from app.paths import frontend_dir
 
 FRONTEND = frontend_dir()
-PAGES = {"/": "index.html", "/compare": "compare.html", "/body": "body.html", "/studies": "study.html"}
+PAGE_TEMPLATE = "page.html"  # every dashboard page: the same head and navigation, its own title and module
+PLOTLY_TAG = '<script src="/static/vendor/plotly.min.js"></script>\n'
+# page name -> (title, its ES module in static/, whether it loads Plotly)
+PAGE_PARTS = {"home": ("Jobs", "home.js", False), "job": ("Job", "job.js", True),
+              "compare": ("Compare jobs", "compare.js", True), "studies": ("Studies", "study.js", True),
+              "body": ("Body gravity field", "body.js", True)}
+PAGES = {"/": "home", "/compare": "compare", "/body": "body", "/studies": "studies"}
 WRITE_METHODS = {"POST", "PUT", "PATCH", "DELETE"}
 CUSTOM_HEADERS = (b"x-requested-with", b"authorization")  # headers a cross-site page cannot send without a preflight
 
@@ -188,12 +195,17 @@ def _docs(api: FastAPI, assets: Path) -> None:
 
 
 def _page(name: str):
-    path = FRONTEND / name
+    """The route handler of dashboard page ``name`` (:data:`PAGE_PARTS`), rendered from
+    :data:`PAGE_TEMPLATE` on each request (a few hundred bytes)."""
+    path = FRONTEND / PAGE_TEMPLATE
+    title, module, plotly = PAGE_PARTS[name]
 
     def page():
         if not path.is_file():
             return PlainTextResponse(f"dashboard page {name} is not installed", 404)
-        return FileResponse(path, media_type="text/html")
+        html = Template(path.read_text(encoding="utf-8")).substitute(
+            title=title, page=name, page_script=module, head=PLOTLY_TAG if plotly else "")
+        return HTMLResponse(html)
 
     return page
 
@@ -204,13 +216,13 @@ def _frontend(api: FastAPI) -> None:
     plotly_js = Path(plotly.__file__).resolve().parent / "package_data" / "plotly.min.js"
     for route, name in PAGES.items():
         api.add_api_route(route, _page(name), methods=["GET"], include_in_schema=False)
-    job_page = _page("job.html")
+    job_page = _page("job")
 
     @api.get("/jobs/{job_id}", include_in_schema=False)
     def _job_page(job_id: int):
         return job_page()
 
-    study_page = _page("study.html")
+    study_page = _page("studies")
 
     @api.get("/studies/{study_id}", include_in_schema=False)
     def _study_page(study_id: int):

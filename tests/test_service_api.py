@@ -93,11 +93,18 @@ def test_dashboard_routes_and_vendored_plotly(svc):
     _, c = svc
     r = c.get("/static/vendor/plotly.min.js")
     assert r.status_code == 200 and len(r.content) > 1_000_000 and "javascript" in r.headers["content-type"]
-    for path in ("/", "/jobs/1", "/compare", "/body"):
+    nav = ['href="/"', 'href="/studies"', 'href="/compare"', 'href="/body"', 'href="/docs"']
+    pages = {"/": ("home", "home.js", False), "/jobs/1": ("job", "job.js", True),
+             "/compare": ("compare", "compare.js", True), "/studies": ("studies", "study.js", True),
+             "/studies/3": ("studies", "study.js", True), "/body": ("body", "body.js", True)}
+    for path, (name, module, plotly) in pages.items():
         r = c.get(path)
-        assert r.status_code in (200, 404)  # 404 only while frontend/ is not installed
-        if r.status_code == 200:
-            assert "text/html" in r.headers["content-type"]
+        assert r.status_code == 200 and "text/html" in r.headers["content-type"], path
+        html = r.text
+        assert f'data-page="{name}"' in html and f'src="/static/{module}"' in html, path
+        assert all(link in html for link in nav), path  # one template: every page has every link
+        assert ("plotly.min.js" in html) == plotly and "$" not in html, path
+        assert c.get(f"/static/{module}").status_code == 200, module
     assert c.get("/static/../app/main.py").status_code == 404
 
 
