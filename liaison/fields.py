@@ -174,14 +174,10 @@ def field_maps(mu, radius, J2, J3, plane: str = "xz", extent_radii: float = 3.0,
     if tesseral:  # magnitudes do not change under the rotation: only the points move
         r_eval = to_body_frame(r_eval, angle_deg)
     a_tb, a_j2, a_j3, a_22 = contributions(r_eval, mu, radius, J2, J3, C22, S22)
-    g_tb, g_j2, g_j3 = (np.linalg.norm(a, axis=-1) for a in (a_tb, a_j2, a_j3))
-    if tesseral:
-        g_22 = np.linalg.norm(a_22, axis=-1)
-        g_total = np.linalg.norm(a_tb + exaggeration * (a_j2 + a_j3 + a_22), axis=-1)
-        total = g_tb + g_j2 + g_j3 + g_22
-    else:
-        g_total = np.linalg.norm(a_tb + exaggeration * (a_j2 + a_j3), axis=-1)
-        total = g_tb + g_j2 + g_j3
+    # a zonal body's a_22 is exactly zero, so adding it leaves the zonal maps' bits unchanged
+    g_tb, g_j2, g_j3, g_22 = (np.linalg.norm(a, axis=-1) for a in (a_tb, a_j2, a_j3, a_22))
+    g_total = np.linalg.norm(a_tb + exaggeration * (a_j2 + a_j3 + a_22), axis=-1)
+    total = g_tb + g_j2 + g_j3 + g_22
     out = {
         "plane": plane,
         "axis1": axis.tolist(),
