@@ -303,13 +303,18 @@ def test_body_page(page, service):
     page.wait_for_function("document.getElementById('plot-field-g').layout.title.text.includes('Ceres')")
     shot(page, "body-ceres", full_page=False)
     # a bad grid size: the API's message appears beside the input, in plain words
-    page.fill("#b-n", "5")
+    assert "must be greater than or equal to 11" in _refused_field(page, "b-n", "5")
+    assert not page.is_hidden("#page-error")
+
+
+def _refused_field(page, input_id: str, value: str) -> str:
+    """Submit the body form with ``value`` in ``input_id``; the API's 422 message shown beside it."""
+    page.fill(f"#{input_id}", value)
     page.guard.allowed.append("status of 422")
     page.click("#field-form button[type=submit]")
-    page.wait_for_function("document.getElementById('err-b-n').textContent.length > 0")
+    page.wait_for_function(f"document.getElementById('err-{input_id}').textContent.length > 0")
     page.guard.allowed.clear()
-    assert "must be greater than or equal to 11" in page.text_content("#err-b-n")
-    assert not page.is_hidden("#page-error")
+    return page.text_content(f"#err-{input_id}")
 
 
 def _plotted_z(page, plot_id):
@@ -370,12 +375,7 @@ def test_body_page_rotating_field(page, service):
         card.locator(".fig-bar button", has_text="PNG").click()
     assert Path(dl.value.path()).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     # a bad C22: the API's message beside the input
-    page.fill("#b-C22", "2")
-    page.guard.allowed.append("status of 422")
-    page.click("#field-form button[type=submit]")
-    page.wait_for_function("document.getElementById('err-b-C22').textContent.length > 0")
-    page.guard.allowed.clear()
-    assert "less than or equal to 1" in page.text_content("#err-b-C22")
+    assert "less than or equal to 1" in _refused_field(page, "b-C22", "2")
     # back to the paper's zonal Vesta: no tesseral maps
     page.select_option("#b-body", "vesta")
     page.wait_for_function("!document.getElementById('plot-field-alpha-22') &&"
