@@ -16,6 +16,7 @@ from scipy.stats import chi2
 from liaison import _kernels, augmented, ekf, mmae, smoother, ukf, variational
 from liaison.dynamics import RKN_A, RKN_B, RKN_BBAR, RKN_C, process_noise, propagate_components
 from liaison.measurements import measurement_noise
+from liaison.orbits import orbital_period
 from liaison.scenario import COEFFICIENTS, TRUTH_COEFFICIENTS, Scenario
 
 
@@ -124,6 +125,9 @@ class EstimateResult:
     J_final, sigma_J_final : (nJ,) the pipeline's answer: the smoother's when it runs,
       else the filter's last step;
     gated_steps : steps whose measurement was skipped at a close approach;
+    batch_fits : (step, chi-square, accepted) of every batch fit of the hand-over stage
+      (``handover.restart = "batch"``, ``handover.pass_check``);
+    resets : steps at which the pass check re-started the augmented filter from its fit;
     repairs : covariance repairs plus non-finite hypotheses dropped;
     grids : list of (step, axes) for every grid used, the initial one at step 0.
     J_names lists every estimated coefficient, the grid's then the off-grid ones; until the
@@ -141,6 +145,8 @@ class EstimateResult:
     innovation: np.ndarray
     refine_steps: list = field(default_factory=list)
     gated_steps: list = field(default_factory=list)
+    batch_fits: list = field(default_factory=list)
+    resets: list = field(default_factory=list)
     repairs: int = 0
     grids: list = field(default_factory=list)
     final_weights: np.ndarray | None = None
@@ -193,7 +199,8 @@ def estimate(times, z, x0, P0, config: FilterConfig, t0: float = 0.0,
         if dt != dt_Q:
             Q, dt_Q = process_noise(dt, config.sigma_a2), dt
         if handed is not None:
-            handed = _augmented_step(res, k, t_start, times[k - 1], handed, dt, Q, z[k - 1], config, on_step)
+            handed = _augmented_step(res, k, t_start, times[k - 1], handed, dt, Q, z[k - 1], config, on_step,
+                                     (times, z, x0, P0, t0))
             continue
         if _rotates(model):
             step = rotating_bank_step(bank_x, bank_P, dt, t_start, model, Q, z[k - 1], config)
@@ -257,6 +264,8 @@ def estimate(times, z, x0, P0, config: FilterConfig, t0: float = 0.0,
         res.stages["bank"] = {"J": res.J[-1].copy(), "sigma_J": res.sigma_J[-1].copy(), "step": K}
     else:
         res.stages["handover"] = {"J": res.J[-1].copy(), "sigma_J": res.sigma_J[-1].copy(), "step": K}
+        if config.handover.pass_check:
+            res.stages["handover"]["resets"] = len(res.resets)
     res.J_final, res.sigma_J_final = res.J[-1].copy(), res.sigma_J[-1].copy()
     if config.smoother:
         _smooth(res, times, z, x0, P0, t0, config)
@@ -308,6 +317,12 @@ def _hand_over(res: EstimateResult, k, w, bank_x, bank_P, J_bank, grid, config: 
     aug_config = _aug_config(config, rule)
     res.handover_step = k
     res.stages["bank"] = {"J": res.J[k].copy(), "sigma_J": res.sigma_J[k].copy(), "step": k}
+    if rule.restart == "batch" and _periods_spanned(replay[0][k - 1] - replay[4], replay[2], config.mu) \
+            >= rule.batch_min_periods:
+        started = _batch_start(res, k, a[12:], res.x[:k + 1], *replay, config)
+        res.stages["bank"].update(batch_chi2=res.batch_fits[-1][1], batch_accepted=started is not None)
+        if started is not None:
+            return _as_handed(*started, aug_config, config)
     if config.off_grid:
         return _replay_from_t0(res, k, a, P, *replay, config)
     if rule.restart == "t0":
@@ -316,14 +331,77 @@ def _hand_over(res: EstimateResult, k, w, bank_x, bank_P, J_bank, grid, config: 
         res.stages["bank"]["restart_distance"] = distance
         if distance <= chi2.isf(RESTART_TEST_ALPHA, a.size):
             return handed
+    return _as_handed(a, P, aug_config, config)
+
+
+RESTART_TEST_ALPHA = 1e-3  # false-alarm probability of the restart's agreement test
+BATCH_TEST_ALPHA = 1e-3  # false-alarm probability of the batch start's chi-square test
+
+
+def _batch_start(res: EstimateResult, k, J_start, filter_x, times, z, x0, P0, t0, config: FilterConfig):
+    """The augmented state at step k from a batch least-squares fit of (x0, J) to measurements 1..k.
+
+    The fit (:func:`liaison.smoother.fit_pass`, started from the filter's states so far and
+    the bank's J) has the filter's own prior (x0, P0) and, for each grid coefficient, the
+    mean and spread of a uniform density over the initial grid's span (the bank's prior;
+    an off-grid coefficient keeps its own prior). It is what the filter knows at step k,
+    with no recursive update at a close pass and no double count of the bank's J. Its
+    covariance is the inverse Gauss-Newton information, carried to step k by the
+    variational sensitivities: P_k = M cov M^T with M = [[dx_k/d(x0, J)], [0, I]].
+    Returns (a (12 + nJ,), P) in Cartesian coordinates, or None when the fit fails its
+    chi-square test at ``BATCH_TEST_ALPHA`` or is not finite (the caller keeps its state).
+    Each fit is logged in ``res.batch_fits`` as (k, chi-square, accepted).
+
+    filter_x : (k + 1, 12) the filter's states at t0 and steps 1..k (the fit's start);
+    J_start : (nJ,)"""
+    dts = np.diff(np.concatenate([[t0], times[:k]]))
+    priors = dict(zip(config.off_grid, zip(config.prior_mean, config.prior_sigma)))
+    for name, axis in zip(config.grid.names, config.grid.axes):
+        span = float(np.ptp(axis))
+        mean = 0.5 * float(axis.min() + axis.max())
+        priors[name] = (mean, span / np.sqrt(12.0) if span > 0 else abs(mean))
+    rotation = (float(t0), config.omega, config.W0) if config.omega != 0.0 else None
+    try:
+        found = smoother.fit_pass(z[:k], dts, x0, P0, filter_x, J_start, config.names, config.fixed, config.mu,
+                                  config.radius, config.R, config.substeps, BATCH_TEST_ALPHA, priors=priors,
+                                  rotation=rotation)
+    except np.linalg.LinAlgError:
+        res.batch_fits.append((k, float("nan"), False))
+        return None
+    fit = found.fit
+    accepted = bool(found.accepted and _finite(fit.J, fit.cov))
+    res.batch_fits.append((k, float(fit.cost), accepted))
+    if not accepted:
+        return None
+    X, D = variational.trajectory_sensitivities(fit.x0, fit.J, config.names, config.fixed, dts, config.mu,
+                                                config.radius, config.substeps, t0=t0, omega=config.omega,
+                                                W0=config.W0)
+    n = 12 + fit.J.size
+    M = np.eye(n)
+    M[:12] = D[-1]
+    P = M @ fit.cov @ M.T
+    return np.concatenate([X[-1], fit.J]), 0.5 * (P + P.T)
+
+
+def _periods_spanned(duration, x0, mu) -> float:
+    """How many orbital periods of spacecraft 1 ``duration`` (s) spans, the period from the
+    filter's own initial estimate x0 (12,) by vis-viva (0 for an unbound estimate). The batch
+    start waits for a full period (``handover.batch_min_periods``, 1): over a shorter arc the
+    posterior of an orbit fit is curved, the short-arc problem of orbit determination, and a
+    Gauss-Newton covariance misrepresents it (docs/method.md, "Batch start")."""
+    r, v2 = np.linalg.norm(x0[0:3]), float(x0[3:6] @ x0[3:6])
+    inverse_a = 2.0 / r - v2 / mu
+    return float(duration / orbital_period(mu, 1.0 / inverse_a)) if inverse_a > 0 else 0.0
+
+
+def _as_handed(a, P, aug_config, config: FilterConfig):
+    """The ``handed`` tuple of a Cartesian augmented Gaussian: in elements when the filter
+    runs in them and every point maps to a bound orbit, else Cartesian."""
     if _in_elements(config):
         ae, Pe = augmented.cartesian_to_elements_gaussian(a, P, config.mu, aug_config.weights)
         if _finite(ae, Pe):
             return ae, Pe, aug_config, "elements"
-    return a, P, aug_config, "cartesian"  # (elements: a sigma point was no bound orbit)
-
-
-RESTART_TEST_ALPHA = 1e-3  # false-alarm probability of the restart's agreement test
+    return a, P, aug_config, "cartesian"
 
 
 def _restart_distance(handed, a, P, config: FilterConfig) -> float:
@@ -382,24 +460,81 @@ def _advance(handed, k, t_start, dt, Q, z, config: FilterConfig):
     return (a, P, aug_config, coordinates), post, gated, repairs
 
 
-def _augmented_step(res: EstimateResult, k, t_start, t, handed, dt, Q, z, config: FilterConfig, on_step):
-    """One step of the augmented filter from t_start to t (s); records step k like the bank does."""
+def _augmented_step(res: EstimateResult, k, t_start, t, handed, dt, Q, z, config: FilterConfig, on_step,
+                    replay=None):
+    """One step of the augmented filter from t_start to t (s); records step k like the bank does.
+
+    With ``handover.pass_check``, a step just past the farthest range between two passes is
+    followed by the divergence check of :func:`_pass_check` (``replay`` is (times, z, x0, P0, t0))."""
     handed, post, gated, repairs = _advance(handed, k, t_start, dt, Q, z, config)
-    a, P, aug_config, coordinates = handed
     res.repairs += repairs
     if gated:
         res.gated_steps.append(k)
+    a_c, P_c = _cartesian(handed, config)  # the records, the NEES and the smoother's start are Cartesian
+    # (J and sigma_J are read in the filter's own coordinates, where they are the same columns)
+    if config.handover.pass_check and replay is not None and _past_farthest_range(replay[1], k):
+        handed, a_c, P_c = _pass_check(res, k, handed, a_c, P_c, replay, config)
+    a, P, aug_config, coordinates = handed
     e, S = post.innovation[0], post.S[0]
     J, sJ = a[12:], np.sqrt(np.clip(np.diag(P)[12:], 0.0, None))
-    x, Px = a[:12], P[:12, :12]
-    if coordinates == "elements":  # the records, the NEES and the smoother's start are Cartesian
-        xc, Pc = augmented.elements_to_cartesian_gaussian(a, P, config.mu, aug_config.weights)
-        x, Px = xc[:12], Pc[:12, :12]
+    x, Px = a_c[:12], P_c[:12, :12]
     _record(res, k, t, x, Px, J, sJ, np.nan, float(e @ np.linalg.solve(S, e)), e)
     if on_step is not None:
         on_step({"step": k, "steps": res.t.size - 1, "t": float(t), "psi": None, "J": J.tolist(),
                  "sigma_J": sJ.tolist(), "refined": False, "stage": "handover"})
     return handed
+
+
+def _cartesian(handed, config: FilterConfig):
+    """The augmented filter's mean and covariance in Cartesian coordinates: (12 + nJ,), (12 + nJ, 12 + nJ)."""
+    a, P, aug_config, coordinates = handed
+    if coordinates == "elements":
+        return augmented.elements_to_cartesian_gaussian(a, P, config.mu, aug_config.weights)
+    return a, P
+
+
+def _past_farthest_range(z, k) -> bool:
+    """Whether measurement k is the first past a farthest range between two passes: the
+    measured range-rate turned from positive to negative between measurements k - 1 and k.
+    z : (K, 2)."""
+    return k >= 2 and z[k - 2, 1] > 0.0 >= z[k - 1, 1]
+
+
+PASS_CHECK_ALPHA = 1e-3  # false-alarm probability of the pass check's disagreement test
+
+
+def _pass_check(res: EstimateResult, k, handed, a_c, P_c, replay, config: FilterConfig):
+    """The augmented filter's divergence check, once per pass (``handover.pass_check``).
+
+    Near a close pass the posterior over the relative state can have two modes: on
+    vesta-j2 seed-1 trial 292 the batch cost over measurements 1..31 has minima 3.2 apart
+    in chi-square and 22 km apart in relative position at step 31, each about 0.8 km wide,
+    and the filter followed the wrong one. The data of a later pass tell them apart (at
+    step 52 the wrong minimum's chi-square, 181, fails the test; the right one's is 105).
+    So once per pass, at the farthest range between two passes (where the far measurements
+    since the last pass have made the posterior most nearly Gaussian), the filter's state is
+    compared with the batch fit to measurements 1..k (:func:`_batch_start`, started from the
+    filter's own states, with the arc-continuation re-start when that fit fails its
+    chi-square test; unlike the batch start it does not wait for a full orbit). When the fit
+    passes its test and the filter's mean lies beyond the chi-square limit at
+    ``PASS_CHECK_ALPHA`` (12 + nJ dof) from the fit's in the filter's own covariance, the
+    filter is re-started from the fit. ``res.resets`` keeps those steps.
+
+    a_c, P_c : the filter's Cartesian moments at step k. Returns (handed, a_c, P_c), replaced or not."""
+    filter_x = np.concatenate([res.x[:k], a_c[None, :12]])
+    started = _batch_start(res, k, a_c[12:], filter_x, *replay, config)
+    if started is None:
+        return handed, a_c, P_c
+    a_b, P_b = started
+    d = a_c - a_b
+    try:
+        distance = float(d @ np.linalg.solve(P_c, d))
+    except np.linalg.LinAlgError:
+        distance = float("inf")
+    if distance <= chi2.isf(PASS_CHECK_ALPHA, a_c.size):
+        return handed, a_c, P_c
+    res.resets.append(k)
+    return _as_handed(a_b, P_b, handed[2], config), a_b, P_b
 
 
 def _replay_from_t0(res: EstimateResult, k, a, P, times, z, x0, P0, t0, config: FilterConfig):
@@ -435,11 +570,7 @@ def _replay_from_t0(res: EstimateResult, k, a, P, times, z, x0, P0, t0, config: 
         nG = len(config.grid.names)
         Pa[12:, 12:] = augmented.considered_prior(H, 1.0 / np.diag(config.R), P0, P[12:12 + nG, 12:12 + nG],
                                                   P[12 + nG:, 12 + nG:])
-    handed = (a0, Pa, _aug_config(config, rule), "cartesian")
-    if _in_elements(config):
-        ae, Pe = augmented.cartesian_to_elements_gaussian(a0, Pa, config.mu, handed[2].weights)
-        if _finite(ae, Pe):
-            handed = (ae, Pe, handed[2], "elements")
+    handed = _as_handed(a0, Pa, _aug_config(config, rule), config)
     t_prev, dt_Q, Q = t0, None, None
     for j in range(1, k + 1):
         dt = times[j - 1] - t_prev

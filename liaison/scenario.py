@@ -33,7 +33,8 @@ import math
 from typing import Annotated, Literal
 
 import numpy as np
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (BaseModel, BeforeValidator, ConfigDict, Discriminator, Field, Tag, ValidationError, field_validator,
+                      model_validator)
 from pydantic_core import InitErrorDetails, PydanticCustomError
 
 from liaison.bodies import CERES, VESTA, VESTA_DAWN
@@ -209,6 +210,13 @@ class GridSpec(_Strict):
         return np.sort(sign * mags)
 
 
+def _none_or_spec(tag: str):
+    """The discriminator of a ``"none" | Spec`` field: a string is validated as "none", anything
+    else as the spec, so a mistake inside the spec is reported once, at its own field,
+    without the other branch's "Input should be 'none'" beside it."""
+    return lambda value: "none" if isinstance(value, str) else tag
+
+
 class StopRuleSpec(_Strict):
     """When the bank stops refining its grid for good (docs/method.md, "Stop rule").
 
@@ -233,7 +241,8 @@ class MMAESpec(_Strict):
         "'robust': the same, with the span floored at the local grid spacing and each new "
         "hypothesis started from the state the bank implies for its J (see docs/method.md)",
     )
-    stop_rule: Literal["none"] | StopRuleSpec = "none"
+    stop_rule: Annotated[Annotated[Literal["none"], Tag("none")] | Annotated[StopRuleSpec, Tag("StopRuleSpec")],
+                         Discriminator(_none_or_spec("StopRuleSpec"))] = "none"
 
     @field_validator("grids")
     @classmethod
@@ -292,12 +301,24 @@ class HandoverSpec(_Strict):
     update_parts: int = Field(1, ge=1, le=50, description="apply each measurement as this many tempered, "
                               "re-linearised updates (recursive update filter, Zanetti 2012; 1 = one update); "
                               "UKF only")
-    restart: Literal["none", "t0"] = Field(
-        "none", description="'t0': the augmented filter starts at t0 from the filter's own initial estimate (x0, P0) "
+    restart: Literal["none", "t0", "batch"] = Field(
+        "batch", description="'t0': the augmented filter starts at t0 from the filter's own initial estimate (x0, P0) "
         "with the bank's J as its prior, and re-runs the stored measurements up to the hand-over, so the state "
         "errors the bank made at early close passes are not carried on (docs/method.md, \"Restart at t0\"); "
-        "'none' (the default; the restart was tried and refused by its paired test): it starts from the bank's "
-        "fused state at the hand-over. Off-grid coefficients always restart")
+        "'batch': it starts from a batch least-squares fit of (x0, J) to the measurements up to the hand-over "
+        "(the P0 prior and the initial grid's spread as J's prior), propagated to the hand-over, when that fit "
+        "passes its chi-square test and the measurements span batch_min_periods orbits (the default; "
+        "docs/method.md, \"Batch start\"); 'none': it starts from the bank's fused state at the hand-over. "
+        "Off-grid coefficients restart from t0 when the batch start is not used")
+    batch_min_periods: float = Field(1.0, ge=0, le=1000, description="restart 'batch' only once the measurements "
+                                     "span at least this many orbital periods of spacecraft 1 (a shorter arc's orbit "
+                                     "fit has a curved posterior that its Gauss-Newton covariance misrepresents); "
+                                     "before that the filter starts from the bank's state")
+    pass_check: bool = Field(True, description="once per pass, at the farthest range between two passes (the "
+                             "measured range-rate turns from positive to negative), test the augmented filter against "
+                             "a batch fit of every measurement so far and re-start it from the fit when the fit passes "
+                             "its chi-square test and the filter's mean lies beyond its own chi-square limit from it "
+                             "(the default; docs/method.md, \"Pass check\")")
     coordinates: Literal["cartesian", "elements"] = Field(
         "elements", description="the augmented UKF's state for each spacecraft: equinoctial elements (the default; "
         "liaison.elements), in which the orbit's uncertainty stays Gaussian under the flow, or position and velocity "
@@ -335,7 +356,8 @@ class EstimatorSpec(_Strict):
         "ukf", description="the filter of the bank and of the augmented stage: the unscented filter (the paper), "
         "or the extended Kalman filter (analytic state-transition matrix from the variational equations, same "
         "dynamics, noise and gates; liaison.ekf, docs/method.md \"EKF\")")
-    handover: Literal["none"] | HandoverSpec = HandoverSpec()
+    handover: Annotated[Annotated[Literal["none"], Tag("none")] | Annotated[HandoverSpec, Tag("HandoverSpec")],
+                        Discriminator(_none_or_spec("HandoverSpec"))] = HandoverSpec()
     smoother: bool = Field(True, description="after the pass, a batch least-squares fit of (x0, J) started from "
                            "the filter's answer (liaison.smoother); its J becomes the pipeline's answer when its "
                            "chi-square passes the test of smoother_test_alpha (docs/method.md, \"Batch smoother\")")

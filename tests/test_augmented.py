@@ -185,3 +185,161 @@ def test_a_restart_that_disagrees_with_the_bank_is_dropped(monkeypatch):
     assert dropped.stages["bank"]["restart_distance"] > 1e5
     np.testing.assert_array_equal(dropped.stages["handover"]["J"], plain.stages["handover"]["J"])
     np.testing.assert_array_equal(dropped.nees, plain.nees)
+
+
+def _batch_started(s: Scenario, min_periods: float = 0.0, restart: str = "batch") -> Scenario:
+    """``s`` with the batch start (``restart`` "none": without it), and no pass check."""
+    d = s.model_dump()
+    d["estimator"]["handover"].update(restart=restart, batch_min_periods=min_periods, pass_check=False)
+    return Scenario.model_validate(d)
+
+
+def test_the_batch_start_is_the_fit_to_the_measurements_so_far_carried_to_the_hand_over(monkeypatch):
+    """restart "batch": the augmented filter starts from the least-squares fit of (x0, J) to
+    measurements 1..k, with the P0 prior and the initial grid's spread as J's prior. Checked
+    against an independent fit started from the truth (the same minimum), and its mean and
+    covariance at step k against the plain propagator with finite-difference transition
+    matrices (not the variational equations the code uses)."""
+    from liaison import estimate, smoother
+    from liaison.dynamics import propagate
+    from liaison.estimate import FilterConfig
+    from liaison.montecarlo import trial_rng
+    from liaison.simulate import simulate
+
+    s = small_scenario(steps=30, count=30)
+    captured = []
+    real = estimate._batch_start
+
+    def spy(*args, **kwargs):
+        out = real(*args, **kwargs)
+        captured.append(out)
+        return out
+
+    monkeypatch.setattr(estimate, "_batch_start", spy)
+    plain, started = run_trial(_batch_started(s, restart="none"), 0, seed=2), run_trial(_batch_started(s), 0, seed=2)
+    k = plain.handover_step
+    assert started.handover_step == k and k > 0
+    np.testing.assert_array_equal(started.nees[:k + 1], plain.nees[:k + 1])  # the bank's run is unchanged
+    assert len(captured) == 1 and captured[0] is not None
+    bank = started.stages["bank"]
+    assert bank["batch_accepted"] is True and "batch_chi2" not in plain.stages["bank"]
+    assert started.stages_json()["bank"]["batch_chi2"] == bank["batch_chi2"]
+
+    sim = simulate(s, trial_rng(2, 0))
+    config = FilterConfig.from_scenario(s)
+    axis = config.grid.axes[0]
+    priors = {"J2": (0.5 * (axis.min() + axis.max()), np.ptp(axis) / np.sqrt(12.0))}
+    assert bank["batch_chi2"] <= smoother.chi2_limit(k, 1, estimate.BATCH_TEST_ALPHA, priors=1)
+    dts = np.diff(sim.t[:k + 1])
+    reference = smoother.smooth(sim.z[:k], dts, sim.x0_est, sim.P0, sim.x_true[0], plain.J_true, config.names,
+                                config.fixed, config.mu, config.radius, config.R, config.substeps, priors=priors)
+    assert abs(reference.cost - bank["batch_chi2"]) < 1e-6 * reference.cost  # the same minimum
+
+    def flow(theta):  # (13,) [x0, J2] -> (12,) state after step k, the plain propagator
+        x = theta[:12].reshape(2, 6)
+        for dt in dts:
+            x = propagate(x, dt, config.mu, config.radius, theta[12], 0.0, config.substeps)
+        return x.reshape(12)
+
+    theta = np.concatenate([reference.x0, reference.J])
+    a, P = captured[0]
+    np.testing.assert_allclose(a[:12], flow(theta), rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(a[12:], reference.J, rtol=1e-6)
+    steps = np.concatenate([np.full(3, 1e-3), np.full(3, 1e-6)] * 2 + [np.full(1, 1e-7)])
+    M = np.eye(13)
+    M[:12] = np.stack([(flow(theta + np.eye(13)[c] * steps[c]) - flow(theta - np.eye(13)[c] * steps[c]))
+                       / (2 * steps[c]) for c in range(13)], axis=1)
+    np.testing.assert_allclose(P, M @ reference.cov @ M.T, rtol=2e-3, atol=1e-14)
+
+
+def test_a_batch_start_that_fails_its_test_is_dropped(monkeypatch):
+    """A fit whose chi-square fails the test is not used: the augmented filter starts from
+    the bank's state, bit for bit as without the batch start."""
+    from liaison import estimate
+
+    s = small_scenario(steps=30, count=30)
+    plain = run_trial(_batch_started(s, restart="none"), 0, seed=2)
+    monkeypatch.setattr(estimate, "BATCH_TEST_ALPHA", 1.0 - 1e-12)  # a chi-square limit no fit can meet
+    dropped = run_trial(_batch_started(s), 0, seed=2)
+    assert dropped.stages["bank"]["batch_accepted"] is False
+    for key, v in plain.to_arrays().items():
+        if key != "stages":  # which records the refused fit
+            assert np.array_equal(v, dropped.to_arrays()[key], equal_nan=v.dtype.kind == "f"), key
+    np.testing.assert_array_equal(dropped.stages["handover"]["J"], plain.stages["handover"]["J"])
+
+
+def _pass_checked(s: Scenario, on: bool = True) -> Scenario:
+    d = s.model_dump()
+    d["estimator"]["handover"]["pass_check"] = on
+    return Scenario.model_validate(d)
+
+
+def test_a_pass_check_on_a_healthy_filter_changes_nothing(monkeypatch):
+    """Past each farthest range the check fits every measurement so far; where the filter
+    agrees with the fit it carries on untouched, so the run equals the run without the
+    check bit for bit."""
+    from liaison import estimate
+
+    s = small_scenario(steps=40, count=30)
+    fits = []
+    real = estimate._batch_start
+    monkeypatch.setattr(estimate, "_batch_start", lambda res, k, *a, **kw: fits.append(k) or real(res, k, *a, **kw))
+    plain = run_trial(_pass_checked(s, False), 0, seed=2)
+    assert fits == []  # (the batch start waits for a full orbit: this hand-over is earlier)
+    checked = run_trial(_pass_checked(s), 0, seed=2)
+    farthest = [k for k in range(2, s.steps + 1) if checked.z[k - 2, 1] > 0.0 >= checked.z[k - 1, 1]]
+    assert fits == [k for k in farthest if k > checked.handover_step] and len(fits) >= 2
+    assert checked.stages["handover"]["resets"] == 0
+    for key, v in plain.to_arrays().items():
+        if key != "stages":
+            assert np.array_equal(v, checked.to_arrays()[key], equal_nan=v.dtype.kind == "f"), key
+
+
+def test_a_pass_check_re_starts_a_diverged_filter_from_the_fit(monkeypatch):
+    """A filter knocked off its orbit (spacecraft 1's mean longitude moved by 0.05 rad, about
+    15 km, while its covariance still claims metres) is caught at the next check: the fit
+    from its own states fails, the arc-continuation fit from its early states passes, and
+    the filter re-starts from it and ends consistent; without the check it stays diverged."""
+    from liaison import elements, estimate
+
+    s = small_scenario(steps=40, count=30)
+    real = estimate._advance
+    knock_at = 10
+
+    def knocked(handed, k, *args, **kwargs):
+        out = real(handed, k, *args, **kwargs)
+        if k == knock_at:
+            (a, P, aug_config, coordinates), *rest = out
+            assert coordinates == "elements"
+            a = a.copy()
+            a[elements.ANGLE] += 0.05
+            out = ((a, P, aug_config, coordinates), *rest)
+        return out
+
+    monkeypatch.setattr(estimate, "_advance", knocked)
+    diverged, checked = run_trial(_pass_checked(s, False), 0, seed=2), run_trial(_pass_checked(s), 0, seed=2)
+    assert diverged.handover_step < knock_at
+    assert checked.stages["handover"]["resets"] >= 1
+    assert np.mean(diverged.nees[-8:]) > 1e4
+    assert np.mean(checked.nees[-8:]) / 12 < 3
+    assert np.all(np.abs(checked.crlb_z) < 3)
+
+
+def test_the_batch_start_waits_for_a_full_orbit_of_measurements():
+    """batch_min_periods: the batch start is used only once the measurements up to the
+    hand-over span that many periods of spacecraft 1 (from the filter's own initial estimate);
+    before that the filter starts from the bank, bit for bit as without the batch start."""
+    from liaison.estimate import _periods_spanned
+    from liaison.montecarlo import trial_rng
+    from liaison.simulate import simulate
+
+    s = small_scenario(steps=30, count=30)
+    plain = run_trial(_batch_started(s, restart="none"), 0, seed=2)
+    sim = simulate(s, trial_rng(2, 0))
+    spanned = _periods_spanned(sim.t[plain.handover_step] - sim.t[0], sim.x0_est, s.body.mu)
+    assert 0.1 < spanned < 1.0  # an early hand-over: the default (1 period) waits
+    for threshold, used in ((1.0, False), (1.01 * spanned, False), (0.99 * spanned, True)):
+        tr = run_trial(_batch_started(s, threshold), 0, seed=2)
+        assert ("batch_chi2" in tr.stages["bank"]) is used, threshold
+        if not used:
+            np.testing.assert_array_equal(tr.nees, plain.nees)

@@ -43,6 +43,8 @@ def _short(name: str, method: str) -> Scenario:
     d["duration_periods"] = {"ceres-j2": 1.2, "vesta-j2": 1.2, "vesta-j2j3": 1.6}[name]
     for g in d["mmae"]["grids"].values():
         g["count"] = 8 if name == "vesta-j2j3" else 40
+    # the default as it was at the reference commit: the batch start and the pass check came later
+    d["estimator"]["handover"].update(restart="none", pass_check=False)
     s = Scenario.model_validate(d)
     return paper_method(s) if method == "paper" else s
 
