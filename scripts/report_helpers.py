@@ -47,7 +47,10 @@ def scenario_changes(stored: dict, current: dict, path: str = "") -> list[str]:
 
 # Fields added to the scenario after a cache was written, at the value that reproduces the
 # earlier computation (each was added switched off; tests check the "off" path is unchanged).
+# batch_min_periods matters only with restart "batch"; the batch-start arms run before it
+# existed had no arc condition, and their caches were marked with 0.0 when it was added.
 NEUTRAL = {"filter": "ukf", "update_parts": 1, "stop_rule": "none", "smoother": False,
            "linearisation": "cubature", "update_iterations": 0, "coordinates": "cartesian",
            "C22": 0.0, "S22": 0.0, "omega": 0.0, "W0": 0.0, "smoother_test_alpha": 0.0,
-           "estimate": None, "priors": {}, "restart": "none"}
+           "estimate": None, "priors": {}, "restart": "none", "pass_check": False,
+           "batch_min_periods": 1.0}

@@ -109,15 +109,20 @@ ARM_LABELS["gate6"] = ("onboard stages with the close-approach gate at 6 relativ
 ARM_LABELS["grid10"] = "the earlier default pipeline on a 10 x 10 (J2, J3) grid instead of 20 x 20"
 ARM_LABELS["grid10-default"] = "the default pipeline on a 10 x 10 (J2, J3) grid instead of 20 x 20"
 FILTER_ARMS = ("ukf-alpha0.01", "ekf", "robust+gate")  # the UKF-against-EKF study: only the filter differs
-DEFAULT_ARM = "iplf+elements+smoother-test"  # the default pipeline: onboard stages, then the tested batch smoother
-ONBOARD_ARM = "iplf+elements"  # the same trials' onboard answer
+DEFAULT_ARM = "batch1p+check+smoother-test"  # the default pipeline: onboard stages, then the tested batch smoother
+ONBOARD_ARM = "batch1p+check"  # the same trials' onboard answer
+# The default before the batch start and the pass check (the reference of the candidates
+# judged before them, and of theirs).
+ELEMENTS_DEFAULT = "iplf+elements+smoother-test"
+ELEMENTS_ONBOARD = "iplf+elements"
 # The studies below (gate x rule, UKF against EKF, tempered updates, grid, smoother stages, the two
 # candidates) were run on the default as it was before the bank's re-linearised update and the
 # element coordinates were adopted: these two arms, pinned by STUDY_BASE, are their reference.
 STUDY_DEFAULT = "smoother"
 STUDY_ONBOARD = "robust+gate"
 STUDY_BASE = {"ukf.update_iterations": 0, "estimator.handover.coordinates": "cartesian",
-              "estimator.smoother_test_alpha": 0.0}
+              "estimator.smoother_test_alpha": 0.0, "estimator.handover.restart": "none",
+              "estimator.handover.pass_check": False}
 STOP_ARMS = ("previous-100", "previous+hold20", "previous+shrink2")
 STOP_TRIALS = 100  # the stop-rule study runs the first 100 trials of the same seed
 
@@ -151,6 +156,36 @@ def arm_scenarios(name: str) -> dict[str, Scenario]:
         # other presets and its pipeline arm were not run (restart_decision)
         **({"restart": edited(base, **{"ukf.update_iterations": 2, "estimator.handover.coordinates": "elements",
                                        "estimator.handover.restart": "t0"})} if name == "vesta-j2" else {}),
+        "batch": edited(base, **{"ukf.update_iterations": 2, "estimator.handover.coordinates": "elements",
+                                 "estimator.handover.restart": "batch", "estimator.handover.batch_min_periods": 0.0}),
+        "batch+smoother-test": edited(base, **{"ukf.update_iterations": 2, "estimator.handover.coordinates": "elements",
+                                               "estimator.smoother": True, "estimator.smoother_test_alpha": 1e-3,
+                                               "estimator.handover.restart": "batch", "estimator.handover.batch_min_periods": 0.0}),
+        "batch+check": edited(base, **{"ukf.update_iterations": 2, "estimator.handover.coordinates": "elements",
+                                       "estimator.handover.restart": "batch", "estimator.handover.pass_check": True,
+                                       "estimator.handover.batch_min_periods": 0.0}),
+        "batch+check+smoother-test": edited(base, **{"ukf.update_iterations": 2,
+                                                     "estimator.handover.coordinates": "elements",
+                                                     "estimator.smoother": True, "estimator.smoother_test_alpha": 1e-3,
+                                                     "estimator.handover.restart": "batch",
+                                                     "estimator.handover.pass_check": True,
+                                                     "estimator.handover.batch_min_periods": 0.0}),
+        "batch1p+check+smoother-test": edited(base, **{"ukf.update_iterations": 2,
+                                                       "estimator.handover.coordinates": "elements",
+                                                       "estimator.smoother": True, "estimator.smoother_test_alpha": 1e-3,
+                                                       "estimator.handover.restart": "batch",
+                                                       "estimator.handover.batch_min_periods": 1.0,
+                                                       "estimator.handover.pass_check": True}),
+        "batch1p+check": edited(base, **{"ukf.update_iterations": 2, "estimator.handover.coordinates": "elements",
+                                         "estimator.handover.restart": "batch", "estimator.handover.batch_min_periods": 1.0,
+                                         "estimator.handover.pass_check": True}),
+        "batch1p": edited(base, **{"ukf.update_iterations": 2, "estimator.handover.coordinates": "elements",
+                                   "estimator.handover.restart": "batch", "estimator.handover.batch_min_periods": 1.0}),
+        "batch1p+smoother-test": edited(base, **{"ukf.update_iterations": 2,
+                                                 "estimator.handover.coordinates": "elements",
+                                                 "estimator.smoother": True, "estimator.smoother_test_alpha": 1e-3,
+                                                 "estimator.handover.restart": "batch",
+                                                 "estimator.handover.batch_min_periods": 1.0}),
         # the gate at 6 sigmas was run on vesta-j2 first; its rule failed there, so the other
         # presets and its pipeline arm were not run (gate6_decision)
         **({"gate6": edited(base, **{"ukf.update_iterations": 2, "estimator.handover.coordinates": "elements",
@@ -186,9 +221,13 @@ def run_arm(name: str, arm: str, scenario: Scenario, trials: int, seed: int, wor
     return {"results": results, "seconds": seconds, "rerun": rerun}
 
 
-def cached_arms(name: str, trials: int, seed: int, workers: int, cache: Path) -> dict:
+def cached_arms(name: str, trials: int, seed: int, workers: int, cache: Path, only=None) -> dict:
+    """Every arm of ``name`` (or the arms ``only``) on ``seed``, from the cache when its
+    scenario is unchanged, else run and cached."""
     out, twins = {}, {}
     for arm, scenario in arm_scenarios(name).items():
+        if only is not None and arm not in only:
+            continue
         n_arm = min(trials, STOP_TRIALS) if arm in STOP_ARMS else trials
         path = cache / f"{name}__{arm}__n{n_arm}__s{seed}.json"
         if path.exists() and not (arm in GATE_PAIRS.values() and any(
@@ -197,7 +236,7 @@ def cached_arms(name: str, trials: int, seed: int, workers: int, cache: Path) ->
             stale = scenario_changes(stored["results"]["scenario"], scenario.model_dump(mode="json"))
             if not stale:
                 out[arm] = stored
-                print(f"{name} {arm}: cached", file=sys.stderr)
+                print(f"{name} {arm} (seed {seed}): cached", file=sys.stderr)
                 continue
             print(f"{name} {arm}: cache is stale ({'; '.join(stale[:3])}), re-running", file=sys.stderr)
         out[arm] = run_arm(name, arm, scenario, n_arm, seed, workers, twins)
@@ -209,6 +248,34 @@ def cached_arms(name: str, trials: int, seed: int, workers: int, cache: Path) ->
         print(f"{name} {arm}: {out[arm]['seconds']:.0f} s, converged {su['criteria']['converged']['rate']:.3f}",
               file=sys.stderr)
     return out
+
+
+# The held-out check of the batch start's arc condition: designed on the report's seed, so
+# decided on the next seed, which no candidate had run on (docs/method.md, "Batch start").
+HELDOUT_REFERENCE = "iplf+elements+smoother-test"
+HELDOUT_CANDIDATES = ("batch1p+smoother-test", "batch1p+check+smoother-test")
+HELDOUT_ARMS = (HELDOUT_REFERENCE, *HELDOUT_CANDIDATES)
+
+
+def heldout_decision(heldout: dict, cand: str) -> tuple[bool | None, list[str]]:
+    """The rule fixed before the held-out runs, on every preset: the candidate's onboard
+    stages (its hand-over stage's J with the same NEES) converge on at least as many trials as
+    the reference's with no more crlb5 failures and no more catastrophic trials, and its
+    pipeline converges on at least as many with no more catastrophic ones."""
+    adopt, rows = True, []
+    ref = HELDOUT_REFERENCE
+    for name in PRESETS:
+        H = heldout.get(name, {})
+        if ref not in H or cand not in H:
+            return None, []
+        (ca, fa, xa), (cb, fb, xb) = (trial_counts(H[a], stage="handover") for a in (cand, ref))
+        (pa, _, ya), (pb, _, yb) = (trial_counts(H[a]) for a in (cand, ref))
+        adopt &= ca >= cb and fa <= fb and xa <= xb and pa >= pb and ya <= yb
+        used = sum("batch_chi2" in t["stages"]["bank"] for t in H[cand]["results"]["trials"])
+        rows.append(f"`{name}` (batch start used on {used} trials) onboard converged {ca} against {cb}, crlb5 "
+                    f"failures {fa} against {fb}, catastrophic {xa} against {xb}; pipeline converged {pa} against "
+                    f"{pb}, catastrophic {ya} against {yb}")
+    return adopt, rows
 
 
 def cached_calibration(trials: int, seed: int, cache: Path) -> list[dict]:
@@ -281,6 +348,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--trials", type=int, default=300)
     ap.add_argument("--seed", type=int, default=1, help="campaign seed of every arm (the tuning used seed 100)")
+    ap.add_argument("--heldout-seed", type=int, default=2, help="seed of the held-out check of the batch start")
     ap.add_argument("--calibration-trials", type=int, default=1000)
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--cache", default="build/repro")
@@ -299,11 +367,13 @@ def main(argv=None) -> int:
             if arms[arm] != expected:
                 raise SystemExit(f"{name}: the report's arm {arm!r} is not the code's default scenario")
     runs = {name: cached_arms(name, args.trials, args.seed, args.workers, cache) for name in PRESETS}
+    heldout = {name: cached_arms(name, args.trials, args.heldout_seed, args.workers, cache, only=HELDOUT_ARMS)
+               for name in PRESETS}
     calibration = cached_calibration(args.calibration_trials, 20261214, cache)
     rotating = rotating_study.cached(args.trials, args.seed, args.workers, cache)
     # the per-step series are the onboard arm's: the smoother changes only J_final
     write_figures({name: runs[name][ONBOARD_ARM]["results"] for name in PRESETS}, fig_dir)
-    out.write_text(render(runs, calibration, args, fig_dir.relative_to(out.parent), rotating))
+    out.write_text(render(runs, calibration, args, fig_dir.relative_to(out.parent), rotating, heldout))
     print(f"wrote {out}", file=sys.stderr)
     if args.readme:
         update_readme(Path(args.readme), readme_block(runs, args))
@@ -372,7 +442,7 @@ def _versus(R: dict, arm: str, ref: str) -> tuple:
     return ra, rb, t, efficiency_ratio_ci(z_matrix(R[ref]), z_matrix(R[arm]))
 
 
-def study_evidence(runs: dict) -> list[str]:
+def study_evidence(runs: dict, heldout: dict | None = None, args=None) -> list[str]:
     """The evidence section's sentences on the filter, tempered-update and grid studies."""
     out, parts, favour = [], [], []
     for name in PRESETS:
@@ -439,6 +509,55 @@ def study_evidence(runs: dict) -> list[str]:
                    "before this run (on every preset the onboard stages converging on at least as many trials with no "
                    "more crlb5 failures and no more catastrophic trials, and the pipeline likewise) it is "
                    + ("**adopted**." if adopt else "**not adopted**: the augmented filter starts from the bank's state."))
+    for arm, what in (("batch", "**The batch start at every hand-over** (`estimator.handover.restart = \"batch\"`, "
+                                "`batch_min_periods = 0`: the augmented filter starts from a batch least-squares fit "
+                                "of (x0, J) to the measurements so far, carried to the hand-over, when the fit passes "
+                                "its chi-square test)"),
+                      ("batch+check", "**The batch start with the pass check** (`estimator.handover.pass_check`: once "
+                                      "per pass, at the farthest range, the filter is re-started from a batch fit of "
+                                      "every measurement so far when that fit passes its test and the filter lies "
+                                      "beyond its own chi-square limit from it)")):
+        adopt, rows = batch_rule(runs, arm)
+        partial = [f"`{name}` onboard converged {trial_counts(runs[name][arm])[0]} against "
+                   f"{trial_counts(runs[name][ELEMENTS_ONBOARD])[0]}, crlb5 failures {trial_counts(runs[name][arm])[1]} "
+                   f"against {trial_counts(runs[name][ELEMENTS_ONBOARD])[1]}" for name in PRESETS if arm in runs[name]]
+        if not rows and partial:
+            out.append(f"- {what}, stopped before its rule could be judged (its arms did not run on every preset, "
+                       "to free the machine for the candidate below that adds the arc condition): " + "; ".join(partial)
+                       + ".")
+        if rows:
+            out.append(f"- {what}: " + "; ".join(rows) + ". By the rule fixed before this run (on every preset the "
+                       "onboard stages converging on at least as many trials with no more crlb5 failures and no more "
+                       "catastrophic trials, the pipeline converging on at least as many with no more catastrophic "
+                       "ones, and both still so without the trials diagnosed before the rule) it is "
+                       + ("**adopted**." if adopt else "**not adopted**."))
+    seed = args.heldout_seed if args is not None else "held-out"
+    passed = {}
+    for cand, what in (("batch1p+smoother-test", "**The batch start after a full orbit** (`batch_min_periods = 1`: the "
+                        "batch start is used only once the measurements span one period of spacecraft 1; over a "
+                        "shorter arc the fit's posterior is curved and its Gauss-Newton covariance misrepresents it)"),
+                       ("batch1p+check+smoother-test", "**The batch start after a full orbit, with the pass check**")):
+        adopt, rows = heldout_decision(heldout or {}, cand)
+        if rows:
+            out.append(f"- {what}. It was designed on this report's seed, so it was decided on seed {seed}, which "
+                       "no candidate had run on before its rule was fixed (the same trial count per preset, paired "
+                       "with the default of that seed; onboard verdicts from the hand-over stage's J): "
+                       + "; ".join(rows) + ". By the rule fixed before that run (on every preset the onboard stages "
+                       "converging on at least as many trials with no more crlb5 failures and no more catastrophic "
+                       "trials, and the pipeline converging on at least as many with no more catastrophic ones) it "
+                       + ("passes." if adopt else "fails."))
+            passed[cand] = adopt
+    if passed:
+        winners = [c for c, ok in passed.items() if ok]
+        totals = {c: sum(trial_counts(heldout[name][c], stage="handover")[0] for name in PRESETS) for c in passed}
+        if winners:
+            best = max(winners, key=lambda c: (totals[c], -sum(trial_counts(heldout[name][c], stage="handover")[1]
+                                                               for name in PRESETS), c == HELDOUT_CANDIDATES[0]))
+            out.append(f"- Of the candidates that pass, the default is the one with more onboard converged trials over "
+                       f"the three presets on seed {seed} (the tie-break fixed with the rule): "
+                       + ", ".join(f"{c} {totals[c]}" for c in winners) + f". **`{best}` is the default.**"
+                       + ("" if best == DEFAULT_ARM else f" (The report's DEFAULT_ARM, `{DEFAULT_ARM}`, disagrees: "
+                                                         "the script needs updating.)"))
     adopt, rows = smoother_test_decision(runs)
     if rows:
         out.append("- **The smoother's chi-square test** (`estimator.smoother_test_alpha = 1e-3`: a fit whose chi-square "
@@ -495,10 +614,10 @@ def smoother_test_decision(runs: dict) -> tuple[bool, list[str]]:
     adopt, rows, before = True, [], "iplf+elements+smoother"
     for name in PRESETS:
         R = runs[name]
-        if DEFAULT_ARM not in R or before not in R:
+        if ELEMENTS_DEFAULT not in R or before not in R:
             return False, []
-        ra, rb, t, _ = _versus(R, DEFAULT_ARM, before)
-        sa, sb = (R[arm]["results"]["summary"] for arm in (DEFAULT_ARM, before))
+        ra, rb, t, _ = _versus(R, ELEMENTS_DEFAULT, before)
+        sa, sb = (R[arm]["results"]["summary"] for arm in (ELEMENTS_DEFAULT, before))
         ca, cb = (su["efficiency"][su["J_names"][0]]["catastrophic"] for su in (sa, sb))
         adopt &= ra >= rb and ca <= cb
         rows.append(f"`{name}` converged {pct(ra)} against {pct(rb)} ({t['b_only']} trials gained, {t['a_only']} lost; "
@@ -523,6 +642,56 @@ def restart_decision(runs: dict) -> tuple[bool, list[str]]:
     """The rule for the hand-over's restart at t0 (docs/method.md, "Restart at t0"), fixed
     before its run on this seed: :func:`_no_worse_onboard` and :func:`_no_more_catastrophic`."""
     return onboard_first_decision(runs, "restart", _no_worse_onboard, _no_more_catastrophic)
+
+
+# Seed-1 trials diagnosed one by one before the rule of the batch start was fixed (its
+# clause (c) leaves them out of both arms): vesta-j2 116, 146, 292, 293 and vesta-j2j3 109,
+# 152, 153, 243 (docs/method.md, "Batch start").
+BATCH_DIAGNOSED = {"vesta-j2": (116, 146, 292, 293), "vesta-j2j3": (109, 152, 153, 243)}
+
+
+def trial_counts(res: dict, stage: str | None = None, drop=()) -> tuple[int, int, int]:
+    """(converged, crlb5 failures, catastrophic) over an arm's trials, leaving out the indices
+    ``drop``. ``stage`` "handover" judges the hand-over stage's J instead of J_final (the
+    onboard verdict of a pipeline arm: the smoother runs after the filter and changes only
+    J_final): converged = the nees verdict and every |z| <= 5, catastrophic = any |z| > 10."""
+    conv = fails = cat = 0
+    for t in res["results"]["trials"]:
+        if t["index"] in drop:
+            continue
+        J = t["J_final"] if stage is None else t["stages"][stage]["J"]
+        z = np.abs((np.array(J) - np.array(t["J_true"])) / np.array(t["crlb_sigma_J"]))
+        within = bool(np.all(z <= protocol.CRLB_SIGMAS)) if stage else t["criteria"]["crlb5"]["pass"]
+        conv += (t["criteria"]["nees"]["pass"] and within) if stage else t["criteria"]["converged"]["pass"]
+        fails += not within
+        cat += bool(np.any(z > 10))
+    return conv, fails, cat
+
+
+def batch_rule(runs: dict, arm: str) -> tuple[bool | None, list[str]]:
+    """The rule fixed before the seed-1 runs of a batch-start arm (``batch``, ``batch+check``;
+    docs/method.md, "Batch start"), on every preset: (a) its onboard stages converge on at
+    least as many trials as ``iplf+elements`` with no more crlb5 failures and no more
+    catastrophic trials; (b) its pipeline arm (``ARM+smoother-test``) converges on at least as
+    many trials as the default with no more catastrophic ones; (c) both still hold without
+    the trials diagnosed before the rule (:data:`BATCH_DIAGNOSED`). Returns (adopted, rows);
+    None while an arm is missing."""
+    adopt, rows = True, []
+    for name in PRESETS:
+        R = runs[name]
+        if any(a not in R for a in (arm, arm + "+smoother-test", ELEMENTS_ONBOARD, ELEMENTS_DEFAULT)):
+            return None, []
+        clauses = []
+        for drop in ((), BATCH_DIAGNOSED.get(name, ())):
+            (ca, fa, xa), (cb, fb, xb) = (trial_counts(R[a], drop=drop) for a in (arm, ELEMENTS_ONBOARD))
+            (pa, _, ya), (pb, _, yb) = (trial_counts(R[a], drop=drop) for a in (arm + "+smoother-test", ELEMENTS_DEFAULT))
+            clauses.append(ca >= cb and fa <= fb and xa <= xb and pa >= pb and ya <= yb)
+            if not drop:
+                rows.append(f"`{name}` onboard converged {ca} against {cb}, crlb5 failures {fa} against {fb}, "
+                            f"catastrophic {xa} against {xb}; pipeline converged {pa} against {pb}, catastrophic "
+                            f"{ya} against {yb} (of {len(R[arm]['results']['trials'])})")
+        adopt &= all(clauses)
+    return adopt, rows
 
 
 def _counts(su: dict) -> tuple:
@@ -553,19 +722,20 @@ def onboard_first_decision(runs: dict, arm: str, onboard_ok, pipeline_ok) -> tup
     adopt, rows, complete = True, [], True
     for name in PRESETS:
         R = runs[name]
-        if arm not in R or ONBOARD_ARM not in R:
+        if arm not in R or ELEMENTS_ONBOARD not in R:
             rows.append(f"`{name}` not run (the rule had already failed on another preset)")
             complete = False
             continue
-        sa, sb = R[arm]["results"]["summary"], R[ONBOARD_ARM]["results"]["summary"]
+        sa, sb = R[arm]["results"]["summary"], R[ELEMENTS_ONBOARD]["results"]["summary"]
         ok, text = onboard_ok(sa, sb)
         adopt &= ok
         row = (f"onboard converged {pct(sa['criteria']['converged']['rate'])} against "
                f"{pct(sb['criteria']['converged']['rate'])}, " + text)
         pipeline = arm + "+smoother-test"
-        if pipeline in R and DEFAULT_ARM in R:
-            ra, rb, t, _ = _versus(R, pipeline, DEFAULT_ARM)
-            adopt &= ra >= rb and pipeline_ok(R[pipeline]["results"]["summary"], R[DEFAULT_ARM]["results"]["summary"])
+        if pipeline in R and ELEMENTS_DEFAULT in R:
+            ra, rb, t, _ = _versus(R, pipeline, ELEMENTS_DEFAULT)
+            adopt &= ra >= rb and pipeline_ok(R[pipeline]["results"]["summary"],
+                                              R[ELEMENTS_DEFAULT]["results"]["summary"])
             row = (f"converged {pct(ra)} against {pct(rb)} ({t['b_only']} trials gained, {t['a_only']} lost; exact "
                    f"McNemar p {t['p']:.2g}), " + row)
         else:
@@ -611,7 +781,7 @@ def paired_table(w, runs, presets, comparisons, n: int, workers: int) -> None:
     w("")
 
 
-def render(runs, calibration, args, figs, rotating=None) -> str:
+def render(runs, calibration, args, figs, rotating=None, heldout=None) -> str:
     L = []
     w = L.append
     n = args.trials
@@ -621,9 +791,10 @@ def render(runs, calibration, args, figs, rotating=None) -> str:
       f"Every number below comes from that run; only the paper's own figures are typed in. **Seeds**: every arm of "
       f"every preset runs trials 0..{n - 1} of campaign seed {args.seed} (trial i draws from "
       f"`SeedSequence({args.seed}, spawn_key=(i,))`), so the arms are paired trial by trial. The defaults were "
-      "tuned on seed 100 (docs/method.md, \"Consistency\"); seed "
-      f"{args.seed} was not used for tuning. Every figure is over all {n} trials unless it says otherwise, and "
-      "every rate has its 95 % Wilson interval.\n")
+      "tuned on seed 100 (docs/method.md, \"Consistency\"), except the batch start's arc condition and the pass "
+      f"check: those were designed from single trials of seed {args.seed} and decided on seed {args.heldout_seed}, "
+      "held out until their rule was fixed (\"The batch start and the pass check\", below). Every figure is over "
+      f"all {n} trials unless it says otherwise, and every rate has its 95 % Wilson interval.\n")
     w("## What the evidence says\n")
     w("Generated from the tables below; every statement is a comparison the intervals support.\n")
     for name in PRESETS:
@@ -645,7 +816,7 @@ def render(runs, calibration, args, figs, rotating=None) -> str:
           f"J error against the trial-matched bound (RMS z over all trials, paper's method -> default): {effs}. "
           f"Consistency target of the onboard filter (ANEES/12 over the crlb5 trials in [0.85, 1.15], at most 1 % "
           f"crlb5 failures): {fnum(cons)} with {fails} failures: **{'met' if met else 'not met'}**.")
-    for line in study_evidence(runs):
+    for line in study_evidence(runs, heldout or {}, args):
         w(line)
     w("")
     w("## The protocol\n")
@@ -872,8 +1043,30 @@ def render(runs, calibration, args, figs, rotating=None) -> str:
       "is not lower at McNemar p < 0.05, the onboard answer has no more crlb5 failures, and the onboard ANEES/12 "
       "over the crlb5 trials lies in [0.85, 1.15] or is closer to 1.\n")
     paired_table(w, runs, PRESETS, (("iplf+elements", STUDY_ONBOARD), ("iplf+elements+smoother", STUDY_DEFAULT),
-                                  (DEFAULT_ARM, "iplf+elements+smoother")), n,
+                                  (ELEMENTS_DEFAULT, "iplf+elements+smoother")), n,
                  args.workers)
+    w("## The batch start and the pass check\n")
+    w("The augmented filter started from a batch least-squares fit of (x0, J) to the measurements up to the "
+      "hand-over (`estimator.handover.restart = \"batch\"`), with and without the wait for a full orbit of "
+      "measurements (`batch_min_periods`), and with the pass check (`estimator.handover.pass_check`), against the "
+      "default before them on the same trials (docs/method.md, \"Batch start\" and \"Pass check\"). The rows "
+      "with `batch1p+check` are the default now. Each candidate's rule is in \"What the evidence says\".\n")
+    paired_table(w, runs, PRESETS, (("batch", ELEMENTS_ONBOARD), ("batch+smoother-test", ELEMENTS_DEFAULT),
+                                  ("batch+check", ELEMENTS_ONBOARD), ("batch1p", ELEMENTS_ONBOARD),
+                                  (ONBOARD_ARM, ELEMENTS_ONBOARD), (DEFAULT_ARM, ELEMENTS_DEFAULT)), n, args.workers)
+    if heldout and all(all(a in heldout.get(name, {}) for a in HELDOUT_ARMS) for name in PRESETS):
+        w(f"**Held-out seed {args.heldout_seed}** (trials 0..{n - 1}; onboard = the hand-over stage's J with the same "
+          "NEES test; counts of trials):\n")
+        w("| preset | arm | onboard converged | onboard crlb5 failures | onboard catastrophic | pipeline converged | "
+          "pipeline catastrophic | batch start used |")
+        w("|---|---|---|---|---|---|---|---|")
+        for name in PRESETS:
+            for arm in HELDOUT_ARMS:
+                res = heldout[name][arm]
+                (c, f, x), (pc, _, px) = trial_counts(res, stage="handover"), trial_counts(res)
+                used = sum("batch_chi2" in t["stages"]["bank"] for t in res["results"]["trials"])
+                w(f"| `{name}` | {arm} | {c} | {f} | {x} | {pc} | {px} | {used} |")
+        w("")
     grid_presets = [name for name in PRESETS if "grid10" in runs[name]]
     if grid_presets:
         w("## A coarser grid: 10 x 10\n")
