@@ -127,7 +127,17 @@ STOP_ARMS = ("previous-100", "previous+hold20", "previous+shrink2")
 STOP_TRIALS = 100  # the stop-rule study runs the first 100 trials of the same seed
 
 
-def arm_scenarios(name: str) -> dict[str, Scenario]:
+# Settings shared by the later arms (dotted scenario paths, see :func:`edited`).
+ELEMENTS = {"ukf.update_iterations": 2, "estimator.handover.coordinates": "elements"}
+PIPELINE = {"estimator.smoother": True, "estimator.smoother_test_alpha": 1e-3}
+BATCH_ANY_ARC = {"estimator.handover.restart": "batch", "estimator.handover.batch_min_periods": 0.0}
+BATCH_FULL_ORBIT = {"estimator.handover.restart": "batch", "estimator.handover.batch_min_periods": 1.0}
+CHECK = {"estimator.handover.pass_check": True}
+
+
+def arm_scenarios(name: str, every: bool = False) -> dict[str, Scenario]:
+    """The report's arms of preset ``name`` on its seed; ``every``: also the arms that ran on
+    some presets only, for every preset (the held-out seed's arms come from here)."""
     default = edited(get_preset(name), **{"estimator.smoother": False})
     base = edited(default, **STUDY_BASE)
     previous = previous_default(base)
@@ -156,36 +166,20 @@ def arm_scenarios(name: str) -> dict[str, Scenario]:
         # other presets and its pipeline arm were not run (restart_decision)
         **({"restart": edited(base, **{"ukf.update_iterations": 2, "estimator.handover.coordinates": "elements",
                                        "estimator.handover.restart": "t0"})} if name == "vesta-j2" else {}),
-        "batch": edited(base, **{"ukf.update_iterations": 2, "estimator.handover.coordinates": "elements",
-                                 "estimator.handover.restart": "batch", "estimator.handover.batch_min_periods": 0.0}),
-        "batch+smoother-test": edited(base, **{"ukf.update_iterations": 2, "estimator.handover.coordinates": "elements",
-                                               "estimator.smoother": True, "estimator.smoother_test_alpha": 1e-3,
-                                               "estimator.handover.restart": "batch", "estimator.handover.batch_min_periods": 0.0}),
-        "batch+check": edited(base, **{"ukf.update_iterations": 2, "estimator.handover.coordinates": "elements",
-                                       "estimator.handover.restart": "batch", "estimator.handover.pass_check": True,
-                                       "estimator.handover.batch_min_periods": 0.0}),
-        "batch+check+smoother-test": edited(base, **{"ukf.update_iterations": 2,
-                                                     "estimator.handover.coordinates": "elements",
-                                                     "estimator.smoother": True, "estimator.smoother_test_alpha": 1e-3,
-                                                     "estimator.handover.restart": "batch",
-                                                     "estimator.handover.pass_check": True,
-                                                     "estimator.handover.batch_min_periods": 0.0}),
-        "batch1p+check+smoother-test": edited(base, **{"ukf.update_iterations": 2,
-                                                       "estimator.handover.coordinates": "elements",
-                                                       "estimator.smoother": True, "estimator.smoother_test_alpha": 1e-3,
-                                                       "estimator.handover.restart": "batch",
-                                                       "estimator.handover.batch_min_periods": 1.0,
-                                                       "estimator.handover.pass_check": True}),
-        "batch1p+check": edited(base, **{"ukf.update_iterations": 2, "estimator.handover.coordinates": "elements",
-                                         "estimator.handover.restart": "batch", "estimator.handover.batch_min_periods": 1.0,
-                                         "estimator.handover.pass_check": True}),
-        "batch1p": edited(base, **{"ukf.update_iterations": 2, "estimator.handover.coordinates": "elements",
-                                   "estimator.handover.restart": "batch", "estimator.handover.batch_min_periods": 1.0}),
-        "batch1p+smoother-test": edited(base, **{"ukf.update_iterations": 2,
-                                                 "estimator.handover.coordinates": "elements",
-                                                 "estimator.smoother": True, "estimator.smoother_test_alpha": 1e-3,
-                                                 "estimator.handover.restart": "batch",
-                                                 "estimator.handover.batch_min_periods": 1.0}),
+        "batch": edited(base, **ELEMENTS, **BATCH_ANY_ARC),
+        "batch+smoother-test": edited(base, **ELEMENTS, **PIPELINE, **BATCH_ANY_ARC),
+        # the batch start with the pass check but no arc condition: stopped unfinished (its vesta-j2
+        # pipeline arm and both ceres-j2 arms never ran) to free the machine for batch1p+check
+        **({"batch+check": edited(base, **ELEMENTS, **BATCH_ANY_ARC, **CHECK)} if every or name != "ceres-j2" else {}),
+        **({"batch+check+smoother-test": edited(base, **ELEMENTS, **PIPELINE, **BATCH_ANY_ARC, **CHECK)}
+           if every or name == "vesta-j2j3" else {}),
+        "batch1p+check+smoother-test": edited(base, **ELEMENTS, **PIPELINE, **BATCH_FULL_ORBIT, **CHECK),
+        "batch1p+check": edited(base, **ELEMENTS, **BATCH_FULL_ORBIT, **CHECK),
+        # the arc condition alone: decided on seed 2 (HELDOUT_ARMS); on seed 1 it ran on vesta-j2j3,
+        # and onboard on vesta-j2, where no hand-over comes after a full orbit (the reference's run)
+        **({"batch1p": edited(base, **ELEMENTS, **BATCH_FULL_ORBIT)} if every or name != "ceres-j2" else {}),
+        **({"batch1p+smoother-test": edited(base, **ELEMENTS, **PIPELINE, **BATCH_FULL_ORBIT)}
+           if every or name == "vesta-j2j3" else {}),
         # the gate at 6 sigmas was run on vesta-j2 first; its rule failed there, so the other
         # presets and its pipeline arm were not run (gate6_decision)
         **({"gate6": edited(base, **{"ukf.update_iterations": 2, "estimator.handover.coordinates": "elements",
@@ -222,10 +216,10 @@ def run_arm(name: str, arm: str, scenario: Scenario, trials: int, seed: int, wor
 
 
 def cached_arms(name: str, trials: int, seed: int, workers: int, cache: Path, only=None) -> dict:
-    """Every arm of ``name`` (or the arms ``only``) on ``seed``, from the cache when its
-    scenario is unchanged, else run and cached."""
+    """Every arm of ``name`` (or the arms ``only``, from :func:`arm_scenarios` with ``every``)
+    on ``seed``, from the cache when its scenario is unchanged, else run and cached."""
     out, twins = {}, {}
-    for arm, scenario in arm_scenarios(name).items():
+    for arm, scenario in arm_scenarios(name, every=only is not None).items():
         if only is not None and arm not in only:
             continue
         n_arm = min(trials, STOP_TRIALS) if arm in STOP_ARMS else trials
@@ -494,7 +488,7 @@ def study_evidence(runs: dict, heldout: dict | None = None, args=None) -> list[s
                    + "; ".join(rows) + ". By the rule fixed before this run (docs/method.md, \"Element coordinates\": "
                    "on every preset the default pipeline's convergence not lower at p < 0.05, no more onboard crlb5 "
                    "failures, and the onboard ANEES/12 in [0.85, 1.15] or closer to 1) the pair is "
-                   + ("**adopted**: it is the default of this report." if adopt else "**not adopted**."))
+                   + ("**adopted** (and kept in the default since)." if adopt else "**not adopted**."))
     adopt, rows = gate6_decision(runs)
     if rows:
         out.append("- **A wider close-approach gate** (6 relative-position sigmas instead of 3, bank and augmented "
@@ -564,7 +558,7 @@ def study_evidence(runs: dict, heldout: dict | None = None, args=None) -> list[s
                    "fails the test is re-started from a leading part of the pass, and the filter's answer stands when no "
                    "start passes): " + "; ".join(rows) + ". By the rule fixed before this run (on every preset at least "
                    "as many converged trials and no more catastrophic ones) it is "
-                   + ("**adopted**: it is the default of this report." if adopt else "**not adopted**."))
+                   + ("**adopted** (and kept in the default since)." if adopt else "**not adopted**."))
     for name in PRESETS:
         R = runs[name]
         for arm, ref, which in (("grid10", STUDY_DEFAULT, "earlier default"), ("grid10-default", DEFAULT_ARM, "default")):
@@ -682,7 +676,7 @@ def batch_rule(runs: dict, arm: str) -> tuple[bool | None, list[str]]:
         if any(a not in R for a in (arm, arm + "+smoother-test", ELEMENTS_ONBOARD, ELEMENTS_DEFAULT)):
             return None, []
         clauses = []
-        for drop in ((), BATCH_DIAGNOSED.get(name, ())):
+        for drop in ((), BATCH_DIAGNOSED[name]) if name in BATCH_DIAGNOSED else ((),):
             (ca, fa, xa), (cb, fb, xb) = (trial_counts(R[a], drop=drop) for a in (arm, ELEMENTS_ONBOARD))
             (pa, _, ya), (pb, _, yb) = (trial_counts(R[a], drop=drop) for a in (arm + "+smoother-test", ELEMENTS_DEFAULT))
             clauses.append(ca >= cb and fa <= fb and xa <= xb and pa >= pb and ya <= yb)
