@@ -95,13 +95,21 @@ ARM_LABELS["ekf"] = "the earlier default's onboard stages with the extended Kalm
 ARM_LABELS["parts4"] = "the earlier default's onboard stages with each measurement of the augmented filter applied as 4 tempered updates"
 ARM_LABELS["bank-iplf"] = "the earlier default's onboard stages with the bank's update re-linearised twice"
 ARM_LABELS["bank-iplf+smoother"] = "the earlier default pipeline with the bank's update re-linearised twice"
-ARM_LABELS["iplf+elements"] = ("onboard stages of the default: the earlier default with the bank's update re-linearised "
-                               "twice and the augmented filter in equinoctial elements")
+ARM_LABELS["iplf+elements"] = ("onboard stages of the default before the batch start: the earlier default with the bank's "
+                               "update re-linearised twice and the augmented filter in equinoctial elements")
 ARM_LABELS["iplf+elements+smoother"] = ("the default pipeline before the smoother's chi-square test: those onboard stages, "
                                         "then the batch smoother from one start, always accepted")
-ARM_LABELS["iplf+elements+smoother-test"] = ("the default pipeline: those onboard stages, then the batch smoother (the ground "
-                                             "answer), re-started when its fit fails the chi-square test and kept only "
-                                             "when a fit passes it")
+ARM_LABELS["iplf+elements+smoother-test"] = ("the default pipeline before the batch start: those onboard stages, then the "
+                                             "batch smoother (the ground answer), re-started when its fit fails the "
+                                             "chi-square test and kept only when a fit passes it")
+ARM_LABELS["batch"] = "iplf+elements with the batch start at every hand-over (no arc condition)"
+ARM_LABELS["batch+smoother-test"] = "iplf+elements+smoother-test with the batch start at every hand-over"
+ARM_LABELS["batch+check"] = "batch with the pass check"
+ARM_LABELS["batch+check+smoother-test"] = "batch+smoother-test with the pass check"
+ARM_LABELS["batch1p"] = "iplf+elements with the batch start once the measurements span a full orbit"
+ARM_LABELS["batch1p+smoother-test"] = "iplf+elements+smoother-test with the batch start after a full orbit"
+ARM_LABELS["batch1p+check"] = "onboard stages of the default: batch1p with the pass check"
+ARM_LABELS["batch1p+check+smoother-test"] = "the default pipeline: batch1p+check, then the tested batch smoother"
 ARM_LABELS["restart"] = ("onboard stages with the augmented filter restarted at t0 at the hand-over (the bank's J as "
                          "its prior, over the stored measurements), kept when it agrees with the bank's state")
 ARM_LABELS["gate6"] = ("onboard stages with the close-approach gate at 6 relative-position sigmas instead of 3 (bank "
@@ -853,6 +861,10 @@ def render(runs, calibration, args, figs, rotating=None, heldout=None) -> str:
       "the machine was shared, so compare arms within this run only).\n")
 
     w("## Every criterion, every arm\n")
+    w("The arms:\n")
+    for arm, label in ARM_LABELS.items():
+        w(f"- `{arm}`: {label}")
+    w("")
     w("`nis` (the innovation test for model mismatch, beside the headline) was added to the protocol after "
       "these arms were run; their cached results do not carry it ('–'). The mismatch study below has it.\n")
     for name in PRESETS:
