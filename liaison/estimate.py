@@ -275,10 +275,9 @@ def estimate(times, z, x0, P0, config: FilterConfig, t0: float = 0.0,
 def _smooth(res: EstimateResult, times, z, x0, P0, t0, config: FilterConfig) -> None:
     """The batch smoother from the filter's answer (:func:`liaison.smoother.fit_pass`)."""
     dts = np.diff(np.concatenate([[t0], times]))
-    priors = dict(zip(config.off_grid, zip(config.prior_mean, config.prior_sigma)))
-    rotation = (float(t0), config.omega, config.W0) if config.omega != 0.0 else None
     found = smoother.fit_pass(z, dts, x0, P0, res.x, res.J[-1], res.J_names, config.fixed, config.mu, config.radius,
-                              config.R, config.substeps, config.smoother_alpha, priors=priors, rotation=rotation)
+                              config.R, config.substeps, config.smoother_alpha, priors=_off_grid_priors(config),
+                              rotation=_rotation(t0, config))
     fit = found.fit
     res.stages["smoother"] = {"J": fit.J.copy(), "sigma_J": fit.sigma_J.copy(), "step": times.size,
                               "chi2": fit.cost, "chi2_limit": found.limit, "accepted": found.accepted,
@@ -289,6 +288,16 @@ def _smooth(res: EstimateResult, times, z, x0, P0, t0, config: FilterConfig) -> 
     # support, and the filter's own answer stands (docs/method.md, "Batch smoother").
     if found.accepted and np.all(np.isfinite(fit.J)) and np.all(np.isfinite(fit.sigma_J)):
         res.J_final, res.sigma_J_final = fit.J.copy(), fit.sigma_J.copy()
+
+
+def _off_grid_priors(config: FilterConfig) -> dict:
+    """{name: (mean, sigma)}: the Gaussian priors of the off-grid coefficients (the batch fits')."""
+    return dict(zip(config.off_grid, zip(config.prior_mean, config.prior_sigma)))
+
+
+def _rotation(t0, config: FilterConfig):
+    """The batch fits' ``rotation``: None for a body that does not turn, else (t0 s, omega rad/s, W0 rad)."""
+    return (float(t0), config.omega, config.W0) if config.omega != 0.0 else None
 
 
 def _stop_refining(rule, held: int, grid=None, new_grid=None) -> bool:
@@ -305,7 +314,7 @@ def _stop_refining(rule, held: int, grid=None, new_grid=None) -> bool:
     return max(shrink) < rule.min_shrink
 
 
-def _hand_over(res: EstimateResult, k, w, bank_x, bank_P, J_bank, grid, config: FilterConfig, replay=None):
+def _hand_over(res: EstimateResult, k, w, bank_x, bank_P, J_bank, grid, config: FilterConfig, replay):
     """Start the augmented filter from the bank at step k (:mod:`liaison.augmented`).
 
     With off-grid coefficients they join the state with their priors, and the filter
@@ -317,8 +326,8 @@ def _hand_over(res: EstimateResult, k, w, bank_x, bank_P, J_bank, grid, config: 
     aug_config = _aug_config(config, rule)
     res.handover_step = k
     res.stages["bank"] = {"J": res.J[k].copy(), "sigma_J": res.sigma_J[k].copy(), "step": k}
-    if rule.restart == "batch" and _periods_spanned(replay[0][k - 1] - replay[4], replay[2], config.mu) \
-            >= rule.batch_min_periods:
+    times, _, x0, _, t0 = replay
+    if rule.restart == "batch" and _periods_spanned(times[k - 1] - t0, x0, config.mu) >= rule.batch_min_periods:
         started = _batch_start(res, k, a[12:], res.x[:k + 1], *replay, config)
         res.stages["bank"].update(batch_chi2=res.batch_fits[-1][1], batch_accepted=started is not None)
         if started is not None:
@@ -355,16 +364,15 @@ def _batch_start(res: EstimateResult, k, J_start, filter_x, times, z, x0, P0, t0
     filter_x : (k + 1, 12) the filter's states at t0 and steps 1..k (the fit's start);
     J_start : (nJ,)"""
     dts = np.diff(np.concatenate([[t0], times[:k]]))
-    priors = dict(zip(config.off_grid, zip(config.prior_mean, config.prior_sigma)))
+    priors = _off_grid_priors(config)
     for name, axis in zip(config.grid.names, config.grid.axes):
         span = float(np.ptp(axis))
         mean = 0.5 * float(axis.min() + axis.max())
         priors[name] = (mean, span / np.sqrt(12.0) if span > 0 else abs(mean))
-    rotation = (float(t0), config.omega, config.W0) if config.omega != 0.0 else None
     try:
         found = smoother.fit_pass(z[:k], dts, x0, P0, filter_x, J_start, config.names, config.fixed, config.mu,
                                   config.radius, config.R, config.substeps, BATCH_TEST_ALPHA, priors=priors,
-                                  rotation=rotation)
+                                  rotation=_rotation(t0, config))
     except np.linalg.LinAlgError:
         res.batch_fits.append((k, float("nan"), False))
         return None
@@ -413,10 +421,11 @@ def _restart_distance(handed, a, P, config: FilterConfig) -> float:
     tell which (on vesta-j2 it dropped restarts whose bank had diverged as well as restarts
     that diverged at an early close pass); the bank's state is kept (docs/method.md,
     "Restart at t0")."""
-    a_r, P_r, aug_config, coordinates = handed
-    if coordinates == "elements":
-        a_r, _ = augmented.elements_to_cartesian_gaussian(a_r, P_r, config.mu, aug_config.weights)
-    d = a_r - a
+    return _squared_distance(_cartesian(handed, config)[0] - a, P)
+
+
+def _squared_distance(d, P) -> float:
+    """d^T P^-1 d (inf when P is singular): d (n,), P (n, n)."""
     try:
         return float(d @ np.linalg.solve(P, d))
     except np.linalg.LinAlgError:
@@ -461,7 +470,7 @@ def _advance(handed, k, t_start, dt, Q, z, config: FilterConfig):
 
 
 def _augmented_step(res: EstimateResult, k, t_start, t, handed, dt, Q, z, config: FilterConfig, on_step,
-                    replay=None):
+                    replay):
     """One step of the augmented filter from t_start to t (s); records step k like the bank does.
 
     With ``handover.pass_check``, a step just past the farthest range between two passes is
@@ -472,7 +481,7 @@ def _augmented_step(res: EstimateResult, k, t_start, t, handed, dt, Q, z, config
         res.gated_steps.append(k)
     a_c, P_c = _cartesian(handed, config)  # the records, the NEES and the smoother's start are Cartesian
     # (J and sigma_J are read in the filter's own coordinates, where they are the same columns)
-    if config.handover.pass_check and replay is not None and _past_farthest_range(replay[1], k):
+    if config.handover.pass_check and _past_farthest_range(replay[1], k):
         handed, a_c, P_c = _pass_check(res, k, handed, a_c, P_c, replay, config)
     a, P, aug_config, coordinates = handed
     e, S = post.innovation[0], post.S[0]
@@ -526,12 +535,7 @@ def _pass_check(res: EstimateResult, k, handed, a_c, P_c, replay, config: Filter
     if started is None:
         return handed, a_c, P_c
     a_b, P_b = started
-    d = a_c - a_b
-    try:
-        distance = float(d @ np.linalg.solve(P_c, d))
-    except np.linalg.LinAlgError:
-        distance = float("inf")
-    if distance <= chi2.isf(PASS_CHECK_ALPHA, a_c.size):
+    if _squared_distance(a_c - a_b, P_c) <= chi2.isf(PASS_CHECK_ALPHA, a_c.size):
         return handed, a_c, P_c
     res.resets.append(k)
     return _as_handed(a_b, P_b, handed[2], config), a_b, P_b

@@ -270,14 +270,27 @@ def heldout_decision(heldout: dict, cand: str) -> tuple[bool | None, list[str]]:
         H = heldout.get(name, {})
         if ref not in H or cand not in H:
             return None, []
-        (ca, fa, xa), (cb, fb, xb) = (trial_counts(H[a], stage="handover") for a in (cand, ref))
-        (pa, _, ya), (pb, _, yb) = (trial_counts(H[a]) for a in (cand, ref))
-        adopt &= ca >= cb and fa <= fb and xa <= xb and pa >= pb and ya <= yb
-        used = sum("batch_chi2" in t["stages"]["bank"] for t in H[cand]["results"]["trials"])
-        rows.append(f"`{name}` (batch start used on {used} trials) onboard converged {ca} against {cb}, crlb5 "
-                    f"failures {fa} against {fb}, catastrophic {xa} against {xb}; pipeline converged {pa} against "
-                    f"{pb}, catastrophic {ya} against {yb}")
+        ok, text = no_worse_counts(*(trial_counts(H[a], stage="handover") for a in (cand, ref)),
+                                   *(trial_counts(H[a]) for a in (cand, ref)))
+        adopt &= ok
+        rows.append(f"`{name}` (batch start used on {batch_start_used(H[cand])} trials) " + text)
     return adopt, rows
+
+
+def no_worse_counts(onboard, onboard_ref, pipeline, pipeline_ref) -> tuple[bool, str]:
+    """The batch-start rules' clause on :func:`trial_counts` tuples: the onboard stages converge
+    on at least as many trials as the reference's with no more crlb5 failures and no more
+    catastrophic trials, and the pipeline converges on at least as many with no more
+    catastrophic ones. Returns (holds, the counts in words)."""
+    (ca, fa, xa), (cb, fb, xb), (pa, _, ya), (pb, _, yb) = onboard, onboard_ref, pipeline, pipeline_ref
+    return (ca >= cb and fa <= fb and xa <= xb and pa >= pb and ya <= yb,
+            f"onboard converged {ca} against {cb}, crlb5 failures {fa} against {fb}, catastrophic {xa} against {xb}; "
+            f"pipeline converged {pa} against {pb}, catastrophic {ya} against {yb}")
+
+
+def batch_start_used(res: dict) -> int:
+    """How many of an arm's trials the batch start's fit was tried on."""
+    return sum("batch_chi2" in t["stages"]["bank"] for t in res["results"]["trials"])
 
 
 def cached_calibration(trials: int, seed: int, cache: Path) -> list[dict]:
@@ -685,13 +698,11 @@ def batch_rule(runs: dict, arm: str) -> tuple[bool | None, list[str]]:
             return None, []
         clauses = []
         for drop in ((), BATCH_DIAGNOSED[name]) if name in BATCH_DIAGNOSED else ((),):
-            (ca, fa, xa), (cb, fb, xb) = (trial_counts(R[a], drop=drop) for a in (arm, ELEMENTS_ONBOARD))
-            (pa, _, ya), (pb, _, yb) = (trial_counts(R[a], drop=drop) for a in (arm + "+smoother-test", ELEMENTS_DEFAULT))
-            clauses.append(ca >= cb and fa <= fb and xa <= xb and pa >= pb and ya <= yb)
+            ok, text = no_worse_counts(*(trial_counts(R[a], drop=drop) for a in
+                                         (arm, ELEMENTS_ONBOARD, arm + "+smoother-test", ELEMENTS_DEFAULT)))
+            clauses.append(ok)
             if not drop:
-                rows.append(f"`{name}` onboard converged {ca} against {cb}, crlb5 failures {fa} against {fb}, "
-                            f"catastrophic {xa} against {xb}; pipeline converged {pa} against {pb}, catastrophic "
-                            f"{ya} against {yb} (of {len(R[arm]['results']['trials'])})")
+                rows.append(f"`{name}` {text} (of {len(R[arm]['results']['trials'])})")
         adopt &= all(clauses)
     return adopt, rows
 
@@ -1070,8 +1081,7 @@ def render(runs, calibration, args, figs, rotating=None, heldout=None) -> str:
             for arm in HELDOUT_ARMS:
                 res = heldout[name][arm]
                 (c, f, x), (pc, _, px) = trial_counts(res, stage="handover"), trial_counts(res)
-                used = sum("batch_chi2" in t["stages"]["bank"] for t in res["results"]["trials"])
-                w(f"| `{name}` | {arm} | {c} | {f} | {x} | {pc} | {px} | {used} |")
+                w(f"| `{name}` | {arm} | {c} | {f} | {x} | {pc} | {px} | {batch_start_used(res)} |")
         w("")
     grid_presets = [name for name in PRESETS if "grid10" in runs[name]]
     if grid_presets:
