@@ -128,6 +128,8 @@ class EstimateResult:
     batch_fits : (step, chi-square, accepted) of every batch fit of the hand-over stage
       (``handover.restart = "batch"``, ``handover.pass_check``);
     resets : steps at which the pass check re-started the augmented filter from its fit;
+    last_fit : (x0 (12,) at t0, J (nJ,)) of the last accepted batch fit (None: none yet), the
+      next pass check's warm start (``handover.pass_check_warm_start``);
     repairs : covariance repairs plus non-finite hypotheses dropped;
     grids : list of (step, axes) for every grid used, the initial one at step 0.
     J_names lists every estimated coefficient, the grid's then the off-grid ones; until the
@@ -147,6 +149,7 @@ class EstimateResult:
     gated_steps: list = field(default_factory=list)
     batch_fits: list = field(default_factory=list)
     resets: list = field(default_factory=list)
+    last_fit: tuple | None = None
     repairs: int = 0
     grids: list = field(default_factory=list)
     final_weights: np.ndarray | None = None
@@ -227,9 +230,14 @@ def estimate(times, z, x0, P0, config: FilterConfig, t0: float = 0.0,
         psi_k = mmae.psi(w)
         J_all, sJ_all = config.with_priors(J_f, sJ_f)
         _record(res, k, times[k - 1], x_f, P_f, J_all, sJ_all, psi_k, *_fused_innovation(w_prior, post, z[k - 1]))
-        if config.handover is not None and augmented.handover_due(config.handover, grid, w, J_f, sJ_f,
-                                                                  len(res.refine_steps)):
-            handed = _hand_over(res, k, w, bank_x, bank_P, J_bank, grid, config, (times, z, x0, P0, t0))
+        due = config.handover is not None and augmented.handover_due(config.handover, grid, w, J_f, sJ_f,
+                                                                     len(res.refine_steps))
+        checked = None
+        if not due and config.handover is not None and config.handover.bank_check:
+            checked = _bank_check(res, k, x_f, P_f, J_f, config, (times, z, x0, P0, t0))
+            due = checked is not None
+        if due:
+            handed = _hand_over(res, k, w, bank_x, bank_P, J_bank, grid, config, (times, z, x0, P0, t0), checked)
             res.final_weights = w
             if on_step is not None:
                 on_step({"step": k, "steps": K, "t": float(times[k - 1]), "psi": psi_k, "J": J_all.tolist(),
@@ -314,12 +322,14 @@ def _stop_refining(rule, held: int, grid=None, new_grid=None) -> bool:
     return max(shrink) < rule.min_shrink
 
 
-def _hand_over(res: EstimateResult, k, w, bank_x, bank_P, J_bank, grid, config: FilterConfig, replay):
+def _hand_over(res: EstimateResult, k, w, bank_x, bank_P, J_bank, grid, config: FilterConfig, replay,
+               checked=None):
     """Start the augmented filter from the bank at step k (:mod:`liaison.augmented`).
 
     With off-grid coefficients they join the state with their priors, and the filter
     restarts from t0 over measurements 1..k (:func:`_replay_from_t0`; ``replay`` is
-    (times, z, x0, P0, t0))."""
+    (times, z, x0, P0, t0)). ``checked``: the batch start of a bank check that found the
+    bank diverged (:func:`_bank_check`), the augmented filter's start."""
     rule = config.handover
     a, P, _ = augmented.initial_augmented(w, bank_x, bank_P, J_bank, grid, rule.inflation)
     a, P = augmented.with_off_grid_priors(a, P, config.prior_mean, config.prior_sigma)
@@ -327,6 +337,9 @@ def _hand_over(res: EstimateResult, k, w, bank_x, bank_P, J_bank, grid, config: 
     res.handover_step = k
     res.stages["bank"] = {"J": res.J[k].copy(), "sigma_J": res.sigma_J[k].copy(), "step": k}
     times, _, x0, _, t0 = replay
+    if checked is not None:
+        res.stages["bank"].update(batch_chi2=res.batch_fits[-1][1], batch_accepted=True, diverged=True)
+        return _as_handed(*checked, aug_config, config)
     if rule.restart == "batch" and _periods_spanned(times[k - 1] - t0, x0, config.mu) >= rule.batch_min_periods:
         started = _batch_start(res, k, a[12:], res.x[:k + 1], *replay, config)
         res.stages["bank"].update(batch_chi2=res.batch_fits[-1][1], batch_accepted=started is not None)
@@ -347,7 +360,8 @@ RESTART_TEST_ALPHA = 1e-3  # false-alarm probability of the restart's agreement 
 BATCH_TEST_ALPHA = 1e-3  # false-alarm probability of the batch start's chi-square test
 
 
-def _batch_start(res: EstimateResult, k, J_start, filter_x, times, z, x0, P0, t0, config: FilterConfig):
+def _batch_start(res: EstimateResult, k, J_start, filter_x, times, z, x0, P0, t0, config: FilterConfig,
+                 warm_starts=()):
     """The augmented state at step k from a batch least-squares fit of (x0, J) to measurements 1..k.
 
     The fit (:func:`liaison.smoother.fit_pass`, started from the filter's states so far and
@@ -362,7 +376,8 @@ def _batch_start(res: EstimateResult, k, J_start, filter_x, times, z, x0, P0, t0
     Each fit is logged in ``res.batch_fits`` as (k, chi-square, accepted).
 
     filter_x : (k + 1, 12) the filter's states at t0 and steps 1..k (the fit's start);
-    J_start : (nJ,)"""
+    J_start : (nJ,);  warm_starts : further (x0, J) starts of the fit (:func:`liaison.smoother.fit_pass`).
+    The accepted fit's (x0, J) is kept in ``res.last_fit``."""
     dts = np.diff(np.concatenate([[t0], times[:k]]))
     priors = _off_grid_priors(config)
     for name, axis in zip(config.grid.names, config.grid.axes):
@@ -372,7 +387,7 @@ def _batch_start(res: EstimateResult, k, J_start, filter_x, times, z, x0, P0, t0
     try:
         found = smoother.fit_pass(z[:k], dts, x0, P0, filter_x, J_start, config.names, config.fixed, config.mu,
                                   config.radius, config.R, config.substeps, BATCH_TEST_ALPHA, priors=priors,
-                                  rotation=_rotation(t0, config))
+                                  rotation=_rotation(t0, config), warm_starts=warm_starts)
     except np.linalg.LinAlgError:
         res.batch_fits.append((k, float("nan"), False))
         return None
@@ -381,6 +396,7 @@ def _batch_start(res: EstimateResult, k, J_start, filter_x, times, z, x0, P0, t0
     res.batch_fits.append((k, float(fit.cost), accepted))
     if not accepted:
         return None
+    res.last_fit = (fit.x0, fit.J)
     X, D = variational.trajectory_sensitivities(fit.x0, fit.J, config.names, config.fixed, dts, config.mu,
                                                 config.radius, config.substeps, t0=t0, omega=config.omega,
                                                 W0=config.W0)
@@ -531,7 +547,8 @@ def _pass_check(res: EstimateResult, k, handed, a_c, P_c, replay, config: Filter
 
     a_c, P_c : the filter's Cartesian moments at step k. Returns (handed, a_c, P_c), replaced or not."""
     filter_x = np.concatenate([res.x[:k], a_c[None, :12]])
-    started = _batch_start(res, k, a_c[12:], filter_x, *replay, config)
+    warm = (res.last_fit,) if config.handover.pass_check_warm_start and res.last_fit is not None else ()
+    started = _batch_start(res, k, a_c[12:], filter_x, *replay, config, warm_starts=warm)
     if started is None:
         return handed, a_c, P_c
     a_b, P_b = started
@@ -539,6 +556,29 @@ def _pass_check(res: EstimateResult, k, handed, a_c, P_c, replay, config: Filter
         return handed, a_c, P_c
     res.resets.append(k)
     return _as_handed(a_b, P_b, handed[2], config), a_b, P_b
+
+
+def _bank_check(res: EstimateResult, k, x_f, P_f, J_f, config: FilterConfig, replay):
+    """The pass check in the bank stage (``handover.bank_check``): at the first step past a
+    farthest range, once the measurements span ``batch_min_periods`` orbits, the bank's fused
+    state x_f (12,) is tested against the batch fit of measurements 1..k (:func:`_batch_start`,
+    started from the fused states so far and J_f, with the pass check's warm start). Returns the
+    fit's (a, P) when it passes its test and x_f lies beyond the chi-square limit at
+    ``PASS_CHECK_ALPHA`` (12 dof) from it in the bank's own fused covariance P_f (the bank has
+    diverged: it hands over at once, from the fit), else None. On vesta-j2j3 seed-1 trial 293
+    the bank's NEES was about 9000 over steps 60-146, until a hand-over at step 147 whose
+    batch start agreed with a fit started from the truth."""
+    rule = config.handover
+    times, z, x0, _, t0 = replay
+    if rule.restart != "batch" or not _past_farthest_range(z, k):
+        return None
+    if _periods_spanned(times[k - 1] - t0, x0, config.mu) < rule.batch_min_periods:
+        return None
+    warm = (res.last_fit,) if rule.pass_check_warm_start and res.last_fit is not None else ()
+    started = _batch_start(res, k, J_f, res.x[:k + 1], *replay, config, warm_starts=warm)
+    if started is None or _squared_distance(x_f - started[0][:12], P_f) <= chi2.isf(PASS_CHECK_ALPHA, 12):
+        return None
+    return started
 
 
 def _replay_from_t0(res: EstimateResult, k, a, P, times, z, x0, P0, t0, config: FilterConfig):

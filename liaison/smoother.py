@@ -156,7 +156,7 @@ class PassFit:
     """The smoother's answer for a pass: ``fit`` is the accepted fit (or, when none is, the
     one of lowest chi-square); ``accepted`` whether its chi-square passed the test;
     ``limit`` the test's chi-square limit (inf when the test is off); ``starts`` the
-    number of starts tried (1, or 2 with the re-start)."""
+    number of starts tried (1, or 2 with the re-start, plus the warm starts)."""
 
     fit: SmootherResult
     accepted: bool
@@ -174,7 +174,7 @@ def chi2_limit(measurements: int, estimated: int, alpha: float, priors: int = 0)
 
 
 def fit_pass(z, dts, x0_prior, P0, filter_x, J_start, names, fixed, mu, R, R_meas, substeps,
-             alpha: float, priors=None, rotation=None) -> PassFit:
+             alpha: float, priors=None, rotation=None, warm_starts=()) -> PassFit:
     """The smoother over a pass, started from the filter, with a chi-square acceptance test.
 
     The fit from the filter's final state propagated back to t0 can land in a distant
@@ -188,11 +188,36 @@ def fit_pass(z, dts, x0_prior, P0, filter_x, J_start, names, fixed, mu, R, R_mea
     accepted (the smoother as it was before the test). Uses only the measurements and the
     filter's own estimates.
 
+    ``warm_starts``, (x0 (12,), J (nJ,)) pairs at t0 (an earlier fit's solution), are fitted
+    too, each straight from its point. The fit of lowest chi-square among the above answer
+    and these is then the answer, tested like the others. Near a close pass the cost can
+    have two minima: on vesta-j2 seed-1 trial 292 the filter-started fit of measurements
+    1..44 found chi-square 98.3, the fit started from the solution at step 16 found 90.3,
+    the minimum a truth-started fit finds (docs/method.md, "Pass check").
+
     Parameters
     ----------
     filter_x : (K + 1, 12) the filter's state at t0 and after each step (km, km/s)
     J_start : (nJ,) the filter's final J;  the rest (priors, rotation too) as in :func:`smooth`
     """
+    found = _fit_from_filter(z, dts, x0_prior, P0, filter_x, J_start, names, fixed, mu, R, R_meas, substeps,
+                             alpha, priors, rotation)
+    for x0_start, J_warm in warm_starts:
+        try:
+            fit = smooth(z, dts, x0_prior, P0, x0_start, J_warm, names, fixed, mu, R, R_meas, substeps,
+                         priors=priors, rotation=rotation)
+        except np.linalg.LinAlgError:
+            continue
+        if np.isfinite(fit.cost) and not fit.cost >= found.fit.cost:  # also replaces a non-finite answer
+            found = PassFit(fit, bool(alpha <= 0 or fit.cost <= found.limit), found.limit, found.starts + 1)
+        else:
+            found = PassFit(found.fit, found.accepted, found.limit, found.starts + 1)
+    return found
+
+
+def _fit_from_filter(z, dts, x0_prior, P0, filter_x, J_start, names, fixed, mu, R, R_meas, substeps,
+                     alpha, priors, rotation) -> PassFit:
+    """:func:`fit_pass` without its warm starts: the filter-started fit, then the continuation."""
     K = len(dts)
     limit = chi2_limit(K, len(J_start), alpha, len(priors or {}))
     starts = [[K]] if alpha <= 0 else [[K], continuation_arcs(K)]

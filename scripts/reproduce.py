@@ -130,7 +130,8 @@ STUDY_DEFAULT = "smoother"
 STUDY_ONBOARD = "robust+gate"
 STUDY_BASE = {"ukf.update_iterations": 0, "estimator.handover.coordinates": "cartesian",
               "estimator.smoother_test_alpha": 0.0, "estimator.handover.restart": "none",
-              "estimator.handover.pass_check": False}
+              "estimator.handover.pass_check": False, "estimator.handover.pass_check_warm_start": False,
+              "estimator.handover.bank_check": False}
 STOP_ARMS = ("previous-100", "previous+hold20", "previous+shrink2")
 STOP_TRIALS = 100  # the stop-rule study runs the first 100 trials of the same seed
 
@@ -141,6 +142,8 @@ PIPELINE = {"estimator.smoother": True, "estimator.smoother_test_alpha": 1e-3}
 BATCH_ANY_ARC = {"estimator.handover.restart": "batch", "estimator.handover.batch_min_periods": 0.0}
 BATCH_FULL_ORBIT = {"estimator.handover.restart": "batch", "estimator.handover.batch_min_periods": 1.0}
 CHECK = {"estimator.handover.pass_check": True}
+WARM = {"estimator.handover.pass_check_warm_start": True}
+BANK_CHECK = {"estimator.handover.bank_check": True}
 
 
 def arm_scenarios(name: str, every: bool = False) -> dict[str, Scenario]:
@@ -183,6 +186,10 @@ def arm_scenarios(name: str, every: bool = False) -> dict[str, Scenario]:
            if every or name == "vesta-j2j3" else {}),
         "batch1p+check+smoother-test": edited(base, **ELEMENTS, **PIPELINE, **BATCH_FULL_ORBIT, **CHECK),
         "batch1p+check": edited(base, **ELEMENTS, **BATCH_FULL_ORBIT, **CHECK),
+        # the pass check's warm start, then the bank check: decided on seed 3 (WARM_HELDOUT_SEED)
+        **({"batch1p+check+warm+smoother-test": edited(base, **ELEMENTS, **PIPELINE, **BATCH_FULL_ORBIT, **CHECK, **WARM),
+            "batch1p+check+warm+bank+smoother-test": edited(base, **ELEMENTS, **PIPELINE, **BATCH_FULL_ORBIT, **CHECK,
+                                                            **WARM, **BANK_CHECK)} if every else {}),
         # the arc condition alone: decided on seed 2 (HELDOUT_ARMS); on seed 1 it ran on vesta-j2j3,
         # and onboard on vesta-j2, where no hand-over comes after a full orbit (the reference's run)
         **({"batch1p": edited(base, **ELEMENTS, **BATCH_FULL_ORBIT)} if every or name != "ceres-j2" else {}),
@@ -257,6 +264,67 @@ def cached_arms(name: str, trials: int, seed: int, workers: int, cache: Path, on
 HELDOUT_REFERENCE = "iplf+elements+smoother-test"
 HELDOUT_CANDIDATES = ("batch1p+smoother-test", "batch1p+check+smoother-test")
 HELDOUT_ARMS = (HELDOUT_REFERENCE, *HELDOUT_CANDIDATES)
+
+
+# The pass check's warm start and the bank check: designed from seed-1 trials (vesta-j2 292,
+# vesta-j2j3 293), so decided on seed 3, which no arm had run on, in this order, each against the
+# default as it stood (the rule in docs/method.md, "Pass check", was written before the runs).
+WARM_HELDOUT_SEED = 3
+WARM_REFERENCE = "batch1p+check+smoother-test"
+WARM_CANDIDATES = ("batch1p+check+warm+smoother-test", "batch1p+check+warm+bank+smoother-test")
+WARM_ARMS = (WARM_REFERENCE, *WARM_CANDIDATES)
+WARM_LABELS = {
+    WARM_CANDIDATES[0]: "**The pass check's warm start** (`estimator.handover.pass_check_warm_start`: the check's fit "
+                        "is also started from the last accepted fit's (x0, J), and the start of lower chi-square wins)",
+    WARM_CANDIDATES[1]: "**The bank check** (`estimator.handover.bank_check`: the pass check in the bank stage too; a "
+                        "bank found beyond its own chi-square limit from a fit that passes its test hands over at once, "
+                        "from the fit)"}
+
+
+def onboard_anees(res: dict) -> float | None:
+    """The consistency target of a pipeline arm's onboard stages: the mean over the trials whose
+    hand-over stage's J (the bank's when a trial never hands over) is within 5 bound sigmas of
+    each trial's NEES over the second half of the steps, / 12 (:func:`liaison.metrics.second_half_anees`)."""
+    means = []
+    for t in res["results"]["trials"]:
+        stage = t["stages"].get("handover", t["stages"]["bank"])
+        z = np.abs((np.array(stage["J"]) - np.array(t["J_true"])) / np.array(t["crlb_sigma_J"]))
+        if np.all(z <= protocol.CRLB_SIGMAS):
+            nees = np.array(t["nees"], float)
+            means.append(np.mean(nees[(nees.size - 1) // 2 + 1:]))
+    return float(np.mean(means) / 12.0) if means else None
+
+
+def no_farther_from_one(value, reference) -> bool:
+    """ANEES/12 in [0.85, 1.15], or no farther from 1 (in |log|) than the reference's."""
+    if value is None or reference is None:
+        return value is not None
+    return bool(0.85 <= value <= 1.15 or abs(np.log(value)) <= abs(np.log(reference)))
+
+
+def warm_decisions(heldout: dict) -> list[tuple[str, str, bool | None, list[str]]]:
+    """The seed-3 rule, candidate by candidate (:data:`WARM_CANDIDATES`), each against the default
+    as it stood: on every preset, :func:`no_worse_counts`, and the onboard ANEES/12 over the onboard
+    crlb5 trials (:func:`onboard_anees`) in [0.85, 1.15] or no farther from 1 than the reference's.
+    Returns (candidate, reference, adopted or None while an arm is missing, rows)."""
+    out, against = [], WARM_REFERENCE
+    for cand in WARM_CANDIDATES:
+        adopt, rows = True, []
+        for name in PRESETS:
+            H = heldout.get(name, {})
+            if against not in H or cand not in H:
+                adopt = None
+                break
+            ok, text = no_worse_counts(*(trial_counts(H[a], stage="handover") for a in (cand, against)),
+                                       *(trial_counts(H[a]) for a in (cand, against)))
+            va, vb = onboard_anees(H[cand]), onboard_anees(H[against])
+            consistent = no_farther_from_one(va, vb)
+            adopt &= ok and consistent
+            rows.append(f"`{name}`: {text}; onboard ANEES/12 (crlb5 trials) {fnum(va)} against {fnum(vb)}")
+        out.append((cand, against, adopt, rows))
+        if adopt:
+            against = cand
+    return out
 
 
 def heldout_decision(heldout: dict, cand: str) -> tuple[bool | None, list[str]]:
@@ -384,11 +452,13 @@ def main(argv=None) -> int:
     runs = {name: cached_arms(name, args.trials, args.seed, args.workers, cache) for name in PRESETS}
     heldout = {name: cached_arms(name, args.trials, args.heldout_seed, args.workers, cache, only=HELDOUT_ARMS)
                for name in PRESETS}
+    heldout3 = {name: cached_arms(name, args.trials, WARM_HELDOUT_SEED, args.workers, cache, only=WARM_ARMS)
+                for name in PRESETS}
     calibration = cached_calibration(args.calibration_trials, 20261214, cache)
     rotating = rotating_study.cached(args.trials, args.seed, args.workers, cache)
     # the per-step series are the onboard arm's: the smoother changes only J_final
     write_figures({name: runs[name][ONBOARD_ARM]["results"] for name in PRESETS}, fig_dir)
-    out.write_text(render(runs, calibration, args, fig_dir.relative_to(out.parent), rotating, heldout))
+    out.write_text(render(runs, calibration, args, fig_dir.relative_to(out.parent), rotating, heldout, heldout3))
     print(f"wrote {out}", file=sys.stderr)
     if args.readme:
         update_readme(Path(args.readme), readme_block(runs, args))
@@ -457,7 +527,7 @@ def _versus(R: dict, arm: str, ref: str) -> tuple:
     return ra, rb, t, efficiency_ratio_ci(z_matrix(R[ref]), z_matrix(R[arm]))
 
 
-def study_evidence(runs: dict, heldout: dict | None = None, args=None) -> list[str]:
+def study_evidence(runs: dict, heldout: dict | None = None, args=None, heldout3: dict | None = None) -> list[str]:
     """The evidence section's sentences on the filter, tempered-update and grid studies."""
     out, parts, favour = [], [], []
     for name in PRESETS:
@@ -570,9 +640,21 @@ def study_evidence(runs: dict, heldout: dict | None = None, args=None) -> list[s
                                                                for name in PRESETS), c == HELDOUT_CANDIDATES[0]))
             out.append(f"- Of the candidates that pass, the default is the one with more onboard converged trials over "
                        f"the three presets on seed {seed} (the tie-break fixed with the rule): "
-                       + ", ".join(f"{c} {totals[c]}" for c in winners) + f". **`{best}` is the default.**"
-                       + ("" if best == DEFAULT_ARM else f" (The report's DEFAULT_ARM, `{DEFAULT_ARM}`, disagrees: "
-                                                         "the script needs updating.)"))
+                       + ", ".join(f"{c} {totals[c]}" for c in winners) + f". **`{best}` became the default**"
+                       + (", and is." if best == DEFAULT_ARM else
+                          ", and stayed it until the seed-3 decisions below." if best == WARM_REFERENCE else
+                          f". (The report's DEFAULT_ARM, `{DEFAULT_ARM}`, disagrees: the script needs updating.)"))
+    for cand, against, adopt, rows in warm_decisions(heldout3 or {}):
+        what = WARM_LABELS[cand]
+        if adopt is None:
+            continue
+        out.append(f"- {what}. It was designed from single trials of this report's seed, so it was decided on seed "
+                   f"{WARM_HELDOUT_SEED}, which no arm had run on before its rule was fixed, against `{against}` (onboard "
+                   "verdicts from the hand-over stage's J): " + "; ".join(rows) + ". By the rule fixed before that run "
+                   "(on every preset the onboard stages converging on at least as many trials with no more crlb5 "
+                   "failures and no more catastrophic trials, the pipeline converging on at least as many with no more "
+                   "catastrophic ones, and the onboard ANEES/12 over the crlb5 trials in [0.85, 1.15] or no farther "
+                   "from 1 than the reference's) it is " + ("**adopted**." if adopt else "**not adopted**."))
     adopt, rows = smoother_test_decision(runs)
     if rows:
         out.append("- **The smoother's chi-square test** (`estimator.smoother_test_alpha = 1e-3`: a fit whose chi-square "
@@ -794,7 +876,7 @@ def paired_table(w, runs, presets, comparisons, n: int, workers: int) -> None:
     w("")
 
 
-def render(runs, calibration, args, figs, rotating=None, heldout=None) -> str:
+def render(runs, calibration, args, figs, rotating=None, heldout=None, heldout3=None) -> str:
     L = []
     w = L.append
     n = args.trials
@@ -829,7 +911,7 @@ def render(runs, calibration, args, figs, rotating=None, heldout=None) -> str:
           f"J error against the trial-matched bound (RMS z over all trials, paper's method -> default): {effs}. "
           f"Consistency target of the onboard filter (ANEES/12 over the crlb5 trials in [0.85, 1.15], at most 1 % "
           f"crlb5 failures): {fnum(cons)} with {fails} failures: **{'met' if met else 'not met'}**.")
-    for line in study_evidence(runs, heldout or {}, args):
+    for line in study_evidence(runs, heldout or {}, args, heldout3 or {}):
         w(line)
     w("")
     w("## The protocol\n")
@@ -1082,6 +1164,23 @@ def render(runs, calibration, args, figs, rotating=None, heldout=None) -> str:
                 res = heldout[name][arm]
                 (c, f, x), (pc, _, px) = trial_counts(res, stage="handover"), trial_counts(res)
                 w(f"| `{name}` | {arm} | {c} | {f} | {x} | {pc} | {px} | {batch_start_used(res)} |")
+        w("")
+    if heldout3 and all(all(a in heldout3.get(name, {}) for a in WARM_ARMS) for name in PRESETS):
+        w(f"**Held-out seed {WARM_HELDOUT_SEED}** (trials 0..{n - 1}; the pass check's warm start and the bank check "
+          "against the default before them; onboard = the hand-over stage's J with the same NEES test; counts of "
+          "trials; ANEES/12 over the onboard crlb5 trials, second half of the steps):\n")
+        w("| preset | arm | onboard converged | onboard crlb5 failures | onboard catastrophic | pipeline converged | "
+          "pipeline catastrophic | onboard ANEES/12 | resets | bank checks that handed over |")
+        w("|---|---|---|---|---|---|---|---|---|---|")
+        for name in PRESETS:
+            for arm in WARM_ARMS:
+                res = heldout3[name][arm]
+                (c, f, x), (pc, _, px) = trial_counts(res, stage="handover"), trial_counts(res)
+                trials = res["results"]["trials"]
+                resets = sum(t["stages"].get("handover", {}).get("resets") or 0 for t in trials)
+                diverged = sum(bool(t["stages"]["bank"].get("diverged")) for t in trials)
+                w(f"| `{name}` | {arm} | {c} | {f} | {x} | {pc} | {px} | {fnum(onboard_anees(res))} | {resets} | "
+                  f"{diverged} |")
         w("")
     grid_presets = [name for name in PRESETS if "grid10" in runs[name]]
     if grid_presets:

@@ -32,7 +32,7 @@ MISMATCH_SCALE = 0.01  # the second mismatch arm: C22 and S22 times this
 # These studies were run with the hand-over as it was before the batch start and the pass
 # check became the default, and are not re-run with them yet (a vesta-mismatch arm takes about
 # 25 minutes on two shared cores): each arm pins that hand-over, and the section says so.
-PINNED_HANDOVER = {"restart": "none", "pass_check": False}
+PINNED_HANDOVER = {"restart": "none", "pass_check": False, "pass_check_warm_start": False, "bank_check": False}
 
 
 def _pinned(s: Scenario) -> Scenario:

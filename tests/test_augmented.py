@@ -268,19 +268,20 @@ def test_a_batch_start_that_fails_its_test_is_dropped(monkeypatch):
     np.testing.assert_array_equal(dropped.stages["handover"]["J"], plain.stages["handover"]["J"])
 
 
-def _pass_checked(s: Scenario, on: bool = True) -> Scenario:
+def _pass_checked(s: Scenario, on: bool = True, warm: bool = False, bank: bool = False) -> Scenario:
     d = s.model_dump()
-    d["estimator"]["handover"]["pass_check"] = on
+    d["estimator"]["handover"].update(pass_check=on, pass_check_warm_start=warm, bank_check=bank)
     return Scenario.model_validate(d)
 
 
-def test_a_pass_check_on_a_healthy_filter_changes_nothing(monkeypatch):
+@pytest.mark.parametrize("warm", [False, True])
+def test_a_pass_check_on_a_healthy_filter_changes_nothing(monkeypatch, warm):
     """Past each farthest range the check fits every measurement so far; where the filter
     agrees with the fit it carries on untouched, so the run equals the run without the
-    check bit for bit."""
+    check bit for bit, with the warm start from the previous check's fit too."""
     from liaison import estimate
 
-    s = small_scenario(steps=40, count=30)
+    s = _pass_checked(small_scenario(steps=40, count=30), warm=warm)
     fits = []
     real = estimate._batch_start
     monkeypatch.setattr(estimate, "_batch_start", lambda res, k, *a, **kw: fits.append(k) or real(res, k, *a, **kw))
@@ -293,6 +294,64 @@ def test_a_pass_check_on_a_healthy_filter_changes_nothing(monkeypatch):
     for key, v in plain.to_arrays().items():
         if key != "stages":
             assert np.array_equal(v, checked.to_arrays()[key], equal_nan=v.dtype.kind == "f"), key
+
+
+def _bank_held(s: Scenario, bank: bool) -> Scenario:
+    """``s`` whose bank never hands over by its sigma rule (and the batch start at any arc),
+    with or without the bank check."""
+    d = s.model_dump()
+    d["estimator"]["handover"].update(sigma_rel=1e-9, batch_min_periods=0.0, pass_check_warm_start=True,
+                                      bank_check=bank)
+    return Scenario.model_validate(d)
+
+
+def test_a_bank_check_on_a_healthy_bank_changes_nothing(monkeypatch):
+    """The bank check fits every measurement so far past each farthest range of the bank
+    stage; a bank that agrees with the fit carries on, bit for bit as without the check."""
+    from liaison import estimate
+
+    s = small_scenario(steps=40, count=30)
+    fits = []
+    real = estimate._batch_start
+    monkeypatch.setattr(estimate, "_batch_start", lambda res, k, *a, **kw: fits.append(k) or real(res, k, *a, **kw))
+    plain = run_trial(_bank_held(s, False), 0, seed=2)
+    assert fits == [] and plain.handover_step == -1
+    checked = run_trial(_bank_held(s, True), 0, seed=2)
+    farthest = [k for k in range(2, s.steps + 1) if checked.z[k - 2, 1] > 0.0 >= checked.z[k - 1, 1]]
+    assert fits == farthest and len(fits) >= 2 and checked.handover_step == -1
+    for key, v in plain.to_arrays().items():
+        assert np.array_equal(v, checked.to_arrays()[key], equal_nan=v.dtype.kind == "f"), key
+
+
+def test_a_bank_check_hands_a_diverged_bank_over_from_the_fit(monkeypatch):
+    """Every hypothesis of the bank knocked 15 km along-track at step 10, its covariance
+    unchanged: the next bank check finds it beyond its own chi-square limit from the fit, and
+    the bank hands over at once, the augmented filter starting from the fit; it ends
+    consistent, while without the check the bank stays diverged."""
+    from liaison import estimate
+
+    s = small_scenario(steps=40, count=30)
+    real = estimate._iterate_update
+    calls = []
+
+    def knocked(step, z, config):
+        x, P = real(step, z, config)
+        calls.append(1)
+        if len(calls) == 10:
+            x = x.copy()
+            v = x[:, 3:6] / np.linalg.norm(x[:, 3:6], axis=1, keepdims=True)
+            x[:, 0:3] += 15.0 * v
+        return x, P
+
+    monkeypatch.setattr(estimate, "_iterate_update", knocked)
+    diverged = run_trial(_bank_held(s, False), 0, seed=2)
+    calls.clear()
+    checked = run_trial(_bank_held(s, True), 0, seed=2)
+    assert diverged.handover_step == -1 and np.mean(diverged.nees[-8:]) > 1e3
+    assert checked.handover_step > 10 and checked.stages["bank"]["diverged"] is True
+    assert checked.stages_json()["bank"]["diverged"] is True
+    assert np.mean(checked.nees[-8:]) / 12 < 3
+    assert np.all(np.abs(checked.crlb_z) < 3)
 
 
 def test_a_pass_check_re_starts_a_diverged_filter_from_the_fit(monkeypatch):

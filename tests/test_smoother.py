@@ -219,3 +219,27 @@ def test_no_start_passing_the_test_leaves_the_filter_answer_as_the_pipeline_answ
     onboard = res.stages["handover" if "handover" in res.stages else "bank"]["J"]
     np.testing.assert_array_equal(res.J_final, onboard)
     assert not np.array_equal(res.J_final, st["J"])
+
+
+def test_fit_pass_takes_the_warm_start_of_lowest_chi_square():
+    """A warm start (an earlier fit's (x0, J) at t0) is fitted too, and the fit of lower
+    chi-square wins and is tested like the others: filter states 200 km off everywhere
+    defeat both of the filter's own starts, and a warm start at the truth recovers it."""
+    x0, X, dts, P0, R = _noise_free_pass()
+    z = range_rangerate(X)
+    filter_x = np.vstack([x0, X])
+    filter_x[:, :3] += 200.0  # km
+    filter_x[:, 6:9] -= 200.0
+    args = (z, dts, x0, P0, filter_x, np.array([J2]), ["J2"], {"J3": 0.0}, MU, RADIUS, R, 2)
+    cold = fit_pass(*args, alpha=1e-3)
+    assert not cold.accepted and cold.starts == 2  # the premise: the filter's own starts miss the minimum
+    warm = fit_pass(*args, alpha=1e-3, warm_starts=[(x0, np.array([J2]))])
+    assert warm.accepted and warm.starts == 3 and warm.fit.cost < cold.fit.cost
+    assert abs(warm.fit.J[0] - J2) < 1e-3 * warm.fit.sigma_J[0]
+    np.testing.assert_allclose(warm.fit.x0, x0, atol=1e-6)
+    # from the cold answer (20 iterations, not yet converged): the fit goes on down, and the
+    # answer is the lower of the two, whichever it is
+    same = fit_pass(*args, alpha=1e-3, warm_starts=[(cold.fit.x0, cold.fit.J)])
+    direct = smooth(z, dts, x0, P0, cold.fit.x0, cold.fit.J, ["J2"], {"J3": 0.0}, MU, RADIUS, R, 2)
+    assert same.starts == 3 and not same.accepted
+    assert same.fit.cost == min(cold.fit.cost, direct.cost) < cold.fit.cost
