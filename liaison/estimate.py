@@ -126,7 +126,7 @@ class EstimateResult:
       else the filter's last step;
     gated_steps : steps whose measurement was skipped at a close approach;
     batch_fits : (step, chi-square, accepted) of every batch fit of the hand-over stage
-      (``handover.restart = "batch"``, ``handover.pass_check``);
+      (``handover.restart = "batch"``, ``handover.pass_check``, ``handover.bank_check``);
     resets : steps at which the pass check re-started the augmented filter from its fit;
     last_fit : (x0 (12,) at t0, J (nJ,)) of the last accepted batch fit (None: none yet), the
       next pass check's warm start (``handover.pass_check_warm_start``);
@@ -543,12 +543,13 @@ def _pass_check(res: EstimateResult, k, handed, a_c, P_c, replay, config: Filter
     chi-square test; unlike the batch start it does not wait for a full orbit). When the fit
     passes its test and the filter's mean lies beyond the chi-square limit at
     ``PASS_CHECK_ALPHA`` (12 + nJ dof) from the fit's in the filter's own covariance, the
-    filter is re-started from the fit. ``res.resets`` keeps those steps.
+    filter is re-started from the fit. ``res.resets`` keeps those steps. With
+    ``handover.pass_check_warm_start`` the fit is also started from the last accepted fit's
+    (x0, J) (:func:`_warm_starts`).
 
     a_c, P_c : the filter's Cartesian moments at step k. Returns (handed, a_c, P_c), replaced or not."""
     filter_x = np.concatenate([res.x[:k], a_c[None, :12]])
-    warm = (res.last_fit,) if config.handover.pass_check_warm_start and res.last_fit is not None else ()
-    started = _batch_start(res, k, a_c[12:], filter_x, *replay, config, warm_starts=warm)
+    started = _batch_start(res, k, a_c[12:], filter_x, *replay, config, warm_starts=_warm_starts(res, config))
     if started is None:
         return handed, a_c, P_c
     a_b, P_b = started
@@ -556,6 +557,12 @@ def _pass_check(res: EstimateResult, k, handed, a_c, P_c, replay, config: Filter
         return handed, a_c, P_c
     res.resets.append(k)
     return _as_handed(a_b, P_b, handed[2], config), a_b, P_b
+
+
+def _warm_starts(res: EstimateResult, config: FilterConfig) -> tuple:
+    """The checks' warm starts (``handover.pass_check_warm_start``): the last accepted batch
+    fit's (x0, J), when there is one (docs/method.md, "Warm start and bank check")."""
+    return (res.last_fit,) if config.handover.pass_check_warm_start and res.last_fit is not None else ()
 
 
 def _bank_check(res: EstimateResult, k, x_f, P_f, J_f, config: FilterConfig, replay):
@@ -574,8 +581,7 @@ def _bank_check(res: EstimateResult, k, x_f, P_f, J_f, config: FilterConfig, rep
         return None
     if _periods_spanned(times[k - 1] - t0, x0, config.mu) < rule.batch_min_periods:
         return None
-    warm = (res.last_fit,) if rule.pass_check_warm_start and res.last_fit is not None else ()
-    started = _batch_start(res, k, J_f, res.x[:k + 1], *replay, config, warm_starts=warm)
+    started = _batch_start(res, k, J_f, res.x[:k + 1], *replay, config, warm_starts=_warm_starts(res, config))
     if started is None or _squared_distance(x_f - started[0][:12], P_f) <= chi2.isf(PASS_CHECK_ALPHA, 12):
         return None
     return started

@@ -273,6 +273,7 @@ WARM_HELDOUT_SEED = 3
 WARM_REFERENCE = "batch1p+check+smoother-test"
 WARM_CANDIDATES = ("batch1p+check+warm+smoother-test", "batch1p+check+warm+bank+smoother-test")
 WARM_ARMS = (WARM_REFERENCE, *WARM_CANDIDATES)
+DEFAULT_ONLY_SEEDS = (4,)  # seeds on which only the default ran: its consistency across seeds
 WARM_LABELS = {
     WARM_CANDIDATES[0]: "**The pass check's warm start** (`estimator.handover.pass_check_warm_start`: the check's fit "
                         "is also started from the last accepted fit's (x0, J), and the start of lower chi-square wins)",
@@ -293,6 +294,19 @@ def onboard_anees(res: dict) -> float | None:
             nees = np.array(t["nees"], float)
             means.append(np.mean(nees[(nees.size - 1) // 2 + 1:]))
     return float(np.mean(means) / 12.0) if means else None
+
+
+def divergent_trials(res: dict, threshold: float = 10.0) -> list[int]:
+    """Indices of the trials counted by :func:`onboard_anees` whose second-half mean NEES/12
+    exceeds ``threshold``."""
+    out = []
+    for t in res["results"]["trials"]:
+        stage = t["stages"].get("handover", t["stages"]["bank"])
+        z = np.abs((np.array(stage["J"]) - np.array(t["J_true"])) / np.array(t["crlb_sigma_J"]))
+        nees = np.array(t["nees"], float)
+        if np.all(z <= protocol.CRLB_SIGMAS) and np.mean(nees[(nees.size - 1) // 2 + 1:]) / 12.0 > threshold:
+            out.append(t["index"])
+    return out
 
 
 def no_farther_from_one(value, reference) -> bool:
@@ -458,7 +472,11 @@ def main(argv=None) -> int:
     rotating = rotating_study.cached(args.trials, args.seed, args.workers, cache)
     # the per-step series are the onboard arm's: the smoother changes only J_final
     write_figures({name: runs[name][ONBOARD_ARM]["results"] for name in PRESETS}, fig_dir)
-    out.write_text(render(runs, calibration, args, fig_dir.relative_to(out.parent), rotating, heldout, heldout3))
+    other_seeds = {args.heldout_seed: heldout, WARM_HELDOUT_SEED: heldout3,
+                   **{seed: {name: cached_arms(name, args.trials, seed, args.workers, cache, only=(DEFAULT_ARM,))
+                             for name in PRESETS} for seed in DEFAULT_ONLY_SEEDS}}
+    out.write_text(render(runs, calibration, args, fig_dir.relative_to(out.parent), rotating, heldout, heldout3,
+                          other_seeds))
     print(f"wrote {out}", file=sys.stderr)
     if args.readme:
         update_readme(Path(args.readme), readme_block(runs, args))
@@ -876,7 +894,24 @@ def paired_table(w, runs, presets, comparisons, n: int, workers: int) -> None:
     w("")
 
 
-def render(runs, calibration, args, figs, rotating=None, heldout=None, heldout3=None) -> str:
+def heldout_table(w, held: dict | None, arms, n: int, title: str, extra) -> None:
+    """A held-out seed's table of counts per preset and arm, with the columns ``extra``
+    ((header, function of an arm's results), ...); nothing while an arm is missing."""
+    if not held or not all(all(a in held.get(name, {}) for a in arms) for name in PRESETS):
+        return
+    w(title)
+    w("| preset | arm | onboard converged | onboard crlb5 failures | onboard catastrophic | pipeline converged | "
+      "pipeline catastrophic | " + " | ".join(h for h, _ in extra) + " |")
+    w("|---|---|---|---|---|---|---|" + "---|" * len(extra))
+    for name in PRESETS:
+        for arm in arms:
+            res = held[name][arm]
+            (c, f, x), (pc, _, px) = trial_counts(res, stage="handover"), trial_counts(res)
+            w(f"| `{name}` | {arm} | {c} | {f} | {x} | {pc} | {px} | " + " | ".join(str(fn(res)) for _, fn in extra) + " |")
+    w("")
+
+
+def render(runs, calibration, args, figs, rotating=None, heldout=None, heldout3=None, other_seeds=None) -> str:
     L = []
     w = L.append
     n = args.trials
@@ -1018,6 +1053,23 @@ def render(runs, calibration, args, figs, rotating=None, heldout=None, heldout3=
             w(f"| `{name}` | {arm} | {fnum(val)} | {fnum(st['all']['anees_second_half_per_dof'])} | "
               f"{st['all']['anis'] / 2:.3g} | {fails} ({pct(fails / n, 2)}) | {'yes' if met else 'no'} |")
     w("")
+    if other_seeds:
+        w(f"The same target for the default on every seed it has run on (trials 0..{n - 1}; from the pipeline arm "
+          f"`{DEFAULT_ARM}`, its onboard answer being the hand-over stage's J with the same NEES; seed {args.seed} is "
+          "this report's, the others the held-out seeds). \"Divergent\" counts the crlb5 trials whose second-half "
+          "mean NEES/12 exceeds 10: each such trial moves the mean by a thirtieth of its value or more.\n")
+        w("| seed | preset | ANEES/12, crlb5 trials | crlb5 failures | divergent crlb5 trials | target met |")
+        w("|---|---|---|---|---|---|")
+        for seed, arms in ((args.seed, runs), *sorted(other_seeds.items())):
+            for name in PRESETS:
+                res = arms.get(name, {}).get(DEFAULT_ARM)
+                if res is None:
+                    continue
+                val, fails, divergent = onboard_anees(res), trial_counts(res, stage="handover")[1], divergent_trials(res)
+                met = val is not None and 0.85 <= val <= 1.15 and fails <= 0.01 * n
+                w(f"| {seed} | `{name}` | {fnum(val)} | {fails} | {len(divergent)} ({', '.join(map(str, divergent)) or '-'}) "
+                  f"| {'yes' if met else 'no'} |")
+        w("")
     for name in PRESETS:
         w(f"![{name} ANEES]({figs}/{name}-anees.png)\n")
 
@@ -1153,35 +1205,18 @@ def render(runs, calibration, args, figs, rotating=None, heldout=None, heldout3=
     paired_table(w, runs, PRESETS, (("batch", ELEMENTS_ONBOARD), ("batch+smoother-test", ELEMENTS_DEFAULT),
                                   ("batch+check", ELEMENTS_ONBOARD), ("batch1p", ELEMENTS_ONBOARD),
                                   (ONBOARD_ARM, ELEMENTS_ONBOARD), (DEFAULT_ARM, ELEMENTS_DEFAULT)), n, args.workers)
-    if heldout and all(all(a in heldout.get(name, {}) for a in HELDOUT_ARMS) for name in PRESETS):
-        w(f"**Held-out seed {args.heldout_seed}** (trials 0..{n - 1}; onboard = the hand-over stage's J with the same "
-          "NEES test; counts of trials):\n")
-        w("| preset | arm | onboard converged | onboard crlb5 failures | onboard catastrophic | pipeline converged | "
-          "pipeline catastrophic | batch start used |")
-        w("|---|---|---|---|---|---|---|---|")
-        for name in PRESETS:
-            for arm in HELDOUT_ARMS:
-                res = heldout[name][arm]
-                (c, f, x), (pc, _, px) = trial_counts(res, stage="handover"), trial_counts(res)
-                w(f"| `{name}` | {arm} | {c} | {f} | {x} | {pc} | {px} | {batch_start_used(res)} |")
-        w("")
-    if heldout3 and all(all(a in heldout3.get(name, {}) for a in WARM_ARMS) for name in PRESETS):
-        w(f"**Held-out seed {WARM_HELDOUT_SEED}** (trials 0..{n - 1}; the pass check's warm start and the bank check "
-          "against the default before them; onboard = the hand-over stage's J with the same NEES test; counts of "
-          "trials; ANEES/12 over the onboard crlb5 trials, second half of the steps):\n")
-        w("| preset | arm | onboard converged | onboard crlb5 failures | onboard catastrophic | pipeline converged | "
-          "pipeline catastrophic | onboard ANEES/12 | resets | bank checks that handed over |")
-        w("|---|---|---|---|---|---|---|---|---|---|")
-        for name in PRESETS:
-            for arm in WARM_ARMS:
-                res = heldout3[name][arm]
-                (c, f, x), (pc, _, px) = trial_counts(res, stage="handover"), trial_counts(res)
-                trials = res["results"]["trials"]
-                resets = sum(t["stages"].get("handover", {}).get("resets") or 0 for t in trials)
-                diverged = sum(bool(t["stages"]["bank"].get("diverged")) for t in trials)
-                w(f"| `{name}` | {arm} | {c} | {f} | {x} | {pc} | {px} | {fnum(onboard_anees(res))} | {resets} | "
-                  f"{diverged} |")
-        w("")
+    heldout_table(w, heldout, HELDOUT_ARMS, n, f"**Held-out seed {args.heldout_seed}** (trials 0..{n - 1}; onboard = "
+                  "the hand-over stage's J with the same NEES test; counts of trials):\n",
+                  (("batch start used", batch_start_used),))
+    heldout_table(w, heldout3, WARM_ARMS, n, f"**Held-out seed {WARM_HELDOUT_SEED}** (trials 0..{n - 1}; the pass "
+                  "check's warm start and the bank check against the default before them; onboard = the hand-over "
+                  "stage's J with the same NEES test; counts of trials; ANEES/12 over the onboard crlb5 trials, second "
+                  "half of the steps):\n",
+                  (("onboard ANEES/12", lambda res: fnum(onboard_anees(res))),
+                   ("resets", lambda res: sum(t["stages"].get("handover", {}).get("resets") or 0
+                                              for t in res["results"]["trials"])),
+                   ("bank checks that handed over", lambda res: sum(bool(t["stages"]["bank"].get("diverged"))
+                                                                    for t in res["results"]["trials"]))))
     grid_presets = [name for name in PRESETS if "grid10" in runs[name]]
     if grid_presets:
         w("## A coarser grid: 10 x 10\n")

@@ -112,8 +112,11 @@ def mismatch_rows(run: dict) -> list[dict]:
 def section(runs: dict, trials: int, seed: int) -> list[str]:
     """The report's section on the rotating, triaxial body (issue 12)."""
     L = ["## A rotating, triaxial Vesta: model mismatch and estimating C22, S22\n",
-         f"{trials} trials per arm, seed {seed}, the default pipeline as it was before the batch start and the pass "
-         "check (`estimator.handover.restart = \"none\"`, `pass_check = false`; not yet re-run with them). The truth turns with Vesta's Dawn spin rate and has "
+         f"{trials} trials per arm, seed {seed}, "
+         + ("the default pipeline as it was before the batch start and the pass check (`estimator.handover.restart = "
+            "\"none\"`, `pass_check = false`; not yet re-run with them). " if PINNED_HANDOVER else
+            "the default pipeline (with the batch start and the pass check). ")
+         + "The truth turns with Vesta's Dawn spin rate and has "
          "the degree-2 tesseral terms of the preset (illustrative values C22 = 3e-3, S22 = 5e-4, not Dawn's: "
          "docs/method.md, \"Values\"). Bounds are trial-matched along the rotating true trajectory.\n",
          "### Mismatch: a zonal filter about a triaxial body\n",
