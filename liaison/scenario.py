@@ -320,13 +320,14 @@ class HandoverSpec(_Strict):
                              "its chi-square test and the filter's mean lies beyond its own chi-square limit from it "
                              "(the default; docs/method.md, \"Pass check\")")
     pass_check_warm_start: bool = Field(False, description="the pass check's fit is also started from the last "
-                                        "accepted batch fit's (x0, J), and the start of lower chi-square wins "
-                                        "(docs/method.md, \"Pass check\")")
+                                        "accepted batch fit's (x0, J), and the start of lower chi-square wins (tried, "
+                                        "not the default; docs/method.md, \"Warm start and bank check\")")
     bank_check: bool = Field(False, description="the pass check in the bank stage too: once the measurements span "
                              "batch_min_periods orbits, at each farthest range the bank's fused state is tested against "
                              "the batch fit, and the bank hands over at once, the augmented filter starting from the "
                              "fit, when the fit passes its test and the bank lies beyond its own chi-square limit "
-                             "from it (restart 'batch' only; docs/method.md, \"Pass check\")")
+                             "from it (restart 'batch' only; tried, not the default; docs/method.md, \"Warm start and "
+                             "bank check\")")
     coordinates: Literal["cartesian", "elements"] = Field(
         "elements", description="the augmented UKF's state for each spacecraft: equinoctial elements (the default; "
         "liaison.elements), in which the orbit's uncertainty stays Gaussian under the flow, or position and velocity "

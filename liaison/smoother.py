@@ -193,7 +193,7 @@ def fit_pass(z, dts, x0_prior, P0, filter_x, J_start, names, fixed, mu, R, R_mea
     and these is then the answer, tested like the others. Near a close pass the cost can
     have two minima: on vesta-j2 seed-1 trial 292 the filter-started fit of measurements
     1..44 found chi-square 98.3, the fit started from the solution at step 16 found 90.3,
-    the minimum a truth-started fit finds (docs/method.md, "Pass check").
+    the minimum a truth-started fit finds (docs/method.md, "Warm start and bank check").
 
     Parameters
     ----------
