@@ -29,25 +29,13 @@ from report_helpers import pct, pool_map, rate, scenario_changes  # (scripts/, b
 MISMATCH_SCALE = 0.01  # the second mismatch arm: C22 and S22 times this
 
 
-# These studies were run with the hand-over as it was before the batch start and the pass
-# check became the default, and are not re-run with them yet (a vesta-mismatch arm takes about
-# 25 minutes on two shared cores): each arm pins that hand-over, and the section says so.
-PINNED_HANDOVER = {"restart": "none", "pass_check": False, "pass_check_warm_start": False, "bank_check": False}
-
-
-def _pinned(s: Scenario) -> Scenario:
-    d = s.model_dump()
-    d["estimator"]["handover"].update(PINNED_HANDOVER)
-    return Scenario.model_validate(d)
-
-
 def scenarios() -> dict[str, Scenario]:
-    mismatch = _pinned(get_preset("vesta-mismatch"))
+    mismatch = get_preset("vesta-mismatch")
     d = mismatch.model_dump()
     d["body"]["C22"] *= MISMATCH_SCALE
     d["body"]["S22"] *= MISMATCH_SCALE
     return {"vesta-mismatch": mismatch, "vesta-mismatch-small": Scenario.model_validate(d),
-            "vesta-c22": _pinned(get_preset("vesta-c22"))}
+            "vesta-c22": get_preset("vesta-c22")}
 
 
 def _pseudo_job(args):
@@ -113,10 +101,7 @@ def section(runs: dict, trials: int, seed: int) -> list[str]:
     """The report's section on the rotating, triaxial body (issue 12)."""
     L = ["## A rotating, triaxial Vesta: model mismatch and estimating C22, S22\n",
          f"{trials} trials per arm, seed {seed}, "
-         + ("the default pipeline as it was before the batch start and the pass check (`estimator.handover.restart = "
-            "\"none\"`, `pass_check = false`; not yet re-run with them). " if PINNED_HANDOVER else
-            "the default pipeline (with the batch start and the pass check). ")
-         + "The truth turns with Vesta's Dawn spin rate and has "
+         "the default pipeline (with the batch start and the pass check). The truth turns with Vesta's Dawn spin rate and has "
          "the degree-2 tesseral terms of the preset (illustrative values C22 = 3e-3, S22 = 5e-4, not Dawn's: "
          "docs/method.md, \"Values\"). Bounds are trial-matched along the rotating true trajectory.\n",
          "### Mismatch: a zonal filter about a triaxial body\n",
