@@ -180,6 +180,7 @@ def estimate(times, z, x0, P0, config: FilterConfig, t0: float = 0.0,
     times, z = np.asarray(times, float), np.asarray(z, float)
     K = times.size
     _check_inputs(times, z, x0, P0, t0)
+    replay = (times, z, x0, P0, t0)  # what the batch fits and the restarts re-run
     grid = config.grid
     N = grid.size
     bank_x = np.tile(np.asarray(x0, float), (N, 1))
@@ -203,7 +204,7 @@ def estimate(times, z, x0, P0, config: FilterConfig, t0: float = 0.0,
             Q, dt_Q = process_noise(dt, config.sigma_a2), dt
         if handed is not None:
             handed = _augmented_step(res, k, t_start, times[k - 1], handed, dt, Q, z[k - 1], config, on_step,
-                                     (times, z, x0, P0, t0))
+                                     replay)
             continue
         if _rotates(model):
             step = rotating_bank_step(bank_x, bank_P, dt, t_start, model, Q, z[k - 1], config)
@@ -234,10 +235,10 @@ def estimate(times, z, x0, P0, config: FilterConfig, t0: float = 0.0,
                                                                      len(res.refine_steps))
         checked = None
         if not due and config.handover is not None and config.handover.bank_check:
-            checked = _bank_check(res, k, x_f, P_f, J_f, config, (times, z, x0, P0, t0))
+            checked = _bank_check(res, k, x_f, P_f, J_f, config, replay)
             due = checked is not None
         if due:
-            handed = _hand_over(res, k, w, bank_x, bank_P, J_bank, grid, config, (times, z, x0, P0, t0), checked)
+            handed = _hand_over(res, k, w, bank_x, bank_P, J_bank, grid, config, replay, checked)
             res.final_weights = w
             if on_step is not None:
                 on_step({"step": k, "steps": K, "t": float(times[k - 1]), "psi": psi_k, "J": J_all.tolist(),
@@ -331,16 +332,15 @@ def _hand_over(res: EstimateResult, k, w, bank_x, bank_P, J_bank, grid, config: 
     (times, z, x0, P0, t0)). ``checked``: the batch start of a bank check that found the
     bank diverged (:func:`_bank_check`), the augmented filter's start."""
     rule = config.handover
-    a, P, _ = augmented.initial_augmented(w, bank_x, bank_P, J_bank, grid, rule.inflation)
-    a, P = augmented.with_off_grid_priors(a, P, config.prior_mean, config.prior_sigma)
     aug_config = _aug_config(config, rule)
     res.handover_step = k
     res.stages["bank"] = {"J": res.J[k].copy(), "sigma_J": res.sigma_J[k].copy(), "step": k}
-    times, _, x0, _, t0 = replay
     if checked is not None:
         res.stages["bank"].update(batch_chi2=res.batch_fits[-1][1], batch_accepted=True, diverged=True)
         return _as_handed(*checked, aug_config, config)
-    if rule.restart == "batch" and _periods_spanned(times[k - 1] - t0, x0, config.mu) >= rule.batch_min_periods:
+    a, P, _ = augmented.initial_augmented(w, bank_x, bank_P, J_bank, grid, rule.inflation)
+    a, P = augmented.with_off_grid_priors(a, P, config.prior_mean, config.prior_sigma)
+    if _batch_arc_ready(k, replay, config):
         started = _batch_start(res, k, a[12:], res.x[:k + 1], *replay, config)
         res.stages["bank"].update(batch_chi2=res.batch_fits[-1][1], batch_accepted=started is not None)
         if started is not None:
@@ -405,6 +405,14 @@ def _batch_start(res: EstimateResult, k, J_start, filter_x, times, z, x0, P0, t0
     M[:12] = D[-1]
     P = M @ fit.cov @ M.T
     return np.concatenate([X[-1], fit.J]), 0.5 * (P + P.T)
+
+
+def _batch_arc_ready(k, replay, config: FilterConfig) -> bool:
+    """Whether a batch fit may start the augmented filter at step k: ``handover.restart`` is
+    "batch" and measurements 1..k span ``handover.batch_min_periods`` orbits (:func:`_periods_spanned`)."""
+    times, _, x0, _, t0 = replay
+    rule = config.handover
+    return rule.restart == "batch" and _periods_spanned(times[k - 1] - t0, x0, config.mu) >= rule.batch_min_periods
 
 
 def _periods_spanned(duration, x0, mu) -> float:
@@ -575,11 +583,7 @@ def _bank_check(res: EstimateResult, k, x_f, P_f, J_f, config: FilterConfig, rep
     diverged: it hands over at once, from the fit), else None. On vesta-j2j3 seed-1 trial 293
     the bank's NEES was about 9000 over steps 60-146, until a hand-over at step 147 whose
     batch start agreed with a fit started from the truth."""
-    rule = config.handover
-    times, z, x0, _, t0 = replay
-    if rule.restart != "batch" or not _past_farthest_range(z, k):
-        return None
-    if _periods_spanned(times[k - 1] - t0, x0, config.mu) < rule.batch_min_periods:
+    if not (_past_farthest_range(replay[1], k) and _batch_arc_ready(k, replay, config)):
         return None
     started = _batch_start(res, k, J_f, res.x[:k + 1], *replay, config, warm_starts=_warm_starts(res, config))
     if started is None or _squared_distance(x_f - started[0][:12], P_f) <= chi2.isf(PASS_CHECK_ALPHA, 12):

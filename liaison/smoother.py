@@ -21,7 +21,7 @@ Units: km, s, km/s; J dimensionless.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -203,15 +203,14 @@ def fit_pass(z, dts, x0_prior, P0, filter_x, J_start, names, fixed, mu, R, R_mea
     found = _fit_from_filter(z, dts, x0_prior, P0, filter_x, J_start, names, fixed, mu, R, R_meas, substeps,
                              alpha, priors, rotation)
     for x0_start, J_warm in warm_starts:
+        found = replace(found, starts=found.starts + 1)
         try:
             fit = smooth(z, dts, x0_prior, P0, x0_start, J_warm, names, fixed, mu, R, R_meas, substeps,
                          priors=priors, rotation=rotation)
         except np.linalg.LinAlgError:
-            continue
+            continue  # a singular start: tried, not kept
         if np.isfinite(fit.cost) and not fit.cost >= found.fit.cost:  # also replaces a non-finite answer
-            found = PassFit(fit, bool(alpha <= 0 or fit.cost <= found.limit), found.limit, found.starts + 1)
-        else:
-            found = PassFit(found.fit, found.accepted, found.limit, found.starts + 1)
+            found = replace(found, fit=fit, accepted=bool(alpha <= 0 or fit.cost <= found.limit))
     return found
 
 

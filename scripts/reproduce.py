@@ -282,31 +282,31 @@ WARM_LABELS = {
                         "from the fit)"}
 
 
-def onboard_anees(res: dict) -> float | None:
-    """The consistency target of a pipeline arm's onboard stages: the mean over the trials whose
-    hand-over stage's J (the bank's when a trial never hands over) is within 5 bound sigmas of
-    each trial's NEES over the second half of the steps, / 12 (:func:`liaison.metrics.second_half_anees`)."""
-    means = []
+def onboard_window_means(res: dict) -> dict[int, float]:
+    """{trial index: its NEES over the second half of the steps, / 12} over the trials of a
+    pipeline arm whose onboard J (the hand-over stage's; the bank's when a trial never hands
+    over) is within 5 bound sigmas (the window of :func:`liaison.metrics.second_half_anees`)."""
+    out = {}
     for t in res["results"]["trials"]:
         stage = t["stages"].get("handover", t["stages"]["bank"])
         z = np.abs((np.array(stage["J"]) - np.array(t["J_true"])) / np.array(t["crlb_sigma_J"]))
         if np.all(z <= protocol.CRLB_SIGMAS):
             nees = np.array(t["nees"], float)
-            means.append(np.mean(nees[(nees.size - 1) // 2 + 1:]))
-    return float(np.mean(means) / 12.0) if means else None
+            out[t["index"]] = float(np.mean(nees[(nees.size - 1) // 2 + 1:]) / 12.0)
+    return out
+
+
+def onboard_anees(res: dict) -> float | None:
+    """The consistency target of a pipeline arm's onboard stages: the mean of
+    :func:`onboard_window_means` (None when no trial is within 5 bound sigmas)."""
+    means = onboard_window_means(res)
+    return float(np.mean(list(means.values()))) if means else None
 
 
 def divergent_trials(res: dict, threshold: float = 10.0) -> list[int]:
     """Indices of the trials counted by :func:`onboard_anees` whose second-half mean NEES/12
     exceeds ``threshold``."""
-    out = []
-    for t in res["results"]["trials"]:
-        stage = t["stages"].get("handover", t["stages"]["bank"])
-        z = np.abs((np.array(stage["J"]) - np.array(t["J_true"])) / np.array(t["crlb_sigma_J"]))
-        nees = np.array(t["nees"], float)
-        if np.all(z <= protocol.CRLB_SIGMAS) and np.mean(nees[(nees.size - 1) // 2 + 1:]) / 12.0 > threshold:
-            out.append(t["index"])
-    return out
+    return [i for i, m in onboard_window_means(res).items() if m > threshold]
 
 
 def no_farther_from_one(value, reference) -> bool:
