@@ -233,6 +233,8 @@ def estimate(times, z, x0, P0, config: FilterConfig, t0: float = 0.0,
         _record(res, k, times[k - 1], x_f, P_f, J_all, sJ_all, psi_k, *_fused_innovation(w_prior, post, z[k - 1]))
         due = config.handover is not None and augmented.handover_due(config.handover, grid, w, J_f, sJ_f,
                                                                      len(res.refine_steps))
+        if not due and k < K and config.handover is not None and config.handover.split_bank_passes:
+            due = _split_pass_ahead(x_f, P_f, z[k], config)
         checked = None
         if not due and config.handover is not None and config.handover.bank_check:
             checked = _bank_check(res, k, x_f, P_f, J_f, config, replay)
@@ -499,6 +501,10 @@ def _augmented_step(res: EstimateResult, k, t_start, t, handed, dt, Q, z, config
 
     With ``handover.pass_check``, a step just past the farthest range between two passes is
     followed by the divergence check of :func:`_pass_check` (``replay`` is (times, z, x0, P0, t0))."""
+    if config.handover.split_passes:
+        handed = _split_components(Mixture.of(handed), float(z[0]), config)
+    if isinstance(handed, Mixture):
+        return _mixture_step(res, k, t_start, t, handed, dt, Q, z, config, on_step, replay)
     handed, post, gated, repairs = _advance(handed, k, t_start, dt, Q, z, config)
     res.repairs += repairs
     if gated:
@@ -507,7 +513,7 @@ def _augmented_step(res: EstimateResult, k, t_start, t, handed, dt, Q, z, config
     # (J and sigma_J are read in the filter's own coordinates, where they are the same columns)
     if config.handover.pass_check and _past_farthest_range(replay[1], k):
         handed, a_c, P_c = _pass_check(res, k, handed, a_c, P_c, replay, config)
-    a, P, aug_config, coordinates = handed
+    a, P = (a_c, P_c) if isinstance(handed, Mixture) else handed[:2]
     e, S = post.innovation[0], post.S[0]
     J, sJ = a[12:], np.sqrt(np.clip(np.diag(P)[12:], 0.0, None))
     x, Px = a_c[:12], P_c[:12, :12]
@@ -564,7 +570,217 @@ def _pass_check(res: EstimateResult, k, handed, a_c, P_c, replay, config: Filter
     if _squared_distance(a_c - a_b, P_c) <= chi2.isf(PASS_CHECK_ALPHA, a_c.size):
         return handed, a_c, P_c
     res.resets.append(k)
-    return _as_handed(a_b, P_b, handed[2], config), a_b, P_b
+    return _as_handed(a_b, P_b, Mixture.of(handed).components[0][2], config), a_b, P_b
+
+
+SPLIT_THRESHOLD = 10.0  # the curvature ratio above which a component is split (:func:`_curvature_ratio`)
+SPLIT_MIN_SPREAD = 0.2  # the narrowest split: children of 0.2 times the parent's sigma along the direction
+SPLIT_MAX_SPREAD = 0.7  # the widest: a split into children nearly as wide as the parent would be none
+MIXTURE_PRUNE = 1e-6  # a component below this weight is dropped
+MIXTURE_MAX = 24  # the most components carried (the lowest-weight ones go first)
+MERGE_DISTANCE2 = 1.0  # components closer than this squared Mahalanobis distance are merged
+
+
+@dataclass
+class Mixture:
+    """The augmented filter as a Gaussian sum (``handover.split_passes``).
+
+    components : ``handed`` tuples (a, P, AugmentedConfig, coordinates), each an augmented
+    UKF of its own;  log_w : (C,) their normalised log-weights. The weights follow each
+    component's innovation likelihood, as the bank's do (:func:`liaison.mmae.bayes_update`),
+    and the estimate is the mixture's mean and covariance (docs/method.md, "Split passes")."""
+
+    components: list
+    log_w: np.ndarray
+
+    @classmethod
+    def of(cls, handed) -> "Mixture":
+        return handed if isinstance(handed, Mixture) else cls([handed], np.zeros(1))
+
+    def pruned(self) -> "Mixture":
+        """Components of weight below ``MIXTURE_PRUNE`` dropped, at most ``MIXTURE_MAX`` kept, renormalised."""
+        order = np.argsort(-self.log_w)[:MIXTURE_MAX]
+        keep = [i for i in order if self.log_w[i] >= np.log(MIXTURE_PRUNE)] or [int(order[0])]
+        log_w = self.log_w[keep]
+        return Mixture([self.components[i] for i in keep], log_w - np.logaddexp.reduce(log_w))
+
+    def merged(self) -> "Mixture":
+        """Components within ``MERGE_DISTANCE2`` of a heavier one (in its covariance, same
+        coordinates) merged into it, moment-preserving."""
+        if len(self.components) == 1:
+            return self
+        groups = []
+        for i in np.argsort(-self.log_w):
+            a, _, _, coordinates = self.components[i]
+            for g in groups:
+                a_r, P_r, _, coordinates_r = self.components[g[0]]
+                if coordinates == coordinates_r and _squared_distance(a - a_r, P_r) < MERGE_DISTANCE2:
+                    g.append(i)
+                    break
+            else:
+                groups.append([i])
+        if len(groups) == len(self.components):
+            return self
+        components, log_w = [], []
+        for g in groups:
+            lw = self.log_w[g]
+            total = np.logaddexp.reduce(lw)
+            first = self.components[g[0]]
+            if len(g) > 1:
+                a, P = _mixture_moments(np.exp(lw - total), [self.components[i][:2] for i in g])
+                first = (a, P, first[2], first[3])
+            components.append(first)
+            log_w.append(total)
+        return Mixture(components, np.array(log_w))
+
+    def moments(self, config: FilterConfig):
+        """The mixture's Cartesian mean (12 + nJ,) and covariance (12 + nJ, 12 + nJ)."""
+        if len(self.components) == 1:
+            return _cartesian(self.components[0], config)
+        return _mixture_moments(np.exp(self.log_w), [_cartesian(c, config) for c in self.components])
+
+
+def _split_pass_ahead(x_f, P_f, z_next, config: FilterConfig) -> bool:
+    """Whether the bank hands over before the next measurement because its range is too curved
+    over the bank's fused Gaussian (x_f (12,), P_f (12, 12)) for one Gaussian
+    (``handover.split_bank_passes``): the augmented filter can be split there
+    (:func:`_split_components`), the bank cannot."""
+    return _curvature_ratio(x_f, P_f, float(z_next[0]), float(config.R[0, 0]))[0] > SPLIT_THRESHOLD
+
+
+def _split_components(mix: Mixture, range_km: float, config: FilterConfig):
+    """Split each component whose coming range measurement is too curved for one Gaussian.
+
+    Near a pass the range is quadratic across the line of sight: a relative position
+    uncertain by sigma along u moves the range by about sigma^2 / (2 rho), and when that is
+    many range noise sigmas the posterior has two modes, one each side (on vesta-j2 seed-1
+    trial 292 the filter took the wrong side of a 28.6 km pass, with 5.7 km of relative
+    uncertainty: NEES/12 from 4 to 1.4e3 in one step). A component whose ratio
+    (:func:`_curvature_ratio`) exceeds ``SPLIT_THRESHOLD`` is replaced by a Gaussian sum
+    along that direction (:func:`split_weights`), so that each child's ratio is about the
+    threshold; the measurements then weigh the children. range_km : the coming measured
+    range. Returns the mixture, or its one component when nothing was split."""
+    components, log_w = [], []
+    count = len(mix.components)
+    for i in np.argsort(-mix.log_w):  # the heaviest first, while there is room
+        c, lw = mix.components[i], mix.log_w[i]
+        a, P = _cartesian(c, config)
+        ratio, v = _curvature_ratio(a, P, range_km, float(config.R[0, 0]))
+        parts = split_weights(ratio, MIXTURE_MAX - count + 1)
+        if parts is None:
+            components.append(c)
+            log_w.append(lw)
+            continue
+        count += parts[0].size - 1
+        offsets, weights, spread = parts
+        P_child = P - (1.0 - spread ** 2) * np.outer(v, v)
+        for m, w in zip(offsets, weights):
+            with np.errstate(over="ignore", invalid="ignore"):  # (a child off the bound orbits stays Cartesian)
+                components.append(_as_handed(a + m * v, P_child, c[2], config))
+            log_w.append(lw + np.log(w))
+    if len(components) == 1:
+        return components[0]
+    return Mixture(components, np.array(log_w))
+
+
+def _curvature_ratio(a, P, range_km: float, range_variance: float):
+    """How far the range is from linear over a component: lambda / (2 rho sigma_R), with lambda
+    the largest eigenvalue (km^2) of the relative-position covariance, rho the measured range
+    (km) and sigma_R the range noise (km). Returns (ratio, v): v (12 + nJ,) the state direction
+    of one sigma along that eigenvector u of the relative position, v = P h / sqrt(h^T P h)
+    with h^T a = u . (r1 - r2)."""
+    P_rel = P[0:3, 0:3] + P[6:9, 6:9] - P[0:3, 6:9] - P[6:9, 0:3]
+    lam, U = np.linalg.eigh(P_rel)
+    h = np.zeros(a.size)
+    h[0:3], h[6:9] = U[:, -1], -U[:, -1]
+    Ph = P @ h
+    variance = float(h @ Ph)
+    if not variance > 0:
+        return 0.0, Ph
+    return float(lam[-1] / (2.0 * max(range_km, 1e-9) * np.sqrt(range_variance))), Ph / np.sqrt(variance)
+
+
+def split_weights(ratio: float, max_children: int | None = None):
+    """A unit Gaussian as a sum of narrower ones on a line: offsets (M,), weights (M,), spread.
+
+    Each child has sigma ``spread`` = sqrt(SPLIT_THRESHOLD / ratio), so that its curvature
+    ratio (which goes as the variance) is about the threshold, kept within [SPLIT_MIN_SPREAD,
+    SPLIT_MAX_SPREAD]. The offsets lie evenly over +-3 sqrt(1 - spread^2), at most 1.5 spread
+    apart, with the weights of N(0, 1 - spread^2) there, normalised, and are scaled so the sum
+    has mean 0 and variance 1 exactly. ``max_children``: at most that many, wider to keep the
+    spacing. Returns None at or below the threshold, or when fewer than 3 children would fit."""
+    if not ratio > SPLIT_THRESHOLD:
+        return None
+    spread = min(SPLIT_MAX_SPREAD, max(SPLIT_MIN_SPREAD, np.sqrt(SPLIT_THRESHOLD / ratio)))
+    n = int(np.ceil(2.0 * np.sqrt(1.0 - spread ** 2) / spread))  # 2n + 1 children, 1.5 spread apart over +-3 width
+    if max_children is not None and 2 * n + 1 > max_children:  # fewer, wider children: the same spacing rule
+        n = (max_children - 1) // 2
+        if n < 1:
+            return None
+        spread = max(spread, 2.0 / np.sqrt(4.0 + n * n))
+    width = np.sqrt(1.0 - spread ** 2)
+    offsets = np.linspace(-3.0 * width, 3.0 * width, 2 * n + 1)
+    weights = np.exp(-0.5 * (offsets / width) ** 2)
+    weights /= weights.sum()
+    offsets *= width / np.sqrt(weights @ offsets ** 2)
+    return offsets, weights, spread
+
+
+def _mixture_moments(w, moments):
+    """Mean and covariance of a Gaussian sum: w (C,) weights summing to 1, moments a list of
+    C (mean (n,), covariance (n, n)). P = sum_i w_i (P_i + d_i d_i^T), d_i = a_i - a."""
+    a = sum(wi * ai for wi, (ai, _) in zip(w, moments))
+    P = sum(wi * (Pi + np.outer(ai - a, ai - a)) for wi, (ai, Pi) in zip(w, moments))
+    return a, 0.5 * (P + P.T)
+
+
+def _innovation_loglik(e, S) -> float:
+    """log N(e; 0, S) of an innovation e (2,) with covariance S (2, 2)."""
+    sign, logdet = np.linalg.slogdet(2.0 * np.pi * S)
+    return float(-0.5 * (e @ np.linalg.solve(S, e) + logdet)) if sign > 0 else -np.inf
+
+
+def _mixture_step(res: EstimateResult, k, t_start, t, mix: Mixture, dt, Q, z, config: FilterConfig, on_step,
+                  replay):
+    """:func:`_augmented_step` for a :class:`Mixture`: every component advances, the weights
+    take each one's innovation likelihood, and step k records the mixture's moments, NIS
+    and innovation (those of the prior-weighted predicted measurement, as the bank's)."""
+    steps, log_w = [], []
+    for c, lw in zip(mix.components, mix.log_w):
+        try:
+            with np.errstate(over="ignore", invalid="ignore"):  # a child far out may leave the bound orbits
+                steps.append(_advance(c, k, t_start, dt, Q, z, config))
+            log_w.append(lw)
+        except (np.linalg.LinAlgError, FloatingPointError):  # DivergenceError too: a child that left the
+            res.repairs += 1  # bound orbits or lost its covariance is dropped, as the bank drops hypotheses
+    if not steps:
+        raise DivergenceError(f"every component of the augmented filter diverged at step {k}")
+    w_prior = np.exp(np.array(log_w) - np.logaddexp.reduce(log_w))
+    res.repairs += sum(s[3] for s in steps)
+    if steps[int(np.argmax(w_prior))][2]:
+        res.gated_steps.append(k)
+    posts = [s[1] for s in steps]
+    loglik = np.array([_innovation_loglik(p.innovation[0], p.S[0]) for p in posts])
+    if not np.any(np.isfinite(loglik)):
+        loglik = np.zeros(loglik.size)
+    log_w = mmae.bayes_update(np.log(w_prior), loglik)
+    z_hat = [np.asarray(z, float) - p.innovation[0] for p in posts]
+    z_bar, S_bar = _mixture_moments(w_prior, [(zh, p.S[0]) for zh, p in zip(z_hat, posts)])
+    e = np.asarray(z, float) - z_bar
+    mix = Mixture([s[0] for s in steps], log_w).merged().pruned()
+    a_c, P_c = mix.moments(config)
+    if config.handover.pass_check and _past_farthest_range(replay[1], k):
+        mix, a_c, P_c = _pass_check(res, k, mix, a_c, P_c, replay, config)
+    if isinstance(mix, Mixture) and len(mix.components) == 1:
+        mix = mix.components[0]
+    J, sJ = a_c[12:], np.sqrt(np.clip(np.diag(P_c)[12:], 0.0, None))
+    _record(res, k, t, a_c[:12], P_c[:12, :12], J, sJ, np.nan, float(e @ np.linalg.solve(S_bar, e)), e)
+    if on_step is not None:
+        on_step({"step": k, "steps": res.t.size - 1, "t": float(t), "psi": None, "J": J.tolist(),
+                 "sigma_J": sJ.tolist(), "refined": False, "stage": "handover"})
+    return mix
+
+
 
 
 def _warm_starts(res: EstimateResult, config: FilterConfig) -> tuple:

@@ -322,6 +322,16 @@ class HandoverSpec(_Strict):
     pass_check_warm_start: bool = Field(False, description="the pass check's fit is also started from the last "
                                         "accepted batch fit's (x0, J), and the start of lower chi-square wins (tried, "
                                         "not the default; docs/method.md, \"Warm start and bank check\")")
+    split_passes: bool = Field(False, description="the augmented filter as a Gaussian sum: before a measurement "
+                               "whose range is far from linear over a component (its relative-position sigma^2 / "
+                               "(2 range) exceeds 10 range-noise sigmas), the component is split along that "
+                               "direction; the measurements weigh the components, close ones are merged, and the "
+                               "estimate is the mixture's mean and covariance (tried, not the default; "
+                               "docs/method.md, \"Split passes\")")
+    split_bank_passes: bool = Field(False, description="with split_passes, the bank hands over before a measurement "
+                                    "whose range is that far from linear over the bank's fused estimate, so that the "
+                                    "augmented filter, which can be split, takes the pass (tried, not the default; "
+                                    "docs/method.md, \"Split passes\")")
     bank_check: bool = Field(False, description="the pass check in the bank stage too: once the measurements span "
                              "batch_min_periods orbits, at each farthest range the bank's fused state is tested against "
                              "the batch fit, and the bank hands over at once, the augmented filter starting from the "

@@ -131,7 +131,8 @@ STUDY_ONBOARD = "robust+gate"
 STUDY_BASE = {"ukf.update_iterations": 0, "estimator.handover.coordinates": "cartesian",
               "estimator.smoother_test_alpha": 0.0, "estimator.handover.restart": "none",
               "estimator.handover.pass_check": False, "estimator.handover.pass_check_warm_start": False,
-              "estimator.handover.bank_check": False}
+              "estimator.handover.bank_check": False, "estimator.handover.split_passes": False,
+              "estimator.handover.split_bank_passes": False}
 STOP_ARMS = ("previous-100", "previous+hold20", "previous+shrink2")
 STOP_TRIALS = 100  # the stop-rule study runs the first 100 trials of the same seed
 
@@ -144,6 +145,8 @@ BATCH_FULL_ORBIT = {"estimator.handover.restart": "batch", "estimator.handover.b
 CHECK = {"estimator.handover.pass_check": True}
 WARM = {"estimator.handover.pass_check_warm_start": True}
 BANK_CHECK = {"estimator.handover.bank_check": True}
+SPLIT = {"estimator.handover.split_passes": True}
+SPLIT_BANK = {"estimator.handover.split_bank_passes": True}
 
 
 def arm_scenarios(name: str, every: bool = False) -> dict[str, Scenario]:
@@ -189,7 +192,12 @@ def arm_scenarios(name: str, every: bool = False) -> dict[str, Scenario]:
         # the pass check's warm start, then the bank check: decided on seed 3 (WARM_HELDOUT_SEED)
         **({"batch1p+check+warm+smoother-test": edited(base, **ELEMENTS, **PIPELINE, **BATCH_FULL_ORBIT, **CHECK, **WARM),
             "batch1p+check+warm+bank+smoother-test": edited(base, **ELEMENTS, **PIPELINE, **BATCH_FULL_ORBIT, **CHECK,
-                                                            **WARM, **BANK_CHECK)} if every else {}),
+                                                            **WARM, **BANK_CHECK),
+            # the split passes, then with the bank's hand-over before a pass: decided on seed 6 (SPLIT_HELDOUT_SEED)
+            "batch1p+check+split+smoother-test": edited(base, **ELEMENTS, **PIPELINE, **BATCH_FULL_ORBIT, **CHECK,
+                                                        **SPLIT),
+            "batch1p+check+split+bank+smoother-test": edited(base, **ELEMENTS, **PIPELINE, **BATCH_FULL_ORBIT, **CHECK,
+                                                             **SPLIT, **SPLIT_BANK)} if every else {}),
         # the arc condition alone: decided on seed 2 (HELDOUT_ARMS); on seed 1 it ran on vesta-j2j3,
         # and onboard on vesta-j2, where no hand-over comes after a full orbit (the reference's run)
         **({"batch1p": edited(base, **ELEMENTS, **BATCH_FULL_ORBIT)} if every or name != "ceres-j2" else {}),
@@ -274,12 +282,24 @@ WARM_REFERENCE = "batch1p+check+smoother-test"
 WARM_CANDIDATES = ("batch1p+check+warm+smoother-test", "batch1p+check+warm+bank+smoother-test")
 WARM_ARMS = (WARM_REFERENCE, *WARM_CANDIDATES)
 DEFAULT_ONLY_SEEDS = (4,)  # seeds on which only the default ran: its consistency across seeds
+# The split passes (and the bank's hand-over before a pass): designed from single trials of seeds 1-5,
+# so decided on seed 6, which no arm had run on (the rule in docs/method.md, "Split passes").
+SPLIT_HELDOUT_SEED = 6
+SPLIT_CANDIDATES = ("batch1p+check+split+smoother-test", "batch1p+check+split+bank+smoother-test")
+SPLIT_ARMS = (WARM_REFERENCE, *SPLIT_CANDIDATES)
 WARM_LABELS = {
     WARM_CANDIDATES[0]: "**The pass check's warm start** (`estimator.handover.pass_check_warm_start`: the check's fit "
                         "is also started from the last accepted fit's (x0, J), and the start of lower chi-square wins)",
     WARM_CANDIDATES[1]: "**The bank check** (`estimator.handover.bank_check`: the pass check in the bank stage too; a "
                         "bank found beyond its own chi-square limit from a fit that passes its test hands over at once, "
-                        "from the fit)"}
+                        "from the fit)",
+    SPLIT_CANDIDATES[0]: "**The split passes** (`estimator.handover.split_passes`: before a measurement whose range "
+                         "is far from linear over it, the augmented filter is split into a Gaussian sum along its most "
+                         "uncertain relative-position direction; the measurements weigh the components, and the "
+                         "estimate is the mixture's mean and covariance)",
+    SPLIT_CANDIDATES[1]: "**The split passes with the bank's hand-over before a pass** "
+                         "(`estimator.handover.split_bank_passes`: the bank hands over before such a measurement, so "
+                         "that the augmented filter, which can be split, takes the pass)"}
 
 
 def onboard_window_means(res: dict) -> dict[int, float]:
@@ -316,13 +336,14 @@ def no_farther_from_one(value, reference) -> bool:
     return bool(0.85 <= value <= 1.15 or abs(np.log(value)) <= abs(np.log(reference)))
 
 
-def warm_decisions(heldout: dict) -> list[tuple[str, str, bool | None, list[str]]]:
-    """The seed-3 rule, candidate by candidate (:data:`WARM_CANDIDATES`), each against the default
-    as it stood: on every preset, :func:`no_worse_counts`, and the onboard ANEES/12 over the onboard
-    crlb5 trials (:func:`onboard_anees`) in [0.85, 1.15] or no farther from 1 than the reference's.
-    Returns (candidate, reference, adopted or None while an arm is missing, rows)."""
+def warm_decisions(heldout: dict, candidates=WARM_CANDIDATES) -> list[tuple[str, str, bool | None, list[str]]]:
+    """The seed-3 rule (and seed 6's, with ``candidates`` :data:`SPLIT_CANDIDATES`), candidate by
+    candidate, each against the default as it stood: on every preset, :func:`no_worse_counts`, and
+    the onboard ANEES/12 over the onboard crlb5 trials (:func:`onboard_anees`) in [0.85, 1.15] or
+    no farther from 1 than the reference's. Returns (candidate, reference, adopted or None while an
+    arm is missing, rows)."""
     out, against = [], WARM_REFERENCE
-    for cand in WARM_CANDIDATES:
+    for cand in candidates:
         adopt, rows = True, []
         for name in PRESETS:
             H = heldout.get(name, {})
@@ -473,6 +494,8 @@ def main(argv=None) -> int:
     # the per-step series are the onboard arm's: the smoother changes only J_final
     write_figures({name: runs[name][ONBOARD_ARM]["results"] for name in PRESETS}, fig_dir)
     other_seeds = {args.heldout_seed: heldout, WARM_HELDOUT_SEED: heldout3,
+                   SPLIT_HELDOUT_SEED: {name: cached_arms(name, args.trials, SPLIT_HELDOUT_SEED, args.workers, cache,
+                                                          only=SPLIT_ARMS) for name in PRESETS},
                    **{seed: {name: cached_arms(name, args.trials, seed, args.workers, cache, only=(DEFAULT_ARM,))
                              for name in PRESETS} for seed in DEFAULT_ONLY_SEEDS}}
     out.write_text(render(runs, calibration, args, fig_dir.relative_to(out.parent), rotating, heldout, heldout3,
@@ -545,7 +568,8 @@ def _versus(R: dict, arm: str, ref: str) -> tuple:
     return ra, rb, t, efficiency_ratio_ci(z_matrix(R[ref]), z_matrix(R[arm]))
 
 
-def study_evidence(runs: dict, heldout: dict | None = None, args=None, heldout3: dict | None = None) -> list[str]:
+def study_evidence(runs: dict, heldout: dict | None = None, args=None, heldout3: dict | None = None,
+                   heldout6: dict | None = None) -> list[str]:
     """The evidence section's sentences on the filter, tempered-update and grid studies."""
     out, parts, favour = [], [], []
     for name in PRESETS:
@@ -662,12 +686,14 @@ def study_evidence(runs: dict, heldout: dict | None = None, args=None, heldout3:
                        + (", and is." if best == DEFAULT_ARM else
                           ", and stayed it until the seed-3 decisions below." if best == WARM_REFERENCE else
                           f". (The report's DEFAULT_ARM, `{DEFAULT_ARM}`, disagrees: the script needs updating.)"))
-    for cand, against, adopt, rows in warm_decisions(heldout3 or {}):
+    decisions = [(WARM_HELDOUT_SEED, "this report's seed", d) for d in warm_decisions(heldout3 or {})]
+    decisions += [(SPLIT_HELDOUT_SEED, "seeds 1-5", d) for d in warm_decisions(heldout6 or {}, SPLIT_CANDIDATES)]
+    for seed_h, designed, (cand, against, adopt, rows) in decisions:
         what = WARM_LABELS[cand]
         if adopt is None:
             continue
-        out.append(f"- {what}. It was designed from single trials of this report's seed, so it was decided on seed "
-                   f"{WARM_HELDOUT_SEED}, which no arm had run on before its rule was fixed, against `{against}` (onboard "
+        out.append(f"- {what}. It was designed from single trials of {designed}, so it was decided on seed "
+                   f"{seed_h}, which no arm had run on before its rule was fixed, against `{against}` (onboard "
                    "verdicts from the hand-over stage's J): " + "; ".join(rows) + ". By the rule fixed before that run "
                    "(on every preset the onboard stages converging on at least as many trials with no more crlb5 "
                    "failures and no more catastrophic trials, the pipeline converging on at least as many with no more "
@@ -946,7 +972,7 @@ def render(runs, calibration, args, figs, rotating=None, heldout=None, heldout3=
           f"J error against the trial-matched bound (RMS z over all trials, paper's method -> default): {effs}. "
           f"Consistency target of the onboard filter (ANEES/12 over the crlb5 trials in [0.85, 1.15], at most 1 % "
           f"crlb5 failures): {fnum(cons)} with {fails} failures: **{'met' if met else 'not met'}**.")
-    for line in study_evidence(runs, heldout or {}, args, heldout3 or {}):
+    for line in study_evidence(runs, heldout or {}, args, heldout3 or {}, (other_seeds or {}).get(SPLIT_HELDOUT_SEED)):
         w(line)
     w("")
     w("## The protocol\n")
@@ -1217,6 +1243,13 @@ def render(runs, calibration, args, figs, rotating=None, heldout=None, heldout3=
                                               for t in res["results"]["trials"])),
                    ("bank checks that handed over", lambda res: sum(bool(t["stages"]["bank"].get("diverged"))
                                                                     for t in res["results"]["trials"]))))
+    heldout_table(w, (other_seeds or {}).get(SPLIT_HELDOUT_SEED), SPLIT_ARMS, n,
+                  f"**Held-out seed {SPLIT_HELDOUT_SEED}** (trials 0..{n - 1}; the split passes, alone and with the "
+                  "bank's hand-over before a pass, against the default (docs/method.md, \"Split passes\"); onboard = the "
+                  "hand-over stage's J with the same NEES test; counts of trials; ANEES/12 over the onboard crlb5 trials, "
+                  "second half of the steps):\n",
+                  (("onboard ANEES/12", lambda res: fnum(onboard_anees(res))),
+                   ("divergent crlb5 trials", lambda res: ", ".join(map(str, divergent_trials(res))) or "-")))
     grid_presets = [name for name in PRESETS if "grid10" in runs[name]]
     if grid_presets:
         w("## A coarser grid: 10 x 10\n")
