@@ -281,10 +281,11 @@ WARM_HELDOUT_SEED = 3
 WARM_REFERENCE = "batch1p+check+smoother-test"
 WARM_CANDIDATES = ("batch1p+check+warm+smoother-test", "batch1p+check+warm+bank+smoother-test")
 WARM_ARMS = (WARM_REFERENCE, *WARM_CANDIDATES)
-DEFAULT_ONLY_SEEDS = (4,)  # seeds on which only the default ran: its consistency across seeds
+DEFAULT_ONLY_SEEDS = (4, 5)  # seeds on which only the default ran (on 5, its first split version too): consistency across seeds
 # The split passes (and the bank's hand-over before a pass): designed from single trials of seeds 1-5,
 # so decided on seed 6, which no arm had run on (the rule in docs/method.md, "Split passes").
 SPLIT_HELDOUT_SEED = 6
+SPLIT_CONFIRM_SEED = 2  # and, by the same rule, on seed 2, where the first version failed (docs/method.md)
 SPLIT_CANDIDATES = ("batch1p+check+split+smoother-test", "batch1p+check+split+bank+smoother-test")
 SPLIT_ARMS = (WARM_REFERENCE, *SPLIT_CANDIDATES)
 WARM_LABELS = {
@@ -498,8 +499,10 @@ def main(argv=None) -> int:
                                                           only=SPLIT_ARMS) for name in PRESETS},
                    **{seed: {name: cached_arms(name, args.trials, seed, args.workers, cache, only=(DEFAULT_ARM,))
                              for name in PRESETS} for seed in DEFAULT_ONLY_SEEDS}}
+    split2 = {name: cached_arms(name, args.trials, SPLIT_CONFIRM_SEED, args.workers, cache, only=SPLIT_ARMS)
+              for name in PRESETS}
     out.write_text(render(runs, calibration, args, fig_dir.relative_to(out.parent), rotating, heldout, heldout3,
-                          other_seeds))
+                          other_seeds, split2))
     print(f"wrote {out}", file=sys.stderr)
     if args.readme:
         update_readme(Path(args.readme), readme_block(runs, args))
@@ -569,7 +572,7 @@ def _versus(R: dict, arm: str, ref: str) -> tuple:
 
 
 def study_evidence(runs: dict, heldout: dict | None = None, args=None, heldout3: dict | None = None,
-                   heldout6: dict | None = None) -> list[str]:
+                   heldout6: dict | None = None, split2: dict | None = None) -> list[str]:
     """The evidence section's sentences on the filter, tempered-update and grid studies."""
     out, parts, favour = [], [], []
     for name in PRESETS:
@@ -688,6 +691,10 @@ def study_evidence(runs: dict, heldout: dict | None = None, args=None, heldout3:
                           f". (The report's DEFAULT_ARM, `{DEFAULT_ARM}`, disagrees: the script needs updating.)"))
     decisions = [(WARM_HELDOUT_SEED, "this report's seed", d) for d in warm_decisions(heldout3 or {})]
     decisions += [(SPLIT_HELDOUT_SEED, "seeds 1-5", d) for d in warm_decisions(heldout6 or {}, SPLIT_CANDIDATES)]
+
+    def verdict(passed):  # seed 6's rule is the first of two (seed 2's below)
+        return (f"**passes** (it also has to pass on seed {SPLIT_CONFIRM_SEED}, below)." if passed else
+                "fails, so it is **not adopted**.")
     for seed_h, designed, (cand, against, adopt, rows) in decisions:
         what = WARM_LABELS[cand]
         if adopt is None:
@@ -698,7 +705,14 @@ def study_evidence(runs: dict, heldout: dict | None = None, args=None, heldout3:
                    "(on every preset the onboard stages converging on at least as many trials with no more crlb5 "
                    "failures and no more catastrophic trials, the pipeline converging on at least as many with no more "
                    "catastrophic ones, and the onboard ANEES/12 over the crlb5 trials in [0.85, 1.15] or no farther "
-                   "from 1 than the reference's) it is " + ("**adopted**." if adopt else "**not adopted**."))
+                   "from 1 than the reference's) it " + (verdict(adopt) if seed_h == SPLIT_HELDOUT_SEED else
+                                                        "is **adopted**." if adopt else "is **not adopted**."))
+    for cand, against, adopt, rows in warm_decisions(split2 or {}, SPLIT_CANDIDATES):
+        if adopt is not None:
+            out.append(f"- {WARM_LABELS[cand]}, on seed {SPLIT_CONFIRM_SEED} (where its first version failed; its rule "
+                       f"requires it to pass there too before it becomes the default), against `{against}`: "
+                       + "; ".join(rows) + ". By the same rule it " + ("passes, and is **adopted**." if adopt else
+                                                                       "fails, so it is **not adopted**."))
     adopt, rows = smoother_test_decision(runs)
     if rows:
         out.append("- **The smoother's chi-square test** (`estimator.smoother_test_alpha = 1e-3`: a fit whose chi-square "
@@ -920,6 +934,10 @@ def paired_table(w, runs, presets, comparisons, n: int, workers: int) -> None:
     w("")
 
 
+CONSISTENCY_COLUMNS = (("onboard ANEES/12", lambda res: fnum(onboard_anees(res))),
+                       ("divergent crlb5 trials", lambda res: ", ".join(map(str, divergent_trials(res))) or "-"))
+
+
 def heldout_table(w, held: dict | None, arms, n: int, title: str, extra) -> None:
     """A held-out seed's table of counts per preset and arm, with the columns ``extra``
     ((header, function of an arm's results), ...); nothing while an arm is missing."""
@@ -937,7 +955,8 @@ def heldout_table(w, held: dict | None, arms, n: int, title: str, extra) -> None
     w("")
 
 
-def render(runs, calibration, args, figs, rotating=None, heldout=None, heldout3=None, other_seeds=None) -> str:
+def render(runs, calibration, args, figs, rotating=None, heldout=None, heldout3=None, other_seeds=None,
+           split2=None) -> str:
     L = []
     w = L.append
     n = args.trials
@@ -972,7 +991,8 @@ def render(runs, calibration, args, figs, rotating=None, heldout=None, heldout3=
           f"J error against the trial-matched bound (RMS z over all trials, paper's method -> default): {effs}. "
           f"Consistency target of the onboard filter (ANEES/12 over the crlb5 trials in [0.85, 1.15], at most 1 % "
           f"crlb5 failures): {fnum(cons)} with {fails} failures: **{'met' if met else 'not met'}**.")
-    for line in study_evidence(runs, heldout or {}, args, heldout3 or {}, (other_seeds or {}).get(SPLIT_HELDOUT_SEED)):
+    for line in study_evidence(runs, heldout or {}, args, heldout3 or {}, (other_seeds or {}).get(SPLIT_HELDOUT_SEED),
+                               split2):
         w(line)
     w("")
     w("## The protocol\n")
@@ -1248,8 +1268,10 @@ def render(runs, calibration, args, figs, rotating=None, heldout=None, heldout3=
                   "bank's hand-over before a pass, against the default (docs/method.md, \"Split passes\"); onboard = the "
                   "hand-over stage's J with the same NEES test; counts of trials; ANEES/12 over the onboard crlb5 trials, "
                   "second half of the steps):\n",
-                  (("onboard ANEES/12", lambda res: fnum(onboard_anees(res))),
-                   ("divergent crlb5 trials", lambda res: ", ".join(map(str, divergent_trials(res))) or "-")))
+                  CONSISTENCY_COLUMNS)
+    heldout_table(w, split2, SPLIT_ARMS, n, f"**Seed {SPLIT_CONFIRM_SEED}, the same arms** (where the first version of "
+                  "the split passes failed; the same columns):\n",
+                  CONSISTENCY_COLUMNS)
     grid_presets = [name for name in PRESETS if "grid10" in runs[name]]
     if grid_presets:
         w("## A coarser grid: 10 x 10\n")
