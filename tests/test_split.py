@@ -133,3 +133,20 @@ def test_the_bank_s_look_ahead_uses_the_next_range():
     far = 2.0 * ratio_at_1km / estimate.SPLIT_THRESHOLD  # km: where the ratio is half the threshold
     assert estimate._split_pass_ahead(a[:12], P[:12, :12], np.array([1.0, 0.0]), config)
     assert not estimate._split_pass_ahead(a[:12], P[:12, :12], np.array([far, 0.0]), config)
+
+
+def test_split_passes_change_nothing_where_no_component_needs_a_split(monkeypatch):
+    """With the threshold out of reach the option only measures each component's curvature:
+    the run equals the run without it, bit for bit."""
+    s = small_scenario(steps=30, count=20)
+    d = s.model_dump()
+    d["estimator"]["handover"]["split_passes"] = True
+    plain = run_trial(s, 0, seed=2)
+    measured = []
+    real = estimate._curvature_ratio
+    monkeypatch.setattr(estimate, "_curvature_ratio", lambda *a: measured.append(1) or real(*a))
+    monkeypatch.setattr(estimate, "SPLIT_THRESHOLD", np.inf)
+    split = run_trial(Scenario.model_validate(d), 0, seed=2)
+    assert plain.handover_step > 0 and len(measured) == s.steps - plain.handover_step
+    for key, v in plain.to_arrays().items():
+        assert np.array_equal(v, split.to_arrays()[key], equal_nan=v.dtype.kind == "f"), key
