@@ -230,7 +230,7 @@ def estimate(times, z, x0, P0, config: FilterConfig, t0: float = 0.0,
         x_f, P_f, J_f, sJ_f = mmae.fuse(w, bank_x, bank_P, J_bank)
         psi_k = mmae.psi(w)
         J_all, sJ_all = config.with_priors(J_f, sJ_f)
-        _record(res, k, times[k - 1], x_f, P_f, J_all, sJ_all, psi_k, *_fused_innovation(w_prior, post, z[k - 1]))
+        _record(res, k, times[k - 1], x_f, P_f, J_all, sJ_all, psi_k, *_fused_innovation(w_prior, post.z_pred, post.S, z[k - 1]))
         due = config.handover is not None and augmented.handover_due(config.handover, grid, w, J_f, sJ_f,
                                                                      len(res.refine_steps))
         if not due and k < K and config.handover is not None and config.handover.split_bank_passes:
@@ -515,13 +515,19 @@ def _augmented_step(res: EstimateResult, k, t_start, t, handed, dt, Q, z, config
         handed, a_c, P_c = _pass_check(res, k, handed, a_c, P_c, replay, config)
     a, P = (a_c, P_c) if isinstance(handed, Mixture) else handed[:2]
     e, S = post.innovation[0], post.S[0]
+    _record_handed(res, k, t, a, P, a_c, P_c, float(e @ np.linalg.solve(S, e)), e, on_step)
+    return handed
+
+
+def _record_handed(res: EstimateResult, k, t, a, P, a_c, P_c, nis, e, on_step) -> None:
+    """Record step k of the augmented stage and report it to ``on_step``: J and sigma_J from
+    (a, P), in the filter's own coordinates (the same columns as the Cartesian ones), the
+    state and covariance from the Cartesian moments (a_c, P_c)."""
     J, sJ = a[12:], np.sqrt(np.clip(np.diag(P)[12:], 0.0, None))
-    x, Px = a_c[:12], P_c[:12, :12]
-    _record(res, k, t, x, Px, J, sJ, np.nan, float(e @ np.linalg.solve(S, e)), e)
+    _record(res, k, t, a_c[:12], P_c[:12, :12], J, sJ, np.nan, nis, e)
     if on_step is not None:
         on_step({"step": k, "steps": res.t.size - 1, "t": float(t), "psi": None, "J": J.tolist(),
                  "sigma_J": sJ.tolist(), "refined": False, "stage": "handover"})
-    return handed
 
 
 def _cartesian(handed, config: FilterConfig):
@@ -727,17 +733,9 @@ def split_weights(ratio: float, max_children: int | None = None):
 
 
 def _mixture_moments(w, moments):
-    """Mean and covariance of a Gaussian sum: w (C,) weights summing to 1, moments a list of
-    C (mean (n,), covariance (n, n)). P = sum_i w_i (P_i + d_i d_i^T), d_i = a_i - a."""
-    a = sum(wi * ai for wi, (ai, _) in zip(w, moments))
-    P = sum(wi * (Pi + np.outer(ai - a, ai - a)) for wi, (ai, Pi) in zip(w, moments))
+    """:func:`liaison.mmae.mixture_moments` of a list of C (mean (n,), covariance (n, n)), symmetrised."""
+    a, P = mmae.mixture_moments(w, np.array([m[0] for m in moments]), np.array([m[1] for m in moments]))
     return a, 0.5 * (P + P.T)
-
-
-def _innovation_loglik(e, S) -> float:
-    """log N(e; 0, S) of an innovation e (2,) with covariance S (2, 2)."""
-    sign, logdet = np.linalg.slogdet(2.0 * np.pi * S)
-    return float(-0.5 * (e @ np.linalg.solve(S, e) + logdet)) if sign > 0 else -np.inf
 
 
 def _mixture_step(res: EstimateResult, k, t_start, t, mix: Mixture, dt, Q, z, config: FilterConfig, on_step,
@@ -760,27 +758,20 @@ def _mixture_step(res: EstimateResult, k, t_start, t, mix: Mixture, dt, Q, z, co
     if steps[int(np.argmax(w_prior))][2]:
         res.gated_steps.append(k)
     posts = [s[1] for s in steps]
-    loglik = np.array([_innovation_loglik(p.innovation[0], p.S[0]) for p in posts])
-    if not np.any(np.isfinite(loglik)):
-        loglik = np.zeros(loglik.size)
+    e_i, S_i = np.array([p.innovation[0] for p in posts]), np.array([p.S[0] for p in posts])
+    z_pred = np.array([p.z_pred[0] for p in posts])
+    loglik = ukf.gaussian_loglik(e_i, S_i)
+    loglik = np.where(np.isfinite(loglik), loglik, -np.inf) if np.any(np.isfinite(loglik)) else np.zeros(loglik.size)
     log_w = mmae.bayes_update(np.log(w_prior), loglik)
-    z_hat = [np.asarray(z, float) - p.innovation[0] for p in posts]
-    z_bar, S_bar = _mixture_moments(w_prior, [(zh, p.S[0]) for zh, p in zip(z_hat, posts)])
-    e = np.asarray(z, float) - z_bar
+    nis, e = _fused_innovation(w_prior, z_pred, S_i, np.asarray(z, float))
     mix = Mixture([s[0] for s in steps], log_w).merged().pruned()
     a_c, P_c = mix.moments(config)
     if config.handover.pass_check and _past_farthest_range(replay[1], k):
         mix, a_c, P_c = _pass_check(res, k, mix, a_c, P_c, replay, config)
     if isinstance(mix, Mixture) and len(mix.components) == 1:
         mix = mix.components[0]
-    J, sJ = a_c[12:], np.sqrt(np.clip(np.diag(P_c)[12:], 0.0, None))
-    _record(res, k, t, a_c[:12], P_c[:12, :12], J, sJ, np.nan, float(e @ np.linalg.solve(S_bar, e)), e)
-    if on_step is not None:
-        on_step({"step": k, "steps": res.t.size - 1, "t": float(t), "psi": None, "J": J.tolist(),
-                 "sigma_J": sJ.tolist(), "refined": False, "stage": "handover"})
+    _record_handed(res, k, t, a_c, P_c, a_c, P_c, nis, e, on_step)
     return mix
-
-
 
 
 def _warm_starts(res: EstimateResult, config: FilterConfig) -> tuple:
@@ -992,11 +983,10 @@ def _replace_nonfinite(x, P, w):
     return x, P
 
 
-def _fused_innovation(w_prior, post: ukf.Update, z):
-    """NIS and innovation (2,) of the MMAE-predicted measurement (mixture moments, prior weights)."""
-    z_hat = w_prior @ post.z_pred
-    dz = post.z_pred - z_hat
-    S = np.einsum("n,nij->ij", w_prior, post.S) + np.einsum("n,ni,nj->ij", w_prior, dz, dz)
+def _fused_innovation(w_prior, z_pred, S, z):
+    """NIS and innovation (2,) of the predicted measurement of a bank or mixture (its moments,
+    prior weights): w_prior (N,), z_pred (N, 2), S (N, 2, 2), z (2,)."""
+    z_hat, S = mmae.mixture_moments(w_prior, z_pred, S)
     e = z - z_hat
     return float(e @ np.linalg.solve(S, e)), e
 

@@ -81,6 +81,14 @@ def psi(w: np.ndarray) -> float:
     return float(100.0 / (w.size * np.sum(w * w)))
 
 
+def mixture_moments(w, x, P):
+    """Mean and covariance of a Gaussian sum (not symmetrised): w (N,) normalised weights,
+    x (N, n) means, P (N, n, n) covariances -> (n,), (n, n); P = sum_i w_i (P_i + d_i d_i^T)."""
+    mean = w @ x
+    d = x - mean
+    return mean, np.einsum("n,nij->ij", w, P) + np.einsum("n,ni,nj->ij", w, d, d)
+
+
 def fuse(w, x, P, J):
     """MMSE fusion of a bank (paper eqs. for x_MMSE, P_MMSE, J_MMSE).
 
@@ -92,9 +100,7 @@ def fuse(w, x, P, J):
     -------
     x_mmse (12,), P_mmse (12, 12), J_mmse (nJ,), sigma_J (nJ,) weighted spread.
     """
-    x_mmse = w @ x
-    dx = x - x_mmse
-    P_mmse = np.einsum("n,nij->ij", w, P) + np.einsum("n,ni,nj->ij", w, dx, dx)
+    x_mmse, P_mmse = mixture_moments(w, x, P)
     J_mmse = w @ J
     sigma_J = np.sqrt(np.clip(w @ (J - J_mmse) ** 2, 0.0, None))
     return x_mmse, 0.5 * (P_mmse + P_mmse.T), J_mmse, sigma_J
