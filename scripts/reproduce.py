@@ -330,11 +330,22 @@ def divergent_trials(res: dict, threshold: float = 10.0) -> list[int]:
     return [i for i, m in onboard_window_means(res).items() if m > threshold]
 
 
+def in_band(value) -> bool:
+    """ANEES/12 (None: no trial to average) in the band [0.85, 1.15] of issue 7, item 4."""
+    return value is not None and 0.85 <= value <= 1.15
+
+
+def target_met(value, crlb5_failures: int, n: int) -> bool:
+    """The consistency target: ANEES/12 over the crlb5 trials in the band, with at most 1 % of
+    the n trials failing crlb5."""
+    return in_band(value) and crlb5_failures <= 0.01 * n
+
+
 def no_farther_from_one(value, reference) -> bool:
     """ANEES/12 in [0.85, 1.15], or no farther from 1 (in |log|) than the reference's."""
     if value is None or reference is None:
         return value is not None
-    return bool(0.85 <= value <= 1.15 or abs(np.log(value)) <= abs(np.log(reference)))
+    return bool(in_band(value) or abs(np.log(value)) <= abs(np.log(reference)))
 
 
 def warm_decisions(heldout: dict, candidates=WARM_CANDIDATES) -> list[tuple[str, str, bool | None, list[str]]]:
@@ -552,7 +563,7 @@ def readme_block(runs, args) -> str:
 def _target_met(summary: dict, n: int) -> bool:
     st = summary["statistics"]["crlb5"]
     val = st["anees_second_half_per_dof"] if st else None
-    return val is not None and 0.85 <= val <= 1.15 and len(summary["criteria"]["crlb5"]["outliers"]) <= 0.01 * n
+    return target_met(val, len(summary["criteria"]["crlb5"]["outliers"]), n)
 
 
 def onboard_consistency(summary: dict) -> tuple:
@@ -758,7 +769,7 @@ def elements_decision(runs: dict) -> tuple[bool, list[str]]:
     """The rule for the pair (``ukf.update_iterations = 2``, element coordinates)
     (docs/method.md, "Element coordinates"): ANEES/12 in [0.85, 1.15] or closer to 1."""
     return candidate_decision(runs, "iplf+elements", "iplf+elements+smoother",
-                              lambda name, va, vb: (va is not None and 0.85 <= va <= 1.15) or _closer_to_one(va, vb))
+                              lambda name, va, vb: in_band(va) or _closer_to_one(va, vb))
 
 
 def smoother_test_decision(runs: dict) -> tuple[bool, list[str]]:
@@ -787,7 +798,7 @@ def gate6_decision(runs: dict) -> tuple[bool, list[str]]:
     their ANEES/12 is in [0.85, 1.15] or closer to 1."""
     def onboard_ok(sa, sb):
         (va, fa), (vb, fb) = onboard_consistency(sa), onboard_consistency(sb)
-        ok = fa <= fb and ((va is not None and 0.85 <= va <= 1.15) or _closer_to_one(va, vb))
+        ok = fa <= fb and (in_band(va) or _closer_to_one(va, vb))
         return ok, f"onboard crlb5 failures {fa} against {fb}, ANEES/12 {fnum(va)} against {fnum(vb)}"
 
     return onboard_first_decision(runs, "gate6", onboard_ok, lambda sa, sb: True)
@@ -982,7 +993,7 @@ def render(runs, calibration, args, figs, rotating=None, heldout=None, heldout3=
         O = runs[name][ONBOARD_ARM]["results"]["summary"]  # the NEES is the onboard filter's
         cons = O["statistics"]["crlb5"]["anees_second_half_per_dof"] if O["statistics"]["crlb5"] else None
         fails = len(O["criteria"]["crlb5"]["outliers"])
-        met = cons is not None and 0.85 <= cons <= 1.15 and fails <= 0.01 * n
+        met = target_met(cons, fails, n)
         effs = ", ".join(f"{j} {fnum(P['efficiency'][j]['all'])} -> {fnum(D['efficiency'][j]['all'])}" for j in D["J_names"])
         w(f"- **`{name}`**: the paper reports about {pct(paper_pct, 2)} converged; the paper's method in liaison passes "
           f"the paper's own 3-sigma criterion on {rate(p3)}, so the paper's figure lies {relation} our interval. "
@@ -1095,7 +1106,7 @@ def render(runs, calibration, args, figs, rotating=None, heldout=None, heldout3=
             cr = runs[name][arm]["results"]["summary"]["criteria"]["crlb5"]
             val = st["crlb5"]["anees_second_half_per_dof"] if st["crlb5"] else None
             fails = len(cr["outliers"])
-            met = val is not None and 0.85 <= val <= 1.15 and fails <= 0.01 * n
+            met = target_met(val, fails, n)
             w(f"| `{name}` | {arm} | {fnum(val)} | {fnum(st['all']['anees_second_half_per_dof'])} | "
               f"{st['all']['anis'] / 2:.3g} | {fails} ({pct(fails / n, 2)}) | {'yes' if met else 'no'} |")
     w("")
@@ -1112,7 +1123,7 @@ def render(runs, calibration, args, figs, rotating=None, heldout=None, heldout3=
                 if res is None:
                     continue
                 val, fails, divergent = onboard_anees(res), trial_counts(res, stage="handover")[1], divergent_trials(res)
-                met = val is not None and 0.85 <= val <= 1.15 and fails <= 0.01 * n
+                met = target_met(val, fails, n)
                 w(f"| {seed} | `{name}` | {fnum(val)} | {fails} | {len(divergent)} ({', '.join(map(str, divergent)) or '-'}) "
                   f"| {'yes' if met else 'no'} |")
         w("")
