@@ -128,6 +128,8 @@ class EstimateResult:
     batch_fits : (step, chi-square, accepted) of every batch fit of the hand-over stage
       (``handover.restart = "batch"``, ``handover.pass_check``, ``handover.bank_check``);
     resets : steps at which the pass check re-started the augmented filter from its fit;
+    lookahead_reverted : steps at which the augmented filter, handed over before a pass
+    (``handover.split_bank_passes``), diverged at once and the bank took the step instead;
     last_fit : (x0 (12,) at t0, J (nJ,)) of the last accepted batch fit (None: none yet), the
       next pass check's warm start (``handover.pass_check_warm_start``);
     repairs : covariance repairs plus non-finite hypotheses dropped;
@@ -154,6 +156,7 @@ class EstimateResult:
     grids: list = field(default_factory=list)
     final_weights: np.ndarray | None = None
     handover_step: int | None = None
+    lookahead_reverted: list = field(default_factory=list)
     stop_step: int | None = None
     stages: dict = field(default_factory=dict)
     J_final: np.ndarray | None = None
@@ -194,6 +197,7 @@ def estimate(times, z, x0, P0, config: FilterConfig, t0: float = 0.0,
     dt_Q = None  # the step of the cached process noise Q
     held = 0  # steps in a row with Psi at or above the threshold
     bank_filter = ekf if config.filter == "ekf" else ukf
+    before_pass = None  # the bank's state when it handed over before a pass (``split_bank_passes``)
     for k in range(1, K + 1):
         if should_stop is not None and should_stop():
             raise Cancelled(f"stopped before step {k}")
@@ -203,9 +207,20 @@ def estimate(times, z, x0, P0, config: FilterConfig, t0: float = 0.0,
         if dt != dt_Q:
             Q, dt_Q = process_noise(dt, config.sigma_a2), dt
         if handed is not None:
-            handed = _augmented_step(res, k, t_start, times[k - 1], handed, dt, Q, z[k - 1], config, on_step,
-                                     replay)
-            continue
+            try:
+                handed = _augmented_step(res, k, t_start, times[k - 1], handed, dt, Q, z[k - 1], config, on_step,
+                                         replay)
+                before_pass = None
+                continue
+            except DivergenceError:
+                if before_pass is None:
+                    raise
+                # handed over before a pass too early to be a Gaussian over J (e.g. at step 1, J
+                # spread over the whole grid): the augmented filter diverged, so the bank takes the pass
+                handed, res.handover_step, res.final_weights = None, None, None
+                res.stages.pop("bank", None)
+                res.lookahead_reverted.append(k)
+                bank_x, bank_P, log_w, before_pass = *before_pass, None
         if _rotates(model):
             step = rotating_bank_step(bank_x, bank_P, dt, t_start, model, Q, z[k - 1], config)
         else:
@@ -235,6 +250,7 @@ def estimate(times, z, x0, P0, config: FilterConfig, t0: float = 0.0,
                                                                      len(res.refine_steps))
         if not due and k < K and config.handover is not None and config.handover.split_bank_passes:
             due = _split_pass_ahead(x_f, P_f, z[k], config)
+            before_pass = (bank_x, bank_P, log_w) if due else None
         checked = None
         if not due and config.handover is not None and config.handover.bank_check:
             checked = _bank_check(res, k, x_f, P_f, J_f, config, replay)
@@ -277,6 +293,8 @@ def estimate(times, z, x0, P0, config: FilterConfig, t0: float = 0.0,
         res.stages["handover"] = {"J": res.J[-1].copy(), "sigma_J": res.sigma_J[-1].copy(), "step": K}
         if config.handover.pass_check:
             res.stages["handover"]["resets"] = len(res.resets)
+    if res.lookahead_reverted:
+        res.stages["bank"]["lookahead_reverted"] = len(res.lookahead_reverted)  # how many times
     res.J_final, res.sigma_J_final = res.J[-1].copy(), res.sigma_J[-1].copy()
     if config.smoother:
         _smooth(res, times, z, x0, P0, t0, config)
@@ -492,6 +510,8 @@ def _advance(handed, k, t_start, dt, Q, z, config: FilterConfig):
         a, P, _, post, gated, repairs = step(a0, P0, coordinates)
     if not _finite(a, P):
         raise DivergenceError(f"the augmented filter produced a non-finite state at step {k}")
+    if not _finite(post.z_pred, post.S):  # a finite state with a non-finite prediction: no NIS, no weight
+        raise DivergenceError(f"the augmented filter produced a non-finite predicted measurement at step {k}")
     return (a, P, aug_config, coordinates), post, gated, repairs
 
 
@@ -565,7 +585,9 @@ def _pass_check(res: EstimateResult, k, handed, a_c, P_c, replay, config: Filter
     ``PASS_CHECK_ALPHA`` (12 + nJ dof) from the fit's in the filter's own covariance, the
     filter is re-started from the fit. ``res.resets`` keeps those steps. With
     ``handover.pass_check_warm_start`` the fit is also started from the last accepted fit's
-    (x0, J) (:func:`_warm_starts`).
+    (x0, J) (:func:`_warm_starts`). With ``handover.split_keep_modes`` a mixture of several
+    components is not checked: the check re-starts a one-Gaussian filter that lost its mode, a
+    mixture carries its modes, and the fit is one minimum, which can be the wrong one.
 
     a_c, P_c : the filter's Cartesian moments at step k. Returns (handed, a_c, P_c), replaced or not."""
     filter_x = np.concatenate([res.x[:k], a_c[None, :12]])
@@ -760,18 +782,28 @@ def _mixture_step(res: EstimateResult, k, t_start, t, mix: Mixture, dt, Q, z, co
     posts = [s[1] for s in steps]
     e_i, S_i = np.array([p.innovation[0] for p in posts]), np.array([p.S[0] for p in posts])
     z_pred = np.array([p.z_pred[0] for p in posts])
-    loglik = ukf.gaussian_loglik(e_i, S_i)
+    loglik = _fit_loglik(e_i, S_i) if config.handover.split_keep_modes else ukf.gaussian_loglik(e_i, S_i)
     loglik = np.where(np.isfinite(loglik), loglik, -np.inf) if np.any(np.isfinite(loglik)) else np.zeros(loglik.size)
     log_w = mmae.bayes_update(np.log(w_prior), loglik)
     nis, e = _fused_innovation(w_prior, z_pred, S_i, np.asarray(z, float))
     mix = Mixture([s[0] for s in steps], log_w).merged().pruned()
     a_c, P_c = mix.moments(config)
-    if config.handover.pass_check and _past_farthest_range(replay[1], k):
+    several = config.handover.split_keep_modes and len(mix.components) > 1
+    if config.handover.pass_check and _past_farthest_range(replay[1], k) and not several:
         mix, a_c, P_c = _pass_check(res, k, mix, a_c, P_c, replay, config)
     if isinstance(mix, Mixture) and len(mix.components) == 1:
         mix = mix.components[0]
     _record_handed(res, k, t, a_c, P_c, a_c, P_c, nis, e, on_step)
     return mix
+
+
+def _fit_loglik(e, S):
+    """The components' weights' log-likelihood with ``handover.split_keep_modes``: -0.5 e^T S^-1 e,
+    e (C, 2), S (C, 2, 2) -> (C,). The Gaussian log-likelihood's 0.5 log det S is left out: far
+    from a pass every component fits the data alike, and that term then moves the weight, step
+    after step, to the components with the smallest predicted covariance (docs/method.md,
+    "Keeping the modes")."""
+    return -0.5 * np.einsum("ci,ci->c", e, np.linalg.solve(S, e[..., None])[..., 0])
 
 
 def _warm_starts(res: EstimateResult, config: FilterConfig) -> tuple:

@@ -32,7 +32,7 @@ OPTIONAL_ARRAYS = ("P", "innovation")  # absent from trial files written by olde
 # the limit, whether it passed, the starts tried) and the bank's hand-over with restart "t0"
 # (the restarted state's distance from the bank's, liaison.estimate._restart_distance).
 STAGE_TEST_KEYS = ("chi2", "chi2_limit", "accepted", "starts", "restart_distance", "batch_chi2", "batch_accepted",
-                   "resets", "diverged")
+                   "resets", "diverged", "lookahead_reverted")
 
 
 def _json_scalar(v):

@@ -322,16 +322,22 @@ class HandoverSpec(_Strict):
     pass_check_warm_start: bool = Field(False, description="the pass check's fit is also started from the last "
                                         "accepted batch fit's (x0, J), and the start of lower chi-square wins (tried, "
                                         "not the default; docs/method.md, \"Warm start and bank check\")")
-    split_passes: bool = Field(False, description="the augmented filter as a Gaussian sum: before a measurement "
+    split_passes: bool = Field(True, description="the augmented filter as a Gaussian sum: before a measurement "
                                "whose range is far from linear over a component (its relative-position sigma^2 / "
                                "(2 range) exceeds 10 range-noise sigmas), the component is split along that "
                                "direction; the measurements weigh the components, close ones are merged, and the "
-                               "estimate is the mixture's mean and covariance (tried, not the default; "
-                               "docs/method.md, \"Split passes\")")
-    split_bank_passes: bool = Field(False, description="with split_passes, the bank hands over before a measurement "
+                               "estimate is the mixture's mean and covariance (the default, with split_bank_passes and "
+                               "split_keep_modes; docs/method.md, \"Split passes\")")
+    split_bank_passes: bool = Field(True, description="with split_passes, the bank hands over before a measurement "
                                     "whose range is that far from linear over the bank's fused estimate, so that the "
-                                    "augmented filter, which can be split, takes the pass (tried, not the default; "
-                                    "docs/method.md, \"Split passes\")")
+                                    "augmented filter, which can be split, takes the pass (the default; docs/method.md, "
+                                    "\"Split passes\")")
+    split_keep_modes: bool = Field(True, description="with split_passes, keep the mixture's modes until the data "
+                                   "tell them apart: the components' weights follow their innovations' squared "
+                                   "Mahalanobis distance alone (not the 0.5 log det S term, which rewards a component "
+                                   "for its own small covariance), and the pass check leaves a mixture of several "
+                                   "components alone, since it carries its modes (the default; "
+                                   "docs/method.md, \"Keeping the modes\")")
     bank_check: bool = Field(False, description="the pass check in the bank stage too: once the measurements span "
                              "batch_min_periods orbits, at each farthest range the bank's fused state is tested against "
                              "the batch fit, and the bank hands over at once, the augmented filter starting from the "

@@ -54,4 +54,5 @@ NEUTRAL = {"filter": "ukf", "update_parts": 1, "stop_rule": "none", "smoother": 
            "C22": 0.0, "S22": 0.0, "omega": 0.0, "W0": 0.0, "smoother_test_alpha": 0.0,
            "estimate": None, "priors": {}, "restart": "none", "pass_check": False,
            "batch_min_periods": 1.0, "pass_check_warm_start": False, "bank_check": False,
-           "split_passes": False, "split_bank_passes": False}
+           "split_passes": False, "split_bank_passes": False,
+           "split_keep_modes": False}

@@ -117,8 +117,8 @@ ARM_LABELS["gate6"] = ("onboard stages with the close-approach gate at 6 relativ
 ARM_LABELS["grid10"] = "the earlier default pipeline on a 10 x 10 (J2, J3) grid instead of 20 x 20"
 ARM_LABELS["grid10-default"] = "the default pipeline on a 10 x 10 (J2, J3) grid instead of 20 x 20"
 FILTER_ARMS = ("ukf-alpha0.01", "ekf", "robust+gate")  # the UKF-against-EKF study: only the filter differs
-DEFAULT_ARM = "batch1p+check+smoother-test"  # the default pipeline: onboard stages, then the tested batch smoother
-ONBOARD_ARM = "batch1p+check"  # the same trials' onboard answer
+DEFAULT_ARM = "batch1p+check+split+bank+modes+smoother-test"  # the default pipeline: onboard stages, then the tested
+ONBOARD_ARM = "batch1p+check+split+bank+modes"  # batch smoother; and the same trials' onboard answer
 # The default before the batch start and the pass check (the reference of the candidates
 # judged before them, and of theirs).
 ELEMENTS_DEFAULT = "iplf+elements+smoother-test"
@@ -132,7 +132,7 @@ STUDY_BASE = {"ukf.update_iterations": 0, "estimator.handover.coordinates": "car
               "estimator.smoother_test_alpha": 0.0, "estimator.handover.restart": "none",
               "estimator.handover.pass_check": False, "estimator.handover.pass_check_warm_start": False,
               "estimator.handover.bank_check": False, "estimator.handover.split_passes": False,
-              "estimator.handover.split_bank_passes": False}
+              "estimator.handover.split_bank_passes": False, "estimator.handover.split_keep_modes": False}
 STOP_ARMS = ("previous-100", "previous+hold20", "previous+shrink2")
 STOP_TRIALS = 100  # the stop-rule study runs the first 100 trials of the same seed
 
@@ -147,6 +147,7 @@ WARM = {"estimator.handover.pass_check_warm_start": True}
 BANK_CHECK = {"estimator.handover.bank_check": True}
 SPLIT = {"estimator.handover.split_passes": True}
 SPLIT_BANK = {"estimator.handover.split_bank_passes": True}
+KEEP_MODES = {"estimator.handover.split_keep_modes": True}
 
 
 def arm_scenarios(name: str, every: bool = False) -> dict[str, Scenario]:
@@ -198,6 +199,11 @@ def arm_scenarios(name: str, every: bool = False) -> dict[str, Scenario]:
                                                         **SPLIT),
             "batch1p+check+split+bank+smoother-test": edited(base, **ELEMENTS, **PIPELINE, **BATCH_FULL_ORBIT, **CHECK,
                                                              **SPLIT, **SPLIT_BANK)} if every else {}),
+        # the same keeping the mixture's modes: decided on seeds 7 and 6 (MODES_SEEDS)
+        "batch1p+check+split+bank+modes+smoother-test": edited(base, **ELEMENTS, **PIPELINE, **BATCH_FULL_ORBIT, **CHECK,
+                                                               **SPLIT, **SPLIT_BANK, **KEEP_MODES),
+        "batch1p+check+split+bank+modes": edited(base, **ELEMENTS, **BATCH_FULL_ORBIT, **CHECK, **SPLIT, **SPLIT_BANK,
+                                                 **KEEP_MODES),
         # the arc condition alone: decided on seed 2 (HELDOUT_ARMS); on seed 1 it ran on vesta-j2j3,
         # and onboard on vesta-j2, where no hand-over comes after a full orbit (the reference's run)
         **({"batch1p": edited(base, **ELEMENTS, **BATCH_FULL_ORBIT)} if every or name != "ceres-j2" else {}),
@@ -281,13 +287,20 @@ WARM_HELDOUT_SEED = 3
 WARM_REFERENCE = "batch1p+check+smoother-test"
 WARM_CANDIDATES = ("batch1p+check+warm+smoother-test", "batch1p+check+warm+bank+smoother-test")
 WARM_ARMS = (WARM_REFERENCE, *WARM_CANDIDATES)
-DEFAULT_ONLY_SEEDS = (4, 5)  # seeds on which only the default ran (on 5, its first split version too): consistency across seeds
+DEFAULT_ONLY_SEEDS = (4, 5)  # seeds on which only the default before keeping the modes ran (WARM_REFERENCE; on 5, the first split version too)
 # The split passes (and the bank's hand-over before a pass): designed from single trials of seeds 1-5,
 # so decided on seed 6, which no arm had run on (the rule in docs/method.md, "Split passes").
 SPLIT_HELDOUT_SEED = 6
 SPLIT_CONFIRM_SEED = 2  # and, by the same rule, on seed 2, where the first version failed (docs/method.md)
 SPLIT_CANDIDATES = ("batch1p+check+split+smoother-test", "batch1p+check+split+bank+smoother-test")
 SPLIT_ARMS = (WARM_REFERENCE, *SPLIT_CANDIDATES)
+# Keeping the mixture's modes (with the split passes and the bank's hand-over before a pass): designed
+# from single trials of seeds 1-5, so decided on seed 7, which nothing had run on, and on seed 6, none
+# of whose trials it was designed from; it had to pass on both (docs/method.md, "Keeping the modes").
+MODES_SEEDS = (7, 6)
+MODES_CANDIDATE = "batch1p+check+split+bank+modes+smoother-test"
+MODES_ARMS = (WARM_REFERENCE, MODES_CANDIDATE)
+CONSISTENCY_SEEDS = (2, 3, 4, 5, 6, 7)  # the other seeds of the table "Consistency" (what is cached of MODES_ARMS)
 WARM_LABELS = {
     WARM_CANDIDATES[0]: "**The pass check's warm start** (`estimator.handover.pass_check_warm_start`: the check's fit "
                         "is also started from the last accepted fit's (x0, J), and the start of lower chi-square wins)",
@@ -300,7 +313,11 @@ WARM_LABELS = {
                          "estimate is the mixture's mean and covariance)",
     SPLIT_CANDIDATES[1]: "**The split passes with the bank's hand-over before a pass** "
                          "(`estimator.handover.split_bank_passes`: the bank hands over before such a measurement, so "
-                         "that the augmented filter, which can be split, takes the pass)"}
+                         "that the augmented filter, which can be split, takes the pass)",
+    MODES_CANDIDATE: "**Keeping the modes** (`estimator.handover.split_keep_modes`, with the split passes and the "
+                     "bank's hand-over: the mixture's weights follow each component's innovation fit, e^T S^-1 e, "
+                     "without the log det S term that paid the sharpest components, and the pass check leaves a "
+                     "mixture of several components alone)"}
 
 
 def onboard_window_means(res: dict) -> dict[int, float]:
@@ -372,6 +389,27 @@ def warm_decisions(heldout: dict, candidates=WARM_CANDIDATES) -> list[tuple[str,
         if adopt:
             against = cand
     return out
+
+
+def modes_decision(modes: dict) -> tuple[bool | None, list[str]]:
+    """Keeping the modes, by the rule of the warm start (:func:`warm_decisions`) on each of
+    :data:`MODES_SEEDS`, against the default before it; adopted only when it passes on both.
+    Returns (adopted, or None while an arm is missing; the sentences)."""
+    rules = [(seed, warm_decisions(modes.get(seed) or {}, (MODES_CANDIDATE,))[0]) for seed in MODES_SEEDS]
+    if any(adopt is None for _, (_, _, adopt, _) in rules):
+        return None, []
+    adopted = all(adopt for _, (_, _, adopt, _) in rules)
+    out = []
+    for seed, (cand, against, adopt, rows) in rules:
+        held = "which nothing had run on" if seed == MODES_SEEDS[0] else "none of whose trials it was designed from"
+        out.append(f"- {WARM_LABELS[cand]}, on seed {seed} ({held}), against `{against}`: " + "; ".join(rows)
+                   + ". By the rule of the warm start, fixed before the run, it " + ("passes." if adopt else "fails."))
+    out.append(f"- Keeping the modes had to pass on seeds {MODES_SEEDS[0]} and {MODES_SEEDS[1]} to become the default: "
+               + ("it passes on both, and is **adopted**" + (" (the default since)." if DEFAULT_ARM == MODES_CANDIDATE
+                                                               else f". (The report's DEFAULT_ARM, `{DEFAULT_ARM}`, "
+                                                                    "disagrees: the script needs updating.)")
+                  if adopted else "it is **not adopted**."))
+    return adopted, out
 
 
 def heldout_decision(heldout: dict, cand: str) -> tuple[bool | None, list[str]]:
@@ -508,12 +546,15 @@ def main(argv=None) -> int:
     other_seeds = {args.heldout_seed: heldout, WARM_HELDOUT_SEED: heldout3,
                    SPLIT_HELDOUT_SEED: {name: cached_arms(name, args.trials, SPLIT_HELDOUT_SEED, args.workers, cache,
                                                           only=SPLIT_ARMS) for name in PRESETS},
-                   **{seed: {name: cached_arms(name, args.trials, seed, args.workers, cache, only=(DEFAULT_ARM,))
+                   **{seed: {name: cached_arms(name, args.trials, seed, args.workers, cache, only=(WARM_REFERENCE,))
                              for name in PRESETS} for seed in DEFAULT_ONLY_SEEDS}}
     split2 = {name: cached_arms(name, args.trials, SPLIT_CONFIRM_SEED, args.workers, cache, only=SPLIT_ARMS)
               for name in PRESETS}
+    modes = {seed: {name: cached_arms(name, args.trials, seed, args.workers, cache,
+                                      only=MODES_ARMS if seed in MODES_SEEDS else (WARM_REFERENCE,)) for name in PRESETS}
+             for seed in CONSISTENCY_SEEDS}  # (the candidate ran on seeds 1, 6 and 7 only)
     out.write_text(render(runs, calibration, args, fig_dir.relative_to(out.parent), rotating, heldout, heldout3,
-                          other_seeds, split2))
+                          other_seeds, split2, modes))
     print(f"wrote {out}", file=sys.stderr)
     if args.readme:
         update_readme(Path(args.readme), readme_block(runs, args))
@@ -583,7 +624,7 @@ def _versus(R: dict, arm: str, ref: str) -> tuple:
 
 
 def study_evidence(runs: dict, heldout: dict | None = None, args=None, heldout3: dict | None = None,
-                   heldout6: dict | None = None, split2: dict | None = None) -> list[str]:
+                   heldout6: dict | None = None, split2: dict | None = None, modes: dict | None = None) -> list[str]:
     """The evidence section's sentences on the filter, tempered-update and grid studies."""
     out, parts, favour = [], [], []
     for name in PRESETS:
@@ -724,6 +765,7 @@ def study_evidence(runs: dict, heldout: dict | None = None, args=None, heldout3:
                        f"requires it to pass there too before it becomes the default), against `{against}`: "
                        + "; ".join(rows) + ". By the same rule it " + ("passes, and is **adopted**." if adopt else
                                                                        "fails, so it is **not adopted**."))
+    out += modes_decision(modes or {})[1]
     adopt, rows = smoother_test_decision(runs)
     if rows:
         out.append("- **The smoother's chi-square test** (`estimator.smoother_test_alpha = 1e-3`: a fit whose chi-square "
@@ -967,7 +1009,7 @@ def heldout_table(w, held: dict | None, arms, n: int, title: str, extra) -> None
 
 
 def render(runs, calibration, args, figs, rotating=None, heldout=None, heldout3=None, other_seeds=None,
-           split2=None) -> str:
+           split2=None, modes=None) -> str:
     L = []
     w = L.append
     n = args.trials
@@ -979,7 +1021,9 @@ def render(runs, calibration, args, figs, rotating=None, heldout=None, heldout3=
       f"`SeedSequence({args.seed}, spawn_key=(i,))`), so the arms are paired trial by trial. The defaults were "
       "tuned on seed 100 (docs/method.md, \"Consistency\"), except the batch start's arc condition and the pass "
       f"check: those were designed from single trials of seed {args.seed} and decided on seed {args.heldout_seed}, "
-      "held out until their rule was fixed (\"The batch start and the pass check\", below). Every figure is over "
+      "held out until their rule was fixed (\"The batch start and the pass check\", below), and the split passes "
+      f"with their modes kept: designed from single trials of seeds 1-5 and decided on seeds {MODES_SEEDS[0]} and "
+      f"{MODES_SEEDS[1]}. So this seed's figures for the default are not held out. Every figure is over "
       f"all {n} trials unless it says otherwise, and every rate has its 95 % Wilson interval.\n")
     w("## What the evidence says\n")
     w("Generated from the tables below; every statement is a comparison the intervals support.\n")
@@ -1003,7 +1047,7 @@ def render(runs, calibration, args, figs, rotating=None, heldout=None, heldout3=
           f"Consistency target of the onboard filter (ANEES/12 over the crlb5 trials in [0.85, 1.15], at most 1 % "
           f"crlb5 failures): {fnum(cons)} with {fails} failures: **{'met' if met else 'not met'}**.")
     for line in study_evidence(runs, heldout or {}, args, heldout3 or {}, (other_seeds or {}).get(SPLIT_HELDOUT_SEED),
-                               split2):
+                               split2, modes):
         w(line)
     w("")
     w("## The protocol\n")
@@ -1110,22 +1154,25 @@ def render(runs, calibration, args, figs, rotating=None, heldout=None, heldout3=
             w(f"| `{name}` | {arm} | {fnum(val)} | {fnum(st['all']['anees_second_half_per_dof'])} | "
               f"{st['all']['anis'] / 2:.3g} | {fails} ({pct(fails / n, 2)}) | {'yes' if met else 'no'} |")
     w("")
-    if other_seeds:
-        w(f"The same target for the default on every seed it has run on (trials 0..{n - 1}; from the pipeline arm "
-          f"`{DEFAULT_ARM}`, its onboard answer being the hand-over stage's J with the same NEES; seed {args.seed} is "
-          "this report's, the others the held-out seeds). \"Divergent\" counts the crlb5 trials whose second-half "
-          "mean NEES/12 exceeds 10: each such trial moves the mean by a thirtieth of its value or more.\n")
-        w("| seed | preset | ANEES/12, crlb5 trials | crlb5 failures | divergent crlb5 trials | target met |")
-        w("|---|---|---|---|---|---|")
-        for seed, arms in ((args.seed, runs), *sorted(other_seeds.items())):
+    if modes:
+        w(f"The same target on every seed, for keeping the modes (`{MODES_CANDIDATE}`) and the default before it "
+          f"(`{WARM_REFERENCE}`) (trials 0..{n - 1}; from the pipeline arms, their onboard answer being the hand-over "
+          f"stage's J with the same NEES; seed {args.seed} is this report's, the others held-out seeds). "
+          "\"Divergent\" counts the crlb5 trials whose second-half mean NEES/12 exceeds 10: each such trial moves the "
+          "mean by a thirtieth of its value or more.\n")
+        w("| seed | preset | arm | ANEES/12, crlb5 trials | crlb5 failures | divergent crlb5 trials | target met |")
+        w("|---|---|---|---|---|---|---|")
+        for seed, arms in ((args.seed, runs), *sorted(modes.items())):
             for name in PRESETS:
-                res = arms.get(name, {}).get(DEFAULT_ARM)
-                if res is None:
-                    continue
-                val, fails, divergent = onboard_anees(res), trial_counts(res, stage="handover")[1], divergent_trials(res)
-                met = target_met(val, fails, n)
-                w(f"| {seed} | `{name}` | {fnum(val)} | {fails} | {len(divergent)} ({', '.join(map(str, divergent)) or '-'}) "
-                  f"| {'yes' if met else 'no'} |")
+                for arm in MODES_ARMS:
+                    res = arms.get(name, {}).get(arm)
+                    if res is None:
+                        continue
+                    val, fails = onboard_anees(res), trial_counts(res, stage="handover")[1]
+                    divergent = divergent_trials(res)
+                    w(f"| {seed} | `{name}` | {'keeping the modes' if arm == MODES_CANDIDATE else 'before'} | {fnum(val)} "
+                      f"| {fails} | {len(divergent)} ({', '.join(map(str, divergent)) or '-'}) "
+                      f"| {'yes' if target_met(val, fails, n) else 'no'} |")
         w("")
     for name in PRESETS:
         w(f"![{name} ANEES]({figs}/{name}-anees.png)\n")
@@ -1283,6 +1330,10 @@ def render(runs, calibration, args, figs, rotating=None, heldout=None, heldout3=
     heldout_table(w, split2, SPLIT_ARMS, n, f"**Seed {SPLIT_CONFIRM_SEED}, the same arms** (where the first version of "
                   "the split passes failed; the same columns):\n",
                   CONSISTENCY_COLUMNS)
+    for seed in MODES_SEEDS:
+        heldout_table(w, (modes or {}).get(seed), MODES_ARMS, n,
+                      f"**Seed {seed}: keeping the modes** against the default before it (docs/method.md, \"Keeping the "
+                      "modes\"; the same columns):\n", CONSISTENCY_COLUMNS)
     grid_presets = [name for name in PRESETS if "grid10" in runs[name]]
     if grid_presets:
         w("## A coarser grid: 10 x 10\n")

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from conftest import small_scenario
-from liaison import estimate
+from liaison import estimate, ukf
 from liaison.estimate import FilterConfig, Mixture, split_weights
 from liaison.montecarlo import run_trial
 from liaison.scenario import Scenario, get_preset
@@ -101,9 +101,8 @@ def test_split_passes_keep_a_filter_consistent_through_an_ambiguous_pass():
     """vesta-j2, seed 1, trial 292: after a 28.6 km pass with 5.7 km of relative-position
     uncertainty the one-Gaussian filter takes the wrong side (second-half NEES/12 about 1e7);
     the split filter carries both sides until the next pass decides, and stays consistent."""
-    assert get_preset("vesta-j2").estimator.handover.split_passes is False  # tried, not the default
-    plain = run_trial(get_preset("vesta-j2"), 292, seed=1)
-    split = run_trial(_with("vesta-j2", split_passes=True), 292, seed=1)
+    plain = run_trial(_with("vesta-j2", split_passes=False, split_bank_passes=False, split_keep_modes=False), 292, seed=1)
+    split = run_trial(_with("vesta-j2", split_passes=True, split_bank_passes=False, split_keep_modes=False), 292, seed=1)
     half = plain.nees.size // 2
     assert np.mean(plain.nees[half:]) / 12 > 1e3
     assert np.mean(split.nees[half:]) / 12 < 3 and np.max(split.nees) / 12 < 50
@@ -116,8 +115,9 @@ def test_the_bank_hands_over_before_a_pass_it_cannot_take_as_one_gaussian():
     hand-over's batch fit lands in the wrong minimum (second-half NEES/12 about 7e5, with the
     split passes too); with ``split_bank_passes`` the bank hands over just before that pass,
     the augmented filter splits there, and the trial ends consistent."""
-    split = run_trial(_with("vesta-j2j3", split_passes=True), 116, seed=1)
-    early = run_trial(_with("vesta-j2j3", split_passes=True, split_bank_passes=True), 116, seed=1)
+    split = run_trial(_with("vesta-j2j3", split_passes=True, split_bank_passes=False, split_keep_modes=False), 116, seed=1)
+    early = run_trial(_with("vesta-j2j3", split_passes=True, split_bank_passes=True, split_keep_modes=False), 116,
+                      seed=1)
     half = split.nees.size // 2
     assert np.mean(split.nees[half:]) / 12 > 1e3
     assert early.handover_step < split.handover_step
@@ -137,10 +137,12 @@ def test_the_bank_s_look_ahead_uses_the_next_range():
 
 def test_split_passes_change_nothing_where_no_component_needs_a_split(monkeypatch):
     """With the threshold out of reach the option only measures each component's curvature:
-    the run equals the run without it, bit for bit."""
-    s = small_scenario(steps=30, count=20)
-    d = s.model_dump()
-    d["estimator"]["handover"]["split_passes"] = True
+    the run equals the run without it, bit for bit (and so does keeping the modes, which acts
+    only on a mixture)."""
+    d = small_scenario(steps=30, count=20).model_dump()
+    d["estimator"]["handover"].update(split_passes=False, split_bank_passes=False, split_keep_modes=False)
+    s = Scenario.model_validate(d)
+    d["estimator"]["handover"].update(split_passes=True, split_keep_modes=True)
     plain = run_trial(s, 0, seed=2)
     measured = []
     real = estimate._curvature_ratio
@@ -150,3 +152,89 @@ def test_split_passes_change_nothing_where_no_component_needs_a_split(monkeypatc
     assert plain.handover_step > 0 and len(measured) == s.steps - plain.handover_step
     for key, v in plain.to_arrays().items():
         assert np.array_equal(v, split.to_arrays()[key], equal_nan=v.dtype.kind == "f"), key
+
+
+def test_the_mode_keeping_weights_are_the_likelihood_without_its_volume_term():
+    """``_fit_loglik`` (``split_keep_modes``) is log N(e; 0, S) less its -0.5 log det S and
+    constant: two components whose innovations fit equally well keep equal weights, where
+    the Gaussian likelihood gives the one with the smaller predicted covariance more."""
+    rng = np.random.default_rng(3)
+    A = rng.normal(size=(5, 2, 2))
+    S = A @ A.transpose(0, 2, 1) + 0.1 * np.eye(2)
+    e = rng.normal(size=(5, 2))
+    full = ukf.gaussian_loglik(e, S)
+    assert np.allclose(estimate._fit_loglik(e, S) - full, 0.5 * np.linalg.slogdet(S)[1] + np.log(2 * np.pi),
+                       rtol=0, atol=1e-12)
+    S_pair = np.array([np.eye(2), 4.0 * np.eye(2)])
+    e_pair = np.array([[1.0, 0.0], [2.0, 0.0]])  # the same squared Mahalanobis distance, 1
+    fit = estimate._fit_loglik(e_pair, S_pair)
+    assert fit[0] == fit[1]
+    gauss = ukf.gaussian_loglik(e_pair, S_pair)
+    assert gauss[0] - gauss[1] == pytest.approx(np.log(4.0))  # the sharper one gains a factor 4
+
+
+def test_keeping_the_modes_keeps_the_truth_s_side_until_a_pass_decides():
+    """vesta-j2, seed 2, trial 138: with the Gaussian likelihood the mixture's weight drifts,
+    over the far measurements after the step-28 pass, to the mirror-side components with the
+    smaller predicted covariance, and the truth's side is gone before the next pass (second-half
+    NEES/12 about 6e3); with ``split_keep_modes`` it is kept and the trial ends consistent."""
+    drifted = run_trial(_with("vesta-j2", split_passes=True, split_bank_passes=True, split_keep_modes=False),
+                        138, seed=2)
+    kept = run_trial(_with("vesta-j2", split_passes=True, split_bank_passes=True, split_keep_modes=True),
+                     138, seed=2)
+    half = kept.nees.size // 2
+    assert np.mean(drifted.nees[half:]) / 12 > 1e3
+    assert np.mean(kept.nees[half:]) / 12 < 3 and np.max(kept.nees) / 12 < 10
+    assert abs(kept.stages_json()["handover"]["crlb_z"][0]) < 5 and abs(kept.crlb_z[0]) < 5
+
+
+def test_a_mixture_of_several_components_is_not_re_started_from_a_fit(monkeypatch):
+    """vesta-j2j3, seed 1, trial 116: with the split passes and the bank's hand-over the pass
+    check tests the mixture's moments even while it holds both sides of a pass. With
+    ``split_keep_modes`` the check runs only while the filter is one component (here, after the
+    hand-over it never is again: the modes are kept to the end), and the trial ends consistent."""
+    real = estimate._pass_check
+
+    def sizes_checked(keep: bool):
+        checked = []
+        monkeypatch.setattr(estimate, "_pass_check", lambda res, k, handed, *a: checked.append(
+            len(Mixture.of(handed).components)) or real(res, k, handed, *a))
+        trial = run_trial(_with("vesta-j2j3", split_passes=True, split_bank_passes=True, split_keep_modes=keep),
+                          116, seed=1)
+        return checked, trial
+
+    checked_any, _ = sizes_checked(False)
+    checked_kept, kept = sizes_checked(True)
+    assert max(checked_any) > 1 and all(n == 1 for n in checked_kept)
+    half = kept.nees.size // 2
+    assert np.mean(kept.nees[half:]) / 12 < 3 and np.all(np.abs(kept.crlb_z) < 5)
+
+
+def test_a_hand_over_before_a_pass_that_diverges_at_once_gives_the_pass_back_to_the_bank():
+    """The service tests' short vesta-j2 run (10 steps, 12 grid values), seed 2, trial 1: the
+    bank would hand over before a pass at step 1, with J still spread over the whole grid
+    (sigma_J about 200 % of J), and that Gaussian over J makes the augmented filter's state
+    non-finite at step 2. The bank takes step 2 instead, from its own state, and the trial
+    then runs exactly as it does without the early hand-over."""
+    d = small_scenario(steps=10, count=12).model_dump()
+    d["estimator"]["handover"].update(split_passes=True, split_bank_passes=False, split_keep_modes=True)
+    without = run_trial(Scenario.model_validate(d), 1, seed=2)
+    d["estimator"]["handover"]["split_bank_passes"] = True
+    early = run_trial(Scenario.model_validate(d), 1, seed=2)
+    assert early.stages_json()["bank"]["lookahead_reverted"] == 1
+    assert early.handover_step == without.handover_step > 1
+    for key in ("nees", "x_est", "P_diag", "J_est", "sigma_J", "nis", "J_final"):
+        assert np.array_equal(getattr(early, key), getattr(without, key), equal_nan=True), key
+
+
+def test_a_child_with_a_non_finite_prediction_is_dropped():
+    """The load test's short vesta-j2 run (10 steps, 12 grid values), seed 1017, trial 1: the
+    bank hands over before a pass at step 2 and the pass splits the filter into 19 children;
+    one of them keeps a finite state but predicts a non-finite measurement. It is dropped, as
+    a child that leaves the bound orbits is, so the mixture's NIS stays finite (a NaN NIS
+    made the service's aggregation refuse the job)."""
+    d = small_scenario(steps=10, count=12).model_dump()
+    d["estimator"]["handover"].update(split_passes=True, split_bank_passes=True, split_keep_modes=True)
+    trial = run_trial(Scenario.model_validate(d), 1, seed=1017)
+    assert trial.handover_step == 2 and trial.repairs > 0
+    assert np.all(np.isfinite(trial.nis)) and np.all(np.isfinite(trial.nees))
