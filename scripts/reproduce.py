@@ -595,8 +595,8 @@ def readme_block(runs, args) -> str:
     L.append("")
     L.append("The onboard filter's consistency target (ANEES/12 over the `crlb5` trials in [0.85, 1.15], at most 1 % "
              f"`crlb5` failures) is met on {', '.join(f'`{m}`' for m in met) or 'no preset'}"
-             + (f" and not on {', '.join(f'`{m}`' for m in missed)}" if missed else "")
-             + "; `docs/reproduction.md` shows where the rest comes from.")
+             + (f" and not on {', '.join(f'`{m}`' for m in missed)}; `docs/reproduction.md` shows where the rest "
+                "comes from." if missed else "; `docs/reproduction.md` has it on the other seeds."))
     L.append("")
     return "\n".join(L) + "\n"
 
@@ -1157,7 +1157,8 @@ def render(runs, calibration, args, figs, rotating=None, heldout=None, heldout3=
     if modes:
         w(f"The same target on every seed, for keeping the modes (`{MODES_CANDIDATE}`) and the default before it "
           f"(`{WARM_REFERENCE}`) (trials 0..{n - 1}; from the pipeline arms, their onboard answer being the hand-over "
-          f"stage's J with the same NEES; seed {args.seed} is this report's, the others held-out seeds). "
+          f"stage's J with the same NEES; seed {args.seed} is this report's, the others held-out seeds; keeping the modes "
+          f"ran on seeds {args.seed}, {MODES_SEEDS[1]} and {MODES_SEEDS[0]}, the default before it on every seed). "
           "\"Divergent\" counts the crlb5 trials whose second-half mean NEES/12 exceeds 10: each such trial moves the "
           "mean by a thirtieth of its value or more.\n")
         w("| seed | preset | arm | ANEES/12, crlb5 trials | crlb5 failures | divergent crlb5 trials | target met |")
