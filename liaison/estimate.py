@@ -585,9 +585,10 @@ def _pass_check(res: EstimateResult, k, handed, a_c, P_c, replay, config: Filter
     ``PASS_CHECK_ALPHA`` (12 + nJ dof) from the fit's in the filter's own covariance, the
     filter is re-started from the fit. ``res.resets`` keeps those steps. With
     ``handover.pass_check_warm_start`` the fit is also started from the last accepted fit's
-    (x0, J) (:func:`_warm_starts`). With ``handover.split_keep_modes`` a mixture of several
-    components is not checked: the check re-starts a one-Gaussian filter that lost its mode, a
-    mixture carries its modes, and the fit is one minimum, which can be the wrong one.
+    (x0, J) (:func:`_warm_starts`). With ``handover.split_keep_modes``, :func:`_mixture_step`
+    does not call it on a mixture of several components: the check re-starts a one-Gaussian
+    filter that lost its mode, a mixture carries its modes, and the fit is one minimum, which
+    can be the wrong one.
 
     a_c, P_c : the filter's Cartesian moments at step k. Returns (handed, a_c, P_c), replaced or not."""
     filter_x = np.concatenate([res.x[:k], a_c[None, :12]])
