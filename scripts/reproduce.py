@@ -287,7 +287,6 @@ WARM_HELDOUT_SEED = 3
 WARM_REFERENCE = "batch1p+check+smoother-test"
 WARM_CANDIDATES = ("batch1p+check+warm+smoother-test", "batch1p+check+warm+bank+smoother-test")
 WARM_ARMS = (WARM_REFERENCE, *WARM_CANDIDATES)
-DEFAULT_ONLY_SEEDS = (4, 5)  # seeds on which only the default before keeping the modes ran (WARM_REFERENCE; on 5, the first split version too)
 # The split passes (and the bank's hand-over before a pass): designed from single trials of seeds 1-5,
 # so decided on seed 6, which no arm had run on (the rule in docs/method.md, "Split passes").
 SPLIT_HELDOUT_SEED = 6
@@ -300,7 +299,8 @@ SPLIT_ARMS = (WARM_REFERENCE, *SPLIT_CANDIDATES)
 MODES_SEEDS = (7, 6)
 MODES_CANDIDATE = "batch1p+check+split+bank+modes+smoother-test"
 MODES_ARMS = (WARM_REFERENCE, MODES_CANDIDATE)
-CONSISTENCY_SEEDS = (2, 3, 4, 5, 6, 7)  # the other seeds of the table "Consistency" (what is cached of MODES_ARMS)
+CONSISTENCY_SEEDS = (2, 3, 4, 5, 6, 7)  # the other seeds of the table "Consistency" (on 4 and 5 only the default before
+# keeping the modes ran, and on 5 the first split version too)
 WARM_LABELS = {
     WARM_CANDIDATES[0]: "**The pass check's warm start** (`estimator.handover.pass_check_warm_start`: the check's fit "
                         "is also started from the last accepted fit's (x0, J), and the start of lower chi-square wins)",
@@ -545,9 +545,7 @@ def main(argv=None) -> int:
     write_figures({name: runs[name][ONBOARD_ARM]["results"] for name in PRESETS}, fig_dir)
     other_seeds = {args.heldout_seed: heldout, WARM_HELDOUT_SEED: heldout3,
                    SPLIT_HELDOUT_SEED: {name: cached_arms(name, args.trials, SPLIT_HELDOUT_SEED, args.workers, cache,
-                                                          only=SPLIT_ARMS) for name in PRESETS},
-                   **{seed: {name: cached_arms(name, args.trials, seed, args.workers, cache, only=(WARM_REFERENCE,))
-                             for name in PRESETS} for seed in DEFAULT_ONLY_SEEDS}}
+                                                          only=SPLIT_ARMS) for name in PRESETS}}
     split2 = {name: cached_arms(name, args.trials, SPLIT_CONFIRM_SEED, args.workers, cache, only=SPLIT_ARMS)
               for name in PRESETS}
     modes = {seed: {name: cached_arms(name, args.trials, seed, args.workers, cache,
