@@ -19,7 +19,8 @@ from sqlalchemy import Column, ForeignKey, Index, Integer, Text, UniqueConstrain
 from sqlmodel import Field, SQLModel
 
 from app.lifecycle import Kind, Status
-from liaison.scenario import PRESET_NAMES, Scenario, WholeNumber
+from liaison.presets import PRESET_NAMES
+from liaison.scenario import Scenario, WholeNumber
 
 
 PresetName = Literal[PRESET_NAMES]  # type: ignore[valid-type]

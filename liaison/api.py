@@ -19,7 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from liaison.scenario import PRESET_NAMES, Scenario, get_preset
+from liaison.presets import PRESET_NAMES, get_preset
+from liaison.scenario import Scenario
 
 __all__ = ["preset", "presets", "run", "fit", "bound", "open_results", "read_measurements", "Campaign", "Fit"]
 

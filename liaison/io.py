@@ -13,7 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from liaison.scenario import PRESET_NAMES, Scenario, get_preset
+from liaison.presets import PRESET_NAMES, get_preset
+from liaison.scenario import Scenario
 
 MEASUREMENT_COLUMNS = ("t", "range", "range_rate")
 

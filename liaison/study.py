@@ -35,9 +35,10 @@ import numpy as np
 import xarray as xr
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from liaison.scenario import (DEFAULT_BUDGET_MEMORY_BYTES, DEFAULT_BUDGET_STORED_BYTES, DEFAULT_BUDGET_WORK,
-                              PRESET_NAMES, BudgetError, Scenario, ScenarioError, WholeNumber, check_resources,
-                              describe_error, estimated_resources, get_preset)
+from liaison.budgets import DEFAULT_BUDGET_MEMORY_BYTES, DEFAULT_BUDGET_STORED_BYTES, DEFAULT_BUDGET_WORK, BudgetError, check_resources, estimated_resources
+from liaison.errors import ScenarioError, describe_error
+from liaison.presets import PRESET_NAMES, get_preset
+from liaison.scenario import Scenario, WholeNumber
 
 MAX_AXES = 4
 MAX_AXIS_VALUES = 1000

@@ -23,7 +23,8 @@ from liaison.metrics import aggregate
 from liaison.misspecified import pseudo_true
 from liaison.protocol import NIS_FALSE_ALARM
 from liaison.montecarlo import _trial_job
-from liaison.scenario import Scenario, get_preset
+from liaison.presets import get_preset
+from liaison.scenario import Scenario
 from report_helpers import pct, pool_map, rate, scenario_changes  # (scripts/, beside this file)
 
 MISMATCH_SCALE = 0.01  # the second mismatch arm: C22 and S22 times this

@@ -7,7 +7,8 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import pytest  # noqa: E402
 
-from liaison.scenario import Scenario, get_preset  # noqa: E402
+from liaison.presets import get_preset  # noqa: E402
+from liaison.scenario import Scenario
 
 
 def small_scenario(preset: str = "vesta-j2", steps: int = 20, count: int = 20, trials: int = 3, **update) -> Scenario:

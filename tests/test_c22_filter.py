@@ -11,7 +11,8 @@ from liaison import _kernels, augmented, ukf
 from liaison.dynamics import process_noise, propagate
 from liaison.estimate import FilterConfig, estimate, rotating_bank_step, rotating_bank_step_numpy
 from liaison.montecarlo import run_trial
-from liaison.scenario import Scenario, get_preset, paper_method
+from liaison.presets import get_preset, paper_method
+from liaison.scenario import Scenario
 from liaison.simulate import simulate, trial_rng
 
 

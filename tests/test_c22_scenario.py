@@ -10,7 +10,9 @@ from pathlib import Path
 import pytest
 from pydantic import ValidationError
 
-from liaison.scenario import PRESET_NAMES, Scenario, format_validation_error, get_preset
+from liaison.errors import format_validation_error
+from liaison.presets import PRESET_NAMES, get_preset
+from liaison.scenario import Scenario
 
 LIAISON = str(Path(sys.executable).parent / "liaison")
 

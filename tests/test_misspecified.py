@@ -10,7 +10,8 @@ from liaison.crlb import _propagate_steps, initial_states, trial_bound
 from liaison.estimate import FilterConfig
 from liaison.measurements import range_rangerate
 from liaison.misspecified import pseudo_true
-from liaison.scenario import Scenario, get_preset
+from liaison.presets import get_preset
+from liaison.scenario import Scenario
 from liaison.simulate import initial_covariance
 from liaison.smoother import smooth
 

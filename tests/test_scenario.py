@@ -7,8 +7,10 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from liaison.scenario import (PRESET_NAMES, paper_method, BudgetError, GridSpec, Scenario, check_budget,
-                              format_validation_error, get_preset)
+from liaison.budgets import BudgetError, check_budget
+from liaison.errors import format_validation_error
+from liaison.presets import PRESET_NAMES, paper_method, get_preset
+from liaison.scenario import GridSpec, Scenario
 
 
 def _errors(payload) -> str:

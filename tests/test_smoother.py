@@ -12,7 +12,8 @@ from conftest import small_scenario
 from liaison.dynamics import acceleration
 from liaison.estimate import FilterConfig, estimate
 from liaison.measurements import range_rangerate
-from liaison.scenario import Scenario, get_preset
+from liaison.presets import get_preset
+from liaison.scenario import Scenario
 from liaison.simulate import initial_true_state, simulate, trial_rng
 from liaison.smoother import back_propagate, chi2_limit, continuation_arcs, fit_pass, smooth
 from liaison.variational import gravity, measurement_jacobian, trajectory_sensitivities

@@ -8,7 +8,8 @@ from conftest import small_scenario
 from liaison import estimate, ukf
 from liaison.estimate import FilterConfig, Mixture, split_weights
 from liaison.montecarlo import run_trial
-from liaison.scenario import Scenario, get_preset
+from liaison.presets import get_preset
+from liaison.scenario import Scenario
 
 
 @pytest.mark.parametrize("ratio", [10.5, 40.0, 250.0, 1e4])

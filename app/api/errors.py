@@ -18,7 +18,8 @@ from pydantic import ValidationError
 from sqlalchemy.exc import OperationalError
 
 from app import views
-from liaison.scenario import Scenario, ScenarioError, describe_error
+from liaison.errors import ScenarioError, describe_error
+from liaison.scenario import Scenario
 
 SOURCES = ("body", "query", "path", "header", "cookie")
 

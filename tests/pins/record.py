@@ -30,7 +30,8 @@ sys.path.insert(0, str(HERE.parent.parent))
 import numpy as np  # noqa: E402
 
 from liaison.montecarlo import run_trial  # noqa: E402
-from liaison.scenario import Scenario, get_preset, paper_method, previous_default  # noqa: E402
+from liaison.presets import get_preset, paper_method, previous_default  # noqa: E402
+from liaison.scenario import Scenario
 
 
 def edited(base: Scenario, **changes) -> Scenario:

@@ -20,7 +20,9 @@ from app.lifecycle import Status
 from app.scenario_store import upsert_scenario
 from app.models import Job, JobCreate, JobPublic, JobsPublic, ScenarioRecord, TrialPublic
 from app.views import ID_MAX, get_or_404
-from liaison.scenario import BudgetError, Scenario, check_resources, get_preset
+from liaison.budgets import BudgetError, check_resources
+from liaison.presets import get_preset
+from liaison.scenario import Scenario
 
 router = APIRouter(prefix="/api/jobs", tags=["jobs"])
 NOT_SUCCEEDED = {409: {"description": "job has not succeeded"}}
