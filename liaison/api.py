@@ -6,7 +6,7 @@
 >>> ds = c.to_xarray()                                 # dims trial, step, state, coefficient
 >>> c.to_netcdf("vesta.nc"); liaison.open_results("vesta.nc")
 
-Names here never shadow a submodule of ``liaison`` (``liaison.estimate`` and
+Names here never shadow a submodule of ``liaison`` (``liaison.estimator`` and
 ``liaison.crlb`` are modules; the functions are :func:`fit` and :func:`bound`).
 Units: km, s, km/s throughout.
 """
@@ -125,12 +125,12 @@ def read_measurements(path) -> tuple[np.ndarray, np.ndarray]:
 
 @dataclass
 class Fit:
-    """The filter bank run on one series: the :class:`liaison.estimate.EstimateResult`
+    """The filter bank run on one series: the :class:`liaison.estimator.EstimateResult`
     and views of it. ``sigma_J`` is 1 sigma: the weighted spread of the bank's hypotheses, or
     the augmented filter's standard deviation after a hand-over (``result.handover_step``)."""
 
     scenario: Scenario
-    result: object  # liaison.estimate.EstimateResult
+    result: object  # liaison.estimator.EstimateResult
 
     @property
     def J_names(self) -> list[str]:
@@ -191,7 +191,7 @@ def fit(scenario_or_name, t, z, x0=None, P0=None, t0: float = 0.0) -> Fit:
         need fixed true anomalies);  P0 : (12, 12) its covariance (default: the scenario's)
     t0 : s, epoch of ``x0``
     """
-    from liaison.estimate import FilterConfig, estimate
+    from liaison.estimator import FilterConfig, estimate
     from liaison.simulate import initial_covariance, initial_true_state
 
     scenario = _scenario(scenario_or_name)

@@ -1,30 +1,18 @@
-"""The hand-over stage: one UKF on the augmented state [x (12), J (nJ)].
+"""The augmented-state UKF's math: one filter on [x (12), J (nJ)].
 
-Once the MMAE bank has localised the coefficients (:func:`handover_due`), the bank is
-replaced by a single unscented filter whose state carries J as constant parameters
-(docs/method.md, "Hand-over"). It moves J continuously instead of on a grid, carries
-the state-J cross-covariance the bank cannot represent, and costs one filter instead
-of N.
+Once the MMAE bank has localised the coefficients, the bank is replaced by a single
+unscented filter whose state carries J as constant parameters (docs/method.md,
+"Hand-over"). It moves J continuously instead of on a grid, carries the state-J
+cross-covariance the bank cannot represent, and costs one filter instead of N. When and
+how it starts (from the bank's weights, or from a batch fit) is the hand-over stage's,
+:mod:`liaison.estimator.handover`; how it runs a pass, :mod:`liaison.estimator.augmented`.
+This module is its numerical core: sigma-point propagation (Cartesian or equinoctial
+elements, :mod:`liaison.elements`), the iterated and tempered updates, and the moment
+transforms between the two coordinates.
 
-Initialisation from the bank (:func:`initial_augmented`): the MMSE state and the
-weighted covariance of J, with the cross-covariance from the bank's x(J) relation
-``x ~ x_mmse + (J - J_mmse) G`` (:func:`liaison.mmae.conditional_states` fits G):
-
-    P_JJ = C_J (floored, see below),   P_xJ = G^T P_JJ,
-    P_xx = P_within + R_res + G^T P_JJ G,
-
-where P_within is the weighted mean of the bank's covariances and R_res the weighted
-spread of the residuals ``dx - G dJ``. The block matrix is positive definite by
-construction. The spread of J is floored at the grid's local spacing at the winning
-node (the bank cannot resolve J below its spacing, and its weighted spread goes to 0
-when the weights collapse), then multiplied by ``inflation``.
-
-Coefficients that are not on the grid (``estimator.estimate``, e.g. C22 and S22) join
-the state after the grid's with their prior mean and sigma, uncorrelated
-(:func:`with_off_grid_priors`; the estimator then restarts the filter from t0, see
-:func:`liaison.estimate._replay_from_t0`). Every sigma point carries its own J2, J3,
-C22, S22 through the propagation (:func:`field_columns`), in the field that turns with
-the body (``AugmentedConfig.omega``, ``W0``) from each step's start time ``t``.
+Every sigma point carries its own J2, J3, C22, S22 through the propagation
+(:func:`field_columns`), in the field that turns with the body (``AugmentedConfig.omega``,
+``W0``) from each step's start time ``t``.
 
 Units: km, km/s, s; J dimensionless. Shapes: ``L = 12 + nJ``.
 """
@@ -35,9 +23,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from liaison import elements, mmae, ukf
+from liaison import elements, ukf
 from liaison.dynamics import propagate_components
-from liaison.measurements import range_rangerate
+from liaison.measurements import close_approach, range_rangerate
 from liaison.scenario import COEFFICIENTS, TRUTH_COEFFICIENTS
 
 
@@ -74,54 +62,6 @@ def field_columns(chi: np.ndarray, config: AugmentedConfig) -> tuple[np.ndarray,
     cols = {name: chi[..., ukf.L_STATE + c] for c, name in enumerate(config.names)}
     return tuple(cols.get(n, np.full(shape, config.fixed.get(n, 0.0))) for n in TRUTH_COEFFICIENTS)
 
-
-def with_off_grid_priors(a, P, mean, sigma):
-    """The hand-over state extended by coefficients that were not on the grid.
-
-    a : (12 + nG,);  P : (12 + nG, 12 + nG);  mean, sigma : (nE,) their priors.
-    Returns a (12 + nG + nE,) and P with the new block diag(sigma^2), uncorrelated.
-    """
-    mean, sigma = np.asarray(mean, float), np.asarray(sigma, float)
-    if mean.size == 0:
-        return a, P
-    n = a.size
-    out = np.zeros((n + mean.size, n + mean.size))
-    out[:n, :n] = P
-    out[n:, n:] = np.diag(sigma ** 2)
-    return np.concatenate([a, mean]), out
-
-
-def considered_prior(H, R_inv, P0, P_grid, P_off):
-    """The prior of [grid coefficients, off-grid ones] for a filter restarted at t0, when the
-    grid's came from a bank that held the off-grid ones at their prior mean.
-
-    Such a bank is a consider filter: its grid estimate absorbs the off-grid coefficients'
-    error, to first order J_hat - J = B (C - C_mean) + noise, with B the batch least-squares
-    map of the same data (Schmidt's consider analysis; Tapley, Schutz & Born, "Statistical
-    Orbit Determination", sec. 6.3): over theta = [x0, J] with the P0 prior on x0,
-    B = F^-1 H_theta^T W H_C, F = H_theta^T W H_theta + blkdiag(P0^-1, 0). So the joint
-    prior is [[P_grid + B_J P_off B_J^T, -B_J P_off], [-P_off B_J^T, P_off]]: the grid's
-    variance grows by what the off-grid uncertainty can shift it, and the two are
-    correlated along the direction the data cannot separate. It is positive definite
-    whenever P_grid and P_off are.
-
-    H : (k, 2, 12 + nG + nE) sensitivities of the first k measurements to [x0, J_grid, J_off]
-    R_inv : (2,) inverse measurement variances;  P0 : (12, 12);  P_grid : (nG, nG) the bank's
-    (inflated) covariance;  P_off : (nE, nE) the off-grid priors'
-
-    Returns (nG + nE, nG + nE).
-    """
-    nG = P_grid.shape[0]
-    n_theta = 12 + nG
-    Ht, Hc = H[..., :n_theta], H[..., n_theta:]
-    F = np.einsum("kai,a,kaj->ij", Ht, R_inv, Ht)
-    F[:12, :12] += np.linalg.inv(P0)
-    cross = np.einsum("kai,a,kaj->ij", Ht, R_inv, Hc)
-    B = np.linalg.lstsq(F, cross, rcond=None)[0][12:]  # (nG, nE): the grid rows
-    top = P_grid + B @ P_off @ B.T
-    side = -B @ P_off
-    out = np.block([[top, side], [side.T, P_off]])
-    return 0.5 * (out + out.T)
 
 
 def propagate_points(chi: np.ndarray, dt: float, mu: float, radius: float, config: AugmentedConfig,
@@ -345,7 +285,7 @@ def augmented_step(a, P, dt, mu, radius, Q, Rm, z, config: AugmentedConfig, subs
     ----------
     a : (12 + nJ,) state;  P : (12 + nJ, 12 + nJ);  Q : (12, 12) process noise over dt
     Rm : (2, 2);  z : (2,) km, km/s;  gate : sigmas (0 = never), see
-    :func:`liaison.estimate.close_approach`
+    :func:`liaison.measurements.close_approach`
     parts : >1 applies the measurement as that many tempered updates (:func:`progressive_update`)
     coordinates : "cartesian", or "elements": ``a`` and ``P`` hold each spacecraft's
       equinoctial elements instead of its position and velocity (:mod:`liaison.elements`);
@@ -358,8 +298,6 @@ def augmented_step(a, P, dt, mu, radius, Q, Rm, z, config: AugmentedConfig, subs
     a_post, P_post, prediction (:class:`liaison.ukf.Prediction`), update
     (:class:`liaison.ukf.Update`), gated (bool), repairs (int)
     """
-    from liaison.estimate import close_approach
-
     L = a.size
     if coordinates == "elements":  # Q is Cartesian at the predicted state: mapped there, after the flow
         pred = ukf.predict(a[None], P[None], lambda chi: propagate_element_points(chi, dt, mu, radius, config, substeps, t),
@@ -397,50 +335,3 @@ def augmented_step(a, P, dt, mu, radius, Q, Rm, z, config: AugmentedConfig, subs
     if gated:
         return pred.x[0], pred.P[0], pred, post, True, pred.repairs
     return post.x[0], 0.5 * (post.P[0] + post.P[0].T), pred, post, False, pred.repairs
-
-
-def initial_augmented(w, x_bank, P_bank, J_bank, grid: mmae.Grid, inflation: float = 1.0):
-    """Augmented mean and covariance from the bank (module docstring).
-
-    Parameters
-    ----------
-    w : (N,) weights;  x_bank : (N, 12);  P_bank : (N, 12, 12);  J_bank : (N, nJ)
-    grid : the bank's grid (for the local-spacing floor);  inflation : factor on sigma_J
-
-    Returns
-    -------
-    a : (12 + nJ,), P : (12 + nJ, 12 + nJ), sigma_J : (nJ,) the floored spread used
-    """
-    x_m, J_m = w @ x_bank, w @ J_bank
-    dJ = J_bank - J_m
-    C_J = np.einsum("n,ni,nj->ij", w, dJ, dJ)
-    sigma = np.sqrt(np.clip(np.diag(C_J), 0.0, None))
-    best = np.unravel_index(int(np.argmax(w)), tuple(ax.size for ax in grid.axes))
-    floor = np.array([mmae.local_spacing(ax, best[c]) for c, ax in enumerate(grid.axes)])
-    target = inflation * np.maximum(sigma, floor)
-    scale = np.where(sigma > 0, target / np.where(sigma > 0, sigma, 1.0), 0.0)
-    C_J = C_J * np.outer(scale, scale) + np.diag(np.where(sigma > 0, 0.0, target ** 2))
-    _, G = mmae.conditional_states(x_bank, J_bank, J_bank, x_m, J_m)  # (nJ, 12)
-    resid = (x_bank - x_m) - dJ @ G
-    P_xx = np.einsum("n,nij->ij", w, P_bank) + np.einsum("n,ni,nj->ij", w, resid, resid) + G.T @ C_J @ G
-    P_xJ = G.T @ C_J
-    P = np.block([[P_xx, P_xJ], [P_xJ.T, C_J]])
-    return np.concatenate([x_m, J_m]), 0.5 * (P + P.T), target
-
-
-def handover_due(rule, grid: mmae.Grid, w, J_mmse, sigma_J, n_refinements: int) -> bool:
-    """Whether the bank has localised J enough to hand over (never uses the truth).
-
-    ``rule`` is a :class:`liaison.scenario.HandoverSpec`: after at least
-    ``min_refinements`` refinements, hand over when every coefficient's in-flight
-    sigma_J (the bank's weighted spread, floored at the grid's local spacing at the
-    winning node) is at most ``sigma_rel`` of |J_mmse|.
-    """
-    if n_refinements < rule.min_refinements:
-        return False
-    best = np.unravel_index(int(np.argmax(w)), tuple(ax.size for ax in grid.axes))
-    for c, ax in enumerate(grid.axes):
-        in_flight = max(float(sigma_J[c]), mmae.local_spacing(ax, best[c]))
-        if not in_flight <= rule.sigma_rel * abs(float(J_mmse[c])):
-            return False
-    return True

@@ -17,7 +17,7 @@ import numpy as np
 from liaison import ekf, ukf
 from liaison.dynamics import (acceleration, inertial_acceleration, process_noise, propagate, propagate_components,
                                propagate_rk4)
-from liaison.estimate import FilterConfig
+from liaison.estimator import FilterConfig
 from liaison.measurements import range_rangerate
 from liaison.montecarlo import run_trial
 from liaison.layout import N_POINTS

@@ -17,7 +17,7 @@ import numpy as np
 from scipy.stats import chi2
 
 from liaison import protocol
-from liaison.estimate import FilterConfig, estimate
+from liaison.estimator import FilterConfig, estimate
 from liaison.montecarlo import fused_nees
 from liaison.scenario import Scenario
 from liaison.simulate import simulate, trial_rng

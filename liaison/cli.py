@@ -418,7 +418,7 @@ def _estimate_text(r: dict) -> str:
 
 
 def cmd_estimate(args) -> int:
-    from liaison.estimate import FilterConfig, estimate
+    from liaison.estimator import FilterConfig, estimate
 
     scenario = load_scenario(args.scenario)
     _check_writable(args.out)

@@ -34,7 +34,7 @@ import numpy as np
 from liaison import ukf, variational
 from liaison.augmented import AugmentedConfig, coefficient_columns
 from liaison.layout import L_STATE
-from liaison.measurements import range_rangerate
+from liaison.measurements import close_approach, range_rangerate
 from liaison.variational import measurement_jacobian
 
 
@@ -136,8 +136,6 @@ def augmented_step(a, P, dt, mu, radius, Q, Rm, z, config: AugmentedConfig, subs
     a_post, P_post, prediction (:class:`liaison.ukf.Prediction` with no sigma points),
     update (:class:`liaison.ukf.Update`), gated (bool), repairs (0)
     """
-    from liaison.estimate import close_approach
-
     a = np.asarray(a, float)
     L = a.size
     Qa = np.zeros((L, L))

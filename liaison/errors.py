@@ -10,7 +10,7 @@ from __future__ import annotations
 from pydantic import ValidationError
 from pydantic_core import InitErrorDetails, PydanticCustomError
 
-__all__ = ["ScenarioError", "located", "describe_error", "format_validation_error"]
+__all__ = ["ScenarioError", "located", "describe_error", "format_validation_error", "Cancelled", "DivergenceError"]
 
 class ScenarioError(ValueError):
     """A scenario (or a job made of it) refused, with the field at fault as data.
@@ -46,3 +46,12 @@ def format_validation_error(exc) -> str:
         field, msg = describe_error(err["loc"], err["msg"])
         lines.append(f"{field or 'scenario'}: {msg}")
     return "\n".join(lines)
+
+
+class Cancelled(Exception):
+    """Raised when ``should_stop()`` asks a running simulation or estimate to stop."""
+
+
+class DivergenceError(FloatingPointError):
+    """The estimator produced no finite value: every hypothesis of the bank, or the augmented
+    filter (every component of it), went non-finite."""

@@ -27,3 +27,21 @@ def range_rangerate(x) -> np.ndarray:
 def measurement_noise(sigma_rho2: float, sigma_rhodot2: float) -> np.ndarray:
     """R = diag(sigma_rho^2, sigma_rhodot^2), in km^2 and km^2/s^2. Shape (2, 2)."""
     return np.diag([sigma_rho2, sigma_rhodot2])
+
+def close_approach(x, P, w, gate: float) -> bool:
+    """True when the predicted range is within ``gate`` relative-position sigmas of zero.
+
+    Near a close approach the range is far from linear over the uncertainty (its
+    gradient, the line of sight, is itself uncertain), and an unscented update with
+    alpha = 0.01 (sigma points at +-0.035 sigma) collapses P while the error stays: a
+    trial measured here went from NEES 29 to 10845 in one such step (range 1.2 km,
+    relative sigma 4.6 km). The step is skipped when the prior-weighted majority of the
+    hypotheses has rho_hat < gate * sqrt(trace(P_rel)) (the trace bounds the largest
+    eigenvalue, so the test is conservative and needs no eigen-decomposition).
+
+    x : (N, 12) predicted states;  P : (N, 12, 12);  w : (N,) prior weights;  gate : sigmas
+    """
+    P_rel = P[:, 0:3, 0:3] + P[:, 6:9, 6:9] - P[:, 0:3, 6:9] - P[:, 6:9, 0:3]
+    rho = np.linalg.norm(x[:, 0:3] - x[:, 6:9], axis=1)
+    sigma = np.sqrt(np.clip(np.trace(P_rel, axis1=1, axis2=2), 0.0, None))
+    return bool(w @ (rho < gate * sigma) > 0.5)

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from liaison.crlb import _propagate_steps, initial_states
-from liaison.estimate import FilterConfig
+from liaison.estimator import FilterConfig
 from liaison.measurements import range_rangerate
 from liaison.simulate import initial_covariance
 from liaison.smoother import smooth
@@ -48,7 +48,7 @@ class PseudoTrue:
 def pseudo_true(scenario, nu0_deg) -> PseudoTrue:
     """The pseudo-true coefficients and the sandwich sigma along one trial's true trajectory.
 
-    The filter's model (:class:`liaison.estimate.FilterConfig`: its estimated set, fixed
+    The filter's model (:class:`liaison.estimator.FilterConfig`: its estimated set, fixed
     coefficients, rotation and priors) is fitted by the batch smoother to the noise-free
     measurements of the true trajectory (the truth's field, :meth:`Scenario.true_field`),
     from the true initial state and coefficients, with the trials' P0 prior centred on the

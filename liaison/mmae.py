@@ -167,3 +167,11 @@ def conditional_states(x_old, J_old, J_new, x_mmse, J_mmse, min_points: int | No
         if rank == nJ + 1:
             G = coef[1:] / scale[:, None]
     return x_mmse + (J_new - J_mmse) @ G, G
+
+
+def fused_innovation(w_prior, z_pred, S, z):
+    """NIS and innovation (2,) of the predicted measurement of a bank or mixture (its moments,
+    prior weights): w_prior (N,), z_pred (N, 2), S (N, 2, 2), z (2,)."""
+    z_hat, S = mixture_moments(w_prior, z_pred, S)
+    e = z - z_hat
+    return float(e @ np.linalg.solve(S, e)), e

@@ -15,11 +15,11 @@ import numpy as np
 
 from liaison import protocol
 from liaison.crlb import trial_bound
-from liaison.estimate import Cancelled, FilterConfig, estimate
+from liaison.estimator import Cancelled, FilterConfig, estimate
 from liaison.scenario import Scenario
 from liaison.simulate import simulate, trial_rng
 
-__all__ = ["Cancelled", "TrialResult", "MonteCarloResult", "run_trial", "run_monte_carlo", "judge_trial"]
+__all__ = ["Cancelled", "TrialResult", "MonteCarloResult", "run_trial", "run_trials", "run_monte_carlo", "judge_trial"]
 
 
 _UNJUDGED = protocol.Verdict(False, "not judged (stored before the evaluation protocol)")
@@ -30,7 +30,7 @@ OPTIONAL_ARRAYS = ("P", "innovation")  # absent from trial files written by olde
 
 # The stages' own tests, kept in the results: the smoother's chi-square test (its fit's cost,
 # the limit, whether it passed, the starts tried) and the bank's hand-over with restart "t0"
-# (the restarted state's distance from the bank's, liaison.estimate._restart_distance).
+# (the restarted state's distance from the bank's, liaison.estimator.handover.restart_distance).
 STAGE_TEST_KEYS = ("chi2", "chi2_limit", "accepted", "starts", "restart_distance", "batch_chi2", "batch_accepted",
                    "resets", "diverged", "lookahead_reverted")
 
@@ -234,6 +234,32 @@ def _trial_job(args):
     return run_trial(Scenario.model_validate(scenario_json), index, seed)
 
 
+def run_trials(scenario: Scenario, indices, seed: int | None = None, workers: int = 1, on_trial=None) -> list:
+    """The trials ``indices`` (ints >= 0) of ``scenario`` on campaign ``seed`` (default
+    ``scenario.seed``), in ``workers`` processes: a list of :class:`TrialResult` in the order of
+    ``indices``. Each trial's numbers depend on (seed, index) only, so any subset, order or
+    number of workers gives the same trials. on_trial(done, total, trial) is called in this
+    process as each trial completes."""
+    indices = [int(i) for i in indices]
+    seed = scenario.seed if seed is None else seed
+    done: dict[int, TrialResult] = {}
+    if workers <= 1:
+        for i in indices:
+            done[i] = run_trial(scenario, i, seed)
+            if on_trial:
+                on_trial(len(done), len(indices), done[i])
+    else:
+        payload = scenario.model_dump(mode="json")
+        with ProcessPoolExecutor(max_workers=workers) as pool:
+            futures = [pool.submit(_trial_job, (payload, i, seed)) for i in indices]
+            for fut in as_completed(futures):
+                trial = fut.result()
+                done[trial.index] = trial
+                if on_trial:
+                    on_trial(len(done), len(indices), trial)
+    return [done[i] for i in indices]
+
+
 def run_monte_carlo(scenario: Scenario, trials: int | None = None, seed: int | None = None,
                     workers: int = 1, on_trial=None) -> MonteCarloResult:
     """Run ``trials`` trials (default ``scenario.trials``), in ``workers`` processes.
@@ -244,20 +270,5 @@ def run_monte_carlo(scenario: Scenario, trials: int | None = None, seed: int | N
 
     n = scenario.trials if trials is None else trials
     seed = scenario.seed if seed is None else seed
-    results: list[TrialResult] = []
-    if workers <= 1:
-        for i in range(n):
-            results.append(run_trial(scenario, i, seed))
-            if on_trial:
-                on_trial(len(results), n, results[-1])
-    else:
-        payload = scenario.model_dump(mode="json")
-        with ProcessPoolExecutor(max_workers=workers) as pool:
-            futures = [pool.submit(_trial_job, (payload, i, seed)) for i in range(n)]
-            for fut in as_completed(futures):
-                results.append(fut.result())
-                if on_trial:
-                    on_trial(len(results), n, results[-1])
-    results.sort(key=lambda r: r.index)
+    results = run_trials(scenario, range(n), seed, workers, on_trial)
     return MonteCarloResult(trials=results, results=aggregate(scenario, results, seed=seed))
-

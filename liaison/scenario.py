@@ -145,7 +145,7 @@ class UKFSpec(_Strict):
     close_approach_gate: float = Field(
         3.0, ge=0,
         description="skip a measurement when the predicted range is within this many relative-position "
-        "sigmas of zero (0 = never, as in the paper); see liaison.estimate.close_approach",
+        "sigmas of zero (0 = never, as in the paper); see liaison.measurements.close_approach",
     )
 
 

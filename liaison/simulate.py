@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from liaison.dynamics import process_noise, propagate
-from liaison.estimate import Cancelled
+from liaison.errors import Cancelled
 from liaison.measurements import measurement_noise, range_rangerate
 from liaison.orbits import elements_to_cartesian
 from liaison.scenario import Scenario

@@ -22,7 +22,7 @@ import numpy as np
 from liaison.metrics import aggregate
 from liaison.misspecified import pseudo_true
 from liaison.protocol import NIS_FALSE_ALARM
-from liaison.montecarlo import _trial_job
+from liaison.montecarlo import run_trials
 from liaison.presets import get_preset
 from liaison.scenario import Scenario
 from report_helpers import pct, pool_map, rate, scenario_changes  # (scripts/, beside this file)
@@ -58,7 +58,7 @@ def cached(trials: int, seed: int, workers: int, cache: Path) -> dict:
                 out[name] = stored
                 print(f"{name}: cached", file=sys.stderr)
                 continue
-        trs = pool_map(_trial_job, [(payload, i, seed) for i in range(trials)], workers)
+        trs = run_trials(scenario, range(trials), seed, workers)
         run = {"results": aggregate(scenario, trs, seed=seed)}
         for key in ("err", "J_err"):
             run["results"]["metrics"].pop(key, None)

@@ -7,6 +7,7 @@ import pytest
 
 from conftest import small_scenario
 from liaison import augmented, mmae
+from liaison.estimator import handover
 from liaison.montecarlo import run_trial
 from liaison.scenario import Scenario
 
@@ -82,7 +83,7 @@ def test_initial_augmented_state_carries_the_banks_x_of_J_relation():
     w = np.exp(-0.5 * ((J[:, 0] - 0.0321) / 0.001) ** 2)
     w /= w.sum()
     grid = mmae.Grid(names=("J2",), axes=(J[:, 0],))
-    a, Pa, sigma = augmented.initial_augmented(w, x, P, J, grid, inflation=2.0)
+    a, Pa, sigma = handover.initial_augmented(w, x, P, J, grid, inflation=2.0)
     J_m = w @ J[:, 0]
     spread = np.sqrt(w @ (J[:, 0] - J_m) ** 2)
     assert sigma[0] == pytest.approx(2.0 * max(spread, 0.0005))
@@ -96,10 +97,10 @@ def test_handover_rule_uses_the_floored_spread_and_the_refinement_count():
     grid = mmae.Grid(names=("J2",), axes=(np.linspace(0.03, 0.034, 5),))  # spacing 0.001
     w = np.array([0.0, 0.0, 1.0, 0.0, 0.0])  # collapsed: the weighted spread is 0
     rule = Scenario.model_validate({**small_scenario().model_dump()}).estimator.handover
-    assert not augmented.handover_due(rule, grid, w, np.array([0.032]), np.array([0.0]), n_refinements=0)
-    assert augmented.handover_due(rule, grid, w, np.array([0.032]), np.array([0.0]), n_refinements=1)  # 0.001 <= 10 %
+    assert not handover.due(rule, grid, w, np.array([0.032]), np.array([0.0]), n_refinements=0)
+    assert handover.due(rule, grid, w, np.array([0.032]), np.array([0.0]), n_refinements=1)  # 0.001 <= 10 %
     tight = rule.model_copy(update={"sigma_rel": 0.01})
-    assert not augmented.handover_due(tight, grid, w, np.array([0.032]), np.array([0.0]), n_refinements=1)  # 3 % floor
+    assert not handover.due(tight, grid, w, np.array([0.032]), np.array([0.0]), n_refinements=1)  # 3 % floor
 
 
 def test_a_default_trial_hands_over_and_reports_both_stages():
@@ -158,7 +159,7 @@ def test_the_restart_at_t0_re_runs_the_pass_and_agrees_with_the_bank():
     k = plain.handover_step
     np.testing.assert_array_equal(restarted.nees[:k + 1], plain.nees[:k + 1])
     distance = restarted.stages["bank"]["restart_distance"]
-    from liaison.estimate import RESTART_TEST_ALPHA
+    from liaison.estimator.handover import RESTART_TEST_ALPHA
     from scipy.stats import chi2
     assert 0 <= distance <= chi2.isf(RESTART_TEST_ALPHA, 13)
     assert not np.array_equal(restarted.stages["handover"]["J"], plain.stages["handover"]["J"])
@@ -169,18 +170,18 @@ def test_the_restart_at_t0_re_runs_the_pass_and_agrees_with_the_bank():
 def test_a_restart_that_disagrees_with_the_bank_is_dropped(monkeypatch):
     """When the restarted state is far from the bank's (one of them diverged), the
     augmented filter starts from the bank's state as without the restart."""
-    from liaison import estimate
-    real = estimate._replay_from_t0
+    from liaison.estimator import handover
+    real = handover.replay_from_t0
 
     def displaced(*args, **kwargs):
-        a, P, aug_config, coordinates = real(*args, **kwargs)
+        (a, P, aug_config, coordinates), repairs = real(*args, **kwargs)
         a = a.copy()
         a[12] += 1e3 * np.sqrt(P[12, 12])  # J2 a thousand sigmas away
-        return a, P, aug_config, coordinates
+        return (a, P, aug_config, coordinates), repairs
 
     s = small_scenario(steps=30, count=30)
     plain = run_trial(s, 0, seed=2)
-    monkeypatch.setattr(estimate, "_replay_from_t0", displaced)
+    monkeypatch.setattr(handover, "replay_from_t0", displaced)
     dropped = run_trial(_restarting(s), 0, seed=2)
     assert dropped.stages["bank"]["restart_distance"] > 1e5
     np.testing.assert_array_equal(dropped.stages["handover"]["J"], plain.stages["handover"]["J"])
@@ -200,22 +201,22 @@ def test_the_batch_start_is_the_fit_to_the_measurements_so_far_carried_to_the_ha
     against an independent fit started from the truth (the same minimum), and its mean and
     covariance at step k against the plain propagator with finite-difference transition
     matrices (not the variational equations the code uses)."""
-    from liaison import estimate, smoother
+    from liaison import smoother
     from liaison.dynamics import propagate
-    from liaison.estimate import FilterConfig
+    from liaison.estimator import FilterConfig, checks
     from liaison.montecarlo import trial_rng
     from liaison.simulate import simulate
 
     s = small_scenario(steps=30, count=30)
     captured = []
-    real = estimate._batch_start
+    real = checks.batch_fit
 
     def spy(*args, **kwargs):
         out = real(*args, **kwargs)
-        captured.append(out)
+        captured.append(out.start)
         return out
 
-    monkeypatch.setattr(estimate, "_batch_start", spy)
+    monkeypatch.setattr(checks, "batch_fit", spy)
     plain, started = run_trial(_batch_started(s, restart="none"), 0, seed=2), run_trial(_batch_started(s), 0, seed=2)
     k = plain.handover_step
     assert started.handover_step == k and k > 0
@@ -229,7 +230,7 @@ def test_the_batch_start_is_the_fit_to_the_measurements_so_far_carried_to_the_ha
     config = FilterConfig.from_scenario(s)
     axis = config.grid.axes[0]
     priors = {"J2": (0.5 * (axis.min() + axis.max()), np.ptp(axis) / np.sqrt(12.0))}
-    assert bank["batch_chi2"] <= smoother.chi2_limit(k, 1, estimate.BATCH_TEST_ALPHA, priors=1)
+    assert bank["batch_chi2"] <= smoother.chi2_limit(k, 1, checks.BATCH_TEST_ALPHA, priors=1)
     dts = np.diff(sim.t[:k + 1])
     reference = smoother.smooth(sim.z[:k], dts, sim.x0_est, sim.P0, sim.x_true[0], plain.J_true, config.names,
                                 config.fixed, config.mu, config.radius, config.R, config.substeps, priors=priors)
@@ -255,11 +256,11 @@ def test_the_batch_start_is_the_fit_to_the_measurements_so_far_carried_to_the_ha
 def test_a_batch_start_that_fails_its_test_is_dropped(monkeypatch):
     """A fit whose chi-square fails the test is not used: the augmented filter starts from
     the bank's state, bit for bit as without the batch start."""
-    from liaison import estimate
+    from liaison.estimator import checks
 
     s = small_scenario(steps=30, count=30)
     plain = run_trial(_batch_started(s, restart="none"), 0, seed=2)
-    monkeypatch.setattr(estimate, "BATCH_TEST_ALPHA", 1.0 - 1e-12)  # a chi-square limit no fit can meet
+    monkeypatch.setattr(checks, "BATCH_TEST_ALPHA", 1.0 - 1e-12)  # a chi-square limit no fit can meet
     dropped = run_trial(_batch_started(s), 0, seed=2)
     assert dropped.stages["bank"]["batch_accepted"] is False
     for key, v in plain.to_arrays().items():
@@ -279,12 +280,12 @@ def test_a_pass_check_on_a_healthy_filter_changes_nothing(monkeypatch, warm):
     """Past each farthest range the check fits every measurement so far; where the filter
     agrees with the fit it carries on untouched, so the run equals the run without the
     check bit for bit, with the warm start from the previous check's fit too."""
-    from liaison import estimate
+    from liaison.estimator import checks
 
     s = _pass_checked(small_scenario(steps=40, count=30), warm=warm)
     fits = []
-    real = estimate._batch_start
-    monkeypatch.setattr(estimate, "_batch_start", lambda res, k, *a, **kw: fits.append(k) or real(res, k, *a, **kw))
+    real = checks.batch_fit
+    monkeypatch.setattr(checks, "batch_fit", lambda series, k, *a, **kw: fits.append(k) or real(series, k, *a, **kw))
     plain = run_trial(_pass_checked(s, False), 0, seed=2)
     assert fits == []  # (the batch start waits for a full orbit: this hand-over is earlier)
     checked = run_trial(_pass_checked(s), 0, seed=2)
@@ -308,12 +309,12 @@ def _bank_held(s: Scenario, bank: bool) -> Scenario:
 def test_a_bank_check_on_a_healthy_bank_changes_nothing(monkeypatch):
     """The bank check fits every measurement so far past each farthest range of the bank
     stage; a bank that agrees with the fit carries on, bit for bit as without the check."""
-    from liaison import estimate
+    from liaison.estimator import checks
 
     s = small_scenario(steps=40, count=30)
     fits = []
-    real = estimate._batch_start
-    monkeypatch.setattr(estimate, "_batch_start", lambda res, k, *a, **kw: fits.append(k) or real(res, k, *a, **kw))
+    real = checks.batch_fit
+    monkeypatch.setattr(checks, "batch_fit", lambda series, k, *a, **kw: fits.append(k) or real(series, k, *a, **kw))
     plain = run_trial(_bank_held(s, False), 0, seed=2)
     assert fits == [] and plain.handover_step == -1
     checked = run_trial(_bank_held(s, True), 0, seed=2)
@@ -328,10 +329,10 @@ def test_a_bank_check_hands_a_diverged_bank_over_from_the_fit(monkeypatch):
     unchanged: the next bank check finds it beyond its own chi-square limit from the fit, and
     the bank hands over at once, the augmented filter starting from the fit; it ends
     consistent, while without the check the bank stays diverged."""
-    from liaison import estimate
+    from liaison.estimator import bank
 
     s = small_scenario(steps=40, count=30)
-    real = estimate._iterate_update
+    real = bank._iterate_update
     calls = []
 
     def knocked(step, z, config):
@@ -343,7 +344,7 @@ def test_a_bank_check_hands_a_diverged_bank_over_from_the_fit(monkeypatch):
             x[:, 0:3] += 15.0 * v
         return x, P
 
-    monkeypatch.setattr(estimate, "_iterate_update", knocked)
+    monkeypatch.setattr(bank, "_iterate_update", knocked)
     diverged = run_trial(_bank_held(s, False), 0, seed=2)
     calls.clear()
     checked = run_trial(_bank_held(s, True), 0, seed=2)
@@ -359,10 +360,11 @@ def test_a_pass_check_re_starts_a_diverged_filter_from_the_fit(monkeypatch):
     15 km, while its covariance still claims metres) is caught at the next check: the fit
     from its own states fails, the arc-continuation fit from its early states passes, and
     the filter re-starts from it and ends consistent; without the check it stays diverged."""
-    from liaison import elements, estimate
+    from liaison import elements
+    from liaison.estimator import gaussian
 
     s = small_scenario(steps=40, count=30)
-    real = estimate._advance
+    real = gaussian.advance
     knock_at = 10
 
     def knocked(handed, k, *args, **kwargs):
@@ -375,7 +377,7 @@ def test_a_pass_check_re_starts_a_diverged_filter_from_the_fit(monkeypatch):
             out = ((a, P, aug_config, coordinates), *rest)
         return out
 
-    monkeypatch.setattr(estimate, "_advance", knocked)
+    monkeypatch.setattr(gaussian, "advance", knocked)
     diverged, checked = run_trial(_pass_checked(s, False), 0, seed=2), run_trial(_pass_checked(s), 0, seed=2)
     assert diverged.handover_step < knock_at
     assert checked.stages["handover"]["resets"] >= 1
@@ -388,14 +390,14 @@ def test_the_batch_start_waits_for_a_full_orbit_of_measurements():
     """batch_min_periods: the batch start is used only once the measurements up to the
     hand-over span that many periods of spacecraft 1 (from the filter's own initial estimate);
     before that the filter starts from the bank, bit for bit as without the batch start."""
-    from liaison.estimate import _periods_spanned
+    from liaison.estimator.checks import periods_spanned
     from liaison.montecarlo import trial_rng
     from liaison.simulate import simulate
 
     s = small_scenario(steps=30, count=30)
     plain = run_trial(_batch_started(s, restart="none"), 0, seed=2)
     sim = simulate(s, trial_rng(2, 0))
-    spanned = _periods_spanned(sim.t[plain.handover_step] - sim.t[0], sim.x0_est, s.body.mu)
+    spanned = periods_spanned(sim.t[plain.handover_step] - sim.t[0], sim.x0_est, s.body.mu)
     assert 0.1 < spanned < 1.0  # an early hand-over: the default (1 period) waits
     for threshold, used in ((1.0, False), (1.01 * spanned, False), (0.99 * spanned, True)):
         tr = run_trial(_batch_started(s, threshold), 0, seed=2)

@@ -7,9 +7,10 @@ import hashlib
 import numpy as np
 import pytest
 
-from liaison import _kernels, augmented, ukf
+from liaison import _kernels, augmented
+from liaison.estimator import handover
 from liaison.dynamics import process_noise, propagate
-from liaison.estimate import FilterConfig, estimate, rotating_bank_step, rotating_bank_step_numpy
+from liaison.estimator import FilterConfig, estimate, rotating_bank_step, rotating_bank_step_numpy
 from liaison.montecarlo import run_trial
 from liaison.presets import get_preset, paper_method
 from liaison.scenario import Scenario
@@ -236,7 +237,7 @@ def test_off_grid_priors_enter_the_augmented_state_uncorrelated():
     a = np.arange(13.0)
     P = np.diag(np.arange(1.0, 14.0))
     P[0, 12] = P[12, 0] = 0.5
-    a2, P2 = augmented.with_off_grid_priors(a, P, [1e-3, 2e-3], [3e-3, 4e-3])
+    a2, P2 = handover.with_off_grid_priors(a, P, [1e-3, 2e-3], [3e-3, 4e-3])
     assert np.array_equal(a2, np.concatenate([a, [1e-3, 2e-3]])) and P2.shape == (15, 15)
     assert np.array_equal(P2[:13, :13], P) and np.array_equal(P2[13:, 13:], np.diag([9e-6, 16e-6]))
     assert not P2[:13, 13:].any() and not P2[13:, :13].any()
@@ -293,7 +294,7 @@ def test_a_zero_prior_mean_bank_is_the_zonal_bank():
 def test_the_considered_prior_is_the_linear_estimators_error_covariance():
     """On a linear model z = H_theta theta + H_C C + noise, the batch estimate of theta made with
     C held at its mean has the error B (C - C_mean) + noise: the joint covariance of
-    (J - J_hat, C - C_mean) over many draws is augmented.considered_prior's."""
+    (J - J_hat, C - C_mean) over many draws is handover.considered_prior's."""
     rng = np.random.default_rng(7)
     k, nG, nE = 12, 1, 2
     H = rng.standard_normal((k, 2, 12 + nG + nE))
@@ -314,7 +315,7 @@ def test_the_considered_prior_is_the_linear_estimators_error_covariance():
     est = np.linalg.solve(F, g.T).T
     err = np.concatenate([theta[:, 12:] - est[:, 12:], C], axis=1)
     emp = err.T @ err / n
-    expected = augmented.considered_prior(H, R_inv, P0, P_grid, P_off)
+    expected = handover.considered_prior(H, R_inv, P0, P_grid, P_off)
     np.testing.assert_allclose(emp, expected, rtol=0.05, atol=0.02 * np.abs(expected).max())
     assert np.all(np.linalg.eigvalsh(expected) > 0)
     # ignoring the consider term (the bank's own covariance) is overconfident here

@@ -8,7 +8,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from liaison.dynamics import inertial_acceleration, propagate
-from liaison.estimate import FilterConfig, estimate
+from liaison.estimator import FilterConfig, estimate
 from liaison.measurements import range_rangerate
 from liaison.presets import get_preset
 from liaison.scenario import Scenario

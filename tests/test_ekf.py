@@ -11,7 +11,7 @@ from pydantic import ValidationError
 from conftest import small_scenario
 from liaison import augmented, ekf, ukf, variational
 from liaison.dynamics import process_noise, propagate_components
-from liaison.estimate import FilterConfig
+from liaison.estimator import FilterConfig
 from liaison.measurements import range_rangerate
 from liaison.montecarlo import run_trial
 from liaison.scenario import Scenario

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from liaison.crlb import _propagate_steps, initial_states, trial_bound
-from liaison.estimate import FilterConfig
+from liaison.estimator import FilterConfig
 from liaison.measurements import range_rangerate
 from liaison.misspecified import pseudo_true
 from liaison.presets import get_preset

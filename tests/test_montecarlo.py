@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from conftest import small_scenario
-from liaison.estimate import FilterConfig, estimate
+from liaison.estimator import FilterConfig, estimate
 from liaison.montecarlo import Cancelled, TrialResult, run_monte_carlo, run_trial
 from liaison.simulate import simulate, trial_rng
 

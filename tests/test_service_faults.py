@@ -415,7 +415,7 @@ def test_runtime_failures_are_told_in_words():
 
     from app.lifecycle import ClaimedTask, Kind
     from app.worker.runner import describe_failure
-    from liaison.estimate import DivergenceError
+    from liaison.estimator import DivergenceError
 
     task = ClaimedTask(task_id=1, job_id=1, kind=Kind.trial, trial_index=3, attempts=1, seed=0, trials=4,
                        scenario_json="{}")

@@ -10,7 +10,7 @@ from scipy.stats import chi2
 
 from conftest import small_scenario
 from liaison.dynamics import acceleration
-from liaison.estimate import FilterConfig, estimate
+from liaison.estimator import FilterConfig, estimate
 from liaison.measurements import range_rangerate
 from liaison.presets import get_preset
 from liaison.scenario import Scenario

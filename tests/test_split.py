@@ -5,8 +5,9 @@ import numpy as np
 import pytest
 
 from conftest import small_scenario
-from liaison import estimate, ukf
-from liaison.estimate import FilterConfig, Mixture, split_weights
+from liaison import ukf
+from liaison.estimator import FilterConfig, checks, gaussian, mixture
+from liaison.estimator.mixture import Mixture, split_weights
 from liaison.montecarlo import run_trial
 from liaison.presets import get_preset
 from liaison.scenario import Scenario
@@ -15,19 +16,19 @@ from liaison.scenario import Scenario
 @pytest.mark.parametrize("ratio", [10.5, 40.0, 250.0, 1e4])
 def test_split_weights_keep_a_unit_gaussian_s_mean_and_variance(ratio):
     offsets, weights, spread = split_weights(ratio)
-    assert spread == pytest.approx(min(estimate.SPLIT_MAX_SPREAD, max(estimate.SPLIT_MIN_SPREAD,
-                                                                       np.sqrt(estimate.SPLIT_THRESHOLD / ratio))))
+    assert spread == pytest.approx(min(mixture.SPLIT_MAX_SPREAD, max(mixture.SPLIT_MIN_SPREAD,
+                                                                       np.sqrt(mixture.SPLIT_THRESHOLD / ratio))))
     assert np.max(np.abs(offsets)) < 3.0  # every child within 3 sigma of the parent's mean
     assert np.all(weights > 0) and weights.sum() == pytest.approx(1.0, abs=1e-14)
     assert weights @ offsets == pytest.approx(0.0, abs=1e-14)
     assert spread ** 2 + weights @ offsets ** 2 == pytest.approx(1.0, abs=1e-14)
     assert np.allclose(weights, weights[::-1]) and offsets.size % 2 == 1
-    if 1 / estimate.SPLIT_MAX_SPREAD ** 2 <= ratio / estimate.SPLIT_THRESHOLD <= 1 / estimate.SPLIT_MIN_SPREAD ** 2:
-        assert ratio * spread ** 2 == pytest.approx(estimate.SPLIT_THRESHOLD)
+    if 1 / mixture.SPLIT_MAX_SPREAD ** 2 <= ratio / mixture.SPLIT_THRESHOLD <= 1 / mixture.SPLIT_MIN_SPREAD ** 2:
+        assert ratio * spread ** 2 == pytest.approx(mixture.SPLIT_THRESHOLD)
 
 
 def test_no_split_below_the_threshold():
-    assert split_weights(estimate.SPLIT_THRESHOLD) is None and split_weights(0.0) is None
+    assert split_weights(mixture.SPLIT_THRESHOLD) is None and split_weights(0.0) is None
 
 
 def _cartesian_config() -> FilterConfig:
@@ -47,7 +48,7 @@ def _component(config: FilterConfig, rel_sigma_km: float, seed: int = 0):
     u = np.zeros(13)
     u[0:3], u[6:9] = [0.0, 0.6, 0.8], [0.0, -0.6, -0.8]
     P += (rel_sigma_km / 2) ** 2 * np.outer(u, u) / 2  # (u.(r1 - r2))^2 gets rel_sigma^2
-    aug = estimate._aug_config(config, config.handover)
+    aug = gaussian.aug_config(config, config.handover)
     return (a, P, aug, "cartesian")
 
 
@@ -57,24 +58,24 @@ def test_a_split_keeps_the_component_s_mean_and_covariance():
     config = _cartesian_config()
     parent = _component(config, rel_sigma_km=5.0)
     range_km = 20.0
-    ratio, _ = estimate._curvature_ratio(parent[0], parent[1], range_km, float(config.R[0, 0]))
-    assert ratio > estimate.SPLIT_THRESHOLD / estimate.SPLIT_MIN_SPREAD ** 2 * 0.1
-    mix = estimate._split_components(Mixture.of(parent), range_km, config)
+    ratio, _ = mixture.curvature_ratio(parent[0], parent[1], range_km, float(config.R[0, 0]))
+    assert ratio > mixture.SPLIT_THRESHOLD / mixture.SPLIT_MIN_SPREAD ** 2 * 0.1
+    mix = mixture.split_components(Mixture.of(parent), range_km, config)
     assert isinstance(mix, Mixture) and len(mix.components) == split_weights(ratio)[0].size
     assert np.exp(mix.log_w).sum() == pytest.approx(1.0)
     a, P = mix.moments(config)
     np.testing.assert_allclose(a, parent[0], rtol=0, atol=1e-12)
     np.testing.assert_allclose(P, parent[1], rtol=0, atol=1e-12 * np.abs(parent[1]).max())
     for child in mix.components:
-        r, _ = estimate._curvature_ratio(child[0], child[1], range_km, float(config.R[0, 0]))
-        assert r <= max(estimate.SPLIT_THRESHOLD, ratio * estimate.SPLIT_MIN_SPREAD ** 2) * (1 + 1e-6)
+        r, _ = mixture.curvature_ratio(child[0], child[1], range_km, float(config.R[0, 0]))
+        assert r <= max(mixture.SPLIT_THRESHOLD, ratio * mixture.SPLIT_MIN_SPREAD ** 2) * (1 + 1e-6)
         assert np.all(np.linalg.eigvalsh(child[1]) > 0)
 
 
 def test_a_component_far_from_a_pass_is_not_split():
     config = _cartesian_config()
     parent = _component(config, rel_sigma_km=0.5)
-    assert estimate._split_components(Mixture.of(parent), 400.0, config) is parent
+    assert mixture.split_components(Mixture.of(parent), 400.0, config) is parent
 
 
 def test_merging_keeps_the_mixture_s_moments_and_pruning_renormalises():
@@ -130,10 +131,10 @@ def test_the_bank_s_look_ahead_uses_the_next_range():
     short range and not before one at a long range (the ratio goes as 1 / range)."""
     config = _cartesian_config()
     a, P, _, _ = _component(config, rel_sigma_km=2.0)
-    ratio_at_1km, _ = estimate._curvature_ratio(a, P, 1.0, float(config.R[0, 0]))
-    far = 2.0 * ratio_at_1km / estimate.SPLIT_THRESHOLD  # km: where the ratio is half the threshold
-    assert estimate._split_pass_ahead(a[:12], P[:12, :12], np.array([1.0, 0.0]), config)
-    assert not estimate._split_pass_ahead(a[:12], P[:12, :12], np.array([far, 0.0]), config)
+    ratio_at_1km, _ = mixture.curvature_ratio(a, P, 1.0, float(config.R[0, 0]))
+    far = 2.0 * ratio_at_1km / mixture.SPLIT_THRESHOLD  # km: where the ratio is half the threshold
+    assert mixture.split_pass_ahead(a[:12], P[:12, :12], np.array([1.0, 0.0]), config)
+    assert not mixture.split_pass_ahead(a[:12], P[:12, :12], np.array([far, 0.0]), config)
 
 
 def test_split_passes_change_nothing_where_no_component_needs_a_split(monkeypatch):
@@ -146,9 +147,9 @@ def test_split_passes_change_nothing_where_no_component_needs_a_split(monkeypatc
     d["estimator"]["handover"].update(split_passes=True, split_keep_modes=True)
     plain = run_trial(s, 0, seed=2)
     measured = []
-    real = estimate._curvature_ratio
-    monkeypatch.setattr(estimate, "_curvature_ratio", lambda *a: measured.append(1) or real(*a))
-    monkeypatch.setattr(estimate, "SPLIT_THRESHOLD", np.inf)
+    real = mixture.curvature_ratio
+    monkeypatch.setattr(mixture, "curvature_ratio", lambda *a: measured.append(1) or real(*a))
+    monkeypatch.setattr(mixture, "SPLIT_THRESHOLD", np.inf)
     split = run_trial(Scenario.model_validate(d), 0, seed=2)
     assert plain.handover_step > 0 and len(measured) == s.steps - plain.handover_step
     for key, v in plain.to_arrays().items():
@@ -156,7 +157,7 @@ def test_split_passes_change_nothing_where_no_component_needs_a_split(monkeypatc
 
 
 def test_the_mode_keeping_weights_are_the_likelihood_without_its_volume_term():
-    """``_fit_loglik`` (``split_keep_modes``) is log N(e; 0, S) less its -0.5 log det S and
+    """``mixture.fit_loglik`` (``split_keep_modes``) is log N(e; 0, S) less its -0.5 log det S and
     constant: two components whose innovations fit equally well keep equal weights, where
     the Gaussian likelihood gives the one with the smaller predicted covariance more."""
     rng = np.random.default_rng(3)
@@ -164,11 +165,11 @@ def test_the_mode_keeping_weights_are_the_likelihood_without_its_volume_term():
     S = A @ A.transpose(0, 2, 1) + 0.1 * np.eye(2)
     e = rng.normal(size=(5, 2))
     full = ukf.gaussian_loglik(e, S)
-    assert np.allclose(estimate._fit_loglik(e, S) - full, 0.5 * np.linalg.slogdet(S)[1] + np.log(2 * np.pi),
+    assert np.allclose(mixture.fit_loglik(e, S) - full, 0.5 * np.linalg.slogdet(S)[1] + np.log(2 * np.pi),
                        rtol=0, atol=1e-12)
     S_pair = np.array([np.eye(2), 4.0 * np.eye(2)])
     e_pair = np.array([[1.0, 0.0], [2.0, 0.0]])  # the same squared Mahalanobis distance, 1
-    fit = estimate._fit_loglik(e_pair, S_pair)
+    fit = mixture.fit_loglik(e_pair, S_pair)
     assert fit[0] == fit[1]
     gauss = ukf.gaussian_loglik(e_pair, S_pair)
     assert gauss[0] - gauss[1] == pytest.approx(np.log(4.0))  # the sharper one gains a factor 4
@@ -194,12 +195,12 @@ def test_a_mixture_of_several_components_is_not_re_started_from_a_fit(monkeypatc
     check tests the mixture's moments even while it holds both sides of a pass. With
     ``split_keep_modes`` the check runs only while the filter is one component (here, after the
     hand-over it never is again: the modes are kept to the end), and the trial ends consistent."""
-    real = estimate._pass_check
+    real = checks.pass_check
 
     def sizes_checked(keep: bool):
         checked = []
-        monkeypatch.setattr(estimate, "_pass_check", lambda res, k, handed, *a: checked.append(
-            len(Mixture.of(handed).components)) or real(res, k, handed, *a))
+        monkeypatch.setattr(checks, "pass_check", lambda series, k, handed, *a: checked.append(
+            len(Mixture.of(handed).components)) or real(series, k, handed, *a))
         trial = run_trial(_with("vesta-j2j3", split_passes=True, split_bank_passes=True, split_keep_modes=keep),
                           116, seed=1)
         return checked, trial

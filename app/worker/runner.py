@@ -75,7 +75,7 @@ def describe_failure(task: ClaimedTask, exc: BaseException) -> str:
     """The message a researcher reads for a deterministic failure of ``task``."""
     import numpy as np
 
-    from liaison.estimate import DivergenceError
+    from liaison.estimator import DivergenceError
 
     name = type(exc).__name__
     if isinstance(exc, NonFiniteResult):

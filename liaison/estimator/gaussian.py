@@ -1,0 +1,90 @@
+"""The augmented filter as one Gaussian over [x, J]: its coordinates and one step of it.
+
+A ``handed`` tuple is (a, P, AugmentedConfig, coordinates): the mean (12 + nJ,) and
+covariance of the augmented state, the filter's unscented settings, and "elements" (each
+spacecraft in equinoctial elements, :mod:`liaison.elements`) or "cartesian". The filter's
+math is :mod:`liaison.augmented` (UKF) and :mod:`liaison.ekf` (EKF); this module is what the
+stages use of it. Units: km, s.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from liaison import augmented, ekf
+from liaison.errors import DivergenceError
+from liaison.estimator.settings import FilterConfig
+
+
+def aug_config(config: FilterConfig, rule) -> augmented.AugmentedConfig:
+    """The augmented filter's configuration: every estimated coefficient in the state."""
+    return augmented.AugmentedConfig(
+        names=config.names, fixed=config.fixed,
+        weights=augmented.augmented_weights(len(config.names), rule.alpha, rule.beta, rule.kappa),
+        omega=config.omega, W0=config.W0)
+
+
+def finite(a, P) -> bool:
+    return bool(np.all(np.isfinite(a)) and np.all(np.isfinite(P)))
+
+
+def in_elements(config: FilterConfig) -> bool:
+    """Whether the augmented filter runs in equinoctial elements (the UKF's option; the
+    EKF's transition matrix is Cartesian)."""
+    return config.filter == "ukf" and config.handover.coordinates == "elements"
+
+
+def as_handed(a, P, aug, config: FilterConfig):
+    """The ``handed`` tuple of a Cartesian augmented Gaussian a (n,), P (n, n): in elements
+    when the filter runs in them and every point maps to a bound orbit, else Cartesian."""
+    if in_elements(config):
+        ae, Pe = augmented.cartesian_to_elements_gaussian(a, P, config.mu, aug.weights)
+        if finite(ae, Pe):
+            return ae, Pe, aug, "elements"
+    return a, P, aug, "cartesian"
+
+
+def cartesian(handed, config: FilterConfig):
+    """The filter's mean and covariance in Cartesian coordinates: (12 + nJ,), (12 + nJ, 12 + nJ)."""
+    a, P, aug, coordinates = handed
+    if coordinates == "elements":
+        return augmented.elements_to_cartesian_gaussian(a, P, config.mu, aug.weights)
+    return a, P
+
+
+def advance(handed, k, t_start, dt, Q, z, config: FilterConfig):
+    """One predict + update of the filter from t_start (s) over dt (s), with measurement z (2,).
+
+    In elements, a step whose points leave the bound orbits (a non-finite result) is redone
+    in Cartesian from the Cartesian moments of the filter's Gaussian, and the filter stays
+    Cartesian for the rest of the pass. Returns the new ``handed`` tuple, the update
+    (:class:`liaison.ukf.Update`), gated (bool) and the repairs. Raises
+    :class:`DivergenceError` on a non-finite state or predicted measurement."""
+    a0, P0, aug, coordinates = handed
+    rule = config.handover
+
+    def step(a, P, coordinates):
+        args = (a, P, dt, config.mu, config.radius, Q, config.R, z, aug, config.substeps,
+                config.close_approach_gate, rule.nis_gate, rule.update_iterations, rule.linearisation)
+        if config.filter == "ekf":
+            return ekf.augmented_step(*args)
+        return augmented.augmented_step(*args, parts=rule.update_parts, coordinates=coordinates, t=t_start)
+
+    a, P, _, post, gated, repairs = step(a0, P0, coordinates)
+    if coordinates == "elements" and not finite(a, P):
+        a0, P0 = augmented.elements_to_cartesian_gaussian(a0, P0, config.mu, aug.weights)
+        coordinates = "cartesian"
+        a, P, _, post, gated, repairs = step(a0, P0, coordinates)
+    if not finite(a, P):
+        raise DivergenceError(f"the augmented filter produced a non-finite state at step {k}")
+    if not finite(post.z_pred, post.S):  # a finite state with a non-finite prediction: no NIS, no weight
+        raise DivergenceError(f"the augmented filter produced a non-finite predicted measurement at step {k}")
+    return (a, P, aug, coordinates), post, gated, repairs
+
+
+def squared_distance(d, P) -> float:
+    """d^T P^-1 d (inf when P is singular): d (n,), P (n, n)."""
+    try:
+        return float(d @ np.linalg.solve(P, d))
+    except np.linalg.LinAlgError:
+        return float("inf")

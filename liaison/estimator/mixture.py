@@ -1,0 +1,237 @@
+"""The augmented filter as a Gaussian sum, where a pass makes the range too curved for one
+Gaussian (``handover.split_passes``; docs/method.md, "Split passes" and "Keeping the modes").
+
+Before a measurement whose range is far from linear over a component, the component is
+split along its most uncertain relative-position direction (:func:`split_components`);
+each component is an augmented filter of its own (:mod:`liaison.estimator.gaussian`); the
+measurements weigh them (:func:`step`); close components are merged and light ones pruned.
+The estimate is the mixture's mean and covariance. Units: km, s.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from liaison import mmae, ukf
+from liaison.errors import DivergenceError
+from liaison.estimator import gaussian
+from liaison.estimator.gaussian import as_handed, cartesian, squared_distance
+from liaison.estimator.settings import FilterConfig
+
+
+SPLIT_THRESHOLD = 10.0  # the curvature ratio above which a component is split (:func:`_curvature_ratio`)
+SPLIT_MIN_SPREAD = 0.2  # the narrowest split: children of 0.2 times the parent's sigma along the direction
+SPLIT_MAX_SPREAD = 0.7  # the widest: a split into children nearly as wide as the parent would be none
+MIXTURE_PRUNE = 1e-6  # a component below this weight is dropped
+MIXTURE_MAX = 24  # the most components carried (the lowest-weight ones go first)
+MERGE_DISTANCE2 = 1.0  # components closer than this squared Mahalanobis distance are merged
+
+
+@dataclass
+class Mixture:
+    """The augmented filter as a Gaussian sum (``handover.split_passes``).
+
+    components : ``handed`` tuples (a, P, AugmentedConfig, coordinates), each an augmented
+    UKF of its own;  log_w : (C,) their normalised log-weights. The weights follow each
+    component's innovation likelihood, as the bank's do (:func:`liaison.mmae.bayes_update`),
+    and the estimate is the mixture's mean and covariance (docs/method.md, "Split passes")."""
+
+    components: list
+    log_w: np.ndarray
+
+    @classmethod
+    def of(cls, handed) -> "Mixture":
+        return handed if isinstance(handed, Mixture) else cls([handed], np.zeros(1))
+
+    def pruned(self) -> "Mixture":
+        """Components of weight below ``MIXTURE_PRUNE`` dropped, at most ``MIXTURE_MAX`` kept, renormalised."""
+        order = np.argsort(-self.log_w)[:MIXTURE_MAX]
+        keep = [i for i in order if self.log_w[i] >= np.log(MIXTURE_PRUNE)] or [int(order[0])]
+        log_w = self.log_w[keep]
+        return Mixture([self.components[i] for i in keep], log_w - np.logaddexp.reduce(log_w))
+
+    def merged(self) -> "Mixture":
+        """Components within ``MERGE_DISTANCE2`` of a heavier one (in its covariance, same
+        coordinates) merged into it, moment-preserving."""
+        if len(self.components) == 1:
+            return self
+        groups = []
+        for i in np.argsort(-self.log_w):
+            a, _, _, coordinates = self.components[i]
+            for g in groups:
+                a_r, P_r, _, coordinates_r = self.components[g[0]]
+                if coordinates == coordinates_r and squared_distance(a - a_r, P_r) < MERGE_DISTANCE2:
+                    g.append(i)
+                    break
+            else:
+                groups.append([i])
+        if len(groups) == len(self.components):
+            return self
+        components, log_w = [], []
+        for g in groups:
+            lw = self.log_w[g]
+            total = np.logaddexp.reduce(lw)
+            first = self.components[g[0]]
+            if len(g) > 1:
+                a, P = mixture_moments(np.exp(lw - total), [self.components[i][:2] for i in g])
+                first = (a, P, first[2], first[3])
+            components.append(first)
+            log_w.append(total)
+        return Mixture(components, np.array(log_w))
+
+    def moments(self, config: FilterConfig):
+        """The mixture's Cartesian mean (12 + nJ,) and covariance (12 + nJ, 12 + nJ)."""
+        if len(self.components) == 1:
+            return cartesian(self.components[0], config)
+        return mixture_moments(np.exp(self.log_w), [cartesian(c, config) for c in self.components])
+
+
+def split_pass_ahead(x_f, P_f, z_next, config: FilterConfig) -> bool:
+    """Whether the bank hands over before the next measurement because its range is too curved
+    over the bank's fused Gaussian (x_f (12,), P_f (12, 12)) for one Gaussian
+    (``handover.split_bank_passes``): the augmented filter can be split there
+    (:func:`split_components`), the bank cannot."""
+    return curvature_ratio(x_f, P_f, float(z_next[0]), float(config.R[0, 0]))[0] > SPLIT_THRESHOLD
+
+
+def split_components(mix: Mixture, range_km: float, config: FilterConfig):
+    """Split each component whose coming range measurement is too curved for one Gaussian.
+
+    Near a pass the range is quadratic across the line of sight: a relative position
+    uncertain by sigma along u moves the range by about sigma^2 / (2 rho), and when that is
+    many range noise sigmas the posterior has two modes, one each side (on vesta-j2 seed-1
+    trial 292 the filter took the wrong side of a 28.6 km pass, with 5.7 km of relative
+    uncertainty: NEES/12 from 4 to 1.4e3 in one step). A component whose ratio
+    (:func:`_curvature_ratio`) exceeds ``SPLIT_THRESHOLD`` is replaced by a Gaussian sum
+    along that direction (:func:`split_weights`), so that each child's ratio is about the
+    threshold; the measurements then weigh the children. range_km : the coming measured
+    range. Returns the mixture, or its one component when nothing was split."""
+    components, log_w = [], []
+    count = len(mix.components)
+    for i in np.argsort(-mix.log_w):  # the heaviest first, while there is room
+        c, lw = mix.components[i], mix.log_w[i]
+        a, P = cartesian(c, config)
+        ratio, v = curvature_ratio(a, P, range_km, float(config.R[0, 0]))
+        parts = split_weights(ratio, MIXTURE_MAX - count + 1)
+        if parts is None:
+            components.append(c)
+            log_w.append(lw)
+            continue
+        count += parts[0].size - 1
+        offsets, weights, spread = parts
+        P_child = P - (1.0 - spread ** 2) * np.outer(v, v)
+        for m, w in zip(offsets, weights):
+            with np.errstate(over="ignore", invalid="ignore"):  # (a child off the bound orbits stays Cartesian)
+                components.append(as_handed(a + m * v, P_child, c[2], config))
+            log_w.append(lw + np.log(w))
+    if len(components) == 1:
+        return components[0]
+    return Mixture(components, np.array(log_w))
+
+
+def curvature_ratio(a, P, range_km: float, range_variance: float):
+    """How far the range is from linear over a component: lambda / (2 rho sigma_R), with lambda
+    the largest eigenvalue (km^2) of the relative-position covariance, rho the measured range
+    (km) and sigma_R the range noise (km). Returns (ratio, v): v (12 + nJ,) the state direction
+    of one sigma along that eigenvector u of the relative position, v = P h / sqrt(h^T P h)
+    with h^T a = u . (r1 - r2)."""
+    P_rel = P[0:3, 0:3] + P[6:9, 6:9] - P[0:3, 6:9] - P[6:9, 0:3]
+    lam, U = np.linalg.eigh(P_rel)
+    h = np.zeros(a.size)
+    h[0:3], h[6:9] = U[:, -1], -U[:, -1]
+    Ph = P @ h
+    variance = float(h @ Ph)
+    if not variance > 0:
+        return 0.0, Ph
+    return float(lam[-1] / (2.0 * max(range_km, 1e-9) * np.sqrt(range_variance))), Ph / np.sqrt(variance)
+
+
+def split_weights(ratio: float, max_children: int | None = None):
+    """A unit Gaussian as a sum of narrower ones on a line: offsets (M,), weights (M,), spread.
+
+    Each child has sigma ``spread`` = sqrt(SPLIT_THRESHOLD / ratio), so that its curvature
+    ratio (which goes as the variance) is about the threshold, kept within [SPLIT_MIN_SPREAD,
+    SPLIT_MAX_SPREAD]. The offsets lie evenly over +-3 sqrt(1 - spread^2), at most 1.5 spread
+    apart, with the weights of N(0, 1 - spread^2) there, normalised, and are scaled so the sum
+    has mean 0 and variance 1 exactly. ``max_children``: at most that many, wider to keep the
+    spacing. Returns None at or below the threshold, or when fewer than 3 children would fit."""
+    if not ratio > SPLIT_THRESHOLD:
+        return None
+    spread = min(SPLIT_MAX_SPREAD, max(SPLIT_MIN_SPREAD, np.sqrt(SPLIT_THRESHOLD / ratio)))
+    n = int(np.ceil(2.0 * np.sqrt(1.0 - spread ** 2) / spread))  # 2n + 1 children, 1.5 spread apart over +-3 width
+    if max_children is not None and 2 * n + 1 > max_children:  # fewer, wider children: the same spacing rule
+        n = (max_children - 1) // 2
+        if n < 1:
+            return None
+        spread = max(spread, 2.0 / np.sqrt(4.0 + n * n))
+    width = np.sqrt(1.0 - spread ** 2)
+    offsets = np.linspace(-3.0 * width, 3.0 * width, 2 * n + 1)
+    weights = np.exp(-0.5 * (offsets / width) ** 2)
+    weights /= weights.sum()
+    offsets *= width / np.sqrt(weights @ offsets ** 2)
+    return offsets, weights, spread
+
+
+def mixture_moments(w, moments):
+    """:func:`liaison.mmae.mixture_moments` of a list of C (mean (n,), covariance (n, n)), symmetrised."""
+    a, P = mmae.mixture_moments(w, np.array([m[0] for m in moments]), np.array([m[1] for m in moments]))
+    return a, 0.5 * (P + P.T)
+
+@dataclass(frozen=True)
+class MixtureStep:
+    """What one step of a mixture gives: the mixture after weighing, merging and pruning,
+    its Cartesian moments a_c (n,), P_c (n, n), the NIS and innovation (2,) of its
+    prior-weighted predicted measurement, whether its heaviest prior component was gated, and
+    the repairs (components dropped as non-finite, plus their covariance repairs)."""
+
+    mixture: Mixture
+    a_c: np.ndarray
+    P_c: np.ndarray
+    nis: float
+    innovation: np.ndarray
+    gated: bool
+    repairs: int
+
+
+def step(mix: Mixture, k, t_start, dt, Q, z, config: FilterConfig) -> MixtureStep:
+    """Every component advances (:func:`liaison.estimator.gaussian.advance`), the weights take
+    each one's innovation likelihood (:func:`fit_loglik` with ``handover.split_keep_modes``,
+    else the Gaussian one), and the mixture is merged and pruned. A component that leaves the
+    bound orbits or loses its covariance is dropped, as the bank drops hypotheses; when every
+    one is, :class:`DivergenceError` (its ``repairs``: how many were dropped)."""
+    steps, log_w, dropped = [], [], 0
+    for c, lw in zip(mix.components, mix.log_w):
+        try:
+            with np.errstate(over="ignore", invalid="ignore"):  # a child far out may leave the bound orbits
+                steps.append(gaussian.advance(c, k, t_start, dt, Q, z, config))
+            log_w.append(lw)
+        except (np.linalg.LinAlgError, FloatingPointError):  # DivergenceError too
+            dropped += 1
+    if not steps:
+        err = DivergenceError(f"every component of the augmented filter diverged at step {k}")
+        err.repairs = dropped
+        raise err
+    w_prior = np.exp(np.array(log_w) - np.logaddexp.reduce(log_w))
+    repairs = dropped + sum(s[3] for s in steps)
+    gated = bool(steps[int(np.argmax(w_prior))][2])
+    posts = [s[1] for s in steps]
+    e_i, S_i = np.array([p.innovation[0] for p in posts]), np.array([p.S[0] for p in posts])
+    z_pred = np.array([p.z_pred[0] for p in posts])
+    loglik = fit_loglik(e_i, S_i) if config.handover.split_keep_modes else ukf.gaussian_loglik(e_i, S_i)
+    loglik = np.where(np.isfinite(loglik), loglik, -np.inf) if np.any(np.isfinite(loglik)) else np.zeros(loglik.size)
+    log_w = mmae.bayes_update(np.log(w_prior), loglik)
+    nis, e = mmae.fused_innovation(w_prior, z_pred, S_i, np.asarray(z, float))
+    merged = Mixture([s[0] for s in steps], log_w).merged().pruned()
+    a_c, P_c = merged.moments(config)
+    return MixtureStep(merged, a_c, P_c, nis, e, gated, repairs)
+
+
+def fit_loglik(e, S):
+    """The components' weights' log-likelihood with ``handover.split_keep_modes``: -0.5 e^T S^-1 e,
+    e (C, 2), S (C, 2, 2) -> (C,). The Gaussian log-likelihood's 0.5 log det S is left out: far
+    from a pass every component fits the data alike, and that term then moves the weight, step
+    after step, to the components with the smallest predicted covariance (docs/method.md,
+    "Keeping the modes")."""
+    return -0.5 * np.einsum("ci,ci->c", e, np.linalg.solve(S, e[..., None])[..., 0])
