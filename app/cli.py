@@ -119,7 +119,7 @@ def queue_demo_job(settings) -> int | None:
     from app.lifecycle import insert_job
     from app.db import make_engine
     from liaison import __version__
-    from liaison.presets import get_preset
+    from liaison.catalog import get_preset
 
     engine = make_engine(settings)
     try:

@@ -19,7 +19,7 @@ from sqlalchemy import Column, ForeignKey, Index, Integer, Text, UniqueConstrain
 from sqlmodel import Field, SQLModel
 
 from app.lifecycle import Kind, Status
-from liaison.presets import PRESET_NAMES
+from liaison.catalog import PRESET_NAMES
 from liaison.scenario import Scenario, WholeNumber
 
 

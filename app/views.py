@@ -20,6 +20,7 @@ from app import exports, lifecycle, storage
 from app.lifecycle import Kind, Status
 from app.models import Job, JobPublic, JobsPublic, Progress, ScenarioPublic, ScenarioRecord, Task, TrialPublic
 from liaison.scenario import Scenario
+from liaison.upgrade import upgrade_scenario
 
 ID_MAX = 2**62  # larger ids cannot exist (SQLite integers are 64-bit)
 T = TypeVar("T")
@@ -87,14 +88,15 @@ def list_jobs(session: Session, status: Status | None, limit: int, offset: int) 
 
 
 def job_scenario(session: Session, job_id: int) -> dict[str, Any]:
-    """The exact scenario the job runs (its own canonical copy, with its trials and seed)."""
-    return json.loads(get_or_404(session, Job, job_id, "Job").scenario_json)
+    """The exact scenario the job runs (its own canonical copy, with its trials and seed; one
+    stored in an older shape of the settings is shown in today's, :mod:`liaison.upgrade`)."""
+    return upgrade_scenario(json.loads(get_or_404(session, Job, job_id, "Job").scenario_json))
 
 
 # --- scenarios ------------------------------------------------------------------------------
 
 def scenario_public(rec: ScenarioRecord) -> ScenarioPublic:
-    content = json.loads(rec.content)
+    content = upgrade_scenario(json.loads(rec.content))  # (stored in an older shape: shown in today's)
     return ScenarioPublic(id=rec.id, name=rec.name, sha256=rec.sha256, created_at=rec.created_at,
                           hypothesis_count=Scenario.model_validate(content).hypothesis_count, scenario=content)
 

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from liaison.presets import PRESET_NAMES, get_preset
+from liaison.catalog import PRESET_NAMES, get_preset
 from liaison.scenario import Scenario
 
 __all__ = ["preset", "presets", "run", "fit", "bound", "open_results", "read_measurements", "Campaign", "Fit"]

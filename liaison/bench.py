@@ -21,7 +21,7 @@ from liaison.estimator import FilterConfig
 from liaison.measurements import range_rangerate
 from liaison.montecarlo import run_trial
 from liaison.layout import N_POINTS
-from liaison.presets import ILLUSTRATIVE_VESTA_C22, ILLUSTRATIVE_VESTA_S22, get_preset, previous_default
+from liaison.catalog import ILLUSTRATIVE_VESTA_C22, ILLUSTRATIVE_VESTA_S22, get_preset, previous_default
 from liaison.scenario import Scenario
 from liaison.simulate import initial_true_state, simulate, trial_rng
 
@@ -36,7 +36,7 @@ def peak_memory_mb() -> float:
 
 def bench_engine(scenario: Scenario, trials: int = 2, seed: int = 0) -> dict:
     """Time full trials of ``scenario`` and, interleaved with them in the same run, the same
-    trials under the previous default (:func:`liaison.presets.previous_default`: the bank
+    trials under the previous default (:func:`liaison.catalog.previous_default`: the bank
     to the end), so that the machine's load falls on both alike. A short warm-up trial of
     each first fills the compile caches; medians are reported."""
     previous = previous_default(scenario)

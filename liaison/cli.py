@@ -19,7 +19,7 @@ from liaison import __version__
 from liaison.io import InputError, load_scenario, read_measurements_csv, write_json, write_measurements_csv
 from liaison.budgets import DEFAULT_BUDGET_HYPOTHESIS_STEPS, BudgetError, check_budget
 from liaison.errors import format_validation_error
-from liaison.presets import PRESET_NAMES
+from liaison.catalog import PRESET_NAMES
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -309,7 +309,7 @@ def _round_floats(obj, digits: int = 15):
 
 
 def cmd_presets(args) -> int:
-    from liaison.presets import get_preset
+    from liaison.catalog import get_preset
 
     if args.name:
         print(json.dumps(_round_floats(get_preset(args.name).model_dump(mode="json")), indent=2))

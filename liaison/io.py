@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from liaison.presets import PRESET_NAMES, get_preset
+from liaison.catalog import PRESET_NAMES, get_preset
 from liaison.scenario import Scenario
 
 MEASUREMENT_COLUMNS = ("t", "range", "range_rate")

@@ -37,8 +37,9 @@ from pydantic import (BaseModel, BeforeValidator, ConfigDict, Discriminator, Fie
                       model_validator)
 
 from liaison.bodies import VESTA
-from liaison.errors import located as _located
+from liaison.errors import ScenarioError, located as _located
 from liaison.orbits import orbital_period
+from liaison.upgrade import upgrade_scenario
 
 COEFFICIENTS = ("J2", "J3")  # the zonal coefficients: the ones a bank grid can hold
 TESSERAL = ("C22", "S22")  # degree-2 tesseral terms: estimated in the augmented state only (issue 12)
@@ -212,9 +213,6 @@ class MMAESpec(_Strict):
         "'robust': the same, with the span floored at the local grid spacing and each new "
         "hypothesis started from the state the bank implies for its J (see docs/method.md)",
     )
-    stop_rule: Annotated[Annotated[Literal["none"], Tag("none")] | Annotated[StopRuleSpec, Tag("StopRuleSpec")],
-                         Discriminator(_none_or_spec("StopRuleSpec"))] = "none"
-
     @field_validator("grids")
     @classmethod
     def _names(cls, grids: dict[str, GridSpec]) -> dict[str, GridSpec]:
@@ -247,80 +245,132 @@ class MMAESpec(_Strict):
         return self
 
 
-class HandoverSpec(_Strict):
-    """Hand-over from the MMAE bank to one augmented-state UKF (docs/method.md, "Hand-over").
+class BankStart(_Strict):
+    """The augmented filter starts from the bank's weights at the hand-over (its MMSE state and
+    the spread of J, inflated; docs/method.md, "Hand-over")."""
 
-    After at least ``min_refinements`` grid refinements, the bank hands over once every
-    coefficient's in-flight sigma_J (its weighted spread, floored at the grid's local
-    spacing) is at most ``sigma_rel`` of |J|. The augmented filter starts with that
-    sigma_J times ``inflation`` and uses its own unscented parameters.
+    kind: Literal["bank"] = "bank"
+
+
+class BatchStart(_Strict):
+    """The augmented filter starts from a batch least-squares fit of (x0, J) to the measurements
+    up to the hand-over (the P0 prior and the initial grid's spread as J's prior), propagated to
+    the hand-over, when the fit passes its chi-square test and the measurements span
+    ``min_periods`` orbits; else from the bank's weights (docs/method.md, "Batch start")."""
+
+    kind: Literal["batch"] = "batch"
+    min_periods: float = Field(1.0, ge=0, le=1000, description="orbital periods of spacecraft 1 the measurements "
+                               "must span (a shorter arc's orbit fit has a curved posterior that its Gauss-Newton "
+                               "covariance misrepresents)")
+
+
+class SinglePasses(_Strict):
+    """The augmented filter stays one Gaussian through every pass."""
+
+    kind: Literal["single"] = "single"
+
+
+SPLIT_THRESHOLD = 10.0  # the curvature ratio above which a component is split
+SPLIT_MIN_SPREAD = 0.2  # the narrowest split: children of 0.2 times the parent's sigma along the direction
+SPLIT_MAX_SPREAD = 0.7  # the widest: a split into children nearly as wide as the parent would be none
+MIXTURE_MAX = 24  # the most components carried (the lowest-weight ones go first)
+MIXTURE_PRUNE = 1e-6  # a component below this weight is dropped
+MERGE_DISTANCE2 = 1.0  # components closer than this squared Mahalanobis distance are merged
+
+
+class SplitPasses(_Strict):
+    """The augmented filter as a Gaussian sum at the passes (docs/method.md, "Split passes",
+    "Keeping the modes"): before a measurement whose range is far from linear over a component
+    (its largest relative-position variance / (2 range x range-noise sigma) exceeds
+    ``threshold``), the component is split along that direction into children of
+    ``min_spread``-``max_spread`` of its sigma; the measurements weigh the components, those
+    within ``merge_distance2`` are merged and those below ``prune_weight`` dropped, at most
+    ``max_components`` kept. The estimate is the mixture's mean and covariance."""
+
+    kind: Literal["split"] = "split"
+    threshold: float = Field(SPLIT_THRESHOLD, gt=0, description="curvature ratio (range-noise sigmas) above which a "
+                             "component is split")
+    min_spread: float = Field(SPLIT_MIN_SPREAD, gt=0, lt=1, description="narrowest child, times the parent's sigma")
+    max_spread: float = Field(SPLIT_MAX_SPREAD, gt=0, lt=1, description="widest child, times the parent's sigma")
+    max_components: int = Field(MIXTURE_MAX, ge=3, le=1000, description="the most components carried")
+    prune_weight: float = Field(MIXTURE_PRUNE, gt=0, lt=1, description="a component below this weight is dropped")
+    merge_distance2: float = Field(MERGE_DISTANCE2, ge=0, description="components closer than this squared "
+                                   "Mahalanobis distance are merged")
+    weights: Literal["innovation-fit", "likelihood"] = Field(
+        "innovation-fit", description="'innovation-fit': each component's weight follows -0.5 e^T S^-1 e alone, and "
+        "the pass check leaves a mixture of several components alone (the default: keeping the modes); "
+        "'likelihood': the Gaussian log-likelihood, whose 0.5 log det S term pays the sharpest components")
+    bank_hands_over: bool = Field(True, description="the bank hands over before a measurement whose range is that far "
+                                  "from linear over its fused estimate, so that the augmented filter, which can be "
+                                  "split, takes the pass")
+
+
+class HandoverSpec(_Strict):
+    """Hand-over from the MMAE bank to one augmented-state filter (docs/method.md, "Hand-over").
+
+    When: after at least ``min_refinements`` grid refinements, once every coefficient's
+    in-flight sigma_J (its weighted spread, floored at the grid's local spacing) is at most
+    ``sigma_rel`` of |J|. How it starts: ``start`` (the bank's weights, or a batch fit). How it
+    takes a pass: ``passes`` (one Gaussian, or a Gaussian sum). The augmented filter uses its
+    own unscented parameters, coordinates and iterated update; ``pass_check`` tests it once
+    per pass against a batch fit.
     """
 
-    rule: Literal["sigma"] = "sigma"
     sigma_rel: float = Field(0.1, gt=0, le=10, description="hand over when sigma_J <= sigma_rel |J|")
     min_refinements: int = Field(1, ge=0, le=1000)
     inflation: float = Field(3.0, ge=1, le=100, description="factor on the hand-over sigma_J")
-    alpha: float = Field(1.0, gt=0, le=1, description="unscented alpha of the augmented filter")
-    beta: float = Field(2.0, ge=0)
-    kappa: float = Field(0.0, ge=-13.0, description="must keep L + kappa > 0 (L = 12 + nJ)")
-    nis_gate: float = Field(0.0, ge=0, description="skip a measurement whose NIS exceeds this (0 = never)")
-    linearisation: Literal["cubature", "gauss-hermite"] = Field(
-        "cubature", description="quadrature of the iterated update's statistical linearisation: the 2L-point "
-        "cubature rule over the whole state, or the 3^6-point Gauss-Hermite rule over the relative state")
-    update_iterations: int = Field(3, ge=0, le=20, description="0: the unscented update; n >= 1: n iterations "
-                                   "of the iterated posterior-linearisation update (IPLF)")
-    update_parts: int = Field(1, ge=1, le=50, description="apply each measurement as this many tempered, "
-                              "re-linearised updates (recursive update filter, Zanetti 2012; 1 = one update); "
-                              "UKF only")
-    restart: Literal["none", "t0", "batch"] = Field(
-        "batch", description="'t0': the augmented filter starts at t0 from the filter's own initial estimate (x0, P0) "
-        "with the bank's J as its prior, and re-runs the stored measurements up to the hand-over, so the state "
-        "errors the bank made at early close passes are not carried on (docs/method.md, \"Restart at t0\"); "
-        "'batch': it starts from a batch least-squares fit of (x0, J) to the measurements up to the hand-over "
-        "(the P0 prior and the initial grid's spread as J's prior), propagated to the hand-over, when that fit "
-        "passes its chi-square test and the measurements span batch_min_periods orbits (the default; "
-        "docs/method.md, \"Batch start\"); 'none': it starts from the bank's fused state at the hand-over. "
-        "Off-grid coefficients restart from t0 when the batch start is not used")
-    batch_min_periods: float = Field(1.0, ge=0, le=1000, description="restart 'batch' only once the measurements "
-                                     "span at least this many orbital periods of spacecraft 1 (a shorter arc's orbit "
-                                     "fit has a curved posterior that its Gauss-Newton covariance misrepresents); "
-                                     "before that the filter starts from the bank's state")
+    start: Annotated[BankStart | BatchStart, Field(discriminator="kind")] = BatchStart()
+    passes: Annotated[SinglePasses | SplitPasses, Field(discriminator="kind")] = SplitPasses()
     pass_check: bool = Field(True, description="once per pass, at the farthest range between two passes (the "
                              "measured range-rate turns from positive to negative), test the augmented filter against "
                              "a batch fit of every measurement so far and re-start it from the fit when the fit passes "
                              "its chi-square test and the filter's mean lies beyond its own chi-square limit from it "
-                             "(the default; docs/method.md, \"Pass check\")")
-    pass_check_warm_start: bool = Field(False, description="the pass check's fit is also started from the last "
-                                        "accepted batch fit's (x0, J), and the start of lower chi-square wins (tried, "
-                                        "not the default; docs/method.md, \"Warm start and bank check\")")
-    split_passes: bool = Field(True, description="the augmented filter as a Gaussian sum: before a measurement "
-                               "whose range is far from linear over a component (its relative-position sigma^2 / "
-                               "(2 range) exceeds 10 range-noise sigmas), the component is split along that "
-                               "direction; the measurements weigh the components, close ones are merged, and the "
-                               "estimate is the mixture's mean and covariance (the default, with split_bank_passes and "
-                               "split_keep_modes; docs/method.md, \"Split passes\")")
-    split_bank_passes: bool = Field(True, description="with split_passes, the bank hands over before a measurement "
-                                    "whose range is that far from linear over the bank's fused estimate, so that the "
-                                    "augmented filter, which can be split, takes the pass (the default; docs/method.md, "
-                                    "\"Split passes\")")
-    split_keep_modes: bool = Field(True, description="with split_passes, keep the mixture's modes until the data "
-                                   "tell them apart: the components' weights follow their innovations' squared "
-                                   "Mahalanobis distance alone (not the 0.5 log det S term, which rewards a component "
-                                   "for its own small covariance), and the pass check leaves a mixture of several "
-                                   "components alone, since it carries its modes (the default; "
-                                   "docs/method.md, \"Keeping the modes\")")
-    bank_check: bool = Field(False, description="the pass check in the bank stage too: once the measurements span "
-                             "batch_min_periods orbits, at each farthest range the bank's fused state is tested against "
-                             "the batch fit, and the bank hands over at once, the augmented filter starting from the "
-                             "fit, when the fit passes its test and the bank lies beyond its own chi-square limit "
-                             "from it (restart 'batch' only; tried, not the default; docs/method.md, \"Warm start and "
-                             "bank check\")")
+                             "(docs/method.md, \"Pass check\")")
+    alpha: float = Field(1.0, gt=0, le=1, description="unscented alpha of the augmented filter")
+    beta: float = Field(2.0, ge=0)
+    kappa: float = Field(0.0, ge=-13.0, description="must keep L + kappa > 0 (L = 12 + nJ)")
+    update_iterations: int = Field(3, ge=0, le=20, description="0: the unscented update; n >= 1: n iterations "
+                                   "of the iterated posterior-linearisation update (IPLF)")
     coordinates: Literal["cartesian", "elements"] = Field(
-        "elements", description="the augmented UKF's state for each spacecraft: equinoctial elements (the default; "
-        "liaison.elements), in which the orbit's uncertainty stays Gaussian under the flow, or position and velocity "
-        "(docs/method.md, \"Element coordinates\"); elements need the cubature linearisation; a setting of the "
-        "UKF: the EKF's augmented stage is Cartesian whatever it says, as its transition matrix is")
+        "elements", description="the augmented UKF's state for each spacecraft: equinoctial elements (liaison.elements), "
+        "in which the orbit's uncertainty stays Gaussian under the flow, or position and velocity (docs/method.md, "
+        "\"Element coordinates\"); a setting of the UKF: the EKF's augmented stage is Cartesian whatever it says")
 
+    @property
+    def split(self) -> "SplitPasses | None":
+        """The Gaussian sum's settings, or None when the filter stays one Gaussian."""
+        return self.passes if isinstance(self.passes, SplitPasses) else None
+
+
+class ExperimentalSpec(_Strict):
+    """Options that were tried and refused, or never run, kept so that the report's runs can be
+    reproduced (docs/decisions.md, docs/method.md). None is part of the default pipeline; each
+    says where it was decided."""
+
+    restart_t0: bool = Field(False, description="at the hand-over, re-run the augmented filter from t0 over the "
+                             "stored measurements with the bank's J as its prior, kept when it agrees with the bank's "
+                             "state (needs estimator.handover.start 'bank'; refused on vesta-j2: docs/method.md, "
+                             "\"Restart at t0\")")
+    pass_check_warm_start: bool = Field(False, description="the pass check's fit is also started from the last "
+                                        "accepted batch fit's (x0, J) (refused on held-out seed 3: docs/method.md, "
+                                        "\"Warm start and bank check\")")
+    bank_check: bool = Field(False, description="the pass check in the bank stage too: at each farthest range the "
+                             "bank's fused state is tested against a batch fit, and the bank hands over from the fit "
+                             "when it lies beyond its own chi-square limit (needs estimator.handover.start 'batch'; "
+                             "refused on held-out seed 3)")
+    update_parts: int = Field(1, ge=1, le=50, description="apply each measurement of the augmented filter as this many "
+                              "tempered, re-linearised updates (Zanetti 2012; 1 = one update); UKF only (tried: the "
+                              "'parts4' arm)")
+    linearisation: Literal["cubature", "gauss-hermite"] = Field(
+        "cubature", description="quadrature of the augmented filter's iterated update: the 2L-point cubature rule over "
+        "the whole state, or the 3^6-point Gauss-Hermite rule over the relative state (Cartesian coordinates only; "
+        "never adopted)")
+    nis_gate: float = Field(0.0, ge=0, description="the augmented filter skips a measurement whose NIS exceeds this "
+                            "(0 = never; never adopted)")
+    stop_rule: Annotated[Annotated[Literal["none"], Tag("none")] | Annotated[StopRuleSpec, Tag("StopRuleSpec")],
+                         Discriminator(_none_or_spec("StopRuleSpec"))] = Field(
+        "none", description="stop refining the bank's grid for good (docs/method.md, \"Stop rule\"; tried on the "
+        "previous default)")
 
 
 class PriorSpec(_Strict):
@@ -364,19 +414,12 @@ class EstimatorSpec(_Strict):
         "the filter's answer stands. 0 turns the test off: one start, always accepted (the smoother before the test)")
 
     @model_validator(mode="after")
-    def _parts_need_the_ukf(self) -> "EstimatorSpec":
-        """The tempered partial updates are a UKF-path option; the EKF would ignore them."""
-        if self.filter == "ekf" and self.handover != "none" and self.handover.update_parts > 1:
-            raise _located("EstimatorSpec", ("handover", "update_parts"),
-                           f"update_parts {self.handover.update_parts} needs filter 'ukf': the EKF applies each "
-                           "measurement in one (iterated) update", self.handover.update_parts)
-        rule = self.handover
-        # (checked here, not on HandoverSpec: a validator there renames its branch of the
-        # "none" | HandoverSpec union in every error path of the hand-over's fields)
-        if rule != "none" and rule.coordinates == "elements" and rule.linearisation != "cubature":
-            raise _located("EstimatorSpec", ("handover", "linearisation"),
-                           f"linearisation {rule.linearisation!r} works on the Cartesian relative state; use "
-                           "'cubature', or set coordinates to 'cartesian'", rule.linearisation)
+    def _split_spread(self) -> "EstimatorSpec":
+        """A split's narrowest child cannot be wider than its widest."""
+        split = self.handover.split if self.handover != "none" else None
+        if split is not None and split.min_spread > split.max_spread:
+            raise _located("EstimatorSpec", ("handover", "passes", "min_spread"),
+                           f"min_spread {split.min_spread} is above max_spread {split.max_spread}", split.min_spread)
         return self
 
 
@@ -426,8 +469,21 @@ class Scenario(_Strict):
         "the paper's process noise (about 2e-9 km per step), 1 does not (3-6e-9 km) and NEES grows",
     )
     convergence: ConvergenceSpec = ConvergenceSpec()
+    experimental: ExperimentalSpec = Field(ExperimentalSpec(), description="options tried and refused, or never "
+                                           "run, kept for the report's runs; none is part of the default")
     trials: WholeNumber = Field(100, ge=1, le=100_000)
     seed: WholeNumber = Field(0, ge=0, le=2**63 - 1)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _upgrade(cls, data):
+        """Files of the shape before the settings became sum types load as they did
+        (:func:`liaison.upgrade.upgrade_scenario`); what the current shape cannot express is
+        refused at its new field."""
+        try:
+            return upgrade_scenario(data)
+        except ScenarioError as err:
+            raise _located("Scenario", err.loc, err.msg, None) from None
 
     @model_validator(mode="after")
     def _check(self) -> "Scenario":
@@ -440,7 +496,37 @@ class Scenario(_Strict):
         if len(set(self.truth_coefficients)) != len(self.truth_coefficients):
             raise _located("Scenario", ("truth_coefficients",), "duplicate entries", self.truth_coefficients)
         self._check_estimated_set()
+        self._check_experimental()
         return self
+
+    def _check_experimental(self) -> None:
+        """Each tried option only where it means something; each error names its field."""
+        x, rule, loc = self.experimental, self.estimator.handover, ("experimental",)
+        needs = {"restart_t0": x.restart_t0, "pass_check_warm_start": x.pass_check_warm_start,
+                 "bank_check": x.bank_check, "update_parts": x.update_parts > 1,
+                 "linearisation": x.linearisation != "cubature", "nis_gate": x.nis_gate > 0}
+        for name, on in needs.items():
+            if on and rule == "none":
+                raise _located("Scenario", loc + (name,), "acts on the hand-over's filter, and estimator.handover "
+                               "is 'none'", getattr(x, name))
+        if rule == "none":
+            return
+        if x.restart_t0 and rule.start.kind != "bank":
+            raise _located("Scenario", loc + ("restart_t0",), "the restart at t0 replaces a start from the bank: set "
+                           "estimator.handover.start to {\"kind\": \"bank\"}", x.restart_t0)
+        if x.bank_check and rule.start.kind != "batch":
+            raise _located("Scenario", loc + ("bank_check",), "the bank check hands over from a batch fit: set "
+                           "estimator.handover.start to {\"kind\": \"batch\"}", x.bank_check)
+        if x.pass_check_warm_start and not rule.pass_check:
+            raise _located("Scenario", loc + ("pass_check_warm_start",), "warm-starts the pass check, and "
+                           "estimator.handover.pass_check is false", x.pass_check_warm_start)
+        if x.update_parts > 1 and self.estimator.filter == "ekf":
+            raise _located("Scenario", loc + ("update_parts",), f"update_parts {x.update_parts} needs estimator.filter "
+                           "'ukf': the EKF applies each measurement in one (iterated) update", x.update_parts)
+        if x.linearisation != "cubature" and rule.coordinates == "elements":
+            raise _located("Scenario", loc + ("linearisation",), f"linearisation {x.linearisation!r} works on the "
+                           "Cartesian relative state; use 'cubature', or set estimator.handover.coordinates to "
+                           "'cartesian'", x.linearisation)
 
     def _check_estimated_set(self) -> None:
         """The explicit estimated set (``estimator.estimate``) against the grid, the priors,

@@ -33,12 +33,13 @@ from typing import Any, Literal
 
 import numpy as np
 import xarray as xr
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from liaison.budgets import DEFAULT_BUDGET_MEMORY_BYTES, DEFAULT_BUDGET_STORED_BYTES, DEFAULT_BUDGET_WORK, BudgetError, check_resources, estimated_resources
 from liaison.errors import ScenarioError, describe_error
-from liaison.presets import PRESET_NAMES, get_preset
+from liaison.catalog import PRESET_NAMES, get_preset
 from liaison.scenario import Scenario, WholeNumber
+from liaison.upgrade import upgrade_axis_path
 
 MAX_AXES = 4
 MAX_AXIS_VALUES = 1000
@@ -71,6 +72,13 @@ class AxisSpec(_Strict):
     stop: float | None = None
     count: WholeNumber | None = Field(None, ge=1, le=MAX_AXIS_VALUES)
     spacing: Literal["linear", "log"] = "linear"
+
+    @field_validator("path")
+    @classmethod
+    def _current_path(cls, path: str) -> str:
+        """A path of the settings' old shape (a saved study file) reads as its field now
+        (:func:`liaison.upgrade.upgrade_axis_path`)."""
+        return upgrade_axis_path(path)
 
     @model_validator(mode="after")
     def _one_form(self) -> "AxisSpec":

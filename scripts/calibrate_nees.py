@@ -12,7 +12,7 @@ import numpy as np
 
 from liaison import protocol
 from liaison.calibration import false_alarm_and_power, known_j_scenario, scaled_chi2_quantile, window_statistics
-from liaison.presets import PAPER_PRESET_NAMES, get_preset
+from liaison.catalog import PAPER_PRESET_NAMES, get_preset
 
 
 def main() -> None:

@@ -31,7 +31,7 @@ ROOT = Path(__file__).resolve().parent.parent
 
 def small_job(seed: int) -> dict:
     sys.path.insert(0, str(ROOT))
-    from liaison.presets import get_preset
+    from liaison.catalog import get_preset
 
     d = get_preset("vesta-j2").model_dump(mode="json")
     d.update(name=f"load-{seed}", steps=10, trials=2, seed=seed)
@@ -115,7 +115,7 @@ async def submit_many(client: httpx.AsyncClient, n: int) -> dict:
 def _watched_scenario(trials: int) -> dict:
     """vesta-j2 with the bank run to the end (no hand-over, no smoother): about 0.3 s per trial,
     so the watched job is still running while the clients connect."""
-    from liaison.presets import get_preset
+    from liaison.catalog import get_preset
 
     d = get_preset("vesta-j2").model_dump(mode="json")
     d.update(name="load-watched", trials=trials)

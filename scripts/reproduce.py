@@ -35,7 +35,7 @@ from liaison.calibration import (false_alarm_and_power, known_j_scenario, scaled
                                  window_statistics)
 from liaison.metrics import aggregate  # noqa: E402
 from liaison.montecarlo import _trial_job  # noqa: E402
-from liaison.presets import get_preset, paper_method, previous_default  # noqa: E402
+from liaison.catalog import get_preset, paper_method, previous_default  # noqa: E402
 from liaison.scenario import Scenario
 
 import rotating_study  # noqa: E402  (scripts/, beside this file)

@@ -23,7 +23,7 @@ from liaison.metrics import aggregate
 from liaison.misspecified import pseudo_true
 from liaison.protocol import NIS_FALSE_ALARM
 from liaison.montecarlo import run_trials
-from liaison.presets import get_preset
+from liaison.catalog import get_preset
 from liaison.scenario import Scenario
 from report_helpers import pct, pool_map, rate, scenario_changes  # (scripts/, beside this file)
 

@@ -7,7 +7,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import pytest  # noqa: E402
 
-from liaison.presets import get_preset  # noqa: E402
+from liaison.catalog import get_preset  # noqa: E402
 from liaison.scenario import Scenario
 
 

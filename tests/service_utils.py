@@ -14,7 +14,7 @@ from pathlib import Path
 
 import httpx
 
-from liaison.presets import get_preset
+from liaison.catalog import get_preset
 
 ROOT = Path(__file__).resolve().parent.parent
 FAST_ENV = {"LIAISON_LEASE_S": "2", "LIAISON_POLL_S": "0.1", "LIAISON_FLUSH_S": "0.1", "LIAISON_LOG_LEVEL": "WARNING"}

@@ -9,7 +9,7 @@ from scipy.integrate import solve_ivp
 from liaison.crlb import fisher_information, initial_states, measurement_sensitivities, trial_bound
 from liaison.dynamics import inertial_acceleration
 from liaison.measurements import range_rangerate
-from liaison.presets import get_preset
+from liaison.catalog import get_preset
 from liaison.scenario import Scenario
 
 NU0 = np.array([30.0, 200.0])

@@ -12,7 +12,7 @@ from liaison.estimator import handover
 from liaison.dynamics import process_noise, propagate
 from liaison.estimator import FilterConfig, estimate, rotating_bank_step, rotating_bank_step_numpy
 from liaison.montecarlo import run_trial
-from liaison.presets import get_preset, paper_method
+from liaison.catalog import get_preset, paper_method
 from liaison.scenario import Scenario
 from liaison.simulate import simulate, trial_rng
 

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from liaison.montecarlo import run_trial
-from liaison.presets import PRESET_NAMES, get_preset
+from liaison.catalog import PRESET_NAMES, get_preset
 
 LIAISON = str(Path(sys.executable).parent / "liaison")
 NAMES = ["J2", "C22", "S22"]
@@ -85,7 +85,7 @@ def test_the_preset_runs_from_the_service(tmp_path):
 
 def test_the_paper_method_and_the_previous_default_estimate_the_grid_only():
     """Without a hand-over nothing estimates C22/S22: those variants keep the grid's J2."""
-    from liaison.presets import paper_method, previous_default
+    from liaison.catalog import paper_method, previous_default
 
     for variant in (paper_method, previous_default):
         s = variant(get_preset("vesta-c22"))

@@ -11,7 +11,7 @@ import pytest
 from pydantic import ValidationError
 
 from liaison.errors import format_validation_error
-from liaison.presets import PRESET_NAMES, get_preset
+from liaison.catalog import PRESET_NAMES, get_preset
 from liaison.scenario import Scenario
 
 LIAISON = str(Path(sys.executable).parent / "liaison")

@@ -10,7 +10,7 @@ from scipy.integrate import solve_ivp
 from liaison.dynamics import inertial_acceleration, propagate
 from liaison.estimator import FilterConfig, estimate
 from liaison.measurements import range_rangerate
-from liaison.presets import get_preset
+from liaison.catalog import get_preset
 from liaison.scenario import Scenario
 from liaison.simulate import initial_true_state, simulate, trial_rng
 from liaison.smoother import back_propagate, chi2_limit, smooth

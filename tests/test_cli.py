@@ -44,7 +44,7 @@ def test_presets_list_and_one_as_json():
 
 
 def test_preset_files_have_no_float_noise():
-    from liaison.presets import get_preset
+    from liaison.catalog import get_preset
 
     text = cli("presets", "vesta-j2").stdout
     assert not re.search(r"\d\.\d*(0000000|9999999)\d", text), text
@@ -200,7 +200,7 @@ def test_bench_json_and_table():
 def test_bench_measures_the_rotating_truth_against_dop853():
     """bench's accuracy row follows the truth's field: for vesta-mismatch, the turning C22/S22."""
     from liaison.bench import bench_rotation, propagation_accuracy
-    from liaison.presets import get_preset
+    from liaison.catalog import get_preset
 
     acc = propagation_accuracy(get_preset("vesta-mismatch"), steps=10)
     assert acc["rkn8_max_step_error_km"] < 1e-9 and "rk4x10_max_step_error_km" not in acc

@@ -12,7 +12,7 @@ from liaison.crlb import (
 )
 from liaison.dynamics import acceleration
 from liaison.measurements import range_rangerate
-from liaison.presets import get_preset
+from liaison.catalog import get_preset
 from liaison.scenario import Scenario
 
 NU0 = np.array([30.0, 200.0])

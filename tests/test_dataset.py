@@ -159,7 +159,7 @@ def test_api_results_nc_holds_the_json_numbers_and_equals_the_cli_file(tmp_path,
 
 def test_top_level_names_never_shadow_a_submodule():
     submodules = {m.name for m in pkgutil.iter_modules(liaison.__path__)}
-    assert {"estimate", "crlb", "api", "dataset"} <= submodules
+    assert {"estimator", "crlb", "api", "dataset"} <= submodules
     assert not submodules & set(liaison.__all__)
     for name in submodules:
         importlib.import_module(f"liaison.{name}")

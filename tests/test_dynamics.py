@@ -15,7 +15,7 @@ from scipy.integrate import solve_ivp
 from liaison.bodies import CERES, VESTA
 from liaison.dynamics import acceleration, potential, process_noise, propagate, propagate_rk4
 from liaison.orbits import elements_to_cartesian, orbital_period
-from liaison.presets import get_preset
+from liaison.catalog import get_preset
 from liaison.simulate import initial_true_state
 
 MU, RB = VESTA.mu, VESTA.radius

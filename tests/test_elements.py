@@ -100,11 +100,11 @@ def test_a_trial_in_elements_reports_cartesian_moments():
 
 def test_elements_refuse_the_cartesian_gauss_hermite_rule():
     d = small_scenario().model_dump(mode="json")
-    d["estimator"]["handover"]["linearisation"] = "gauss-hermite"
+    d["experimental"]["linearisation"] = "gauss-hermite"
     with pytest.raises(ValidationError) as info:
         Scenario.model_validate(d)
     assert "linearisation" in str(info.value) and "cartesian" in str(info.value)
-    assert [e["loc"] for e in info.value.errors()] == [("estimator", "handover", "linearisation")]
+    assert [e["loc"] for e in info.value.errors()] == [("experimental", "linearisation")]
     d["estimator"]["handover"]["coordinates"] = "cartesian"
     Scenario.model_validate(d)
 

@@ -9,7 +9,7 @@ import pytest
 from liaison.bodies import CERES, VESTA
 from liaison.dynamics import acceleration
 from liaison.fields import contributions, field_maps, to_body_frame
-from liaison.presets import ILLUSTRATIVE_VESTA_C22 as C22, ILLUSTRATIVE_VESTA_S22 as S22
+from liaison.catalog import ILLUSTRATIVE_VESTA_C22 as C22, ILLUSTRATIVE_VESTA_S22 as S22
 
 
 def _arr(maps, key):

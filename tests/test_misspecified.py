@@ -10,7 +10,7 @@ from liaison.crlb import _propagate_steps, initial_states, trial_bound
 from liaison.estimator import FilterConfig
 from liaison.measurements import range_rangerate
 from liaison.misspecified import pseudo_true
-from liaison.presets import get_preset
+from liaison.catalog import get_preset
 from liaison.scenario import Scenario
 from liaison.simulate import initial_covariance
 from liaison.smoother import smooth

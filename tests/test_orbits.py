@@ -6,7 +6,7 @@ import pytest
 from liaison.bodies import BODIES, CERES, VESTA
 from liaison.dynamics import propagate
 from liaison.orbits import elements_to_cartesian, orbital_period
-from liaison.presets import get_preset
+from liaison.catalog import get_preset
 
 
 def _rv_to_elements(mu, x):

@@ -11,7 +11,7 @@ from liaison import protocol
 from liaison.calibration import false_alarm_and_power, known_j_scenario, scaled_chi2_quantile, window_statistics
 from liaison.crlb import bound_from_fisher
 from liaison.montecarlo import TrialResult, run_trial
-from liaison.presets import get_preset
+from liaison.catalog import get_preset
 from liaison.scenario import ConvergenceSpec
 
 

@@ -9,7 +9,7 @@ from pydantic import ValidationError
 
 from liaison.budgets import BudgetError, check_budget
 from liaison.errors import format_validation_error
-from liaison.presets import PRESET_NAMES, paper_method, get_preset
+from liaison.catalog import PRESET_NAMES, paper_method, get_preset
 from liaison.scenario import GridSpec, Scenario
 
 

@@ -126,7 +126,7 @@ def test_body_field_maps_tesseral(svc):
     field_maps' own, and bad values get a 422 naming their query parameter."""
     from liaison.bodies import VESTA
     from liaison.fields import field_maps
-    from liaison.presets import ILLUSTRATIVE_VESTA_C22, ILLUSTRATIVE_VESTA_S22
+    from liaison.catalog import ILLUSTRATIVE_VESTA_C22, ILLUSTRATIVE_VESTA_S22
 
     _, c = svc
     params = {"n": 21, "plane": "xy", "C22": ILLUSTRATIVE_VESTA_C22, "S22": ILLUSTRATIVE_VESTA_S22, "angle_deg": 30}
@@ -151,7 +151,7 @@ def test_body_list(svc):
     """The body page's list: the paper's bodies, the rotating presets' bodies and Dawn's
     solutions, each with C22, S22, omega, W0 and where its values come from."""
     from liaison.bodies import VESTA_DAWN
-    from liaison.presets import ILLUSTRATIVE_VESTA_C22, ILLUSTRATIVE_VESTA_S22, get_preset
+    from liaison.catalog import ILLUSTRATIVE_VESTA_C22, ILLUSTRATIVE_VESTA_S22, get_preset
 
     _, c = svc
     r = c.get("/api/bodies")
@@ -389,7 +389,7 @@ def test_mismatch_preset_job_over_http(tmp_path):
     """A vesta-mismatch job through ``liaison serve`` (uvicorn, a real worker) and httpx: the
     stored scenario keeps the rotating C22/S22 truth, and the trial is the engine's own."""
     from liaison.montecarlo import run_trial
-    from liaison.presets import get_preset
+    from liaison.catalog import get_preset
     from service_utils import running_server, wait_for
 
     with running_server(tmp_path / "data", workers=1) as server, server.client() as c:

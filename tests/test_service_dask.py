@@ -48,7 +48,7 @@ def test_dask_results_equal_local(tmp_path, cluster):
 
 def test_dask_cancel_and_remote_error(tmp_path, cluster):
     from liaison.montecarlo import Cancelled
-    from liaison.presets import get_preset
+    from liaison.catalog import get_preset
 
     ex = DaskExecutor(cluster.scheduler_address)
     try:
@@ -62,7 +62,7 @@ def test_dask_cancel_and_remote_error(tmp_path, cluster):
 
 
 def test_dask_streams_live_step_events(cluster):
-    from liaison.presets import get_preset
+    from liaison.catalog import get_preset
 
     ex = DaskExecutor(cluster.scheduler_address)
     events = []

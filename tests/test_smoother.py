@@ -12,7 +12,7 @@ from conftest import small_scenario
 from liaison.dynamics import acceleration
 from liaison.estimator import FilterConfig, estimate
 from liaison.measurements import range_rangerate
-from liaison.presets import get_preset
+from liaison.catalog import get_preset
 from liaison.scenario import Scenario
 from liaison.simulate import initial_true_state, simulate, trial_rng
 from liaison.smoother import back_propagate, chi2_limit, continuation_arcs, fit_pass, smooth

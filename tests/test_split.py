@@ -8,27 +8,30 @@ from conftest import small_scenario
 from liaison import ukf
 from liaison.estimator import FilterConfig, checks, gaussian, mixture
 from liaison.estimator.mixture import Mixture, split_weights
+from liaison.scenario import SplitPasses
 from liaison.montecarlo import run_trial
-from liaison.presets import get_preset
+from liaison.catalog import get_preset
 from liaison.scenario import Scenario
+
+DEFAULT = SplitPasses()  # the split's settings of the default pipeline
 
 
 @pytest.mark.parametrize("ratio", [10.5, 40.0, 250.0, 1e4])
 def test_split_weights_keep_a_unit_gaussian_s_mean_and_variance(ratio):
     offsets, weights, spread = split_weights(ratio)
-    assert spread == pytest.approx(min(mixture.SPLIT_MAX_SPREAD, max(mixture.SPLIT_MIN_SPREAD,
-                                                                       np.sqrt(mixture.SPLIT_THRESHOLD / ratio))))
+    assert spread == pytest.approx(min(DEFAULT.max_spread, max(DEFAULT.min_spread,
+                                                                       np.sqrt(DEFAULT.threshold / ratio))))
     assert np.max(np.abs(offsets)) < 3.0  # every child within 3 sigma of the parent's mean
     assert np.all(weights > 0) and weights.sum() == pytest.approx(1.0, abs=1e-14)
     assert weights @ offsets == pytest.approx(0.0, abs=1e-14)
     assert spread ** 2 + weights @ offsets ** 2 == pytest.approx(1.0, abs=1e-14)
     assert np.allclose(weights, weights[::-1]) and offsets.size % 2 == 1
-    if 1 / mixture.SPLIT_MAX_SPREAD ** 2 <= ratio / mixture.SPLIT_THRESHOLD <= 1 / mixture.SPLIT_MIN_SPREAD ** 2:
-        assert ratio * spread ** 2 == pytest.approx(mixture.SPLIT_THRESHOLD)
+    if 1 / DEFAULT.max_spread ** 2 <= ratio / DEFAULT.threshold <= 1 / DEFAULT.min_spread ** 2:
+        assert ratio * spread ** 2 == pytest.approx(DEFAULT.threshold)
 
 
 def test_no_split_below_the_threshold():
-    assert split_weights(mixture.SPLIT_THRESHOLD) is None and split_weights(0.0) is None
+    assert split_weights(DEFAULT.threshold) is None and split_weights(0.0) is None
 
 
 def _cartesian_config() -> FilterConfig:
@@ -59,7 +62,7 @@ def test_a_split_keeps_the_component_s_mean_and_covariance():
     parent = _component(config, rel_sigma_km=5.0)
     range_km = 20.0
     ratio, _ = mixture.curvature_ratio(parent[0], parent[1], range_km, float(config.R[0, 0]))
-    assert ratio > mixture.SPLIT_THRESHOLD / mixture.SPLIT_MIN_SPREAD ** 2 * 0.1
+    assert ratio > DEFAULT.threshold / DEFAULT.min_spread ** 2 * 0.1
     mix = mixture.split_components(Mixture.of(parent), range_km, config)
     assert isinstance(mix, Mixture) and len(mix.components) == split_weights(ratio)[0].size
     assert np.exp(mix.log_w).sum() == pytest.approx(1.0)
@@ -68,7 +71,7 @@ def test_a_split_keeps_the_component_s_mean_and_covariance():
     np.testing.assert_allclose(P, parent[1], rtol=0, atol=1e-12 * np.abs(parent[1]).max())
     for child in mix.components:
         r, _ = mixture.curvature_ratio(child[0], child[1], range_km, float(config.R[0, 0]))
-        assert r <= max(mixture.SPLIT_THRESHOLD, ratio * mixture.SPLIT_MIN_SPREAD ** 2) * (1 + 1e-6)
+        assert r <= max(DEFAULT.threshold, ratio * DEFAULT.min_spread ** 2) * (1 + 1e-6)
         assert np.all(np.linalg.eigvalsh(child[1]) > 0)
 
 
@@ -85,11 +88,11 @@ def test_merging_keeps_the_mixture_s_moments_and_pruning_renormalises():
     near = (a + 0.3 * one_sigma, P, aug, coordinates)
     far = (a + 50.0 * one_sigma, P, aug, coordinates)
     mix = Mixture([(a, P, aug, coordinates), near, far], np.log([0.5, 0.3, 0.2]))
-    merged = mix.merged()
+    merged = mix.merged(DEFAULT)
     assert len(merged.components) == 2
     for got, want in zip(merged.moments(config), mix.moments(config)):
         np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-15)
-    tiny = Mixture(mix.components, np.log([1.0 - 2e-7, 1e-7, 1e-7])).pruned()
+    tiny = Mixture(mix.components, np.log([1.0 - 2e-7, 1e-7, 1e-7])).pruned(DEFAULT)
     assert len(tiny.components) == 1 and tiny.log_w[0] == 0.0
 
 
@@ -132,7 +135,7 @@ def test_the_bank_s_look_ahead_uses_the_next_range():
     config = _cartesian_config()
     a, P, _, _ = _component(config, rel_sigma_km=2.0)
     ratio_at_1km, _ = mixture.curvature_ratio(a, P, 1.0, float(config.R[0, 0]))
-    far = 2.0 * ratio_at_1km / mixture.SPLIT_THRESHOLD  # km: where the ratio is half the threshold
+    far = 2.0 * ratio_at_1km / DEFAULT.threshold  # km: where the ratio is half the threshold
     assert mixture.split_pass_ahead(a[:12], P[:12, :12], np.array([1.0, 0.0]), config)
     assert not mixture.split_pass_ahead(a[:12], P[:12, :12], np.array([far, 0.0]), config)
 
@@ -142,14 +145,14 @@ def test_split_passes_change_nothing_where_no_component_needs_a_split(monkeypatc
     the run equals the run without it, bit for bit (and so does keeping the modes, which acts
     only on a mixture)."""
     d = small_scenario(steps=30, count=20).model_dump()
-    d["estimator"]["handover"].update(split_passes=False, split_bank_passes=False, split_keep_modes=False)
+    d["estimator"]["handover"]["passes"] = {"kind": "single"}
     s = Scenario.model_validate(d)
-    d["estimator"]["handover"].update(split_passes=True, split_keep_modes=True)
+    d["estimator"]["handover"]["passes"] = {"kind": "split", "threshold": 1e300, "bank_hands_over": False,
+                                            "weights": "innovation-fit"}
     plain = run_trial(s, 0, seed=2)
     measured = []
     real = mixture.curvature_ratio
     monkeypatch.setattr(mixture, "curvature_ratio", lambda *a: measured.append(1) or real(*a))
-    monkeypatch.setattr(mixture, "SPLIT_THRESHOLD", np.inf)
     split = run_trial(Scenario.model_validate(d), 0, seed=2)
     assert plain.handover_step > 0 and len(measured) == s.steps - plain.handover_step
     for key, v in plain.to_arrays().items():

@@ -14,7 +14,7 @@ from scipy.stats import multivariate_normal
 from liaison import ukf
 from liaison.dynamics import process_noise, propagate
 from liaison.measurements import measurement_noise, range_rangerate
-from liaison.presets import get_preset, paper_method
+from liaison.catalog import get_preset, paper_method
 from liaison.scenario import Scenario
 from liaison.simulate import initial_true_state, simulate, trial_rng
 

@@ -5,7 +5,7 @@ import pytest
 
 from liaison import _kernels, ukf
 from liaison.dynamics import process_noise
-from liaison.presets import get_preset
+from liaison.catalog import get_preset
 from liaison.simulate import simulate, trial_rng
 
 pytestmark = pytest.mark.skipif(not _kernels.AVAILABLE, reason="numba not installed")

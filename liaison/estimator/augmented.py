@@ -1,7 +1,7 @@
 """The augmented filter's stage: from the hand-over to the end of the series.
 
 One filter on [x (12), J (nJ)] (:mod:`liaison.estimator.gaussian`), which becomes a
-Gaussian sum at a pass too curved for one Gaussian (``handover.split_passes``,
+Gaussian sum at a pass too curved for one Gaussian (``handover.passes`` "split",
 :mod:`liaison.estimator.mixture`) and is tested once per pass against a batch fit
 (``handover.pass_check``, :func:`liaison.estimator.checks.pass_check`). :func:`run` steps it
 and records each step's estimate: the state and covariance from the filter's Cartesian
@@ -87,13 +87,13 @@ def run(series: Series, config: FilterConfig, handed, k_first: int, history: His
 def _step(series: Series, config: FilterConfig, handed, k, t_start, dt, Q, history: History, last_fit) -> _Step:
     """One step of the filter (one Gaussian or a mixture) and, just past a farthest range, its pass check."""
     rule, z = config.handover, series.z[k - 1]
-    if rule.split_passes:
+    if rule.split is not None:
         handed = mixture.split_components(Mixture.of(handed), float(z[0]), config)
     check_due = rule.pass_check and checks.past_farthest_range(series.z, k)
     if isinstance(handed, Mixture):
         m = mixture.step(handed, k, t_start, dt, Q, z, config)
         mix, a_c, P_c, check = m.mixture, m.a_c, m.P_c, None
-        several = rule.split_keep_modes and len(mix.components) > 1
+        several = rule.split.weights == "innovation-fit" and len(mix.components) > 1
         if check_due and not several:
             check = checks.pass_check(series, k, mix, a_c, P_c, mix.components[0][2], history.x[:k], config, last_fit)
             mix, a_c, P_c = check.handed, check.a_c, check.P_c

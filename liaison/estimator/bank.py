@@ -128,9 +128,10 @@ def _hand_over_due(series: Series, config: FilterConfig, k, posterior: BankState
                                                             posterior.grid, reason, checked)
     if handover.due(rule, posterior.grid, w, J_f, sJ_f, n_refinements):
         return request("localised"), None, None
-    if k < series.K and rule.split_bank_passes and handover.before_pass(x_f, P_f, series.z[k], config):
+    if k < series.K and rule.split is not None and rule.split.bank_hands_over and \
+            handover.before_pass(x_f, P_f, series.z[k], config):
         return request("before a pass"), posterior, None
-    if rule.bank_check:
+    if config.experimental.bank_check:
         checked = checks.bank_check(series, k, x_f, P_f, J_f, history.x[:k + 1], config, last_fit)
         if checked is not None:
             found, diverged = checked

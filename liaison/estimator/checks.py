@@ -90,15 +90,15 @@ def batch_fit(series: Series, k, J_start, filter_x, config: FilterConfig, warm_s
 
 
 def warm_starts(last_fit, config: FilterConfig) -> tuple:
-    """The checks' warm starts (``handover.pass_check_warm_start``): the last accepted batch
+    """The checks' warm starts (``experimental.pass_check_warm_start``): the last accepted batch
     fit's (x0, J), when there is one (docs/method.md, "Warm start and bank check")."""
-    return (last_fit,) if config.handover.pass_check_warm_start and last_fit is not None else ()
+    return (last_fit,) if config.experimental.pass_check_warm_start and last_fit is not None else ()
 
 
 def periods_spanned(duration, x0, mu) -> float:
     """How many orbital periods of spacecraft 1 ``duration`` (s) spans, the period from the
     filter's own initial estimate x0 (12,) by vis-viva (0 for an unbound estimate). The batch
-    start waits for a full period (``handover.batch_min_periods``, 1): over a shorter arc the
+    start waits for a full period (``handover.start.min_periods``, 1): over a shorter arc the
     posterior of an orbit fit is curved, the short-arc problem of orbit determination, and a
     Gauss-Newton covariance misrepresents it (docs/method.md, "Batch start")."""
     r, v2 = np.linalg.norm(x0[0:3]), float(x0[3:6] @ x0[3:6])
@@ -107,11 +107,11 @@ def periods_spanned(duration, x0, mu) -> float:
 
 
 def batch_arc_ready(series: Series, k, config: FilterConfig) -> bool:
-    """Whether a batch fit may start the augmented filter at step k: ``handover.restart`` is
-    "batch" and measurements 1..k span ``handover.batch_min_periods`` orbits (:func:`periods_spanned`)."""
-    rule = config.handover
-    return (rule.restart == "batch"
-            and periods_spanned(series.times[k - 1] - series.t0, series.x0, config.mu) >= rule.batch_min_periods)
+    """Whether a batch fit may start the augmented filter at step k: ``handover.start`` is
+    "batch" and measurements 1..k span its ``min_periods`` orbits (:func:`periods_spanned`)."""
+    start = config.handover.start
+    return (start.kind == "batch"
+            and periods_spanned(series.times[k - 1] - series.t0, series.x0, config.mu) >= start.min_periods)
 
 
 def past_farthest_range(z, k) -> bool:
@@ -148,9 +148,9 @@ def pass_check(series: Series, k, handed, a_c, P_c, aug, filter_x, config: Filte
     chi-square test; unlike the batch start it does not wait for a full orbit). When the fit
     passes its test and the filter's mean lies beyond the chi-square limit at
     ``PASS_CHECK_ALPHA`` (12 + nJ dof) from the fit's in the filter's own covariance, the
-    filter is re-started from the fit. With ``handover.pass_check_warm_start`` the fit is
+    filter is re-started from the fit. With ``experimental.pass_check_warm_start`` the fit is
     also started from the last accepted fit's (x0, J) (:func:`warm_starts`). With
-    ``handover.split_keep_modes`` the augmented stage does not call it on a mixture of several
+    ``handover.passes.weights`` "innovation-fit" the augmented stage does not call it on a mixture of several
     components: the check re-starts a one-Gaussian filter that lost its mode, a mixture
     carries its modes, and the fit is one minimum, which can be the wrong one.
 
@@ -168,8 +168,8 @@ def pass_check(series: Series, k, handed, a_c, P_c, aug, filter_x, config: Filte
 
 
 def bank_check(series: Series, k, x_f, P_f, J_f, filter_x, config: FilterConfig, last_fit):
-    """The pass check in the bank stage (``handover.bank_check``): at the first step past a
-    farthest range, once the measurements span ``batch_min_periods`` orbits, the bank's fused
+    """The pass check in the bank stage (``experimental.bank_check``): at the first step past a
+    farthest range, once the measurements span ``handover.start.min_periods`` orbits, the bank's fused
     state x_f (12,) is tested against the batch fit of measurements 1..k (started from the
     fused states so far, filter_x (k + 1, 12), and J_f, with the pass check's warm start).
 

@@ -61,14 +61,14 @@ def advance(handed, k, t_start, dt, Q, z, config: FilterConfig):
     (:class:`liaison.ukf.Update`), gated (bool) and the repairs. Raises
     :class:`DivergenceError` on a non-finite state or predicted measurement."""
     a0, P0, aug, coordinates = handed
-    rule = config.handover
+    rule, tried = config.handover, config.experimental
 
     def step(a, P, coordinates):
         args = (a, P, dt, config.mu, config.radius, Q, config.R, z, aug, config.substeps,
-                config.close_approach_gate, rule.nis_gate, rule.update_iterations, rule.linearisation)
+                config.close_approach_gate, tried.nis_gate, rule.update_iterations, tried.linearisation)
         if config.filter == "ekf":
             return ekf.augmented_step(*args)
-        return augmented.augmented_step(*args, parts=rule.update_parts, coordinates=coordinates, t=t_start)
+        return augmented.augmented_step(*args, parts=tried.update_parts, coordinates=coordinates, t=t_start)
 
     a, P, _, post, gated, repairs = step(a0, P0, coordinates)
     if coordinates == "elements" and not finite(a, P):

@@ -2,11 +2,11 @@
 
 When (:func:`due`, :func:`before_pass`): once the bank has localised every coefficient to
 ``handover.sigma_rel`` of its value, or just before a pass too curved for the bank
-(``handover.split_bank_passes``), or when the bank check finds the bank diverged
+(``handover.passes.bank_hands_over``), or when the bank check finds the bank diverged
 (:func:`liaison.estimator.checks.bank_check`). How (:func:`start`): from a batch fit of
-(x0, J) to the measurements so far once they span a full orbit (``restart = "batch"``), else
+(x0, J) to the measurements so far once they span a full orbit (``handover.start`` "batch"), else
 from the bank's weights (:func:`initial_augmented`), and, with coefficients off the grid
-(or ``restart = "t0"``), re-run from t0 over the stored measurements
+(or ``experimental.restart_t0``), re-run from t0 over the stored measurements
 (:func:`replay_from_t0`). Units: km, s; J dimensionless.
 
 Initialisation from the bank (:func:`initial_augmented`): the MMSE state and the
@@ -136,7 +136,7 @@ def considered_prior(H, R_inv, P0, P_grid, P_off):
 def before_pass(x_f, P_f, z_next, config: FilterConfig) -> bool:
     """Whether the bank hands over before the next measurement z_next (2,), because its range
     is too curved over the bank's fused Gaussian x_f (12,), P_f (12, 12) for one Gaussian
-    (``handover.split_bank_passes``): the augmented filter can be split there
+    (``handover.passes.bank_hands_over``): the augmented filter can be split there
     (:func:`liaison.estimator.mixture.split_components`), the bank cannot."""
     return mixture.split_pass_ahead(x_f, P_f, z_next, config)
 
@@ -177,9 +177,9 @@ def start(request: Request, series: Series, filter_x, config: FilterConfig, last
 
     filter_x : (k + 1, 12) the fused states at t0 and steps 1..k (the batch fit's start).
     From the bank check's fit when it found the bank diverged; else from a batch fit once
-    the measurements span ``handover.batch_min_periods`` orbits (:func:`checks.batch_fit`);
+    the measurements span ``handover.start.min_periods`` orbits (:func:`checks.batch_fit`);
     else, with off-grid coefficients, re-run from t0 (:func:`replay_from_t0`); else, with
-    ``restart = "t0"``, re-run from t0 and kept when it agrees with the bank's state
+    ``experimental.restart_t0``, re-run from t0 and kept when it agrees with the bank's state
     (:func:`restart_distance`); else from the bank's weights."""
     rule, k = config.handover, request.k
     aug = gaussian.aug_config(config, rule)
@@ -200,7 +200,7 @@ def start(request: Request, series: Series, filter_x, config: FilterConfig, last
     if config.off_grid:
         handed, repairs = replay_from_t0(series, k, a, P, config)
         return Start(handed, frozen(diagnostics), fits, last_fit, repairs)
-    if rule.restart == "t0":
+    if config.experimental.restart_t0:
         handed, repairs = replay_from_t0(series, k, a, P, config)
         distance = restart_distance(handed, a, P, config)
         diagnostics["restart_distance"] = distance

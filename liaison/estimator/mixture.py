@@ -1,5 +1,5 @@
 """The augmented filter as a Gaussian sum, where a pass makes the range too curved for one
-Gaussian (``handover.split_passes``; docs/method.md, "Split passes" and "Keeping the modes").
+Gaussian (``handover.passes`` "split"; docs/method.md, "Split passes" and "Keeping the modes").
 
 Before a measurement whose range is far from linear over a component, the component is
 split along its most uncertain relative-position direction (:func:`split_components`);
@@ -19,19 +19,12 @@ from liaison.errors import DivergenceError
 from liaison.estimator import gaussian
 from liaison.estimator.gaussian import as_handed, cartesian, squared_distance
 from liaison.estimator.settings import FilterConfig
-
-
-SPLIT_THRESHOLD = 10.0  # the curvature ratio above which a component is split (:func:`_curvature_ratio`)
-SPLIT_MIN_SPREAD = 0.2  # the narrowest split: children of 0.2 times the parent's sigma along the direction
-SPLIT_MAX_SPREAD = 0.7  # the widest: a split into children nearly as wide as the parent would be none
-MIXTURE_PRUNE = 1e-6  # a component below this weight is dropped
-MIXTURE_MAX = 24  # the most components carried (the lowest-weight ones go first)
-MERGE_DISTANCE2 = 1.0  # components closer than this squared Mahalanobis distance are merged
+from liaison.scenario import SplitPasses
 
 
 @dataclass
 class Mixture:
-    """The augmented filter as a Gaussian sum (``handover.split_passes``).
+    """The augmented filter as a Gaussian sum (``handover.passes`` "split").
 
     components : ``handed`` tuples (a, P, AugmentedConfig, coordinates), each an augmented
     UKF of its own;  log_w : (C,) their normalised log-weights. The weights follow each
@@ -45,15 +38,16 @@ class Mixture:
     def of(cls, handed) -> "Mixture":
         return handed if isinstance(handed, Mixture) else cls([handed], np.zeros(1))
 
-    def pruned(self) -> "Mixture":
-        """Components of weight below ``MIXTURE_PRUNE`` dropped, at most ``MIXTURE_MAX`` kept, renormalised."""
-        order = np.argsort(-self.log_w)[:MIXTURE_MAX]
-        keep = [i for i in order if self.log_w[i] >= np.log(MIXTURE_PRUNE)] or [int(order[0])]
+    def pruned(self, split: SplitPasses) -> "Mixture":
+        """Components of weight below ``split.prune_weight`` dropped, at most ``split.max_components``
+        kept, renormalised."""
+        order = np.argsort(-self.log_w)[:split.max_components]
+        keep = [i for i in order if self.log_w[i] >= np.log(split.prune_weight)] or [int(order[0])]
         log_w = self.log_w[keep]
         return Mixture([self.components[i] for i in keep], log_w - np.logaddexp.reduce(log_w))
 
-    def merged(self) -> "Mixture":
-        """Components within ``MERGE_DISTANCE2`` of a heavier one (in its covariance, same
+    def merged(self, split: SplitPasses) -> "Mixture":
+        """Components within ``split.merge_distance2`` of a heavier one (in its covariance, same
         coordinates) merged into it, moment-preserving."""
         if len(self.components) == 1:
             return self
@@ -62,7 +56,7 @@ class Mixture:
             a, _, _, coordinates = self.components[i]
             for g in groups:
                 a_r, P_r, _, coordinates_r = self.components[g[0]]
-                if coordinates == coordinates_r and squared_distance(a - a_r, P_r) < MERGE_DISTANCE2:
+                if coordinates == coordinates_r and squared_distance(a - a_r, P_r) < split.merge_distance2:
                     g.append(i)
                     break
             else:
@@ -91,9 +85,10 @@ class Mixture:
 def split_pass_ahead(x_f, P_f, z_next, config: FilterConfig) -> bool:
     """Whether the bank hands over before the next measurement because its range is too curved
     over the bank's fused Gaussian (x_f (12,), P_f (12, 12)) for one Gaussian
-    (``handover.split_bank_passes``): the augmented filter can be split there
+    (``handover.passes.bank_hands_over``): the augmented filter can be split there
     (:func:`split_components`), the bank cannot."""
-    return curvature_ratio(x_f, P_f, float(z_next[0]), float(config.R[0, 0]))[0] > SPLIT_THRESHOLD
+    threshold = config.handover.split.threshold
+    return curvature_ratio(x_f, P_f, float(z_next[0]), float(config.R[0, 0]))[0] > threshold
 
 
 def split_components(mix: Mixture, range_km: float, config: FilterConfig):
@@ -104,17 +99,18 @@ def split_components(mix: Mixture, range_km: float, config: FilterConfig):
     many range noise sigmas the posterior has two modes, one each side (on vesta-j2 seed-1
     trial 292 the filter took the wrong side of a 28.6 km pass, with 5.7 km of relative
     uncertainty: NEES/12 from 4 to 1.4e3 in one step). A component whose ratio
-    (:func:`_curvature_ratio`) exceeds ``SPLIT_THRESHOLD`` is replaced by a Gaussian sum
+    (:func:`curvature_ratio`) exceeds ``handover.passes.threshold`` is replaced by a Gaussian sum
     along that direction (:func:`split_weights`), so that each child's ratio is about the
     threshold; the measurements then weigh the children. range_km : the coming measured
     range. Returns the mixture, or its one component when nothing was split."""
+    split = config.handover.split
     components, log_w = [], []
     count = len(mix.components)
     for i in np.argsort(-mix.log_w):  # the heaviest first, while there is room
         c, lw = mix.components[i], mix.log_w[i]
         a, P = cartesian(c, config)
         ratio, v = curvature_ratio(a, P, range_km, float(config.R[0, 0]))
-        parts = split_weights(ratio, MIXTURE_MAX - count + 1)
+        parts = split_weights(ratio, split, split.max_components - count + 1)
         if parts is None:
             components.append(c)
             log_w.append(lw)
@@ -148,18 +144,18 @@ def curvature_ratio(a, P, range_km: float, range_variance: float):
     return float(lam[-1] / (2.0 * max(range_km, 1e-9) * np.sqrt(range_variance))), Ph / np.sqrt(variance)
 
 
-def split_weights(ratio: float, max_children: int | None = None):
+def split_weights(ratio: float, split: SplitPasses = SplitPasses(), max_children: int | None = None):
     """A unit Gaussian as a sum of narrower ones on a line: offsets (M,), weights (M,), spread.
 
-    Each child has sigma ``spread`` = sqrt(SPLIT_THRESHOLD / ratio), so that its curvature
-    ratio (which goes as the variance) is about the threshold, kept within [SPLIT_MIN_SPREAD,
-    SPLIT_MAX_SPREAD]. The offsets lie evenly over +-3 sqrt(1 - spread^2), at most 1.5 spread
+    Each child has sigma ``spread`` = sqrt(split.threshold / ratio), so that its curvature
+    ratio (which goes as the variance) is about the threshold, kept within [split.min_spread,
+    split.max_spread]. The offsets lie evenly over +-3 sqrt(1 - spread^2), at most 1.5 spread
     apart, with the weights of N(0, 1 - spread^2) there, normalised, and are scaled so the sum
     has mean 0 and variance 1 exactly. ``max_children``: at most that many, wider to keep the
     spacing. Returns None at or below the threshold, or when fewer than 3 children would fit."""
-    if not ratio > SPLIT_THRESHOLD:
+    if not ratio > split.threshold:
         return None
-    spread = min(SPLIT_MAX_SPREAD, max(SPLIT_MIN_SPREAD, np.sqrt(SPLIT_THRESHOLD / ratio)))
+    spread = min(split.max_spread, max(split.min_spread, np.sqrt(split.threshold / ratio)))
     n = int(np.ceil(2.0 * np.sqrt(1.0 - spread ** 2) / spread))  # 2n + 1 children, 1.5 spread apart over +-3 width
     if max_children is not None and 2 * n + 1 > max_children:  # fewer, wider children: the same spacing rule
         n = (max_children - 1) // 2
@@ -197,7 +193,7 @@ class MixtureStep:
 
 def step(mix: Mixture, k, t_start, dt, Q, z, config: FilterConfig) -> MixtureStep:
     """Every component advances (:func:`liaison.estimator.gaussian.advance`), the weights take
-    each one's innovation likelihood (:func:`fit_loglik` with ``handover.split_keep_modes``,
+    each one's innovation likelihood (:func:`fit_loglik` with ``handover.passes.weights`` "innovation-fit",
     else the Gaussian one), and the mixture is merged and pruned. A component that leaves the
     bound orbits or loses its covariance is dropped, as the bank drops hypotheses; when every
     one is, :class:`DivergenceError` (its ``repairs``: how many were dropped)."""
@@ -219,17 +215,18 @@ def step(mix: Mixture, k, t_start, dt, Q, z, config: FilterConfig) -> MixtureSte
     posts = [s[1] for s in steps]
     e_i, S_i = np.array([p.innovation[0] for p in posts]), np.array([p.S[0] for p in posts])
     z_pred = np.array([p.z_pred[0] for p in posts])
-    loglik = fit_loglik(e_i, S_i) if config.handover.split_keep_modes else ukf.gaussian_loglik(e_i, S_i)
+    split = config.handover.split
+    loglik = fit_loglik(e_i, S_i) if split.weights == "innovation-fit" else ukf.gaussian_loglik(e_i, S_i)
     loglik = np.where(np.isfinite(loglik), loglik, -np.inf) if np.any(np.isfinite(loglik)) else np.zeros(loglik.size)
     log_w = mmae.bayes_update(np.log(w_prior), loglik)
     nis, e = mmae.fused_innovation(w_prior, z_pred, S_i, np.asarray(z, float))
-    merged = Mixture([s[0] for s in steps], log_w).merged().pruned()
+    merged = Mixture([s[0] for s in steps], log_w).merged(split).pruned(split)
     a_c, P_c = merged.moments(config)
     return MixtureStep(merged, a_c, P_c, nis, e, gated, repairs)
 
 
 def fit_loglik(e, S):
-    """The components' weights' log-likelihood with ``handover.split_keep_modes``: -0.5 e^T S^-1 e,
+    """The components' weights' log-likelihood with ``handover.passes.weights`` "innovation-fit": -0.5 e^T S^-1 e,
     e (C, 2), S (C, 2, 2) -> (C,). The Gaussian log-likelihood's 0.5 log det S is left out: far
     from a pass every component fits the data alike, and that term then moves the weight, step
     after step, to the components with the smallest predicted covariance (docs/method.md,

@@ -4,7 +4,7 @@
 
 Each stage takes the series, the settings and what the stage before it gave, and returns a
 frozen outcome; the per-step history is written by whichever stage runs that step. A
-hand-over just before a pass (``handover.split_bank_passes``) whose first augmented step
+hand-over just before a pass (``handover.passes.bank_hands_over``) whose first augmented step
 diverges gives that step back to the bank, which runs on from the state it handed over.
 """
 

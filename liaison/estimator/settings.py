@@ -7,13 +7,13 @@ scenario itself. Units: km, s.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from liaison import mmae, ukf
 from liaison.measurements import measurement_noise
-from liaison.scenario import COEFFICIENTS, TRUTH_COEFFICIENTS, Scenario
+from liaison.scenario import COEFFICIENTS, TRUTH_COEFFICIENTS, ExperimentalSpec, Scenario
 
 
 @dataclass(frozen=True)
@@ -46,7 +46,7 @@ class FilterConfig:
     substeps: int = 1
     close_approach_gate: float = 0.0
     handover: object = None  # None, or a liaison.scenario.HandoverSpec
-    stop_rule: object = None  # None, or a liaison.scenario.StopRuleSpec
+    stop_rule: object = None  # None, or a liaison.scenario.StopRuleSpec (experimental.stop_rule)
     smoother: bool = False
     smoother_alpha: float = 0.0
     filter: str = "ukf"
@@ -56,6 +56,7 @@ class FilterConfig:
     prior_sigma: tuple[float, ...] = ()
     omega: float = 0.0
     W0: float = 0.0
+    experimental: ExperimentalSpec = field(default_factory=ExperimentalSpec)
 
     @classmethod
     def from_scenario(cls, s: Scenario) -> "FilterConfig":
@@ -68,7 +69,7 @@ class FilterConfig:
             psi_threshold=s.mmae.psi_threshold, refinement=s.mmae.refinement, substeps=s.propagator_substeps,
             close_approach_gate=s.ukf.close_approach_gate,
             handover=None if s.estimator.handover == "none" else s.estimator.handover,
-            stop_rule=None if s.mmae.stop_rule == "none" else s.mmae.stop_rule,
+            stop_rule=None if s.experimental.stop_rule == "none" else s.experimental.stop_rule, experimental=s.experimental,
             smoother=s.estimator.smoother, smoother_alpha=s.estimator.smoother_test_alpha, filter=s.estimator.filter, update_iterations=s.ukf.update_iterations,
             off_grid=tuple(s.estimated_off_grid), prior_mean=tuple(s.prior_of(n)[0] for n in s.estimated_off_grid),
             prior_sigma=tuple(s.prior_of(n)[1] for n in s.estimated_off_grid), omega=s.body.omega, W0=s.body.W0,

@@ -30,7 +30,7 @@ sys.path.insert(0, str(HERE.parent.parent))
 import numpy as np  # noqa: E402
 
 from liaison.montecarlo import run_trial  # noqa: E402
-from liaison.presets import get_preset, paper_method, previous_default  # noqa: E402
+from liaison.catalog import get_preset, paper_method, previous_default  # noqa: E402
 from liaison.scenario import Scenario
 
 

@@ -9,7 +9,7 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.exceptions import RequestValidationError
 
 from liaison.bodies import CERES, CERES_DAWN, VESTA, VESTA_DAWN, Body
-from liaison.presets import PRESET_NAMES, get_preset
+from liaison.catalog import PRESET_NAMES, get_preset
 
 router = APIRouter(prefix="/api/bodies", tags=["bodies"])
 N_CAP = 201  # points per axis served here (the engine allows up to 401)

@@ -21,7 +21,7 @@ from app.scenario_store import upsert_scenario
 from app.models import Job, JobCreate, JobPublic, JobsPublic, ScenarioRecord, TrialPublic
 from app.views import ID_MAX, get_or_404
 from liaison.budgets import BudgetError, check_resources
-from liaison.presets import get_preset
+from liaison.catalog import get_preset
 from liaison.scenario import Scenario
 
 router = APIRouter(prefix="/api/jobs", tags=["jobs"])

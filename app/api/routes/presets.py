@@ -7,7 +7,7 @@ from typing import Any
 from fastapi import APIRouter, HTTPException
 from pydantic import BaseModel
 
-from liaison.presets import PRESET_NAMES, get_preset
+from liaison.catalog import PRESET_NAMES, get_preset
 
 router = APIRouter(prefix="/api/presets", tags=["presets"])
 

@@ -1,4 +1,4 @@
-"""The paper's presets (Tables 1 and 2 of AAS 26-685), the studies beyond them, and the
+"""The catalog: the paper's presets (Tables 1 and 2 of AAS 26-685), the studies beyond them, and the
 named pipelines that re-run a preset with an earlier method (``paper_method``,
 ``previous_default``).
 """
@@ -116,6 +116,7 @@ def paper_method(scenario: Scenario) -> Scenario:
     d["mmae"]["refinement"] = "paper"
     d["estimator"]["handover"] = "none"
     d["estimator"]["smoother"] = False
+    d["experimental"] = {}  # none of the tried options: they act on a hand-over, or are not the paper's
     return Scenario.model_validate(d)
 
 
@@ -135,6 +136,7 @@ def previous_default(scenario: Scenario) -> Scenario:
     d["ukf"].update(alpha=0.01, update_iterations=0)
     d["estimator"]["handover"] = "none"
     d["estimator"]["smoother"] = False
+    d["experimental"] = {}  # none of the tried options (a stop rule is set on it by name: the report's arms)
     return Scenario.model_validate(d)
 
 
