@@ -29,6 +29,7 @@ from scipy.stats import chi2
 
 from liaison.crlb import bound_from_fisher
 from liaison.dynamics import propagate
+from liaison.errors import Cancelled
 from liaison.measurements import range_rangerate
 from liaison.variational import measurement_jacobian, trajectory_sensitivities
 
@@ -94,7 +95,7 @@ def _normal_equations(theta, z, x0_prior, P0_inv, R_inv, names, fixed, dts, mu, 
 
 
 def smooth(z, dts, x0_prior, P0, x0_start, J_start, names, fixed, mu, R, R_meas, substeps,
-           max_iterations: int = MAX_ITERATIONS, priors=None, rotation=None) -> SmootherResult:
+           max_iterations: int = MAX_ITERATIONS, priors=None, rotation=None, should_stop=None) -> SmootherResult:
     """Levenberg-Marquardt batch fit of (x0, J) to the measurements after the steps ``dts``.
 
     Parameters
@@ -104,6 +105,8 @@ def smooth(z, dts, x0_prior, P0, x0_start, J_start, names, fixed, mu, R, R_meas,
     fixed : the other coefficients' values;  R_meas : (2, 2) diagonal measurement noise
     priors : {name: (mean, sigma)} Gaussian priors of off-grid coefficients (None: none)
     rotation : None, or (t0 s, omega rad/s, W0 rad) for a field with C22/S22 (:func:`back_propagate`)
+    should_stop : optional callable() -> bool, polled before each iteration; True raises
+      :class:`liaison.errors.Cancelled` (an iteration of a long pass can take seconds)
     """
     P0_inv = np.linalg.inv(P0)
     R_inv = 1.0 / np.diag(R_meas)
@@ -113,6 +116,8 @@ def smooth(z, dts, x0_prior, P0, x0_start, J_start, names, fixed, mu, R, R_meas,
     cost, F, g = _normal_equations(theta, *args)
     lam, converged, it = 0.0, False, 0  # pure Gauss-Newton until a step fails to lower the cost
     for it in range(1, max_iterations + 1):
+        if should_stop is not None and should_stop():
+            raise Cancelled(f"stopped in the batch fit, before iteration {it}")
         scale = np.sqrt(np.diag(F))
         A = F / np.outer(scale, scale) + lam * np.eye(F.shape[0])
         step = np.linalg.solve(A, g / scale) / scale
@@ -174,7 +179,7 @@ def chi2_limit(measurements: int, estimated: int, alpha: float, priors: int = 0)
 
 
 def fit_pass(z, dts, x0_prior, P0, filter_x, J_start, names, fixed, mu, R, R_meas, substeps,
-             alpha: float, priors=None, rotation=None, warm_starts=()) -> PassFit:
+             alpha: float, priors=None, rotation=None, warm_starts=(), should_stop=None) -> PassFit:
     """The smoother over a pass, started from the filter, with a chi-square acceptance test.
 
     The fit from the filter's final state propagated back to t0 can land in a distant
@@ -198,15 +203,15 @@ def fit_pass(z, dts, x0_prior, P0, filter_x, J_start, names, fixed, mu, R, R_mea
     Parameters
     ----------
     filter_x : (K + 1, 12) the filter's state at t0 and after each step (km, km/s)
-    J_start : (nJ,) the filter's final J;  the rest (priors, rotation too) as in :func:`smooth`
+    J_start : (nJ,) the filter's final J;  the rest (priors, rotation, should_stop too) as in :func:`smooth`
     """
     found = _fit_from_filter(z, dts, x0_prior, P0, filter_x, J_start, names, fixed, mu, R, R_meas, substeps,
-                             alpha, priors, rotation)
+                             alpha, priors, rotation, should_stop)
     for x0_start, J_warm in warm_starts:
         found = replace(found, starts=found.starts + 1)
         try:
             fit = smooth(z, dts, x0_prior, P0, x0_start, J_warm, names, fixed, mu, R, R_meas, substeps,
-                         priors=priors, rotation=rotation)
+                         priors=priors, rotation=rotation, should_stop=should_stop)
         except np.linalg.LinAlgError:
             continue  # a singular start: tried, not kept
         if np.isfinite(fit.cost) and not fit.cost >= found.fit.cost:  # also replaces a non-finite answer
@@ -215,7 +220,7 @@ def fit_pass(z, dts, x0_prior, P0, filter_x, J_start, names, fixed, mu, R, R_mea
 
 
 def _fit_from_filter(z, dts, x0_prior, P0, filter_x, J_start, names, fixed, mu, R, R_meas, substeps,
-                     alpha, priors, rotation) -> PassFit:
+                     alpha, priors, rotation, should_stop=None) -> PassFit:
     """:func:`fit_pass` without its warm starts: the filter-started fit, then the continuation."""
     K = len(dts)
     limit = chi2_limit(K, len(J_start), alpha, len(priors or {}))
@@ -230,7 +235,7 @@ def _fit_from_filter(z, dts, x0_prior, P0, filter_x, J_start, names, fixed, mu, 
         try:
             for m in arcs:
                 fit = smooth(z[:m], dts[:m], x0_prior, P0, x0, J, names, fixed, mu, R, R_meas, substeps,
-                             priors=priors, rotation=rotation)
+                             priors=priors, rotation=rotation, should_stop=should_stop)
                 x0, J = fit.x0, fit.J
         except np.linalg.LinAlgError:
             if tried == 1:

@@ -67,6 +67,23 @@ def test_step_callback_and_cancel(small):
     assert len(calls) == 4
 
 
+def test_cancel_reaches_the_smoother(small):
+    """A cancel that comes after the filter's last step stops the trial in the smoother's
+    fit, not after it (a fit over a long pass can take many seconds)."""
+    assert small.estimator.smoother
+    filtered = []
+
+    def stop():
+        return bool(filtered)
+
+    def step(ev):
+        if ev["step"] == small.steps:
+            filtered.append(1)
+
+    with pytest.raises(Cancelled, match="batch fit"):
+        run_trial(small, 0, on_step=step, should_stop=stop)
+
+
 def test_results_contract(small):
     mc = run_monte_carlo(small, trials=3, seed=1)
     r = json.loads(json.dumps(mc.results, allow_nan=False))

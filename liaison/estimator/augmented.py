@@ -66,7 +66,7 @@ def run(series: Series, config: FilterConfig, handed, k_first: int, history: His
         t_start = series.t_start(k)
         dt = series.times[k - 1] - t_start
         try:
-            s = _step(series, config, handed, k, t_start, dt, noise(dt), history, last_fit)
+            s = _step(series, config, handed, k, t_start, dt, noise(dt), history, last_fit, should_stop)
         except DivergenceError as err:
             if not (may_revert and k == k_first):
                 raise
@@ -84,7 +84,8 @@ def run(series: Series, config: FilterConfig, handed, k_first: int, history: His
     return Outcome(handed, tuple(resets), tuple(gated), tuple(fits), last_fit, repairs)
 
 
-def _step(series: Series, config: FilterConfig, handed, k, t_start, dt, Q, history: History, last_fit) -> _Step:
+def _step(series: Series, config: FilterConfig, handed, k, t_start, dt, Q, history: History, last_fit,
+          should_stop=None) -> _Step:
     """One step of the filter (one Gaussian or a mixture) and, just past a farthest range, its pass check."""
     rule, z = config.handover, series.z[k - 1]
     if rule.split is not None:
@@ -95,7 +96,8 @@ def _step(series: Series, config: FilterConfig, handed, k, t_start, dt, Q, histo
         mix, a_c, P_c, check = m.mixture, m.a_c, m.P_c, None
         several = rule.split.weights == "innovation-fit" and len(mix.components) > 1
         if check_due and not several:
-            check = checks.pass_check(series, k, mix, a_c, P_c, mix.components[0][2], history.x[:k], config, last_fit)
+            check = checks.pass_check(series, k, mix, a_c, P_c, mix.components[0][2], history.x[:k], config, last_fit,
+                                      should_stop)
             mix, a_c, P_c = check.handed, check.a_c, check.P_c
         if isinstance(mix, Mixture) and len(mix.components) == 1:
             mix = mix.components[0]
@@ -104,7 +106,8 @@ def _step(series: Series, config: FilterConfig, handed, k, t_start, dt, Q, histo
     a_c, P_c = gaussian.cartesian(handed, config)
     check = None
     if check_due:
-        check = checks.pass_check(series, k, handed, a_c, P_c, handed[2], history.x[:k], config, last_fit)
+        check = checks.pass_check(series, k, handed, a_c, P_c, handed[2], history.x[:k], config, last_fit,
+                                  should_stop)
         handed, a_c, P_c = check.handed, check.a_c, check.P_c
     e, S = post.innovation[0], post.S[0]
     return _Step(handed, handed[0], handed[1], a_c, P_c, float(e @ np.linalg.solve(S, e)), e, gated, repairs, check)

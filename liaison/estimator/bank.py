@@ -92,7 +92,7 @@ def run(series: Series, config: FilterConfig, state: BankState, k_first: int, hi
         history.record(k, series.times[k - 1], x_f, P_f, J_all, sJ_all, psi_k,
                        *mmae.fused_innovation(w_prior, post.z_pred, post.S, z))
         request, before, check = _hand_over_due(series, config, k, posterior, w, x_f, P_f, J_f, sJ_f,
-                                                refinements + len(refine_steps), history, last_fit)
+                                                refinements + len(refine_steps), history, last_fit, should_stop)
         if check is not None:
             fits.append(check.record)
             last_fit = check.fit or last_fit
@@ -119,7 +119,7 @@ def run(series: Series, config: FilterConfig, state: BankState, k_first: int, hi
 
 
 def _hand_over_due(series: Series, config: FilterConfig, k, posterior: BankState, w, x_f, P_f, J_f, sJ_f,
-                   n_refinements: int, history: History, last_fit):
+                   n_refinements: int, history: History, last_fit, should_stop=None):
     """(request or None, the state to resume from or None, the bank check's fit or None) at step k."""
     rule = config.handover
     if rule is None:
@@ -132,7 +132,7 @@ def _hand_over_due(series: Series, config: FilterConfig, k, posterior: BankState
             handover.before_pass(x_f, P_f, series.z[k], config):
         return request("before a pass"), posterior, None
     if config.experimental.bank_check:
-        checked = checks.bank_check(series, k, x_f, P_f, J_f, history.x[:k + 1], config, last_fit)
+        checked = checks.bank_check(series, k, x_f, P_f, J_f, history.x[:k + 1], config, last_fit, should_stop)
         if checked is not None:
             found, diverged = checked
             return (request("bank check", found) if diverged else None), None, found

@@ -45,7 +45,8 @@ def rotation(t0, config: FilterConfig):
     return (float(t0), config.omega, config.W0) if config.omega != 0.0 else None
 
 
-def batch_fit(series: Series, k, J_start, filter_x, config: FilterConfig, warm_starts=()) -> FitOutcome:
+def batch_fit(series: Series, k, J_start, filter_x, config: FilterConfig, warm_starts=(),
+              should_stop=None) -> FitOutcome:
     """The augmented state at step k from a batch least-squares fit of (x0, J) to measurements 1..k.
 
     The fit (:func:`liaison.smoother.fit_pass`, started from the filter's states so far and
@@ -59,7 +60,8 @@ def batch_fit(series: Series, k, J_start, filter_x, config: FilterConfig, warm_s
     is not finite.
 
     filter_x : (k + 1, 12) the filter's states at t0 and steps 1..k (the fit's start);
-    J_start : (nJ,);  warm_starts : further (x0, J) starts of the fit (:func:`liaison.smoother.fit_pass`).
+    J_start : (nJ,);  warm_starts : further (x0, J) starts of the fit (:func:`liaison.smoother.fit_pass`);
+    should_stop : polled before each iteration of the fit (:class:`liaison.errors.Cancelled`).
     """
     times, z, x0, P0, t0 = series.times, series.z, series.x0, series.P0, series.t0
     dts = np.diff(np.concatenate([[t0], times[:k]]))
@@ -71,7 +73,7 @@ def batch_fit(series: Series, k, J_start, filter_x, config: FilterConfig, warm_s
     try:
         found = smoother.fit_pass(z[:k], dts, x0, P0, filter_x, J_start, config.names, config.fixed, config.mu,
                                   config.radius, config.R, config.substeps, BATCH_TEST_ALPHA, priors=priors,
-                                  rotation=rotation(t0, config), warm_starts=warm_starts)
+                                  rotation=rotation(t0, config), warm_starts=warm_starts, should_stop=should_stop)
     except np.linalg.LinAlgError:
         return FitOutcome(BatchFit(k, float("nan"), False))
     fit = found.fit
@@ -133,7 +135,8 @@ class CheckOutcome:
     fit: FitOutcome
 
 
-def pass_check(series: Series, k, handed, a_c, P_c, aug, filter_x, config: FilterConfig, last_fit) -> CheckOutcome:
+def pass_check(series: Series, k, handed, a_c, P_c, aug, filter_x, config: FilterConfig, last_fit,
+               should_stop=None) -> CheckOutcome:
     """The augmented filter's divergence check, once per pass (``handover.pass_check``).
 
     Near a close pass the posterior over the relative state can have two modes: on
@@ -158,7 +161,7 @@ def pass_check(series: Series, k, handed, a_c, P_c, aug, filter_x, config: Filte
     at step k;  aug : its AugmentedConfig;  filter_x : (k, 12) the recorded states at t0 and
     steps 1..k - 1;  last_fit : the last accepted fit's (x0, J), or None."""
     filter_x = np.concatenate([filter_x, a_c[None, :12]])
-    found = batch_fit(series, k, a_c[12:], filter_x, config, warm_starts=warm_starts(last_fit, config))
+    found = batch_fit(series, k, a_c[12:], filter_x, config, warm_starts(last_fit, config), should_stop)
     if found.start is None:
         return CheckOutcome(handed, a_c, P_c, False, found)
     a_b, P_b = found.start
@@ -167,7 +170,7 @@ def pass_check(series: Series, k, handed, a_c, P_c, aug, filter_x, config: Filte
     return CheckOutcome(as_handed(a_b, P_b, aug, config), a_b, P_b, True, found)
 
 
-def bank_check(series: Series, k, x_f, P_f, J_f, filter_x, config: FilterConfig, last_fit):
+def bank_check(series: Series, k, x_f, P_f, J_f, filter_x, config: FilterConfig, last_fit, should_stop=None):
     """The pass check in the bank stage (``experimental.bank_check``): at the first step past a
     farthest range, once the measurements span ``handover.start.min_periods`` orbits, the bank's fused
     state x_f (12,) is tested against the batch fit of measurements 1..k (started from the
@@ -181,7 +184,7 @@ def bank_check(series: Series, k, x_f, P_f, J_f, filter_x, config: FilterConfig,
     with a fit started from the truth."""
     if not (past_farthest_range(series.z, k) and batch_arc_ready(series, k, config)):
         return None
-    found = batch_fit(series, k, J_f, filter_x, config, warm_starts=warm_starts(last_fit, config))
+    found = batch_fit(series, k, J_f, filter_x, config, warm_starts(last_fit, config), should_stop)
     diverged = (found.start is not None
                 and squared_distance(x_f - found.start[0][:12], P_f) > chi2.isf(PASS_CHECK_ALPHA, 12))
     return found, diverged

@@ -172,7 +172,7 @@ class Start:
     repairs: int = 0
 
 
-def start(request: Request, series: Series, filter_x, config: FilterConfig, last_fit=None) -> Start:
+def start(request: Request, series: Series, filter_x, config: FilterConfig, last_fit=None, should_stop=None) -> Start:
     """Start the augmented filter at step k from the bank's request.
 
     filter_x : (k + 1, 12) the fused states at t0 and steps 1..k (the batch fit's start).
@@ -192,7 +192,7 @@ def start(request: Request, series: Series, filter_x, config: FilterConfig, last
     a, P = with_off_grid_priors(a, P, config.prior_mean, config.prior_sigma)
     diagnostics, fits = {}, ()
     if checks.batch_arc_ready(series, k, config):
-        found = checks.batch_fit(series, k, a[12:], filter_x, config)
+        found = checks.batch_fit(series, k, a[12:], filter_x, config, should_stop=should_stop)
         fits, last_fit = (found.record,), found.fit or last_fit
         diagnostics.update(batch_chi2=found.record.chi2, batch_accepted=found.start is not None)
         if found.start is not None:

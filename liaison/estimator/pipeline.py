@@ -27,7 +27,8 @@ def estimate(times, z, x0, P0, config: FilterConfig, t0: float = 0.0, on_step=No
     x0 : (12,) initial estimate at ``t0``;  P0 : (12, 12) its covariance
     config : :class:`liaison.estimator.FilterConfig`
     on_step : optional callable(dict) after each step (see docs/engine-api.md)
-    should_stop : optional callable() -> bool, polled each step; True raises :class:`liaison.errors.Cancelled`
+    should_stop : optional callable() -> bool, polled each step and each smoother iteration; True raises
+        :class:`liaison.errors.Cancelled`
 
     Returns
     -------
@@ -41,14 +42,14 @@ def estimate(times, z, x0, P0, config: FilterConfig, t0: float = 0.0, on_step=No
                           runs.last_fit, on_step, should_stop)
         runs.add_bank(banked)
         if banked.request is None:
-            return _finish(series, config, history, runs, banked, None, None)
-        start = handover.start(banked.request, series, history.x[:banked.step + 1], config, runs.last_fit)
+            return _finish(series, config, history, runs, banked, None, None, should_stop)
+        start = handover.start(banked.request, series, history.x[:banked.step + 1], config, runs.last_fit, should_stop)
         runs.add_start(start)
         onboard = augmented.run(series, config, start.handed, banked.step + 1, history, noise, runs.last_fit,
                                 banked.before_pass is not None, on_step, should_stop)
         runs.add_onboard(onboard)
         if onboard.reverted_at is None:
-            return _finish(series, config, history, runs, banked, start, onboard)
+            return _finish(series, config, history, runs, banked, start, onboard, should_stop)
         state, k = banked.before_pass, onboard.reverted_at
 
 
@@ -84,7 +85,7 @@ class _Runs:
 
 
 def _finish(series: Series, config: FilterConfig, history: History, runs: _Runs, banked: bank.Outcome,
-            start: handover.Start | None, onboard: augmented.Outcome | None) -> EstimateResult:
+            start: handover.Start | None, onboard: augmented.Outcome | None, should_stop=None) -> EstimateResult:
     """The estimate from the stages' outcomes: each stage's own answer, and the pipeline's
     (the smoother's when it runs and passes its test, else the filter's last step)."""
     K = series.K
@@ -100,7 +101,8 @@ def _finish(series: Series, config: FilterConfig, history: History, runs: _Runs,
         weights = banked.request.w
     J_final, sigma_J_final = history.J[-1].copy(), history.sigma_J[-1].copy()
     if config.smoother:
-        stages["smoother"], adopted = smoother.run(series, history.x, history.J[-1], config.names, config)
+        stages["smoother"], adopted = smoother.run(series, history.x, history.J[-1], config.names, config,
+                                                     should_stop)
         if adopted:
             J_final, sigma_J_final = stages["smoother"].J.copy(), stages["smoother"].sigma_J.copy()
     return EstimateResult(

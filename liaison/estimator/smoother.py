@@ -17,16 +17,19 @@ from liaison.estimator.results import Series, StageResult, frozen
 from liaison.estimator.settings import FilterConfig
 
 
-def run(series: Series, filter_x, J_onboard, J_names, config: FilterConfig) -> tuple[StageResult, bool]:
+def run(series: Series, filter_x, J_onboard, J_names, config: FilterConfig,
+        should_stop=None) -> tuple[StageResult, bool]:
     """The smoother's stage result and whether its answer replaces the filter's.
 
     filter_x : (K + 1, 12) the filter's fused states at t0 and every step (the fit's start);
-    J_onboard : (nJ,) the filter's final J. Levenberg-Marquardt only accepts steps that lower
-    the cost, so a fit is never worse in chi-square than the start it came from."""
+    J_onboard : (nJ,) the filter's final J;  should_stop : polled before each iteration of each
+    fit (True raises :class:`liaison.errors.Cancelled`). Levenberg-Marquardt only accepts steps
+    that lower the cost, so a fit is never worse in chi-square than the start it came from."""
     dts = np.diff(np.concatenate([[series.t0], series.times]))
     found = smoother.fit_pass(series.z, dts, series.x0, series.P0, filter_x, J_onboard, J_names, config.fixed,
                               config.mu, config.radius, config.R, config.substeps, config.smoother_alpha,
-                              priors=off_grid_priors(config), rotation=rotation(series.t0, config))
+                              priors=off_grid_priors(config), rotation=rotation(series.t0, config),
+                              should_stop=should_stop)
     fit = found.fit
     result = StageResult(fit.J.copy(), fit.sigma_J.copy(), series.K,
                          frozen({"chi2": fit.cost, "chi2_limit": found.limit, "accepted": found.accepted,
