@@ -7,7 +7,7 @@ the NumPy path, which is the reference (``tests/test_dynamics_kernels.py`` check
 agree to round-off). The arithmetic is the same as ``liaison.dynamics`` line for line;
 fusing it removes NumPy's temporaries, about 4x faster on the bank's arrays.
 
-:func:`bank_step` is :func:`liaison.ukf.bank_step`'s fast path: sigma points, RKN8
+:func:`bank_step` is :func:`liaison.estimator.bank.zonal_bank_step`'s fast path: sigma points, RKN8
 propagation, deviation-form moments and the Joseph-like update of every hypothesis in
 one call, with the same sums as ``liaison.ukf`` (``tests/test_ukf_kernel.py``).
 """

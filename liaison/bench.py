@@ -14,10 +14,10 @@ import time
 
 import numpy as np
 
-from liaison import ekf, ukf
+from liaison import ekf
 from liaison.dynamics import (acceleration, inertial_acceleration, process_noise, propagate, propagate_components,
                                propagate_rk4)
-from liaison.estimator import FilterConfig
+from liaison.estimator import FilterConfig, bank
 from liaison.measurements import range_rangerate
 from liaison.montecarlo import run_trial
 from liaison.layout import N_POINTS
@@ -68,7 +68,7 @@ def _interleaved_medians(run_a, run_b, steps: int, repeats: int) -> tuple[float,
 
 
 def bench_filters(scenario: Scenario, steps: int = 20, repeats: int = 3, seed: int = 0) -> dict:
-    """Cost per hypothesis-step of the bank step alone, UKF (:func:`liaison.ukf.bank_step`)
+    """Cost per hypothesis-step of the bank step alone, UKF (:func:`liaison.estimator.bank.zonal_bank_step`)
     against EKF (:func:`liaison.ekf.bank_step`), on the scenario's initial bank and first
     ``steps`` measurements, in the same run: ``repeats`` interleaved passes of each (after
     a compiling warm-up), the median pass kept. No weights, refinement or recording: the
@@ -80,16 +80,17 @@ def bench_filters(scenario: Scenario, steps: int = 20, repeats: int = 3, seed: i
     steps = min(steps, sim.z.shape[0])
     Q = process_noise(scenario.dt, cfg.sigma_a2)
 
-    def run(module, n):
+    def run(bank_step, n):
         x, P = np.tile(sim.x0_est, (N, 1)), np.tile(sim.P0, (N, 1, 1))
         t0 = time.perf_counter()
         for k in range(n):
-            step = module.bank_step(x, P, scenario.dt, J2, J3, cfg.mu, cfg.radius, Q, cfg.R, sim.z[k], cfg.weights,
-                                    cfg.substeps)
+            step = bank_step(x, P, scenario.dt, J2, J3, cfg.mu, cfg.radius, Q, cfg.R, sim.z[k], cfg.weights,
+                             cfg.substeps)
             x, P = step.post.x, step.post.P
         return time.perf_counter() - t0
 
-    t_ukf, t_ekf = _interleaved_medians(lambda n: run(ukf, n), lambda n: run(ekf, n), steps, repeats)
+    t_ukf, t_ekf = _interleaved_medians(lambda n: run(bank.zonal_bank_step, n), lambda n: run(ekf.bank_step, n), steps,
+                                        repeats)
     us_ukf = 1e6 * t_ukf / (N * steps)
     us_ekf = 1e6 * t_ekf / (N * steps)
     return {"ukf_bank_microseconds_per_hypothesis_step": us_ukf, "ekf_bank_microseconds_per_hypothesis_step": us_ekf,
@@ -99,7 +100,7 @@ def bench_filters(scenario: Scenario, steps: int = 20, repeats: int = 3, seed: i
 def bench_rotation(scenario: Scenario, steps: int = 10, repeats: int = 5, seed: int = 0) -> dict:
     """Cost of the rotating C22/S22 field in the compiled propagator, in the same run.
 
-    Propagates the bank's sigma points (38 per hypothesis, as :func:`liaison.ukf.bank_step`
+    Propagates the bank's sigma points (38 per hypothesis, as :func:`liaison.estimator.bank.zonal_bank_step`
     does) over ``steps`` filter steps with the zonal kernel (C22 = S22 = 0, the path every
     existing preset runs) and with the rotating one (the scenario's truth C22/S22, or the
     illustrative vesta-mismatch values when it has none; its spin, or Vesta's), interleaved,

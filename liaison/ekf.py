@@ -16,7 +16,7 @@ substeps), Phi = df/dx its exact derivative from the variational equations
 (:func:`liaison.variational.measurement_jacobian`) and the log-likelihood of the
 innovation with :func:`liaison.ukf.gaussian_loglik`. The posterior is symmetrised.
 
-Bank axis first, like :func:`liaison.ukf.bank_step`: ``M`` hypotheses, each with its own
+Bank axis first, like :func:`liaison.estimator.bank.zonal_bank_step`: ``M`` hypotheses, each with its own
 fixed (J2, J3) in the dynamics. The augmented filter carries J as constant states: its
 transition matrix is [[Phi, dX/dJ], [0, I]]. With ``iterations >= 1`` its update is the
 iterated EKF (Gauss-Newton on the posterior mode, h re-linearised at each iterate): the
@@ -85,7 +85,7 @@ def update(x_pred, P_pred, z, Rm) -> ukf.Update:
 
 def bank_step(x, P, dt, J2, J3, mu, R_body, Q, Rm, z, weights=None, substeps: int = 1) -> ukf.BankStep:
     """EKF predict + update of the whole bank: the arguments and result of
-    :func:`liaison.ukf.bank_step` (``weights`` is accepted for the same call and unused)."""
+    :func:`liaison.estimator.bank.zonal_bank_step` (``weights`` is accepted for the same call and unused)."""
     x_pred, P_pred, _ = predict_bank(np.asarray(x, float), np.asarray(P, float), dt, J2, J3, mu, R_body, Q,
                                      substeps)
     return ukf.BankStep(x_pred=x_pred, P_pred=P_pred, post=update(x_pred, P_pred, z, Rm), repairs=0)

@@ -39,8 +39,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from liaison import _kernels
-from liaison.dynamics import RKN_A, RKN_B, RKN_BBAR, RKN_C, propagate_components
+from liaison.dynamics import propagate_components
 from liaison.layout import L_STATE, N_SC1_COLUMNS  # re-exported: other modules use ukf.L_STATE
 from liaison.measurements import range_rangerate
 
@@ -307,38 +306,6 @@ class BankStep:
     P_pred: np.ndarray
     post: Update
     repairs: int
-
-
-def bank_step(x, P, dt, J2, J3, mu, R_body, Q, Rm, z, weights: Weights, substeps: int = 1) -> BankStep:
-    """:func:`predict_bank` then :func:`update`, through the fused kernel when available.
-
-    Shapes as :func:`predict_bank`; ``Rm`` (2, 2), ``z`` (2,). The fused Numba kernel of
-    :mod:`liaison._kernels` computes the same sums (``tests/test_ukf_kernel.py`` checks
-    them to round-off); hypotheses whose Cholesky factor fails there are recomputed by
-    the NumPy path, which repairs and counts them.
-    """
-    if not _kernels.AVAILABLE:
-        return _bank_step_numpy(x, P, dt, J2, J3, mu, R_body, Q, Rm, z, weights, substeps)
-    J2 = np.ascontiguousarray(np.broadcast_to(np.asarray(J2, float), x.shape[:1]))
-    J3 = np.ascontiguousarray(np.broadcast_to(np.asarray(J3, float), x.shape[:1]))
-    x_pred, P_pred, x_post, P_post, z_pred, S, e, loglik, ok = _kernels.bank_step(
-        np.ascontiguousarray(x), np.ascontiguousarray(P), J2, J3, np.asarray(z, float), float(dt), float(mu),
-        float(R_body), Q, Rm, weights.spread, weights.w, weights.extra, int(substeps), RKN_A, RKN_C, RKN_B, RKN_BBAR)
-    repairs = 0
-    if not ok.all():
-        bad = ~ok
-        redo = _bank_step_numpy(x[bad], P[bad], dt, J2[bad], J3[bad], mu, R_body, Q, Rm, z, weights, substeps)
-        x_pred[bad], P_pred[bad] = redo.x_pred, redo.P_pred
-        x_post[bad], P_post[bad], z_pred[bad], S[bad] = redo.post.x, redo.post.P, redo.post.z_pred, redo.post.S
-        e[bad], loglik[bad] = redo.post.innovation, redo.post.loglik
-        repairs = redo.repairs
-    return BankStep(x_pred=x_pred, P_pred=P_pred, repairs=repairs,
-                    post=Update(x=x_post, P=P_post, innovation=e, S=S, z_pred=z_pred, loglik=loglik))
-
-
-def _bank_step_numpy(x, P, dt, J2, J3, mu, R_body, Q, Rm, z, weights, substeps) -> BankStep:
-    pred = predict_bank(x, P, dt, J2, J3, mu, R_body, Q, weights, substeps)
-    return BankStep(x_pred=pred.x, P_pred=pred.P, post=update(pred, z, Rm, Q, weights), repairs=pred.repairs)
 
 
 def relative_cubature_regression(x, P):

@@ -11,7 +11,7 @@ from pydantic import ValidationError
 from conftest import small_scenario
 from liaison import augmented, ekf, ukf, variational
 from liaison.dynamics import process_noise, propagate_components
-from liaison.estimator import FilterConfig
+from liaison.estimator import FilterConfig, bank
 from liaison.measurements import range_rangerate
 from liaison.montecarlo import run_trial
 from liaison.scenario import Scenario
@@ -170,7 +170,7 @@ def test_ekf_and_ukf_agree_when_the_covariance_is_tiny(case):
     xe, Pe, xu, Pu = x, P, x.copy(), P.copy()
     for k in range(5):
         e = ekf.bank_step(xe, Pe, s.dt, J2, J3, s.body.mu, s.body.radius, Q, Rm, sim.z[k], W, s.propagator_substeps)
-        u = ukf.bank_step(xu, Pu, s.dt, J2, J3, s.body.mu, s.body.radius, Q, Rm, sim.z[k], W, s.propagator_substeps)
+        u = bank.zonal_bank_step(xu, Pu, s.dt, J2, J3, s.body.mu, s.body.radius, Q, Rm, sim.z[k], W, s.propagator_substeps)
         sig = np.sqrt(np.diagonal(u.post.P, axis1=1, axis2=2))
         assert np.all(np.abs(e.x_pred - u.x_pred) < 1e-3 * np.sqrt(np.diagonal(u.P_pred, axis1=1, axis2=2)))
         assert np.all(np.abs(e.post.x - u.post.x) < 1e-3 * sig)

@@ -5,6 +5,7 @@ import pytest
 
 from liaison import _kernels, ukf
 from liaison.dynamics import process_noise
+from liaison.estimator import bank
 from liaison.catalog import get_preset
 from liaison.simulate import simulate, trial_rng
 
@@ -22,7 +23,7 @@ def _bank(preset="vesta-j2j3", M=30, steps=3):
     Rm = np.diag([s.measurement_noise.range_variance, s.measurement_noise.range_rate_variance])
     x, P = np.tile(sim.x0_est, (M, 1)), np.tile(sim.P0, (M, 1, 1))
     for k in range(steps):  # correlated, shrunk covariances, as in a running bank
-        st = ukf._bank_step_numpy(x, P, s.dt, J2, J3, s.body.mu, s.body.radius, Q, Rm, sim.z[k], W, 2)
+        st = bank.zonal_bank_step_numpy(x, P, s.dt, J2, J3, s.body.mu, s.body.radius, Q, Rm, sim.z[k], W, 2)
         x, P = st.post.x, st.post.P
     return s, sim, x, P, J2, J3, W, Q, Rm, steps
 
@@ -34,7 +35,7 @@ def _rel(a, b):
 def test_fused_step_equals_numpy_step():
     s, sim, x, P, J2, J3, W, Q, Rm, k = _bank()
     args = (x, P, s.dt, J2, J3, s.body.mu, s.body.radius, Q, Rm, sim.z[k], W, 2)
-    fused, ref = ukf.bank_step(*args), ukf._bank_step_numpy(*args)
+    fused, ref = bank.zonal_bank_step(*args), bank.zonal_bank_step_numpy(*args)
     assert fused.repairs == ref.repairs == 0
     sigma = np.sqrt(np.diagonal(ref.post.P, axis1=1, axis2=2))
     assert np.max(np.abs(fused.post.x - ref.post.x) / sigma) < 1e-7
@@ -50,10 +51,10 @@ def test_failed_cholesky_goes_to_the_repairing_path():
     s, sim, x, P, J2, J3, W, Q, Rm, k = _bank(M=6, steps=1)
     P = P.copy()
     P[2] -= 2 * np.outer(np.eye(12)[4], np.eye(12)[4]) * P[2, 4, 4]  # make one covariance indefinite
-    st = ukf.bank_step(x, P, s.dt, J2, J3, s.body.mu, s.body.radius, Q, Rm, sim.z[k], W, 2)
+    st = bank.zonal_bank_step(x, P, s.dt, J2, J3, s.body.mu, s.body.radius, Q, Rm, sim.z[k], W, 2)
     assert st.repairs == 1
     for a in (st.x_pred, st.P_pred, st.post.x, st.post.P, st.post.loglik):
         assert np.all(np.isfinite(a))
     ok = [0, 1, 3, 4, 5]
-    ref = ukf._bank_step_numpy(x[ok], P[ok], s.dt, J2[ok], J3[ok], s.body.mu, s.body.radius, Q, Rm, sim.z[k], W, 2)
+    ref = bank.zonal_bank_step_numpy(x[ok], P[ok], s.dt, J2[ok], J3[ok], s.body.mu, s.body.radius, Q, Rm, sim.z[k], W, 2)
     assert np.max(np.abs(st.post.x[ok] - ref.post.x)) < 1e-6

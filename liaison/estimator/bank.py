@@ -1,10 +1,11 @@
 """The MMAE bank: one filter per (J2, J3) hypothesis, Bayes weights, fusion, Psi(t) refinement.
 
-Each step (:func:`step`) predicts and updates every hypothesis at once: the zonal model
-through :func:`liaison.ukf.bank_step` (the fused Numba kernel, with its NumPy reference
-``ukf.predict_bank`` + ``ukf.update``) or :func:`liaison.ekf.bank_step`; a model with
-C22/S22, whose field turns with the body, through :func:`rotating_bank_step` (kernel) and
-:func:`rotating_bank_step_numpy` (its reference), beside them here. Then the close-approach
+Each step (:func:`step`) predicts and updates every hypothesis at once, through one of the
+steps beside each other here: the zonal model through :func:`zonal_bank_step` (the fused
+Numba kernel) and :func:`zonal_bank_step_numpy` (its NumPy reference, ``ukf.predict_bank`` +
+``ukf.update``), or :func:`liaison.ekf.bank_step` (the EKF); a model with C22/S22, whose
+field turns with the body, through :func:`rotating_bank_step` (kernel) and
+:func:`rotating_bank_step_numpy` (its reference). Then the close-approach
 gate, the Bayes update of the log-weights and the MMSE fusion (:mod:`liaison.mmae`), and,
 while Psi is below its threshold, the grid's refinement (the paper's rule or the robust
 one) unless the stop rule has ended them. :func:`run` steps the bank until it hands over
@@ -149,9 +150,9 @@ def step(state: BankState, dt, t_start, Q, z, config: FilterConfig):
     if _rotates(state.model):
         result = rotating_bank_step(state.x, state.P, dt, t_start, state.model, Q, z, config)
     else:
-        bank_filter = ekf if config.filter == "ekf" else ukf
-        result = bank_filter.bank_step(state.x, state.P, dt, state.model[0], state.model[1], config.mu, config.radius,
-                                       Q, config.R, z, config.weights, config.substeps)
+        zonal_step = ekf.bank_step if config.filter == "ekf" else zonal_bank_step
+        result = zonal_step(state.x, state.P, dt, state.model[0], state.model[1], config.mu, config.radius,
+                            Q, config.R, z, config.weights, config.substeps)
     post, repairs = result.post, result.repairs
     w_prior = np.exp(state.log_w)
     if config.close_approach_gate > 0 and close_approach(result.x_pred, result.P_pred, w_prior,
@@ -206,8 +207,42 @@ def _rotates(model) -> bool:
     return bool(np.any(model[2] != 0.0) or np.any(model[3] != 0.0))
 
 
+def zonal_bank_step(x, P, dt, J2, J3, mu, R_body, Q, Rm, z, weights: ukf.Weights, substeps: int = 1) -> ukf.BankStep:
+    """One step of a bank with a zonal model: :func:`liaison.ukf.predict_bank` then
+    :func:`liaison.ukf.update`, through the fused kernel when available.
+
+    Shapes as :func:`liaison.ukf.predict_bank`; ``Rm`` (2, 2), ``z`` (2,). The fused Numba kernel of
+    :mod:`liaison._kernels` computes the same sums (``tests/test_ukf_kernel.py`` checks
+    them to round-off); hypotheses whose Cholesky factor fails there are recomputed by
+    the NumPy path, which repairs and counts them.
+    """
+    if not _kernels.AVAILABLE:
+        return zonal_bank_step_numpy(x, P, dt, J2, J3, mu, R_body, Q, Rm, z, weights, substeps)
+    J2 = np.ascontiguousarray(np.broadcast_to(np.asarray(J2, float), x.shape[:1]))
+    J3 = np.ascontiguousarray(np.broadcast_to(np.asarray(J3, float), x.shape[:1]))
+    x_pred, P_pred, x_post, P_post, z_pred, S, e, loglik, ok = _kernels.bank_step(
+        np.ascontiguousarray(x), np.ascontiguousarray(P), J2, J3, np.asarray(z, float), float(dt), float(mu),
+        float(R_body), Q, Rm, weights.spread, weights.w, weights.extra, int(substeps), RKN_A, RKN_C, RKN_B, RKN_BBAR)
+    repairs = 0
+    if not ok.all():
+        bad = ~ok
+        redo = zonal_bank_step_numpy(x[bad], P[bad], dt, J2[bad], J3[bad], mu, R_body, Q, Rm, z, weights, substeps)
+        x_pred[bad], P_pred[bad] = redo.x_pred, redo.P_pred
+        x_post[bad], P_post[bad], z_pred[bad], S[bad] = redo.post.x, redo.post.P, redo.post.z_pred, redo.post.S
+        e[bad], loglik[bad] = redo.post.innovation, redo.post.loglik
+        repairs = redo.repairs
+    return ukf.BankStep(x_pred=x_pred, P_pred=P_pred, repairs=repairs,
+                        post=ukf.Update(x=x_post, P=P_post, innovation=e, S=S, z_pred=z_pred, loglik=loglik))
+
+
+def zonal_bank_step_numpy(x, P, dt, J2, J3, mu, R_body, Q, Rm, z, weights, substeps) -> ukf.BankStep:
+    """The NumPy reference of :func:`zonal_bank_step` (same arguments)."""
+    pred = ukf.predict_bank(x, P, dt, J2, J3, mu, R_body, Q, weights, substeps)
+    return ukf.BankStep(x_pred=pred.x, P_pred=pred.P, post=ukf.update(pred, z, Rm, Q, weights), repairs=pred.repairs)
+
+
 def rotating_bank_step(x, P, dt, t, model, Q, z, config: FilterConfig) -> ukf.BankStep:
-    """:func:`liaison.ukf.bank_step` for a bank whose model has C22/S22: the field turns.
+    """:func:`zonal_bank_step` for a bank whose model has C22/S22: the field turns.
 
     x : (M, 12) km, km/s;  P : (M, 12, 12);  dt : s;  t : s, absolute time of the step's start;
     model : (J2, J3, C22, S22), four (M,) arrays;  Q : (12, 12);  z : (2,) km, km/s.
