@@ -180,3 +180,29 @@ def test_a_database_made_by_the_old_code_runs_on(tmp_path):
         assert all(abs(x - y) <= 1e-6 * s for x, y, s in zip(a["J_final"], b["J_final"], bound))
         assert all(abs(x - y) <= 1e-6 * abs(x) for x, y in zip(a["sigma_J_final"], b["sigma_J_final"]))
         assert a["converged"] == b["converged"]
+
+
+def test_over_http_an_old_file_is_queued_and_an_inexpressible_one_named_at_its_new_field(tmp_path):
+    """POST /api/jobs with a scenario of the old shape: queued as it is (201); with
+    split_bank_passes and no split, a 422 naming ``scenario.estimator.handover.passes``; with a
+    tried option where it means nothing, a 422 naming ``scenario.experimental.<option>``."""
+    from fastapi.testclient import TestClient
+
+    from app.core.config import get_settings
+    from app.main import create_app
+    from app.migrate import upgrade
+
+    settings = get_settings(data_dir=tmp_path / "data")
+    upgrade(settings)
+    old = copy.deepcopy(OLD["default/short/lookahead-revert"])
+    with TestClient(create_app(settings), headers={"X-Requested-With": "tests"}) as c:
+        assert c.post("/api/jobs", json={"scenario": old, "trials": 1}).status_code == 201
+        bad = copy.deepcopy(old)
+        bad["estimator"]["handover"].update(split_passes=False, split_bank_passes=True)
+        r = c.post("/api/jobs", json={"scenario": bad, "trials": 1})
+        assert r.status_code == 422, r.text
+        assert [d["field"] for d in r.json()["detail"]] == ["scenario.estimator.handover.passes"], r.json()
+        meaningless = get_preset("vesta-j2").model_dump(mode="json")
+        meaningless["experimental"]["restart_t0"] = True
+        r = c.post("/api/jobs", json={"scenario": meaningless, "trials": 1})
+        assert r.status_code == 422 and [d["field"] for d in r.json()["detail"]] == ["scenario.experimental.restart_t0"]
