@@ -7,10 +7,12 @@ runs.
 
 from __future__ import annotations
 
+import importlib
 import math
 import resource
 import sys
 import time
+from contextlib import contextmanager
 
 import numpy as np
 
@@ -233,12 +235,77 @@ def propagation_accuracy(scenario: Scenario, steps: int | None = None) -> dict:
             "range_sigma_km": float(np.sqrt(scenario.measurement_noise.range_variance))}
 
 
+# The stages a trial's time is split into (:func:`bench_stages`): module, function, stage.
+# A call is counted under the outermost of these it runs inside, so an augmented step inside
+# the Gaussian sum's step, or inside the hand-over's re-run from t0, counts there.
+STAGE_FUNCTIONS = (
+    ("liaison.montecarlo", "simulate", "simulation"),
+    ("liaison.estimator.bank", "step", "bank"),
+    ("liaison.estimator.checks", "bank_check", "bank check"),
+    ("liaison.estimator.handover", "start", "hand-over start"),
+    ("liaison.estimator.gaussian", "advance", "augmented filter"),
+    ("liaison.estimator.mixture", "split_components", "Gaussian sum"),
+    ("liaison.estimator.mixture", "step", "Gaussian sum"),
+    ("liaison.estimator.checks", "pass_check", "pass checks"),
+    ("liaison.estimator.smoother", "run", "smoother"),
+    ("liaison.montecarlo", "trial_bound", "bound"),
+)
+
+
+@contextmanager
+def _stage_timers(totals: dict):
+    """Wrap :data:`STAGE_FUNCTIONS` so that each call adds its wall time to ``totals[stage]``
+    (outermost wrapped call only); restored on exit."""
+    depth = [0]
+    saved = []
+
+    def timed(fn, stage):
+        def wrapper(*args, **kwargs):
+            if depth[0]:
+                return fn(*args, **kwargs)
+            depth[0] += 1
+            t0 = time.perf_counter()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                totals[stage] = totals.get(stage, 0.0) + time.perf_counter() - t0
+                depth[0] -= 1
+        return wrapper
+
+    for module_name, name, stage in STAGE_FUNCTIONS:
+        module = importlib.import_module(module_name)
+        saved.append((module, name, getattr(module, name)))
+        setattr(module, name, timed(getattr(module, name), stage))
+    try:
+        yield totals
+    finally:
+        for module, name, fn in saved:
+            setattr(module, name, fn)
+
+
+def bench_stages(scenario: Scenario, trials: int = 2, seed: int = 0) -> dict:
+    """Seconds per trial in each stage of the pipeline (:data:`STAGE_FUNCTIONS`), over
+    ``trials`` full trials after a warm-up, and ``other``: the rest of the trial (the
+    drivers, the records, the verdicts). The timers cost a few microseconds a call."""
+    run_trial(scenario.model_copy(update={"steps": 2}), 0, seed)  # warm-up: compile caches
+    totals: dict[str, float] = {}
+    t0 = time.perf_counter()
+    with _stage_timers(totals):
+        for i in range(trials):
+            run_trial(scenario, i, seed)
+    total = time.perf_counter() - t0
+    stages = {stage: totals.get(stage, 0.0) / trials for stage in dict.fromkeys(s for _, _, s in STAGE_FUNCTIONS)}
+    stages["other"] = max(0.0, total / trials - sum(stages.values()))
+    return {"stage_seconds_per_trial": stages, "staged_seconds_per_trial": total / trials}
+
+
 def run_bench(preset: str = "vesta-j2", trials: int = 2, reference: bool = False) -> dict:
     """The ``liaison bench`` JSON object."""
     scenario = get_preset(preset)
     out = {"preset": preset, "hypotheses": scenario.hypothesis_count, "steps": scenario.steps}
     out.update(bench_engine(scenario, trials))
     out["peak_memory_mb"] = peak_memory_mb()
+    out.update(bench_stages(scenario, trials))
     out.update(bench_filters(scenario))
     out.update(bench_rotation(scenario))
     out.update(propagation_accuracy(scenario))

@@ -512,9 +512,15 @@ BENCH_ROWS = [  # key, label, unit, format
 
 def bench_table(out: dict) -> str:
     rows = [[label, format(out[key], fmt), unit] for key, label, unit, fmt in BENCH_ROWS if key in out]
-    return (f"bench: preset {out['preset']}, timed trials "
+    text = (f"bench: preset {out['preset']}, timed trials "
             f"({', '.join(f'{t:.2f}' for t in out['trial_seconds'])} s)\n"
             + table(["measure", "value", "unit"], rows, indent=""))
+    if "stage_seconds_per_trial" in out:
+        stages = out["stage_seconds_per_trial"]
+        total = sum(stages.values()) or 1.0
+        text += "\nseconds per trial by stage:\n" + table(
+            ["stage", "s", "share"], [[k, f"{v:.3f}", f"{100 * v / total:.0f} %"] for k, v in stages.items()], indent="")
+    return text
 
 
 def cmd_bench(args) -> int:

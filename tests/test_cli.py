@@ -189,7 +189,14 @@ def test_bench_json_and_table():
         out["pipeline_seconds_per_trial"] / out["previous_pipeline_seconds_per_trial"])
     assert out["rotating_over_zonal_propagation_cost"] == pytest.approx(
         out["propagation_zonal_hypothesis_steps_per_second"] / out["propagation_rotating_hypothesis_steps_per_second"])
+    stages = out["stage_seconds_per_trial"]
+    assert {"bank", "hand-over start", "augmented filter", "Gaussian sum", "pass checks", "smoother", "bound",
+            "simulation", "other"} <= set(stages) and all(v >= 0 for v in stages.values())
+    assert stages["bank"] > 0 and stages["augmented filter"] > 0 and stages["smoother"] > 0
+    assert sum(stages.values()) == pytest.approx(out["staged_seconds_per_trial"], rel=1e-6)
     text = bench_table(out)
+    assert "seconds per trial by stage" in text
+    text = text.split("\nseconds per trial by stage")[0]
     rows = {line[:34].strip(): line[34:].split() for line in text.splitlines()[3:]}
     assert rows["time per trial (median)"][1] == "s" and rows["throughput"][1] == "hypothesis-steps/s"
     assert float(rows["time per trial (median)"][0]) == pytest.approx(out["seconds_per_trial"], rel=1e-2)
