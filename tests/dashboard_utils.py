@@ -97,13 +97,19 @@ class Service:
         return self.request("GET", path)
 
     def wait_job(self, job_id, timeout: float = 120.0) -> dict:
-        deadline = time.monotonic() + timeout
+        """The job once it has finished. The wait follows the work: it fails only when the job
+        makes no progress (no trial done, no change of status) for ``timeout`` s, so a loaded
+        machine that runs the trials slowly does not fail it."""
+        deadline, seen = time.monotonic() + timeout, None
         while time.monotonic() < deadline:
             job = self.get(f"/api/jobs/{job_id}")
             if job["status"] in ("succeeded", "failed", "cancelled"):
                 return job
+            progress = (job["status"], (job.get("progress") or {}).get("trials_done"))
+            if progress != seen:
+                deadline, seen = time.monotonic() + timeout, progress
             time.sleep(0.3)
-        raise TimeoutError(f"job {job_id} did not finish in {timeout} s")
+        raise TimeoutError(f"job {job_id} made no progress in {timeout} s (last: {seen})")
 
 
 class Guard:

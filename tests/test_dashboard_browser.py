@@ -255,7 +255,8 @@ def test_reconnects_after_server_restart(page, service):
     shot(page, "job-reconnecting", full_page=False)
     service.start()
     page.wait_for_selector("#conn-banner.hidden", state="attached", timeout=30_000)
-    page.wait_for_selector("#convergence-table", timeout=120_000)
+    assert service.wait_job(job["id"])["status"] == "succeeded"  # the trials, however slow the machine
+    page.wait_for_selector("#convergence-table", timeout=60_000)
     page.guard.allowed.clear()
     assert "succeeded" in page.text_content("#job-badge")
     shot(page, "job-after-restart", full_page=False)
