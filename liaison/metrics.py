@@ -92,16 +92,29 @@ def series(used: list) -> dict | None:
     }
 
 
+def second_half(n_steps: int) -> slice:
+    """Indices of the second half of steps 1..K: K // 2 + 1 .. K (step 0 first)."""
+    return slice(n_steps // 2 + 1, n_steps + 1)
+
+
+def second_half_mean_nees(nees) -> float:
+    """One trial's mean NEES over :func:`second_half` of its steps.
+
+    nees : (K+1,) the trial's fused NEES, step 0 first (a JSON list is fine; None -> NaN)
+    """
+    nees = np.asarray(nees, float)
+    return float(np.mean(nees[second_half(nees.size - 1)]))
+
+
 def second_half_anees(used: list) -> float | None:
     """Mean over trials of each trial's mean NEES over the second half of steps 1..K, / 12.
 
     The consistency target of the protocol (issue "Honest verdicts", item 4) over the
-    ``crlb5`` set: 1 for a consistent filter.
+    ``crlb5`` set: 1 for a consistent filter (:mod:`liaison.verdicts` judges it).
     """
     if not used:
         return None
-    K = used[0].t.size - 1
-    return float(np.mean([tr.nees[K // 2 + 1:].mean() for tr in used]) / 12.0)
+    return float(np.mean([second_half_mean_nees(tr.nees) for tr in used]) / 12.0)
 
 
 def statistics(used: list) -> dict | None:

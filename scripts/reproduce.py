@@ -28,9 +28,10 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
-from scipy.stats import binomtest  # noqa: E402
-
 from liaison import __version__, figures, protocol  # noqa: E402
+from liaison import verdicts as V  # noqa: E402
+from liaison.verdicts import (efficiency_ratio_ci, holm, in_band, mcnemar, no_farther_from_one,  # noqa: E402
+                              no_worse_counts, target_met)
 from liaison.calibration import (false_alarm_and_power, known_j_scenario, scaled_chi2_quantile,  # noqa: E402
                                  window_statistics)
 from liaison.metrics import aggregate  # noqa: E402
@@ -321,49 +322,22 @@ WARM_LABELS = {
                      "mixture of several components alone)"}
 
 
+# The verdicts are the library's (liaison.verdicts); these adapters take a cached arm's record
+# ({"results": the results JSON, "seconds", "rerun"}) instead of the results JSON.
+
 def onboard_window_means(res: dict) -> dict[int, float]:
-    """{trial index: its NEES over the second half of the steps, / 12} over the trials of a
-    pipeline arm whose onboard J (the hand-over stage's; the bank's when a trial never hands
-    over) is within 5 bound sigmas (the window of :func:`liaison.metrics.second_half_anees`)."""
-    out = {}
-    for t in res["results"]["trials"]:
-        stage = t["stages"].get("handover", t["stages"]["bank"])
-        z = np.abs((np.array(stage["J"]) - np.array(t["J_true"])) / np.array(t["crlb_sigma_J"]))
-        if np.all(z <= protocol.CRLB_SIGMAS):
-            nees = np.array(t["nees"], float)
-            out[t["index"]] = float(np.mean(nees[(nees.size - 1) // 2 + 1:]) / 12.0)
-    return out
+    """:func:`liaison.verdicts.onboard_window_means` of a cached arm."""
+    return V.onboard_window_means(res["results"])
 
 
 def onboard_anees(res: dict) -> float | None:
-    """The consistency target of a pipeline arm's onboard stages: the mean of
-    :func:`onboard_window_means` (None when no trial is within 5 bound sigmas)."""
-    means = onboard_window_means(res)
-    return float(np.mean(list(means.values()))) if means else None
+    """:func:`liaison.verdicts.onboard_anees` of a cached arm."""
+    return V.onboard_anees(res["results"])
 
 
-def divergent_trials(res: dict, threshold: float = 10.0) -> list[int]:
-    """Indices of the trials counted by :func:`onboard_anees` whose second-half mean NEES/12
-    exceeds ``threshold``."""
-    return [i for i, m in onboard_window_means(res).items() if m > threshold]
-
-
-def in_band(value) -> bool:
-    """ANEES/12 (None: no trial to average) in the band [0.85, 1.15] of issue 7, item 4."""
-    return value is not None and 0.85 <= value <= 1.15
-
-
-def target_met(value, crlb5_failures: int, n: int) -> bool:
-    """The consistency target: ANEES/12 over the crlb5 trials in the band, with at most 1 % of
-    the n trials failing crlb5."""
-    return in_band(value) and crlb5_failures <= 0.01 * n
-
-
-def no_farther_from_one(value, reference) -> bool:
-    """ANEES/12 in [0.85, 1.15], or no farther from 1 (in |log|) than the reference's."""
-    if value is None or reference is None:
-        return value is not None
-    return bool(in_band(value) or abs(np.log(value)) <= abs(np.log(reference)))
+def divergent_trials(res: dict, threshold: float = V.DIVERGENT_NEES) -> list[int]:
+    """:func:`liaison.verdicts.divergent_trials` of a cached arm."""
+    return V.divergent_trials(res["results"], threshold)
 
 
 def warm_decisions(heldout: dict, candidates=WARM_CANDIDATES) -> list[tuple[str, str, bool | None, list[str]]]:
@@ -431,17 +405,6 @@ def heldout_decision(heldout: dict, cand: str) -> tuple[bool | None, list[str]]:
     return adopt, rows
 
 
-def no_worse_counts(onboard, onboard_ref, pipeline, pipeline_ref) -> tuple[bool, str]:
-    """The batch-start rules' clause on :func:`trial_counts` tuples: the onboard stages converge
-    on at least as many trials as the reference's with no more crlb5 failures and no more
-    catastrophic trials, and the pipeline converges on at least as many with no more
-    catastrophic ones. Returns (holds, the counts in words)."""
-    (ca, fa, xa), (cb, fb, xb), (pa, _, ya), (pb, _, yb) = onboard, onboard_ref, pipeline, pipeline_ref
-    return (ca >= cb and fa <= fb and xa <= xb and pa >= pb and ya <= yb,
-            f"onboard converged {ca} against {cb}, crlb5 failures {fa} against {fb}, catastrophic {xa} against {xb}; "
-            f"pipeline converged {pa} against {pb}, catastrophic {ya} against {yb}")
-
-
 def batch_start_used(res: dict) -> int:
     """How many of an arm's trials the batch start's fit was tried on."""
     return sum("batch_chi2" in t["stages"]["bank"] for t in res["results"]["trials"])
@@ -465,46 +428,13 @@ def cached_calibration(trials: int, seed: int, cache: Path) -> list[dict]:
 # --- paired statistics -------------------------------------------------------------
 
 def verdicts(res: dict, criterion: str = "converged") -> np.ndarray:
-    return np.array([t["criteria"][criterion]["pass"] for t in res["results"]["trials"]], bool)
-
-
-def mcnemar(a: np.ndarray, b: np.ndarray) -> dict:
-    """Exact McNemar test on paired verdicts: b01 = a fails and b passes, b10 the reverse."""
-    n01, n10 = int(np.sum(~a & b)), int(np.sum(a & ~b))
-    p = binomtest(n01, n01 + n10, 0.5).pvalue if n01 + n10 else 1.0
-    return {"a_only": n10, "b_only": n01, "p": float(p)}
-
-
-def holm(pvalues: list[float]) -> list[float]:
-    """Holm-Bonferroni adjusted p-values, in the input order."""
-    order = np.argsort(pvalues)
-    m = len(pvalues)
-    adj = np.empty(m)
-    running = 0.0
-    for rank, i in enumerate(order):
-        running = max(running, min(1.0, (m - rank) * pvalues[i]))
-        adj[i] = running
-    return adj.tolist()
+    """:func:`liaison.verdicts.trial_verdicts` of a cached arm."""
+    return V.trial_verdicts(res["results"], criterion)
 
 
 def z_matrix(res: dict) -> np.ndarray:
-    return np.array([[np.nan if v is None else v for v in t["crlb_z"]] for t in res["results"]["trials"]], float)
-
-
-def efficiency_ratio_ci(za: np.ndarray, zb: np.ndarray, seed: int = 0, n_boot: int = 2000) -> list:
-    """Per coefficient: RMS(z_b) / RMS(z_a) over the same trials, with a paired bootstrap
-    95 % interval (trials resampled together)."""
-    rng = np.random.default_rng(seed)
-    ok = np.all(np.isfinite(za) & np.isfinite(zb), axis=1)
-    za, zb = za[ok], zb[ok]
-    n = len(za)
-    out = []
-    for c in range(za.shape[1]):
-        ratio = np.sqrt(np.mean(zb[:, c] ** 2) / np.mean(za[:, c] ** 2))
-        idx = rng.integers(0, n, size=(n_boot, n))
-        boot = np.sqrt(np.mean(zb[idx, c] ** 2, axis=1) / np.mean(za[idx, c] ** 2, axis=1))
-        out.append((float(ratio), float(np.quantile(boot, 0.025)), float(np.quantile(boot, 0.975))))
-    return out
+    """:func:`liaison.verdicts.crlb_z_matrix` of a cached arm."""
+    return V.crlb_z_matrix(res["results"])
 
 
 # --- report --------------------------------------------------------------------------
@@ -600,16 +530,8 @@ def readme_block(runs, args) -> str:
     return "\n".join(L) + "\n"
 
 
-def _target_met(summary: dict, n: int) -> bool:
-    st = summary["statistics"]["crlb5"]
-    val = st["anees_second_half_per_dof"] if st else None
-    return target_met(val, len(summary["criteria"]["crlb5"]["outliers"]), n)
-
-
-def onboard_consistency(summary: dict) -> tuple:
-    """(ANEES/12 over the crlb5 trials, crlb5 failures) of an arm's summary."""
-    st = summary["statistics"]["crlb5"]
-    return (st["anees_second_half_per_dof"] if st else None), len(summary["criteria"]["crlb5"]["outliers"])
+_target_met = V.summary_target_met  # (summary, n): the consistency target on a results summary
+onboard_consistency = V.consistency  # (summary) -> (ANEES/12 over the crlb5 trials, crlb5 failures)
 
 
 def _versus(R: dict, arm: str, ref: str) -> tuple:
@@ -802,8 +724,7 @@ def candidate_decision(runs: dict, onboard: str, pipeline: str, consistent) -> t
     return adopt, rows
 
 
-def _closer_to_one(va, vb) -> bool:
-    return None not in (va, vb) and abs(va - 1) < abs(vb - 1)
+_closer_to_one = V.closer_to_one
 
 
 def elements_decision(runs: dict) -> tuple[bool, list[str]]:
@@ -858,21 +779,9 @@ BATCH_DIAGNOSED = {"vesta-j2": (116, 146, 292, 293), "vesta-j2j3": (109, 152, 15
 
 
 def trial_counts(res: dict, stage: str | None = None, drop=()) -> tuple[int, int, int]:
-    """(converged, crlb5 failures, catastrophic) over an arm's trials, leaving out the indices
-    ``drop``. ``stage`` "handover" judges the hand-over stage's J instead of J_final (the
-    onboard verdict of a pipeline arm: the smoother runs after the filter and changes only
-    J_final): converged = the nees verdict and every |z| <= 5, catastrophic = any |z| > 10."""
-    conv = fails = cat = 0
-    for t in res["results"]["trials"]:
-        if t["index"] in drop:
-            continue
-        J = t["J_final"] if stage is None else t["stages"][stage]["J"]
-        z = np.abs((np.array(J) - np.array(t["J_true"])) / np.array(t["crlb_sigma_J"]))
-        within = bool(np.all(z <= protocol.CRLB_SIGMAS)) if stage else t["criteria"]["crlb5"]["pass"]
-        conv += (t["criteria"]["nees"]["pass"] and within) if stage else t["criteria"]["converged"]["pass"]
-        fails += not within
-        cat += bool(np.any(z > 10))
-    return conv, fails, cat
+    """:func:`liaison.verdicts.trial_counts` of a cached arm: (converged, crlb5 failures,
+    catastrophic), ``stage`` "handover" for a pipeline's onboard verdict."""
+    return V.trial_counts(res["results"], stage, drop)
 
 
 def batch_rule(runs: dict, arm: str) -> tuple[bool | None, list[str]]:
