@@ -18,6 +18,7 @@ from fastapi.staticfiles import StaticFiles
 
 from app.api import errors
 from app.api.routes import bodies, events, health, jobs, presets, scenarios, studies
+from app.api.routes import protocol as protocol_routes
 from app.core.config import Settings, get_settings
 from app.db import make_engine, write_engine
 from app.paths import frontend_dir
@@ -148,6 +149,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     for r in (health, presets, scenarios, jobs, events, bodies, studies):
         api.include_router(r.router)
+    api.include_router(protocol_routes.router)
     _frontend(api)
     if offline_docs:
         _docs(api, offline_docs)

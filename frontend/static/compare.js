@@ -1,8 +1,11 @@
-// Compare page: two or more finished jobs overlaid (e.g. Ceres vs Vesta, J2 vs J2+J3).
+// Compare page: two or more finished jobs overlaid (e.g. Ceres vs Vesta, J2 vs J2+J3), and the
+// paired verdict of each job against the first (GET /api/protocol/paired: the exact McNemar test
+// on the per-trial headline verdicts, computed by liaison.verdicts; only for jobs on the same trials).
 import {
   $, el, api, fmt, pct, when, shortId, showError, figure, baseLayout, axis, logAxis,
   periodSeconds, HOUR, JLABEL, COLORS,
 } from "/static/common.js";
+import { THRESHOLDS } from "/static/protocol.js";
 
 const main = document.getElementById("main");
 document.querySelector('[data-nav="compare"]').classList.add("active");
@@ -13,7 +16,8 @@ main.append(
   el("h1", { text: "Compare jobs" }),
   el("div", { id: "page-error", class: "banner error hidden", role: "alert" }),
   el("section", { class: "card" },
-    el("p", { class: "hint", text: "Tick two or more finished jobs. Curves of the same job share a colour; S/C 1 is solid and S/C 2 dashed." }),
+    el("p", { class: "hint", text: "Tick two or more finished jobs. Curves of the same job share a colour; S/C 1 is solid and S/C 2 dashed. " +
+      "Each job is also compared trial by trial with the first one ticked, when both ran on the same seed over the same trials." }),
     el("div", { class: "scroll", style: "max-height:220px" },
       el("table", { class: "list", id: "pick-table" },
         el("thead", {}, el("tr", {}, ...["", "Job", "Scenario", "Trials", "Convergence rate", "Finished"].map((h) => el("th", { text: h })))),
@@ -24,6 +28,7 @@ main.append(
         el("select", { id: "time-unit" }, el("option", { value: "h", text: "hours" }), el("option", { value: "T", text: "orbital periods of S/C 1" }))),
       el("span", { id: "pick-info", class: "muted" }))),
   el("section", { id: "compare-summary" }),
+  el("section", { id: "compare-paired" }),
   el("div", { class: "figs", id: "compare-figs" }));
 
 const cache = new Map();
@@ -63,15 +68,68 @@ async function results(id) {
 
 async function compare() {
   showError($("#page-error"), null);
-  if (chosen.length < 2) { showError($("#page-error"), "Pick at least two finished jobs to compare."); }
+  if (chosen.length < 2) {
+    showError($("#page-error"), "Pick at least two finished jobs to compare.");
+    for (const id of ["#compare-summary", "#compare-paired", "#compare-figs"]) $(id).replaceChildren();
+    return;
+  }
   history.replaceState(null, "", `/compare?jobs=${chosen.join(",")}`);
   const runs = [];
   for (const id of chosen) {
     try { runs.push({ id, ...(await results(id)) }); }
     catch (e) { showError($("#page-error"), `Job ${id}: ${e.message}`); }
   }
-  if (!runs.length) return;
+  if (runs.length < 2) return;
   render(runs);
+  await renderPaired(runs);
+}
+
+async function paired(a, b) {
+  const key = `paired:${a}:${b}`;
+  if (!cache.has(key)) cache.set(key, await api(`/api/protocol/paired?a=${encodeURIComponent(a)}&b=${encodeURIComponent(b)}`));
+  return cache.get(key);
+}
+
+/** One sentence: what the paired test says, or why there is none. */
+function pairedWords(v) {
+  if (!v.paired) {
+    return `Not paired: ${v.reason}. A paired test needs two jobs on the same seed over the same trials; ` +
+      "compare their rates and intervals instead.";
+  }
+  const discordant = v.a_only + v.b_only;
+  if (!discordant) return "Every trial has the same verdict in both jobs: no evidence of a difference.";
+  const alpha = THRESHOLDS ? THRESHOLDS.significance : null;
+  const more = v.b_only > v.a_only ? "the job" : v.b_only < v.a_only ? "the reference" : "neither";
+  const sig = alpha === null ? "" : v.p < alpha ? ` Significant at p < ${alpha}.` : ` Not significant at p < ${alpha}.`;
+  return `${discordant} trial(s) differ: ${v.a_only} converge only with the reference, ${v.b_only} only with the job ` +
+    `(${more} more often); exact McNemar p = ${fmt(v.p, 3)}.${sig}`;
+}
+
+function pairedRow(ref, r, v, error) {
+  const cells = [el("td", { text: label(ref) }), el("td", { text: label(r) })];
+  if (error) return el("tr", { "data-pair": `${ref.id}-${r.id}` }, ...cells, el("td", { colspan: 6, class: "error", text: error }));
+  const seeds = v.seed_a === v.seed_b ? `${v.seed_a} (same)` : `${v.seed_a} · ${v.seed_b} (differ)`;
+  const dash = (text) => (v.paired ? text : "—");
+  return el("tr", { "data-pair": `${ref.id}-${r.id}`, "data-paired": String(v.paired) }, ...cells,
+    el("td", { class: "num", text: seeds }), el("td", { text: v.paired ? "yes" : "no" }),
+    el("td", { class: "num", text: dash(`${v.both} · ${v.neither}`) }),
+    el("td", { class: "num", text: dash(`${v.a_only} · ${v.b_only}`) }),
+    el("td", { class: "num", text: dash(fmt(v.p, 3)) }),
+    el("td", { text: pairedWords(v) }));
+}
+
+async function renderPaired(runs) {
+  const ref = runs[0];
+  const heads = ["Reference", "Job", "Seeds", "Paired", "Converged with both · neither", "Only the reference · only the job",
+    "Exact McNemar p", "Verdict"];
+  const tb = el("tbody");
+  for (const r of runs.slice(1)) {
+    try { tb.append(pairedRow(ref, r, await paired(ref.id, r.id))); }
+    catch (e) { tb.append(pairedRow(ref, r, null, e.message)); }
+  }
+  $("#compare-paired").replaceChildren(el("div", { class: "card scroll" },
+    el("h2", { text: "Paired verdicts: each job against the first, trial by trial (headline: converged)" }),
+    el("table", { class: "list", id: "paired-table" }, el("thead", {}, el("tr", {}, ...heads.map((h) => el("th", { text: h })))), tb)));
 }
 
 function label(r) {
