@@ -17,6 +17,7 @@ from pydantic import ValidationError
 
 from liaison import __version__
 from liaison.io import InputError, load_scenario, read_measurements_csv, write_json, write_measurements_csv
+from liaison.cli_study import refuse_overwriting_input  # (beside the study command, so no import circle)
 from liaison.budgets import DEFAULT_BUDGET_HYPOTHESIS_STEPS, BudgetError, check_budget
 from liaison.errors import format_validation_error
 from liaison.catalog import PRESET_NAMES
@@ -142,6 +143,7 @@ def cmd_run(args) -> int:
         if not out.endswith((".json", ".nc")):
             raise InputError(f"--out {out}: the name must end in .json (results JSON) or .nc (NetCDF)")
         _check_writable(out)
+    refuse_overwriting_input(args.out, [("scenario", args.scenario)])
     from liaison.api import Campaign
     from liaison.montecarlo import run_monte_carlo
 
@@ -422,6 +424,8 @@ def cmd_estimate(args) -> int:
 
     scenario = load_scenario(args.scenario)
     _check_writable(args.out)
+    refuse_overwriting_input([args.out], [("scenario", args.scenario), ("measurements", args.measurements),
+                                          ("initial", args.initial)])
     times, z = read_measurements_csv(args.measurements)
     init = _read_initial(args.initial) if args.initial else None
     x0, P0, t0 = _initial_from(args, scenario, init)
@@ -447,12 +451,13 @@ def cmd_simulate(args) -> int:
 
     scenario = load_scenario(args.scenario)
     _check_writable(args.out)
+    side = os.path.splitext(args.out)[0] + ".truth.json"
+    refuse_overwriting_input([args.out, side], [("scenario", args.scenario)])
     seed = scenario.seed if args.seed is None else args.seed
     if args.trial < 0:
         raise InputError("--trial must be >= 0")
     sim = simulate(scenario, trial_rng(seed, args.trial))
     write_measurements_csv(args.out, sim.t[1:], sim.z)
-    side = os.path.splitext(args.out)[0] + ".truth.json"
     write_json(side, {"x0": sim.x0_est.tolist(), "P0": sim.P0.tolist(), "t0": 0.0,
                       "x_true": sim.x_true.tolist(), "nu0_deg": sim.nu0_deg.tolist(),
                       "J_true": scenario.true_coefficients()})

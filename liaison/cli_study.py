@@ -9,10 +9,30 @@ budget, before anything runs. One line per cell reports its progress.
 from __future__ import annotations
 
 import json
+import os
 import sys
 import time
 
 from liaison.io import InputError
+
+
+def refuse_overwriting_input(outputs, inputs) -> None:
+    """A command never overwrites its own input: raise InputError, before any work is done,
+    when an output path names one of the input files. (Every command's, not only the study's:
+    it lives here because liaison.cli imports this module, and not the other way round.)
+
+    outputs : output paths (None skipped);  inputs : (what, path) pairs, e.g. ("scenario", "my.json")
+    """
+    for out in outputs:
+        for what, path in inputs:
+            if not out or not path:
+                continue
+            same = os.path.realpath(out) == os.path.realpath(path)
+            if not same and os.path.exists(out) and os.path.exists(path):
+                same = os.path.samefile(out, path)
+            if same:
+                raise InputError(f"--out {out}: that is the {what} file this command reads; writing it would "
+                                 "overwrite the command's own input (choose another name)")
 
 
 def add_parser(sub) -> None:
@@ -97,6 +117,7 @@ def cmd_study(args) -> int:
     for out in args.out:
         if not out.endswith((".nc", ".json")):
             raise InputError(f"--out {out}: the name must end in .nc (Dataset) or .json (records)")
+    refuse_overwriting_input(args.out, [("study", args.study)])
     cells = expand(spec)
     check_study_budget(spec, cells)
     shape = " x ".join(str(len({c.values[k] for c in cells})) for k in range(len(spec.axes)))
