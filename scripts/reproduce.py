@@ -3,6 +3,8 @@
 
     python scripts/reproduce.py                     # 300 trials per preset and arm (about 30 min on 2 cores)
     python scripts/reproduce.py --trials 10 --out /tmp/repro.md   # a quick look
+    python scripts/reproduce.py --check             # arm by arm: computed by this engine code? (0 / 1 stale / 2 missing)
+    python scripts/reproduce.py --render            # the report from the data files alone, never a trial run
 
 For each preset it runs, on the same seeds and trials, the paper's exact method, the
 previous default (the bank alone, alpha = 0.01), and the 2 x 2 paired study of the default
@@ -11,12 +13,16 @@ protocol (liaison.protocol) against its own trial-matched Cramer-Rao bound. Then
 the report and its figures (PNG: liaison.figures through Plotly's image export) beside it. Every number in the report comes
 from this run; nothing is typed in except the paper's own figures. Each arm's results are
 cached under build/repro/ (keyed by preset, arm, trials and seed), so re-rendering costs
-nothing; delete the folder to recompute.
+nothing; delete the folder to recompute. A newly run arm is stamped with the identity of the
+engine code that computed it (:func:`engine_identity`, a hash of liaison/**/*.py); a cached
+arm is re-run only when its scenario changed, and ``--check`` says which are stale.
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
+import hashlib
 import json
 import os
 import platform
@@ -28,6 +34,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
+import liaison  # noqa: E402
 from liaison import __version__, figures, protocol  # noqa: E402
 from liaison import verdicts as V  # noqa: E402
 from liaison.verdicts import (efficiency_ratio_ci, holm, in_band, mcnemar, no_farther_from_one,  # noqa: E402
@@ -246,15 +253,24 @@ def run_arm(name: str, arm: str, scenario: Scenario, trials: int, seed: int, wor
     return {"results": results, "seconds": seconds, "rerun": rerun}
 
 
-def cached_arms(name: str, trials: int, seed: int, workers: int, cache: Path, only=None) -> dict:
-    """Every arm of ``name`` (or the arms ``only``, from :func:`arm_scenarios` with ``every``)
-    on ``seed``, from the cache when its scenario is unchanged, else run and cached."""
-    out, twins = {}, {}
+def arm_files(name: str, trials: int, seed: int, cache: Path, only=None) -> list[tuple[str, Scenario, int, Path]]:
+    """(arm, its scenario, its trial count, its data file) of every arm of ``name`` (or of the
+    arms ``only``, from :func:`arm_scenarios` with ``every``) on ``seed``."""
+    out = []
     for arm, scenario in arm_scenarios(name, every=only is not None).items():
         if only is not None and arm not in only:
             continue
         n_arm = min(trials, STOP_TRIALS) if arm in STOP_ARMS else trials
-        path = cache / f"{name}__{arm}__n{n_arm}__s{seed}.json"
+        out.append((arm, scenario, n_arm, cache / f"{name}__{arm}__n{n_arm}__s{seed}.json"))
+    return out
+
+
+def cached_arms(name: str, trials: int, seed: int, workers: int, cache: Path, only=None) -> dict:
+    """Every arm of ``name`` (or the arms ``only``, from :func:`arm_scenarios` with ``every``)
+    on ``seed``, from the cache when its scenario is unchanged, else run and cached (stamped
+    with :func:`engine_identity`)."""
+    out, twins = {}, {}
+    for arm, scenario, n_arm, path in arm_files(name, trials, seed, cache, only):
         if path.exists() and not (arm in GATE_PAIRS.values() and any(
                 not (cache / f"{name}__{a}__n{trials}__s{seed}.json").exists() for a, b in GATE_PAIRS.items() if b == arm)):
             stored = json.loads(path.read_text())
@@ -265,6 +281,7 @@ def cached_arms(name: str, trials: int, seed: int, workers: int, cache: Path, on
                 continue
             print(f"{name} {arm}: cache is stale ({'; '.join(stale[:3])}), re-running", file=sys.stderr)
         out[arm] = run_arm(name, arm, scenario, n_arm, seed, workers, twins)
+        out[arm]["engine"] = engine_identity()
         if arm not in (DEFAULT_ARM, ONBOARD_ARM):  # only these arms' per-trial error series feed figures
             for key in ("err", "J_err"):
                 out[arm]["results"]["metrics"].pop(key, None)
@@ -273,6 +290,91 @@ def cached_arms(name: str, trials: int, seed: int, workers: int, cache: Path, on
         print(f"{name} {arm}: {out[arm]['seconds']:.0f} s, converged {su['criteria']['converged']['rate']:.3f}",
               file=sys.stderr)
     return out
+
+
+@functools.cache
+def engine_identity() -> str:
+    """The identity of the engine's code: sha256 over every ``liaison/**/*.py``, by path
+    relative to the package and content. Any edit to the engine changes it, a restructuring
+    that moves no answer too (the arms are then re-stamped, see issue 24's contract)."""
+    root = Path(liaison.__file__).resolve().parent
+    h = hashlib.sha256()
+    for path in sorted(root.rglob("*.py")):
+        h.update(path.relative_to(root).as_posix().encode() + b"\0" + path.read_bytes() + b"\0")
+    return h.hexdigest()
+
+
+def arm_state(path: Path, scenario: Scenario) -> tuple[str, str]:
+    """("current" | "stale" | "missing" | "corrupt", why) of one arm's data file: current when
+    its scenario is the arm's and it is stamped with this engine code's identity."""
+    if not path.exists():
+        return "missing", "no data file"
+    try:
+        stored = json.loads(path.read_text())
+        changes = scenario_changes(stored["results"]["scenario"], scenario.model_dump(mode="json"))
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
+        return "corrupt", f"unreadable ({type(exc).__name__}: {exc})"
+    if changes:
+        return "stale", "its scenario is not the arm's: " + "; ".join(changes[:3])
+    if stored.get("engine") != engine_identity():
+        return "stale", ("computed by other engine code (" + stored["engine"][:12] + ")" if stored.get("engine")
+                         else "no engine identity stamped (computed before stamps existed)")
+    return "current", ""
+
+
+class DataOnly:
+    """The arms' data read as they are, never a trial run (``--check`` and ``--render``): a
+    drop-in for :func:`cached_arms` that records each arm's :func:`arm_state`."""
+
+    def __init__(self):
+        self.states: list[tuple[str, Path, str, str]] = []  # (preset arm (seed), file, state, why)
+
+    def arms(self, name: str, trials: int, seed: int, workers: int, cache: Path, only=None) -> dict:
+        out = {}
+        for arm, scenario, _, path in arm_files(name, trials, seed, cache, only):
+            state, why = arm_state(path, scenario)
+            self.states.append((f"{name} {arm} (seed {seed})", path, state, why))
+            if state in ("current", "stale"):
+                out[arm] = json.loads(path.read_text())
+        return out
+
+    def unreadable(self) -> list[str]:
+        return [f"{what}: {path} {why}" for what, path, state, why in self.states if state in ("missing", "corrupt")]
+
+    def stale(self) -> list[str]:
+        return [f"{what}: {path.name} {why}" for what, path, state, why in self.states if state == "stale"]
+
+
+def gather(args, cache: Path, fetch) -> tuple:
+    """Every arm the report reads, through ``fetch`` (:func:`cached_arms`, or
+    :meth:`DataOnly.arms`): (runs, heldout, heldout3, other_seeds, split2, modes)."""
+    runs = {name: fetch(name, args.trials, args.seed, args.workers, cache) for name in PRESETS}
+    heldout = {name: fetch(name, args.trials, args.heldout_seed, args.workers, cache, only=HELDOUT_ARMS)
+               for name in PRESETS}
+    heldout3 = {name: fetch(name, args.trials, WARM_HELDOUT_SEED, args.workers, cache, only=WARM_ARMS)
+                for name in PRESETS}
+    other_seeds = {args.heldout_seed: heldout, WARM_HELDOUT_SEED: heldout3,
+                   SPLIT_HELDOUT_SEED: {name: fetch(name, args.trials, SPLIT_HELDOUT_SEED, args.workers, cache,
+                                                    only=SPLIT_ARMS) for name in PRESETS}}
+    split2 = {name: fetch(name, args.trials, SPLIT_CONFIRM_SEED, args.workers, cache, only=SPLIT_ARMS)
+              for name in PRESETS}
+    modes = {seed: {name: fetch(name, args.trials, seed, args.workers, cache,
+                                only=MODES_ARMS if seed in MODES_SEEDS else (WARM_REFERENCE,)) for name in PRESETS}
+             for seed in CONSISTENCY_SEEDS}  # (the candidate ran on seeds 1, 6 and 7 only)
+    return runs, heldout, heldout3, other_seeds, split2, modes
+
+
+def check(args, cache: Path) -> int:
+    """``--check``: arm by arm, whether its data were computed by this engine code for the arm's
+    scenario. 0 when all are; 1 naming the stale ones; 2 naming missing or unreadable files."""
+    data = DataOnly()
+    gather(args, cache, data.arms)
+    counts = {state: sum(s == state for _, _, s, _ in data.states) for state in ("current", "stale", "missing", "corrupt")}
+    for what, path, state, why in data.states:
+        print(f"{state:8s} {what}" + (f": {why}" if why else ""))
+    print(f"{len(data.states)} arms: " + ", ".join(f"{n} {state}" for state, n in counts.items()) +
+          f" (engine {engine_identity()[:12]})")
+    return 2 if data.unreadable() else 1 if data.stale() else 0
 
 
 # The held-out check of the batch start's arc condition: designed on the report's seed, so
@@ -453,8 +555,31 @@ def main(argv=None) -> int:
     ap.add_argument("--cache", default="build/repro")
     ap.add_argument("--out", default="docs/reproduction.md")
     ap.add_argument("--readme", default="README.md", help="README whose results block is rewritten ('' = none)")
+    ap.add_argument("--check", action="store_true",
+                    help="say, arm by arm, whether its data were computed by this engine code for the arm's scenario "
+                         "(exit 0 if all are, 1 naming the stale ones, 2 naming missing or unreadable files); runs nothing")
+    ap.add_argument("--render", action="store_true",
+                    help="write the report from the data files alone, never running a trial (a missing or unreadable "
+                         "file is named with its arm, exit 2)")
     args = ap.parse_args(argv)
     out, cache = Path(args.out), Path(args.cache)
+    if args.check:
+        return check(args, cache)
+    if args.render:  # from the data files alone: first whether they are all there
+        data = DataOnly()
+        gathered = gather(args, cache, data.arms)
+        calibration_file = cache / f"calibration__n{args.calibration_trials}__s20261214.json"
+        missing = data.unreadable() + ([] if calibration_file.exists() else [f"calibration: {calibration_file} no data file"])
+        for name, scenario in rotating_study.scenarios().items():  # (rotating_study.cached re-runs a changed one)
+            path = cache / f"rotating__{name}__n{args.trials}__s{args.seed}.json"
+            state, why = arm_state(path, scenario)
+            if state in ("missing", "corrupt") or why.startswith("its scenario"):
+                missing.append(f"rotating study {name} (seed {args.seed}): {path} {why}")
+        if missing:
+            print("error: --render needs every arm's data file:\n  " + "\n  ".join(missing), file=sys.stderr)
+            return 2
+        for line in data.stale():
+            print(f"warning: stale data rendered as they are: {line}", file=sys.stderr)
     fig_dir = out.parent / "figures"
     fig_dir.mkdir(parents=True, exist_ok=True)
     cache.mkdir(parents=True, exist_ok=True)
@@ -465,23 +590,13 @@ def main(argv=None) -> int:
         for arm, expected in ((DEFAULT_ARM, default), (ONBOARD_ARM, onboard)):
             if arms[arm] != expected:
                 raise SystemExit(f"{name}: the report's arm {arm!r} is not the code's default scenario")
-    runs = {name: cached_arms(name, args.trials, args.seed, args.workers, cache) for name in PRESETS}
-    heldout = {name: cached_arms(name, args.trials, args.heldout_seed, args.workers, cache, only=HELDOUT_ARMS)
-               for name in PRESETS}
-    heldout3 = {name: cached_arms(name, args.trials, WARM_HELDOUT_SEED, args.workers, cache, only=WARM_ARMS)
-                for name in PRESETS}
+    if not args.render:
+        gathered = gather(args, cache, cached_arms)
+    runs, heldout, heldout3, other_seeds, split2, modes = gathered
     calibration = cached_calibration(args.calibration_trials, 20261214, cache)
     rotating = rotating_study.cached(args.trials, args.seed, args.workers, cache)
     # the per-step series are the onboard arm's: the smoother changes only J_final
     write_figures({name: runs[name][ONBOARD_ARM]["results"] for name in PRESETS}, fig_dir)
-    other_seeds = {args.heldout_seed: heldout, WARM_HELDOUT_SEED: heldout3,
-                   SPLIT_HELDOUT_SEED: {name: cached_arms(name, args.trials, SPLIT_HELDOUT_SEED, args.workers, cache,
-                                                          only=SPLIT_ARMS) for name in PRESETS}}
-    split2 = {name: cached_arms(name, args.trials, SPLIT_CONFIRM_SEED, args.workers, cache, only=SPLIT_ARMS)
-              for name in PRESETS}
-    modes = {seed: {name: cached_arms(name, args.trials, seed, args.workers, cache,
-                                      only=MODES_ARMS if seed in MODES_SEEDS else (WARM_REFERENCE,)) for name in PRESETS}
-             for seed in CONSISTENCY_SEEDS}  # (the candidate ran on seeds 1, 6 and 7 only)
     out.write_text(render(runs, calibration, args, fig_dir.relative_to(out.parent), rotating, heldout, heldout3,
                           other_seeds, split2, modes))
     print(f"wrote {out}", file=sys.stderr)
