@@ -48,7 +48,7 @@ FENCE = re.compile(r"^```(\w*)[^\n]*\n(.*?)^```", re.S | re.M)
 
 COVERAGE = {
     "README.md": ["ci", "python", "bash"],
-    "docs/engine-api.md": ["python"] * 6 + ["text"],
+    "docs/engine-api.md": ["python"] * 6 + ["text", "python"],
     "docs/method.md": [],
     "docs/notebook.md": ["notebook"] * 7,
     "docs/pipeline.md": ["text", "text", "settings-fragment"],
@@ -212,10 +212,11 @@ def test_engine_api_snippets_run_as_written(tmp_path, monkeypatch):
     assert ns["c"].summary["n_trials"] == 2 and ns["f"].J_names == ["J2"]
     assert ns["tr"].index == 1 and len(ns["mc"].trials) == 2 and ns["results"]["summary"]["n_trials"] == 2
     assert ns["ds"].sizes["orbits_1_i"] == 3
-    text = blocks("docs/engine-api.md")[-1][1]  # the results JSON format: its top-level keys are the real ones
+    text = blocks("docs/engine-api.md")[-2][1]  # the results JSON format: its top-level keys are the real ones
     for key in ('"engine_version"', '"summary"', '"metrics"', '"trials"'):
         assert key in text
     assert {"engine_version", "scenario", "seed", "summary", "metrics", "trials"} <= set(ns["results"])
+    assert ns["v"]["paired"] and ns["v"]["both"] + ns["v"]["a_only"] + ns["v"]["b_only"] + ns["v"]["neither"] == 2
 
 
 # --- docs/studies.md ------------------------------------------------------------------------------
