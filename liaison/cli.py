@@ -452,7 +452,8 @@ def cmd_simulate(args) -> int:
     scenario = load_scenario(args.scenario)
     _check_writable(args.out)
     side = os.path.splitext(args.out)[0] + ".truth.json"
-    refuse_overwriting_input([args.out, side], [("scenario", args.scenario)])
+    refuse_overwriting_input([args.out, (f"--out {args.out} writes {side} beside it", side)],
+                             [("scenario", args.scenario)])
     seed = scenario.seed if args.seed is None else args.seed
     if args.trial < 0:
         raise InputError("--trial must be >= 0")

@@ -21,9 +21,11 @@ def refuse_overwriting_input(outputs, inputs) -> None:
     when an output path names one of the input files. (Every command's, not only the study's:
     it lives here because liaison.cli imports this module, and not the other way round.)
 
-    outputs : output paths (None skipped);  inputs : (what, path) pairs, e.g. ("scenario", "my.json")
+    outputs : output paths (None skipped), or (label, path) pairs for a file written beside one
+    inputs : (what, path) pairs, e.g. ("scenario", "my.json")
     """
-    for out in outputs:
+    for item in outputs:
+        label, out = item if isinstance(item, tuple) else (f"--out {item}", item)
         for what, path in inputs:
             if not out or not path:
                 continue
@@ -31,7 +33,7 @@ def refuse_overwriting_input(outputs, inputs) -> None:
             if not same and os.path.exists(out) and os.path.exists(path):
                 same = os.path.samefile(out, path)
             if same:
-                raise InputError(f"--out {out}: that is the {what} file this command reads; writing it would "
+                raise InputError(f"{label}: that is the {what} file this command reads; writing it would "
                                  "overwrite the command's own input (choose another name)")
 
 

@@ -78,4 +78,5 @@ def test_run_estimate_and_simulate_refuse_their_inputs(tmp_path, capsys):
     side_scenario = tmp_path / "x.truth.json"
     side_scenario.write_text(before)
     assert main(["simulate", str(side_scenario), "--out", str(tmp_path / "x.csv")]) == 2
-    assert "--out " in capsys.readouterr().err and side_scenario.read_text() == before
+    err = capsys.readouterr().err
+    assert f"writes {side_scenario} beside it: that is the scenario file" in err and side_scenario.read_text() == before
