@@ -137,6 +137,30 @@ def no_worse_counts(onboard, onboard_ref, pipeline, pipeline_ref) -> tuple[bool,
             f"pipeline converged {pa} against {pb}, catastrophic {ya} against {yb}")
 
 
+def heldout_rule(candidate: dict, reference: dict, consistency: bool = True) -> dict:
+    """One preset's clause of the held-out decision rules (docs/method.md: "Batch start",
+    "Pass check", "Split passes", "Keeping the modes"), on two pipelines' results JSON run on
+    the same seed and trials.
+
+    The counts (:func:`no_worse_counts`): the candidate's onboard stages (the hand-over
+    stage's J) converge on at least as many trials as the reference's, with no more crlb5
+    failures and no more catastrophic trials, and its pipeline converges on at least as many
+    with no more catastrophic ones. With ``consistency`` (the warm start's rule and the ones
+    after it), also the onboard ANEES/12 (:func:`onboard_anees`) in the band or no farther
+    from 1 than the reference's (:func:`no_farther_from_one`).
+
+    Returns ``passes``, ``counts_hold``, ``consistent``, ``words`` (the counts in words),
+    ``anees`` and ``anees_reference``.
+    """
+    counts_hold, words = no_worse_counts(trial_counts(candidate, stage="handover"),
+                                         trial_counts(reference, stage="handover"),
+                                         trial_counts(candidate), trial_counts(reference))
+    va, vb = onboard_anees(candidate), onboard_anees(reference)
+    consistent = no_farther_from_one(va, vb)
+    return {"passes": counts_hold and (consistent or not consistency), "counts_hold": counts_hold,
+            "consistent": consistent, "words": words, "anees": va, "anees_reference": vb}
+
+
 # --- paired comparisons ------------------------------------------------------------------------
 
 def trial_verdicts(results: dict, criterion: str = protocol.HEADLINE) -> np.ndarray:

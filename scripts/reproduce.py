@@ -456,12 +456,10 @@ def warm_decisions(heldout: dict, candidates=WARM_CANDIDATES) -> list[tuple[str,
             if against not in H or cand not in H:
                 adopt = None
                 break
-            ok, text = no_worse_counts(*(trial_counts(H[a], stage="handover") for a in (cand, against)),
-                                       *(trial_counts(H[a]) for a in (cand, against)))
-            va, vb = onboard_anees(H[cand]), onboard_anees(H[against])
-            consistent = no_farther_from_one(va, vb)
-            adopt &= ok and consistent
-            rows.append(f"`{name}`: {text}; onboard ANEES/12 (crlb5 trials) {fnum(va)} against {fnum(vb)}")
+            r = V.heldout_rule(H[cand]["results"], H[against]["results"])
+            adopt &= r["passes"]
+            rows.append(f"`{name}`: {r['words']}; onboard ANEES/12 (crlb5 trials) {fnum(r['anees'])} against "
+                        f"{fnum(r['anees_reference'])}")
         out.append((cand, against, adopt, rows))
         if adopt:
             against = cand
@@ -500,10 +498,9 @@ def heldout_decision(heldout: dict, cand: str) -> tuple[bool | None, list[str]]:
         H = heldout.get(name, {})
         if ref not in H or cand not in H:
             return None, []
-        ok, text = no_worse_counts(*(trial_counts(H[a], stage="handover") for a in (cand, ref)),
-                                   *(trial_counts(H[a]) for a in (cand, ref)))
-        adopt &= ok
-        rows.append(f"`{name}` (batch start used on {batch_start_used(H[cand])} trials) " + text)
+        r = V.heldout_rule(H[cand]["results"], H[ref]["results"], consistency=False)
+        adopt &= r["passes"]
+        rows.append(f"`{name}` (batch start used on {batch_start_used(H[cand])} trials) " + r["words"])
     return adopt, rows
 
 

@@ -212,3 +212,19 @@ def test_reproduce_takes_its_verdicts_from_the_library():
     assert R.trial_counts(res, stage="bank") == V.trial_counts(res["results"], stage="bank")
     assert list(R.verdicts(res)) == [True, True] and R.z_matrix(res).shape == (2, 1)
     assert not math.isnan(R.z_matrix(res)[1, 0])
+
+
+def test_heldout_rule_counts_and_consistency():
+    J = 1e-2
+    ref = {"trials": [_trial(0, [0, 0, 0, 12, 12], [J], J_handover=[J + 1e-6]),
+                      _trial(1, [0, 0, 0, 12, 12], [J], J_handover=[J + 7e-6])]}  # onboard crlb5 failure
+    better = {"trials": [_trial(0, [0, 0, 0, 12, 12], [J], J_handover=[J + 1e-6]),
+                         _trial(1, [0, 0, 0, 12, 12], [J], J_handover=[J + 2e-6])]}
+    r = V.heldout_rule(better, ref)
+    assert r["passes"] and r["counts_hold"] and r["consistent"] and r["anees"] == 1.0 and r["anees_reference"] == 1.0
+    assert r["words"].startswith("onboard converged 2 against 1, crlb5 failures 0 against 1")
+    assert not V.heldout_rule(ref, better)["passes"]  # one onboard trial lost
+    hot = {"trials": [_trial(i, [0, 0, 0, 24, 24], [J], J_handover=[J + 1e-6]) for i in range(2)]}  # ANEES/12 2
+    r = V.heldout_rule(hot, ref)
+    assert r["counts_hold"] and not r["consistent"] and not r["passes"]
+    assert V.heldout_rule(hot, ref, consistency=False)["passes"]  # the batch start's rule has no consistency clause
