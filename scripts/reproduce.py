@@ -3,6 +3,8 @@
 
     python scripts/reproduce.py                     # 300 trials per preset and arm (about 30 min on 2 cores)
     python scripts/reproduce.py --trials 10 --out /tmp/repro.md   # a quick look
+    python scripts/reproduce.py --check             # arm by arm: computed by this engine code? (0 / 1 stale / 2 missing)
+    python scripts/reproduce.py --render            # the report from the data files alone, never a trial run
 
 For each preset it runs, on the same seeds and trials, the paper's exact method, the
 previous default (the bank alone, alpha = 0.01), and the 2 x 2 paired study of the default
@@ -11,12 +13,16 @@ protocol (liaison.protocol) against its own trial-matched Cramer-Rao bound. Then
 the report and its figures (PNG: liaison.figures through Plotly's image export) beside it. Every number in the report comes
 from this run; nothing is typed in except the paper's own figures. Each arm's results are
 cached under build/repro/ (keyed by preset, arm, trials and seed), so re-rendering costs
-nothing; delete the folder to recompute.
+nothing; delete the folder to recompute. A newly run arm is stamped with the identity of the
+engine code that computed it (:func:`engine_identity`, a hash of liaison/**/*.py); a cached
+arm is re-run only when its scenario changed, and ``--check`` says which are stale.
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
+import hashlib
 import json
 import os
 import platform
@@ -28,9 +34,11 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
-from scipy.stats import binomtest  # noqa: E402
-
+import liaison  # noqa: E402
 from liaison import __version__, figures, protocol  # noqa: E402
+from liaison import verdicts as V  # noqa: E402
+from liaison.verdicts import (efficiency_ratio_ci, holm, in_band, mcnemar, no_farther_from_one,  # noqa: E402
+                              no_worse_counts, target_met)
 from liaison.calibration import (false_alarm_and_power, known_j_scenario, scaled_chi2_quantile,  # noqa: E402
                                  window_statistics)
 from liaison.metrics import aggregate  # noqa: E402
@@ -245,15 +253,24 @@ def run_arm(name: str, arm: str, scenario: Scenario, trials: int, seed: int, wor
     return {"results": results, "seconds": seconds, "rerun": rerun}
 
 
-def cached_arms(name: str, trials: int, seed: int, workers: int, cache: Path, only=None) -> dict:
-    """Every arm of ``name`` (or the arms ``only``, from :func:`arm_scenarios` with ``every``)
-    on ``seed``, from the cache when its scenario is unchanged, else run and cached."""
-    out, twins = {}, {}
+def arm_files(name: str, trials: int, seed: int, cache: Path, only=None) -> list[tuple[str, Scenario, int, Path]]:
+    """(arm, its scenario, its trial count, its data file) of every arm of ``name`` (or of the
+    arms ``only``, from :func:`arm_scenarios` with ``every``) on ``seed``."""
+    out = []
     for arm, scenario in arm_scenarios(name, every=only is not None).items():
         if only is not None and arm not in only:
             continue
         n_arm = min(trials, STOP_TRIALS) if arm in STOP_ARMS else trials
-        path = cache / f"{name}__{arm}__n{n_arm}__s{seed}.json"
+        out.append((arm, scenario, n_arm, cache / f"{name}__{arm}__n{n_arm}__s{seed}.json"))
+    return out
+
+
+def cached_arms(name: str, trials: int, seed: int, workers: int, cache: Path, only=None) -> dict:
+    """Every arm of ``name`` (or the arms ``only``, from :func:`arm_scenarios` with ``every``)
+    on ``seed``, from the cache when its scenario is unchanged, else run and cached (stamped
+    with :func:`engine_identity`)."""
+    out, twins = {}, {}
+    for arm, scenario, n_arm, path in arm_files(name, trials, seed, cache, only):
         if path.exists() and not (arm in GATE_PAIRS.values() and any(
                 not (cache / f"{name}__{a}__n{trials}__s{seed}.json").exists() for a, b in GATE_PAIRS.items() if b == arm)):
             stored = json.loads(path.read_text())
@@ -264,6 +281,7 @@ def cached_arms(name: str, trials: int, seed: int, workers: int, cache: Path, on
                 continue
             print(f"{name} {arm}: cache is stale ({'; '.join(stale[:3])}), re-running", file=sys.stderr)
         out[arm] = run_arm(name, arm, scenario, n_arm, seed, workers, twins)
+        out[arm]["engine"] = engine_identity()
         if arm not in (DEFAULT_ARM, ONBOARD_ARM):  # only these arms' per-trial error series feed figures
             for key in ("err", "J_err"):
                 out[arm]["results"]["metrics"].pop(key, None)
@@ -272,6 +290,91 @@ def cached_arms(name: str, trials: int, seed: int, workers: int, cache: Path, on
         print(f"{name} {arm}: {out[arm]['seconds']:.0f} s, converged {su['criteria']['converged']['rate']:.3f}",
               file=sys.stderr)
     return out
+
+
+@functools.cache
+def engine_identity() -> str:
+    """The identity of the engine's code: sha256 over every ``liaison/**/*.py``, by path
+    relative to the package and content. Any edit to the engine changes it, a restructuring
+    that moves no answer too (the arms are then re-stamped, see issue 24's contract)."""
+    root = Path(liaison.__file__).resolve().parent
+    h = hashlib.sha256()
+    for path in sorted(root.rglob("*.py")):
+        h.update(path.relative_to(root).as_posix().encode() + b"\0" + path.read_bytes() + b"\0")
+    return h.hexdigest()
+
+
+def arm_state(path: Path, scenario: Scenario) -> tuple[str, str]:
+    """("current" | "stale" | "missing" | "corrupt", why) of one arm's data file: current when
+    its scenario is the arm's and it is stamped with this engine code's identity."""
+    if not path.exists():
+        return "missing", "no data file"
+    try:
+        stored = json.loads(path.read_text())
+        changes = scenario_changes(stored["results"]["scenario"], scenario.model_dump(mode="json"))
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
+        return "corrupt", f"unreadable ({type(exc).__name__}: {exc})"
+    if changes:
+        return "stale", "its scenario is not the arm's: " + "; ".join(changes[:3])
+    if stored.get("engine") != engine_identity():
+        return "stale", ("computed by other engine code (" + stored["engine"][:12] + ")" if stored.get("engine")
+                         else "no engine identity stamped (computed before stamps existed)")
+    return "current", ""
+
+
+class DataOnly:
+    """The arms' data read as they are, never a trial run (``--check`` and ``--render``): a
+    drop-in for :func:`cached_arms` that records each arm's :func:`arm_state`."""
+
+    def __init__(self):
+        self.states: list[tuple[str, Path, str, str]] = []  # (preset arm (seed), file, state, why)
+
+    def arms(self, name: str, trials: int, seed: int, workers: int, cache: Path, only=None) -> dict:
+        out = {}
+        for arm, scenario, _, path in arm_files(name, trials, seed, cache, only):
+            state, why = arm_state(path, scenario)
+            self.states.append((f"{name} {arm} (seed {seed})", path, state, why))
+            if state in ("current", "stale"):
+                out[arm] = json.loads(path.read_text())
+        return out
+
+    def unreadable(self) -> list[str]:
+        return [f"{what}: {path} {why}" for what, path, state, why in self.states if state in ("missing", "corrupt")]
+
+    def stale(self) -> list[str]:
+        return [f"{what}: {path.name} {why}" for what, path, state, why in self.states if state == "stale"]
+
+
+def gather(args, cache: Path, fetch) -> tuple:
+    """Every arm the report reads, through ``fetch`` (:func:`cached_arms`, or
+    :meth:`DataOnly.arms`): (runs, heldout, heldout3, other_seeds, split2, modes)."""
+    runs = {name: fetch(name, args.trials, args.seed, args.workers, cache) for name in PRESETS}
+    heldout = {name: fetch(name, args.trials, args.heldout_seed, args.workers, cache, only=HELDOUT_ARMS)
+               for name in PRESETS}
+    heldout3 = {name: fetch(name, args.trials, WARM_HELDOUT_SEED, args.workers, cache, only=WARM_ARMS)
+                for name in PRESETS}
+    other_seeds = {args.heldout_seed: heldout, WARM_HELDOUT_SEED: heldout3,
+                   SPLIT_HELDOUT_SEED: {name: fetch(name, args.trials, SPLIT_HELDOUT_SEED, args.workers, cache,
+                                                    only=SPLIT_ARMS) for name in PRESETS}}
+    split2 = {name: fetch(name, args.trials, SPLIT_CONFIRM_SEED, args.workers, cache, only=SPLIT_ARMS)
+              for name in PRESETS}
+    modes = {seed: {name: fetch(name, args.trials, seed, args.workers, cache,
+                                only=MODES_ARMS if seed in MODES_SEEDS else (WARM_REFERENCE,)) for name in PRESETS}
+             for seed in CONSISTENCY_SEEDS}  # (the candidate ran on seeds 1, 6 and 7 only)
+    return runs, heldout, heldout3, other_seeds, split2, modes
+
+
+def check(args, cache: Path) -> int:
+    """``--check``: arm by arm, whether its data were computed by this engine code for the arm's
+    scenario. 0 when all are; 1 naming the stale ones; 2 naming missing or unreadable files."""
+    data = DataOnly()
+    gather(args, cache, data.arms)
+    counts = {state: sum(s == state for _, _, s, _ in data.states) for state in ("current", "stale", "missing", "corrupt")}
+    for what, path, state, why in data.states:
+        print(f"{state:8s} {what}" + (f": {why}" if why else ""))
+    print(f"{len(data.states)} arms: " + ", ".join(f"{n} {state}" for state, n in counts.items()) +
+          f" (engine {engine_identity()[:12]})")
+    return 2 if data.unreadable() else 1 if data.stale() else 0
 
 
 # The held-out check of the batch start's arc condition: designed on the report's seed, so
@@ -321,49 +424,22 @@ WARM_LABELS = {
                      "mixture of several components alone)"}
 
 
+# The verdicts are the library's (liaison.verdicts); these adapters take a cached arm's record
+# ({"results": the results JSON, "seconds", "rerun"}) instead of the results JSON.
+
 def onboard_window_means(res: dict) -> dict[int, float]:
-    """{trial index: its NEES over the second half of the steps, / 12} over the trials of a
-    pipeline arm whose onboard J (the hand-over stage's; the bank's when a trial never hands
-    over) is within 5 bound sigmas (the window of :func:`liaison.metrics.second_half_anees`)."""
-    out = {}
-    for t in res["results"]["trials"]:
-        stage = t["stages"].get("handover", t["stages"]["bank"])
-        z = np.abs((np.array(stage["J"]) - np.array(t["J_true"])) / np.array(t["crlb_sigma_J"]))
-        if np.all(z <= protocol.CRLB_SIGMAS):
-            nees = np.array(t["nees"], float)
-            out[t["index"]] = float(np.mean(nees[(nees.size - 1) // 2 + 1:]) / 12.0)
-    return out
+    """:func:`liaison.verdicts.onboard_window_means` of a cached arm."""
+    return V.onboard_window_means(res["results"])
 
 
 def onboard_anees(res: dict) -> float | None:
-    """The consistency target of a pipeline arm's onboard stages: the mean of
-    :func:`onboard_window_means` (None when no trial is within 5 bound sigmas)."""
-    means = onboard_window_means(res)
-    return float(np.mean(list(means.values()))) if means else None
+    """:func:`liaison.verdicts.onboard_anees` of a cached arm."""
+    return V.onboard_anees(res["results"])
 
 
-def divergent_trials(res: dict, threshold: float = 10.0) -> list[int]:
-    """Indices of the trials counted by :func:`onboard_anees` whose second-half mean NEES/12
-    exceeds ``threshold``."""
-    return [i for i, m in onboard_window_means(res).items() if m > threshold]
-
-
-def in_band(value) -> bool:
-    """ANEES/12 (None: no trial to average) in the band [0.85, 1.15] of issue 7, item 4."""
-    return value is not None and 0.85 <= value <= 1.15
-
-
-def target_met(value, crlb5_failures: int, n: int) -> bool:
-    """The consistency target: ANEES/12 over the crlb5 trials in the band, with at most 1 % of
-    the n trials failing crlb5."""
-    return in_band(value) and crlb5_failures <= 0.01 * n
-
-
-def no_farther_from_one(value, reference) -> bool:
-    """ANEES/12 in [0.85, 1.15], or no farther from 1 (in |log|) than the reference's."""
-    if value is None or reference is None:
-        return value is not None
-    return bool(in_band(value) or abs(np.log(value)) <= abs(np.log(reference)))
+def divergent_trials(res: dict, threshold: float = V.DIVERGENT_NEES) -> list[int]:
+    """:func:`liaison.verdicts.divergent_trials` of a cached arm."""
+    return V.divergent_trials(res["results"], threshold)
 
 
 def warm_decisions(heldout: dict, candidates=WARM_CANDIDATES) -> list[tuple[str, str, bool | None, list[str]]]:
@@ -380,12 +456,10 @@ def warm_decisions(heldout: dict, candidates=WARM_CANDIDATES) -> list[tuple[str,
             if against not in H or cand not in H:
                 adopt = None
                 break
-            ok, text = no_worse_counts(*(trial_counts(H[a], stage="handover") for a in (cand, against)),
-                                       *(trial_counts(H[a]) for a in (cand, against)))
-            va, vb = onboard_anees(H[cand]), onboard_anees(H[against])
-            consistent = no_farther_from_one(va, vb)
-            adopt &= ok and consistent
-            rows.append(f"`{name}`: {text}; onboard ANEES/12 (crlb5 trials) {fnum(va)} against {fnum(vb)}")
+            r = V.heldout_rule(H[cand]["results"], H[against]["results"])
+            adopt &= r["passes"]
+            rows.append(f"`{name}`: {r['words']}; onboard ANEES/12 (crlb5 trials) {fnum(r['anees'])} against "
+                        f"{fnum(r['anees_reference'])}")
         out.append((cand, against, adopt, rows))
         if adopt:
             against = cand
@@ -424,22 +498,10 @@ def heldout_decision(heldout: dict, cand: str) -> tuple[bool | None, list[str]]:
         H = heldout.get(name, {})
         if ref not in H or cand not in H:
             return None, []
-        ok, text = no_worse_counts(*(trial_counts(H[a], stage="handover") for a in (cand, ref)),
-                                   *(trial_counts(H[a]) for a in (cand, ref)))
-        adopt &= ok
-        rows.append(f"`{name}` (batch start used on {batch_start_used(H[cand])} trials) " + text)
+        r = V.heldout_rule(H[cand]["results"], H[ref]["results"], consistency=False)
+        adopt &= r["passes"]
+        rows.append(f"`{name}` (batch start used on {batch_start_used(H[cand])} trials) " + r["words"])
     return adopt, rows
-
-
-def no_worse_counts(onboard, onboard_ref, pipeline, pipeline_ref) -> tuple[bool, str]:
-    """The batch-start rules' clause on :func:`trial_counts` tuples: the onboard stages converge
-    on at least as many trials as the reference's with no more crlb5 failures and no more
-    catastrophic trials, and the pipeline converges on at least as many with no more
-    catastrophic ones. Returns (holds, the counts in words)."""
-    (ca, fa, xa), (cb, fb, xb), (pa, _, ya), (pb, _, yb) = onboard, onboard_ref, pipeline, pipeline_ref
-    return (ca >= cb and fa <= fb and xa <= xb and pa >= pb and ya <= yb,
-            f"onboard converged {ca} against {cb}, crlb5 failures {fa} against {fb}, catastrophic {xa} against {xb}; "
-            f"pipeline converged {pa} against {pb}, catastrophic {ya} against {yb}")
 
 
 def batch_start_used(res: dict) -> int:
@@ -465,46 +527,13 @@ def cached_calibration(trials: int, seed: int, cache: Path) -> list[dict]:
 # --- paired statistics -------------------------------------------------------------
 
 def verdicts(res: dict, criterion: str = "converged") -> np.ndarray:
-    return np.array([t["criteria"][criterion]["pass"] for t in res["results"]["trials"]], bool)
-
-
-def mcnemar(a: np.ndarray, b: np.ndarray) -> dict:
-    """Exact McNemar test on paired verdicts: b01 = a fails and b passes, b10 the reverse."""
-    n01, n10 = int(np.sum(~a & b)), int(np.sum(a & ~b))
-    p = binomtest(n01, n01 + n10, 0.5).pvalue if n01 + n10 else 1.0
-    return {"a_only": n10, "b_only": n01, "p": float(p)}
-
-
-def holm(pvalues: list[float]) -> list[float]:
-    """Holm-Bonferroni adjusted p-values, in the input order."""
-    order = np.argsort(pvalues)
-    m = len(pvalues)
-    adj = np.empty(m)
-    running = 0.0
-    for rank, i in enumerate(order):
-        running = max(running, min(1.0, (m - rank) * pvalues[i]))
-        adj[i] = running
-    return adj.tolist()
+    """:func:`liaison.verdicts.trial_verdicts` of a cached arm."""
+    return V.trial_verdicts(res["results"], criterion)
 
 
 def z_matrix(res: dict) -> np.ndarray:
-    return np.array([[np.nan if v is None else v for v in t["crlb_z"]] for t in res["results"]["trials"]], float)
-
-
-def efficiency_ratio_ci(za: np.ndarray, zb: np.ndarray, seed: int = 0, n_boot: int = 2000) -> list:
-    """Per coefficient: RMS(z_b) / RMS(z_a) over the same trials, with a paired bootstrap
-    95 % interval (trials resampled together)."""
-    rng = np.random.default_rng(seed)
-    ok = np.all(np.isfinite(za) & np.isfinite(zb), axis=1)
-    za, zb = za[ok], zb[ok]
-    n = len(za)
-    out = []
-    for c in range(za.shape[1]):
-        ratio = np.sqrt(np.mean(zb[:, c] ** 2) / np.mean(za[:, c] ** 2))
-        idx = rng.integers(0, n, size=(n_boot, n))
-        boot = np.sqrt(np.mean(zb[idx, c] ** 2, axis=1) / np.mean(za[idx, c] ** 2, axis=1))
-        out.append((float(ratio), float(np.quantile(boot, 0.025)), float(np.quantile(boot, 0.975))))
-    return out
+    """:func:`liaison.verdicts.crlb_z_matrix` of a cached arm."""
+    return V.crlb_z_matrix(res["results"])
 
 
 # --- report --------------------------------------------------------------------------
@@ -523,8 +552,31 @@ def main(argv=None) -> int:
     ap.add_argument("--cache", default="build/repro")
     ap.add_argument("--out", default="docs/reproduction.md")
     ap.add_argument("--readme", default="README.md", help="README whose results block is rewritten ('' = none)")
+    ap.add_argument("--check", action="store_true",
+                    help="say, arm by arm, whether its data were computed by this engine code for the arm's scenario "
+                         "(exit 0 if all are, 1 naming the stale ones, 2 naming missing or unreadable files); runs nothing")
+    ap.add_argument("--render", action="store_true",
+                    help="write the report from the data files alone, never running a trial (a missing or unreadable "
+                         "file is named with its arm, exit 2)")
     args = ap.parse_args(argv)
     out, cache = Path(args.out), Path(args.cache)
+    if args.check:
+        return check(args, cache)
+    if args.render:  # from the data files alone: first whether they are all there
+        data = DataOnly()
+        gathered = gather(args, cache, data.arms)
+        calibration_file = cache / f"calibration__n{args.calibration_trials}__s20261214.json"
+        missing = data.unreadable() + ([] if calibration_file.exists() else [f"calibration: {calibration_file} no data file"])
+        for name, scenario in rotating_study.scenarios().items():  # (rotating_study.cached re-runs a changed one)
+            path = cache / f"rotating__{name}__n{args.trials}__s{args.seed}.json"
+            state, why = arm_state(path, scenario)
+            if state in ("missing", "corrupt") or why.startswith("its scenario"):
+                missing.append(f"rotating study {name} (seed {args.seed}): {path} {why}")
+        if missing:
+            print("error: --render needs every arm's data file:\n  " + "\n  ".join(missing), file=sys.stderr)
+            return 2
+        for line in data.stale():
+            print(f"warning: stale data rendered as they are: {line}", file=sys.stderr)
     fig_dir = out.parent / "figures"
     fig_dir.mkdir(parents=True, exist_ok=True)
     cache.mkdir(parents=True, exist_ok=True)
@@ -535,23 +587,13 @@ def main(argv=None) -> int:
         for arm, expected in ((DEFAULT_ARM, default), (ONBOARD_ARM, onboard)):
             if arms[arm] != expected:
                 raise SystemExit(f"{name}: the report's arm {arm!r} is not the code's default scenario")
-    runs = {name: cached_arms(name, args.trials, args.seed, args.workers, cache) for name in PRESETS}
-    heldout = {name: cached_arms(name, args.trials, args.heldout_seed, args.workers, cache, only=HELDOUT_ARMS)
-               for name in PRESETS}
-    heldout3 = {name: cached_arms(name, args.trials, WARM_HELDOUT_SEED, args.workers, cache, only=WARM_ARMS)
-                for name in PRESETS}
+    if not args.render:
+        gathered = gather(args, cache, cached_arms)
+    runs, heldout, heldout3, other_seeds, split2, modes = gathered
     calibration = cached_calibration(args.calibration_trials, 20261214, cache)
     rotating = rotating_study.cached(args.trials, args.seed, args.workers, cache)
     # the per-step series are the onboard arm's: the smoother changes only J_final
     write_figures({name: runs[name][ONBOARD_ARM]["results"] for name in PRESETS}, fig_dir)
-    other_seeds = {args.heldout_seed: heldout, WARM_HELDOUT_SEED: heldout3,
-                   SPLIT_HELDOUT_SEED: {name: cached_arms(name, args.trials, SPLIT_HELDOUT_SEED, args.workers, cache,
-                                                          only=SPLIT_ARMS) for name in PRESETS}}
-    split2 = {name: cached_arms(name, args.trials, SPLIT_CONFIRM_SEED, args.workers, cache, only=SPLIT_ARMS)
-              for name in PRESETS}
-    modes = {seed: {name: cached_arms(name, args.trials, seed, args.workers, cache,
-                                      only=MODES_ARMS if seed in MODES_SEEDS else (WARM_REFERENCE,)) for name in PRESETS}
-             for seed in CONSISTENCY_SEEDS}  # (the candidate ran on seeds 1, 6 and 7 only)
     out.write_text(render(runs, calibration, args, fig_dir.relative_to(out.parent), rotating, heldout, heldout3,
                           other_seeds, split2, modes))
     print(f"wrote {out}", file=sys.stderr)
@@ -600,16 +642,8 @@ def readme_block(runs, args) -> str:
     return "\n".join(L) + "\n"
 
 
-def _target_met(summary: dict, n: int) -> bool:
-    st = summary["statistics"]["crlb5"]
-    val = st["anees_second_half_per_dof"] if st else None
-    return target_met(val, len(summary["criteria"]["crlb5"]["outliers"]), n)
-
-
-def onboard_consistency(summary: dict) -> tuple:
-    """(ANEES/12 over the crlb5 trials, crlb5 failures) of an arm's summary."""
-    st = summary["statistics"]["crlb5"]
-    return (st["anees_second_half_per_dof"] if st else None), len(summary["criteria"]["crlb5"]["outliers"])
+_target_met = V.summary_target_met  # (summary, n): the consistency target on a results summary
+onboard_consistency = V.consistency  # (summary) -> (ANEES/12 over the crlb5 trials, crlb5 failures)
 
 
 def _versus(R: dict, arm: str, ref: str) -> tuple:
@@ -802,8 +836,7 @@ def candidate_decision(runs: dict, onboard: str, pipeline: str, consistent) -> t
     return adopt, rows
 
 
-def _closer_to_one(va, vb) -> bool:
-    return None not in (va, vb) and abs(va - 1) < abs(vb - 1)
+_closer_to_one = V.closer_to_one
 
 
 def elements_decision(runs: dict) -> tuple[bool, list[str]]:
@@ -858,21 +891,9 @@ BATCH_DIAGNOSED = {"vesta-j2": (116, 146, 292, 293), "vesta-j2j3": (109, 152, 15
 
 
 def trial_counts(res: dict, stage: str | None = None, drop=()) -> tuple[int, int, int]:
-    """(converged, crlb5 failures, catastrophic) over an arm's trials, leaving out the indices
-    ``drop``. ``stage`` "handover" judges the hand-over stage's J instead of J_final (the
-    onboard verdict of a pipeline arm: the smoother runs after the filter and changes only
-    J_final): converged = the nees verdict and every |z| <= 5, catastrophic = any |z| > 10."""
-    conv = fails = cat = 0
-    for t in res["results"]["trials"]:
-        if t["index"] in drop:
-            continue
-        J = t["J_final"] if stage is None else t["stages"][stage]["J"]
-        z = np.abs((np.array(J) - np.array(t["J_true"])) / np.array(t["crlb_sigma_J"]))
-        within = bool(np.all(z <= protocol.CRLB_SIGMAS)) if stage else t["criteria"]["crlb5"]["pass"]
-        conv += (t["criteria"]["nees"]["pass"] and within) if stage else t["criteria"]["converged"]["pass"]
-        fails += not within
-        cat += bool(np.any(z > 10))
-    return conv, fails, cat
+    """:func:`liaison.verdicts.trial_counts` of a cached arm: (converged, crlb5 failures,
+    catastrophic), ``stage`` "handover" for a pipeline's onboard verdict."""
+    return V.trial_counts(res["results"], stage, drop)
 
 
 def batch_rule(runs: dict, arm: str) -> tuple[bool | None, list[str]]:
