@@ -37,17 +37,17 @@ import numpy as np  # noqa: E402
 import liaison  # noqa: E402
 from liaison import __version__, figures, protocol  # noqa: E402
 from liaison import verdicts as V  # noqa: E402
-from liaison.verdicts import (efficiency_ratio_ci, holm, in_band, mcnemar, no_farther_from_one,  # noqa: E402
+from liaison.verdicts import (efficiency_ratio_ci, holm, in_band, mcnemar,  # noqa: E402
                               no_worse_counts, target_met)
 from liaison.calibration import (false_alarm_and_power, known_j_scenario, scaled_chi2_quantile,  # noqa: E402
                                  window_statistics)
 from liaison.metrics import aggregate  # noqa: E402
-from liaison.montecarlo import _trial_job  # noqa: E402
+from liaison import montecarlo  # noqa: E402
 from liaison.catalog import get_preset, paper_method, previous_default  # noqa: E402
 from liaison.scenario import Scenario
 
 import rotating_study  # noqa: E402  (scripts/, beside this file)
-from report_helpers import pct, pool_map, rate, scenario_changes  # noqa: E402
+from report_helpers import pct, rate, scenario_changes  # noqa: E402
 
 PAPER = {  # what the paper reports (AAS 26-685, "Numerical Simulation")
     "ceres-j2": {"convergence": "about 80 %", "refinements": "about 4"},
@@ -230,8 +230,8 @@ def arm_scenarios(name: str, every: bool = False) -> dict[str, Scenario]:
 
 
 def run_trials(scenario: Scenario, indices, seed: int, workers: int) -> list:
-    payload = scenario.model_dump(mode="json")
-    return pool_map(_trial_job, [(payload, int(i), seed) for i in indices], workers)
+    """The trials ``indices`` of ``scenario`` (the library's public :func:`liaison.montecarlo.run_trials`)."""
+    return montecarlo.run_trials(scenario, indices, seed, workers)
 
 
 def run_arm(name: str, arm: str, scenario: Scenario, trials: int, seed: int, workers: int, twins: dict) -> dict:
