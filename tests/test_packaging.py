@@ -88,11 +88,14 @@ def test_docs_are_served_offline(tmp_path):
 
 def test_dockerfile_installs_the_wheel_not_the_tree():
     text = (ROOT / "Dockerfile").read_text()
-    assert "pip install -e" not in text and "python -m build --wheel" in text
-    assert 'pip install "${WHEEL}[dask]"' in text
-    runtime = text.split("FROM python:3.11-slim\n", 1)[1]  # the final stage copies only the wheel
-    assert [line for line in runtime.splitlines() if line.startswith("COPY")] == ["COPY --from=build /dist /dist"]
+    assert "pip install -e" not in text and "pip wheel --no-deps" in text
+    assert "pip install --no-deps /dist/liaison-*.whl" in text  # the wheel, its dependencies from the lock
+    assert "-r /src/in/requirements.lock" in text
+    runtime = text.split("FROM ${BASE_IMAGE}\n", 1)[1]  # the final stage copies only the built venv
+    assert [line for line in runtime.splitlines() if line.startswith("COPY")] == ["COPY --from=build /opt/liaison /opt/liaison"]
     for line in text.splitlines():
         if line.startswith("COPY ") and "--from" not in line:
             for src in line.split()[1:-1]:
+                if src.startswith("${"):  # a build argument's file (CA_BUNDLE), defaulting to the lock
+                    continue
                 assert list(ROOT.glob(src.rstrip("*"))) or (ROOT / src).exists(), src

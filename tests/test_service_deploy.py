@@ -37,7 +37,7 @@ def test_compose_file_shape():
     vol = "liaison-data:/data"
     assert all(vol in s[k]["volumes"] for k in ("migrate", "api", "worker"))
     assert s["api"]["depends_on"]["migrate"]["condition"] == "service_completed_successfully"
-    assert s["api"]["ports"] == ["127.0.0.1:8000:8000"]
+    assert s["api"]["ports"] == ["127.0.0.1:${LIAISON_PORT:-8000}:8000"]  # the loopback only
     assert all(v.get("profiles") == ["dask"] for k, v in s.items() if k.startswith("dask"))
     assert s["dask-dispatcher"]["environment"]["LIAISON_DASK_SCHEDULER"].startswith("tcp://")
     assert (ROOT / "Dockerfile").read_text().startswith("# liaison")
