@@ -93,7 +93,7 @@ if [ "${#need[@]}" -gt 0 ]; then
 fi
 if ! docker info >/dev/null 2>&1; then
   say "no Docker engine answers: starting dockerd"
-  dockerd --pidfile "$WORK/dockerd.pid" >"$WORK/dockerd.log" 2>&1 &
+  nice -n 5 dockerd --pidfile "$WORK/dockerd.pid" >"$WORK/dockerd.log" 2>&1 &   # its containers niced too
   STARTED_DOCKERD=$!
   for _ in $(seq "$DOCKERD_TIMEOUT_S"); do
     docker info >/dev/null 2>&1 && break
