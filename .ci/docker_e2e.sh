@@ -40,7 +40,8 @@ unset LIAISON_DASK_SCHEDULER LIAISON_API_TOKEN COMPOSE_PROFILES COMPOSE_FILE
 WORK="$(mktemp -d /tmp/liaison-docker-e2e.XXXXXX)"
 STARTED_DOCKERD=""
 CA_COPY=""
-PHASE=""      # the compose profile arguments of the phase running, for logs and `down`
+PHASE=""      # the compose profile arguments of the phase running, for its logs
+PHASE_NAME="" # what it is doing, said on a failure
 PASSED=0
 
 compose() { timeout 600 docker-compose "$@"; }
@@ -57,7 +58,7 @@ cleanup() {
   local rc=$?
   set +e
   if [ "$rc" -ne 0 ]; then
-    say "failed (exit $rc) in phase '${PHASE:-setup}'"
+    say "failed (exit $rc) during: ${PHASE_NAME:-setup}"
     show_logs
   fi
   if docker info >/dev/null 2>&1; then
@@ -126,7 +127,7 @@ if [ -n "$cert" ] && [ -s "$cert" ]; then
   export LIAISON_CA_BUNDLE=.docker-e2e-ca.pem
   say "pip in the build trusts $cert (CA_BUNDLE)"
 fi
-PHASE=" "
+PHASE=" " PHASE_NAME="the build"
 timeout 60 docker-compose config -q || fail "docker-compose.yml does not validate"
 old_image="$(docker image inspect -f '{{.Id}}' "$LIAISON_IMAGE" 2>/dev/null || true)"
 say "docker-compose build"
@@ -137,7 +138,7 @@ new_image="$(docker image inspect -f '{{.Id}}' "$LIAISON_IMAGE")"
 if [ -n "$old_image" ] && [ "$old_image" != "$new_image" ]; then
   docker rmi "$old_image" >/dev/null 2>&1 || true   # the previous run's image, now untagged
 fi
-builds="$(grep -E '^Building [^ ]+$' "$WORK/build.log" | tr '\n' ' ')"   # compose's "Building SERVICE" lines
+builds="$(grep -E '^Building [^ ]+$' "$WORK/build.log" | tr '\n' ' ' || true)"   # compose's "Building SERVICE" lines
 [ "$builds" = "Building migrate " ] || fail "expected one build (migrate), got: $builds"
 LOCK_CHECK='
 import importlib.metadata as md, os, re, sys
@@ -170,14 +171,14 @@ wait_healthy() {  # the api container's Docker health status, until healthy
     [ "$(date +%s)" -lt "$deadline" ] || fail "api not healthy within ${HEALTHY_TIMEOUT_S} s (last: $status)"
     sleep 2
   done
-  docker-compose $PHASE ps
-  docker-compose $PHASE ps | grep -E '^[^ ]*api.*\(healthy\)' >/dev/null || fail "docker-compose ps does not show the api healthy"
+  docker-compose $PHASE ps | tee "$WORK/ps.txt"
+  grep -qE '^[^ ]*api.*\(healthy\)' "$WORK/ps.txt" || fail "docker-compose ps does not show the api healthy"
 }
 
 running_services() { docker-compose $PHASE ps --services --filter status=running | sort | tr '\n' ' '; }
 
 # --- 4. the default profile: migrate, api, a local worker ---------------------------------
-PHASE=" "
+PHASE=" " PHASE_NAME="the default profile"
 export LIAISON_PORT="$(port)"
 URL="http://127.0.0.1:$LIAISON_PORT"
 say "docker-compose up -d (default: .env turns on the local worker) on $URL"
@@ -191,7 +192,7 @@ say "docker-compose down -v"
 compose down -v
 
 # --- 5. the dask profile: the cluster replaces the local worker ---------------------------
-PHASE="--profile dask"
+PHASE="--profile dask" PHASE_NAME="the dask profile"
 export LIAISON_PORT="$(port)"
 URL="http://127.0.0.1:$LIAISON_PORT"
 export LIAISON_DASK_SCHEDULER=tcp://dask-scheduler:8786   # so that the api's health watches it
@@ -203,17 +204,19 @@ wait_healthy
   || fail "expected api and the dask services only, got: $(running_services)"
 python3 .ci/docker_e2e_http.py health "$URL" --expect ok --dask-ok
 timeout $((JOB_TIMEOUT_S + 60)) python3 .ci/docker_e2e_http.py job "$URL" --trials 2 --timeout "$JOB_TIMEOUT_S"
-docker-compose $PHASE logs --no-color dask-dispatcher | grep -q "dask tcp://dask-scheduler:8786" \
+docker-compose $PHASE logs --no-color dask-dispatcher >"$WORK/dispatcher.log" 2>&1 || true
+grep -q "dask tcp://dask-scheduler:8786" "$WORK/dispatcher.log" \
   || fail "the dispatcher did not say it sends trials to the cluster"
 [ -z "$(docker-compose $PHASE ps -q worker)" ] || fail "a local worker started during the dask job"
 PASSED=$((PASSED + 1))
 
 BAD=tcp://no-such-scheduler:8786
 say "the api with LIAISON_DASK_SCHEDULER=$BAD"
+PHASE_NAME="the dask profile, a wrong LIAISON_DASK_SCHEDULER"
 LIAISON_DASK_SCHEDULER=$BAD compose $PHASE up -d --no-deps api
 python3 .ci/docker_e2e_http.py health "$URL" --expect degraded --naming "LIAISON_DASK_SCHEDULER=$BAD" --timeout 120
 PASSED=$((PASSED + 1))
 say "docker-compose --profile dask down -v"
 compose $PHASE down -v
-PHASE=""
+PHASE="" PHASE_NAME=""
 echo "docker-e2e: $PASSED passed, 0 failed"

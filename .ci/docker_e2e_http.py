@@ -28,8 +28,11 @@ def get(url: str, timeout: float = 15.0) -> bytes:
 def post_json(url: str, body: dict) -> dict:
     req = urllib.request.Request(url, data=json.dumps(body).encode(), method="POST",
                                  headers={"Content-Type": "application/json"})
-    with urllib.request.urlopen(req, timeout=30) as r:
-        return json.loads(r.read())
+    try:
+        with urllib.request.urlopen(req, timeout=30) as r:
+            return json.loads(r.read())
+    except urllib.error.HTTPError as exc:
+        sys.exit(f"POST {url} answered {exc.code}: {exc.read()[:2000].decode(errors='replace')}")
 
 
 def say(msg: str) -> None:
