@@ -114,7 +114,7 @@ if ! docker image inspect "$LIAISON_BASE_IMAGE" >/dev/null 2>&1; then
   if timeout 120 docker pull -q "$LIAISON_BASE_IMAGE" >/dev/null 2>&1; then
     say "pulled $LIAISON_BASE_IMAGE"
   else
-    say "$LIAISON_BASE_IMAGE cannot be pulled: building the stand-in from Debian"
+    say "$LIAISON_BASE_IMAGE cannot be pulled: the stand-in from Debian (scripts/docker_base.sh, cached root)"
     timeout 900 nice -n 5 bash scripts/docker_base.sh "$LIAISON_BASE_IMAGE"
   fi
 fi
