@@ -37,7 +37,7 @@ import numpy as np  # noqa: E402
 import liaison  # noqa: E402
 from liaison import __version__, figures, protocol  # noqa: E402
 from liaison import verdicts as V  # noqa: E402
-from liaison.verdicts import (efficiency_ratio_ci, holm, in_band, mcnemar,  # noqa: E402
+from liaison.verdicts import (efficiency_ratio_ci, holm, in_band, mcnemar, no_farther_from_one,  # noqa: E402
                               no_worse_counts, target_met)
 from liaison.calibration import (false_alarm_and_power, known_j_scenario, scaled_chi2_quantile,  # noqa: E402
                                  window_statistics)
