@@ -20,7 +20,7 @@ WARM_STEPS = 40  # steps of each warm-up trial: past the bank's first refinement
 def warm(presets: tuple[str, ...] = WARM_PRESETS, steps: int = WARM_STEPS) -> dict[str, float]:
     """{preset: seconds} of one ``steps``-step trial of each preset."""
     from liaison import montecarlo
-    from liaison.presets import get_preset
+    from liaison.catalog import get_preset
     from liaison.scenario import Scenario
 
     seconds = {}
