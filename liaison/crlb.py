@@ -119,14 +119,24 @@ def _perturbed_batch(scenario, x0, h):
     return states, coeffs
 
 
-def _propagate_steps(scenario, states, coeffs) -> np.ndarray:
+def _poll(should_stop, k: int) -> None:
+    """Raise :class:`liaison.estimate.Cancelled` if ``should_stop()`` says so (step ``k``)."""
+    if should_stop is not None and should_stop():
+        from liaison.estimate import Cancelled
+
+        raise Cancelled(f"stopped while computing the bound at step {k}")
+
+
+def _propagate_steps(scenario, states, coeffs, should_stop=None) -> np.ndarray:
     """States at steps 1..K with the project's propagator, each step from its absolute time
     (k - 1) dt in the field that turns with the body (zonal: the time does not matter).
-    states (..., 6), coeffs: J2, J3, C22, S22 -> (...) -> (K, ..., 6)."""
+    states (..., 6), coeffs: J2, J3, C22, S22 -> (...) -> (K, ..., 6). ``should_stop``
+    (optional callable() -> bool) is polled each step; True raises ``Cancelled``."""
     out = np.empty((scenario.steps,) + states.shape)
     x = states
     body = scenario.body
     for k in range(scenario.steps):
+        _poll(should_stop, k)
         x = propagate(x, scenario.dt, body.mu, body.radius, coeffs["J2"], coeffs["J3"],
                       substeps=scenario.propagator_substeps, C22=coeffs["C22"], S22=coeffs["S22"],
                       t=k * scenario.dt, omega=body.omega, W0=body.W0)
@@ -134,7 +144,7 @@ def _propagate_steps(scenario, states, coeffs) -> np.ndarray:
     return out
 
 
-def measurement_sensitivities(scenario, nu0_deg, rel_step: float = DEFAULT_REL_STEP):
+def measurement_sensitivities(scenario, nu0_deg, rel_step: float = DEFAULT_REL_STEP, should_stop=None):
     """True measurements and their sensitivities at steps 1..K.
 
     Parameters
@@ -142,6 +152,7 @@ def measurement_sensitivities(scenario, nu0_deg, rel_step: float = DEFAULT_REL_S
     scenario : Scenario
     nu0_deg : (..., 2) deg, initial true anomalies
     rel_step : relative finite-difference step (see the module docstring)
+    should_stop : optional callable() -> bool, polled each step; True raises ``Cancelled``
 
     Returns
     -------
@@ -155,7 +166,7 @@ def measurement_sensitivities(scenario, nu0_deg, rel_step: float = DEFAULT_REL_S
     x0 = initial_states(scenario, nu0_deg)
     h = _step_sizes(x0, J_true, rel_step)
     states, coeffs = _perturbed_batch(scenario, x0, h)
-    traj = _propagate_steps(scenario, states, coeffs)  # (K, ..., 2, m, 6)
+    traj = _propagate_steps(scenario, states, coeffs, should_stop)  # (K, ..., 2, m, 6)
     sc1, sc2 = traj[..., 0, :, :], traj[..., 1, :, :]  # (K, ..., m, 6)
     nom1, nom2 = sc1[..., :1, :], sc2[..., :1, :]
     z = range_rangerate(np.concatenate([nom1, nom2], axis=-1))[..., 0, :]
@@ -188,7 +199,7 @@ def prior_information(scenario, nJ: int) -> np.ndarray:
 
 
 def fisher_information(scenario, nu0_deg=None, rel_step: float = DEFAULT_REL_STEP,
-                       with_prior: bool = True) -> np.ndarray:
+                       with_prior: bool = True, should_stop=None) -> np.ndarray:
     """Batch Fisher information F = sum_k H_k^T R^-1 H_k (+ blkdiag(P0^-1, 0)).
 
     Parameters
@@ -197,13 +208,14 @@ def fisher_information(scenario, nu0_deg=None, rel_step: float = DEFAULT_REL_STE
     nu0_deg : (..., 2) deg or None (see :func:`default_anomalies`)
     rel_step : relative finite-difference step
     with_prior : add the P0 prior on the 12 states
+    should_stop : optional callable() -> bool, polled each step; True raises ``Cancelled``
 
     Returns
     -------
     (..., 12 + nJ, 12 + nJ), units of 1/(theta_i theta_j).
     """
     nu0 = default_anomalies(scenario) if nu0_deg is None else np.asarray(nu0_deg, float)
-    _, H = measurement_sensitivities(scenario, nu0, rel_step)
+    _, H = measurement_sensitivities(scenario, nu0, rel_step, should_stop)
     mn = scenario.measurement_noise
     r_inv = np.array([1.0 / mn.range_variance, 1.0 / mn.range_rate_variance])
     F = np.einsum("k...ai,a,k...aj->...ij", H, r_inv, H)
@@ -288,7 +300,7 @@ def crlb(scenario, nu0_deg=None, rel_step: float = DEFAULT_REL_STEP) -> dict:
     return _summary(scenario, F, nu0)
 
 
-def trial_bound(scenario, nu0_deg, rel_step: float = DEFAULT_REL_STEP) -> np.ndarray:
+def trial_bound(scenario, nu0_deg, rel_step: float = DEFAULT_REL_STEP, should_stop=None) -> np.ndarray:
     """The Cramer-Rao sigma of each estimated coefficient along one trial's own geometry.
 
     The same prior P0 and data as the trial's filter; the truth trajectory from the trial's
@@ -299,12 +311,14 @@ def trial_bound(scenario, nu0_deg, rel_step: float = DEFAULT_REL_STEP) -> np.nda
     Parameters
     ----------
     scenario : Scenario;  nu0_deg : (2,) deg, the trial's initial true anomalies
+    should_stop : optional callable() -> bool, polled each step; True raises ``Cancelled``
 
     Returns
     -------
     (nJ,) dimensionless sigma_J, NaN where the Fisher matrix is numerically singular
     """
-    cov, _ = bound_from_fisher(fisher_information(scenario, np.asarray(nu0_deg, float).reshape(2), rel_step))
+    F = fisher_information(scenario, np.asarray(nu0_deg, float).reshape(2), rel_step, should_stop=should_stop)
+    cov, _ = bound_from_fisher(F)
     if cov is None:
         return np.full(len(scenario.estimated), np.nan)
     return np.sqrt(np.clip(np.diag(cov)[12:], 0.0, None))

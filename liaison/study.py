@@ -35,7 +35,7 @@ import numpy as np
 import xarray as xr
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from liaison.budgets import DEFAULT_BUDGET_MEMORY_BYTES, DEFAULT_BUDGET_STORED_BYTES, DEFAULT_BUDGET_WORK, BudgetError, check_resources, estimated_resources
+from liaison.budgets import DEFAULT_BUDGET_MEMORY_BYTES, DEFAULT_BUDGET_STORED_BYTES, DEFAULT_BUDGET_WORK, BudgetError, check_bound_resources, check_resources
 from liaison.errors import ScenarioError, describe_error
 from liaison.presets import PRESET_NAMES, get_preset
 from liaison.scenario import Scenario, WholeNumber
@@ -249,21 +249,24 @@ def shape_of(spec: StudySpec, cells: list[CellKey]) -> tuple[int, ...]:
 def check_study_budget(spec: StudySpec, cells: list[Cell], *, work: int = DEFAULT_BUDGET_WORK,
                        memory_bytes: int = DEFAULT_BUDGET_MEMORY_BYTES,
                        stored_bytes: int = DEFAULT_BUDGET_STORED_BYTES) -> dict[str, int]:
-    """The whole study against the compute budget: each cell's memory per trial, and the
-    sum over cells of work and stored bytes. Raises :class:`StudyError` naming the cell
-    (per-trial memory) or ``trials`` (the totals); returns the totals."""
+    """The whole study against the compute budget: each cell's peak memory (a campaign's trial
+    and aggregation, or a bounds cell's batch), and the sum over cells of work and stored
+    bytes. Raises :class:`StudyError` naming the cell (its own limits) or ``trials`` (the
+    totals); returns the totals."""
     total = {"work": 0, "stored_bytes": 0, "memory_bytes": 0}
     for c in cells:
         try:
-            check_resources(c.scenario, work=work, memory_bytes=memory_bytes, stored_bytes=stored_bytes)
+            if spec.mode == "bounds":
+                est = check_bound_resources(c.scenario, work=work, memory_bytes=memory_bytes)
+            else:
+                est = check_resources(c.scenario, work=work, memory_bytes=memory_bytes, stored_bytes=stored_bytes)
         except BudgetError as exc:
             raise _cell_error(spec, c.index, c.values, exc.loc, exc.msg, exc.type) from None
-        est = estimated_resources(c.scenario)
         total["work"] += est["work"]
-        total["stored_bytes"] += est["stored_bytes"] if spec.mode == "monte_carlo" else 0
-        total["memory_bytes"] = max(total["memory_bytes"], est["memory_bytes"])
+        total["stored_bytes"] += est["stored_bytes"]
+        total["memory_bytes"] = max(total["memory_bytes"], est["memory_bytes"], est.get("aggregate_memory_bytes", 0))
     n = len(cells)
-    if spec.mode == "monte_carlo" and total["work"] > work:
+    if total["work"] > work:
         raise StudyError(("trials",), f"study too large: {n:,} cells x {spec.trials:,} trials need "
                          f"{total['work']:,} hypothesis-substeps, over the budget of {work:,}", "budget_exceeded")
     if total["stored_bytes"] > stored_bytes:
@@ -282,19 +285,25 @@ def trial_anomalies(scenario: Scenario, trials: int, seed: int) -> np.ndarray:
     return np.stack([draw_true_anomalies(scenario, trial_rng(seed, i)) for i in range(trials)])
 
 
-def cell_bounds(scenario: Scenario, trials: int, seed: int) -> np.ndarray:
+def cell_bounds(scenario: Scenario, trials: int, seed: int, should_stop=None) -> np.ndarray:
     """(trials, nJ) dimensionless: the trial-matched Cramer-Rao sigma of each estimated
-    coefficient, along the anomalies of trials ``0..trials-1`` (:func:`liaison.crlb.trial_bound`,
-    one vectorised batch). NaN where the Fisher matrix is singular."""
+    coefficient, along the anomalies of trials ``0..trials-1`` (:func:`liaison.crlb.trial_bound`),
+    vectorised in batches of :func:`liaison.budgets.bound_batch` trials so the peak memory
+    stays near ``BOUND_BATCH_B`` whatever the trial count. NaN where the Fisher matrix is
+    singular. ``should_stop`` (optional callable() -> bool) is polled at every step of every
+    batch; True raises ``liaison.estimate.Cancelled``."""
+    from liaison.budgets import bound_batch
     from liaison.crlb import bound_from_fisher, fisher_information
 
     nu0 = trial_anomalies(scenario, trials, seed)
-    F = fisher_information(scenario, nu0)
     out = np.full((trials, len(scenario.estimated)), np.nan)
-    for i in range(trials):
-        cov, _ = bound_from_fisher(F[i])
-        if cov is not None:
-            out[i] = np.sqrt(np.clip(np.diag(cov)[12:], 0.0, None))
+    batch = bound_batch(scenario)
+    for start in range(0, trials, batch):
+        F = fisher_information(scenario, nu0[start:start + batch], should_stop=should_stop)
+        for i, Fi in enumerate(F, start):
+            cov, _ = bound_from_fisher(Fi)
+            if cov is not None:
+                out[i] = np.sqrt(np.clip(np.diag(cov)[12:], 0.0, None))
     return out
 
 

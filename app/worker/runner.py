@@ -85,6 +85,9 @@ def describe_failure(task: ClaimedTask, exc: BaseException) -> str:
     elif isinstance(exc, np.linalg.LinAlgError):
         why = (f"a covariance matrix stopped being positive definite ({exc}); the noise or covariance "
                "variances are probably outside a usable range")
+    elif isinstance(exc, MemoryError):
+        why = (f"out of memory ({exc}); the job needs more memory than this machine has: use fewer steps, "
+               "trials or hypotheses, or lower LIAISON_BUDGET_MEMORY_BYTES so the budget refuses such jobs")
     elif isinstance(exc, (ZeroDivisionError, FloatingPointError, OverflowError)):
         why = f"a division by zero or an overflow ({exc}); a scenario value is probably at an extreme"
     else:
@@ -455,12 +458,13 @@ class Worker:
 
     def _compute_bound(self, task: ClaimedTask, keeper: LeaseKeeper):
         """A bounds-only study cell: the trial-matched bound along the anomalies of its trials
-        0..N-1 (N = the scenario's trials), computed here (it takes milliseconds)."""
+        0..N-1 (N = the scenario's trials), computed here in batches of bounded memory
+        (:func:`liaison.study.cell_bounds`); a cancel stops it within one step."""
         from liaison.scenario import Scenario
         from liaison.study import bounds_record, cell_bounds
 
         scenario = Scenario.model_validate_json(task.scenario_json)
-        sigma = cell_bounds(scenario, scenario.trials, task.seed)
+        sigma = cell_bounds(scenario, scenario.trials, task.seed, should_stop=keeper.should_stop)
         record = bounds_record(scenario, sigma)
         sigma_json = [[float(v) if math.isfinite(v) else None for v in row] for row in sigma]
         data = json.dumps({"summary": record, "crlb_sigma_J": sigma_json, "J_names": scenario.estimated},
