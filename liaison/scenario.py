@@ -33,12 +33,30 @@ import math
 from typing import Annotated, Literal
 
 import numpy as np
-from pydantic import (BaseModel, BeforeValidator, ConfigDict, Discriminator, Field, Tag, field_validator,
-                      model_validator)
+from pydantic import (AfterValidator, BaseModel, BeforeValidator, ConfigDict, Discriminator, Field, Tag,
+                      field_validator, model_validator)
 
 from liaison.bodies import VESTA
 from liaison.errors import located as _located
 from liaison.orbits import orbital_period
+
+
+def _plain_text(multiline: bool):
+    """A validator refusing control characters (NUL and the like; tab and newlines too unless
+    ``multiline``): names end up in file names, HTTP headers, logs and NetCDF attributes."""
+    allowed = {"\t", "\n", "\r"} if multiline else set()
+
+    def check(v: str) -> str:
+        for i, ch in enumerate(v):
+            if (ord(ch) < 32 or 127 <= ord(ch) < 160) and ch not in allowed:
+                raise ValueError(f"contains the control character {ch!r} at position {i}; use plain text")
+        return v
+
+    return AfterValidator(check)
+
+
+Name = Annotated[str, _plain_text(multiline=False)]
+Text = Annotated[str, _plain_text(multiline=True)]
 
 COEFFICIENTS = ("J2", "J3")  # the zonal coefficients: the ones a bank grid can hold
 TESSERAL = ("C22", "S22")  # degree-2 tesseral terms: estimated in the augmented state only (issue 12)
@@ -76,11 +94,12 @@ class BodySpec(_Strict):
     = omega = W0 = 0) are the paper's body, a zonal field (which no rotation changes).
     """
 
-    name: str = Field("Vesta", min_length=1, max_length=64)
+    name: Name = Field("Vesta", min_length=1, max_length=64)
     mu: float = Field(VESTA.mu, gt=0, description="gravitational parameter, km^3/s^2")
     radius: float = Field(VESTA.radius, gt=0, description="reference radius of the coefficients, km")
-    J2: float = Field(VESTA.J2, description="true J2, unnormalised (used by the truth model)")
-    J3: float = Field(VESTA.J3, description="true J3, unnormalised (used by the truth model)")
+    J2: float = Field(VESTA.J2, ge=-1, le=1, description="true J2, unnormalised (used by the truth model); "
+                      "|J2| <= 1 (Vesta 0.032, the most oblate known bodies about 0.1)")
+    J3: float = Field(VESTA.J3, ge=-1, le=1, description="true J3, unnormalised (used by the truth model); |J3| <= 1")
     C22: float = Field(0.0, ge=-1, le=1, description="true degree-2 tesseral C22, unnormalised, at `radius` "
                        "(used by the truth model when truth_coefficients lists it)")
     S22: float = Field(0.0, ge=-1, le=1, description="true degree-2 tesseral S22, unnormalised, at `radius` "
@@ -122,7 +141,9 @@ class MeasurementNoiseSpec(_Strict):
 class ProcessNoiseSpec(_Strict):
     """Continuous white-noise acceleration; Q = blkdiag(Qb, Qb)."""
 
-    spectral_density: float = Field((1.0e-12) ** 2, gt=0, description="sigma_a^2, km^2/s^3")
+    spectral_density: float = Field((1.0e-12) ** 2, gt=0, le=1e-6,
+                                    description="sigma_a^2, km^2/s^3; at most 1e-6 (sigma_a 1 m/s^2 in a 1 s "
+                                    "step, far beyond any unmodelled acceleration near a small body)")
 
 
 class UKFSpec(_Strict):
@@ -405,8 +426,8 @@ class ConvergenceSpec(_Strict):
 class Scenario(_Strict):
     """One LiAISON study. See the module docstring for units and Table 2."""
 
-    name: str = Field("custom", min_length=1, max_length=64)
-    description: str = Field("", max_length=2000)
+    name: Name = Field("custom", min_length=1, max_length=64)
+    description: Text = Field("", max_length=2000)
     body: BodySpec = BodySpec()
     orbits: list[OrbitSpec] = Field(min_length=2, max_length=2, description="spacecraft 1 and 2")
     initial_covariance: InitialCovarianceSpec = InitialCovarianceSpec()

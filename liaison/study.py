@@ -28,6 +28,7 @@ from __future__ import annotations
 import itertools
 import json
 import math
+import re
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -38,7 +39,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 from liaison.budgets import DEFAULT_BUDGET_MEMORY_BYTES, DEFAULT_BUDGET_STORED_BYTES, DEFAULT_BUDGET_WORK, BudgetError, check_bound_resources, check_resources
 from liaison.errors import ScenarioError, describe_error
 from liaison.presets import PRESET_NAMES, get_preset
-from liaison.scenario import Scenario, WholeNumber
+from liaison.scenario import Name, Scenario, WholeNumber
 
 MAX_AXES = 4
 MAX_AXIS_VALUES = 1000
@@ -97,7 +98,7 @@ class AxisSpec(_Strict):
 class StudySpec(_Strict):
     """A study file: ``base``, ``axes``, ``trials``, ``seed`` (and optional ``name``, ``mode``)."""
 
-    name: str = Field("study", min_length=1, max_length=48)
+    name: Name = Field("study", min_length=1, max_length=48)
     base: str | dict[str, Any] = Field(description=f"a preset name ({', '.join(PRESET_NAMES)}) or a full scenario")
     axes: list[AxisSpec] = Field(min_length=1, max_length=MAX_AXES)
     trials: WholeNumber = Field(20, ge=1, le=100_000, description="Monte Carlo trials (bounds: anomaly draws) per cell")
@@ -149,8 +150,29 @@ def base_scenario(spec: StudySpec) -> Scenario:
         raise StudyError(("base", *exc.loc), exc.msg, exc.type) from None
 
 
-def _parts(path: str) -> list:
-    return [int(p) if p.isdigit() else p for p in path.split(".")]
+INDEX = re.compile(r"0|[1-9][0-9]*")  # a list index: ASCII digits, no leading zeros
+NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")  # a field name or mapping key: ASCII
+
+
+def parse_path(path: str, loc: tuple = ("path",)) -> list:
+    """The parts of a canonical dotted path (``orbits.1.i`` -> ``["orbits", 1, "i"]``).
+
+    A part is a list index (ASCII digits, no leading zeros) or an ASCII name; anything else
+    (``orbits.01.i``, ``orbits.¹.i``, an Arabic-Indic digit, an empty part) is refused with a
+    :class:`StudyError` at ``loc``, so one field has exactly one spelling."""
+    parts = []
+    for p in path.split("."):
+        if INDEX.fullmatch(p):
+            parts.append(int(p))
+        elif NAME.fullmatch(p):
+            parts.append(p)
+        elif p.isascii() and p.isdigit():
+            raise StudyError(loc, f"{path!r} is not canonical: write the index {p!r} as {str(int(p))!r} "
+                             "(no leading zeros)")
+        else:
+            raise StudyError(loc, f"{path!r} is not a valid path: part {p!r} is neither a list index (ASCII "
+                             "digits 0-9) nor a field name (ASCII letters, digits and _)")
+    return parts
 
 
 def _lookup(tree, parts: list):
@@ -170,20 +192,35 @@ def _assign(tree, parts: list, value) -> None:
     parent[last if isinstance(parent, list) else str(last)] = value
 
 
+def _normalised(base: dict, parts: list, value):
+    """``value`` as the scenario stores it at ``parts`` (``90`` -> ``90.0`` for a float field,
+    ``20.0`` -> ``20`` for a whole number, ``"90"`` -> ``90.0``, ``1`` -> ``True`` for a flag);
+    ``value`` itself if the scenario refuses it (the cell's own 422 then names it)."""
+    payload = json.loads(json.dumps(base))
+    _assign(payload, parts, value)
+    try:
+        return _lookup(Scenario.model_validate(payload).model_dump(mode="json"), parts)
+    except (ValidationError, ScenarioError, KeyError):
+        return value
+
+
 def axis_values(spec: StudySpec, base: dict) -> list[list]:
-    """Each axis' values, checked against the base scenario: the path exists and is a
-    leaf, and whole-number fields get whole numbers (a range is rounded, duplicates refused)."""
+    """Each axis' values, checked against the base scenario: the path is canonical, exists, is a
+    leaf and is given once; the values are normalised to the field's type (a whole-number range
+    is rounded) and none repeats after that (``[90, 90.0]``, ``[true, 1]``, ``["90", 90]``)."""
     out = []
-    seen = set()
+    seen: dict[tuple, int] = {}
     for k, axis in enumerate(spec.axes):
-        if axis.path in seen:
-            raise StudyError(("axes", k, "path"), f"axis {axis.path!r} is given twice")
-        seen.add(axis.path)
-        if axis.path.split(".")[0] in FORBIDDEN_PATHS:
+        parts = parse_path(axis.path, ("axes", k, "path"))
+        if tuple(parts) in seen:
+            raise StudyError(("axes", k, "path"), f"axis {axis.path!r} is given twice (axes {seen[tuple(parts)]} "
+                             f"and {k})")
+        seen[tuple(parts)] = k
+        if parts[0] in FORBIDDEN_PATHS:
             raise StudyError(("axes", k, "path"), f"{axis.path!r} cannot be an axis: every cell shares the study's "
                              "trials, seed and name (common random numbers)")
         try:
-            current = _lookup(base, _parts(axis.path))
+            current = _lookup(base, parts)
         except KeyError as exc:
             raise StudyError(("axes", k, "path"), f"the base scenario has no field {axis.path!r} "
                              f"(no {exc.args[0]!r} there)") from None
@@ -191,16 +228,26 @@ def axis_values(spec: StudySpec, base: dict) -> list[list]:
             raise StudyError(("axes", k, "path"), f"{axis.path!r} is a group of fields, not one value; "
                              "name a field inside it")
         values = axis.grid()
-        keys = [(type(v).__name__, v) for v in values]  # True and 1 are different values here
-        if len(set(keys)) != len(keys):
-            raise StudyError(("axes", k, "values"), f"axis {axis.path!r} repeats a value: {values}")
         if isinstance(current, int) and not isinstance(current, bool) and axis.values is None:
             values = [int(round(v)) for v in values]
             if len(set(values)) != len(values):
                 raise StudyError(("axes", k, "count"), f"{axis.path!r} takes whole numbers and the range gives "
                                  f"repeated values {values}; use fewer values or a wider range")
-        out.append(values)
+        out.append(_distinct(axis, k, [_normalised(base, parts, v) for v in values], values))
     return out
+
+
+def _distinct(axis: AxisSpec, k: int, normal: list, given: list) -> list:
+    """``normal`` if no two values are the same after normalising, else a StudyError at ``axes.k.values``."""
+    first: dict[str, int] = {}
+    for i, v in enumerate(normal):
+        key = json.dumps(v)  # as the scenario stores it: 90.0 and 90 are one value once normalised
+        if key in first:
+            j = first[key]
+            raise StudyError(("axes", k, "values"), f"axis {axis.path!r} repeats a value: {given[j]!r} and "
+                             f"{given[i]!r} (values {j} and {i}) are both {v!r} for this field")
+        first[key] = i
+    return normal
 
 
 def _cell_error(spec: StudySpec, index: int, values: tuple, loc: tuple, msg: str, type: str) -> StudyError:
@@ -220,11 +267,12 @@ def expand(spec: StudySpec) -> list[Cell]:
     if math.prod(shape) > MAX_CELLS:
         raise StudyError(("axes",), f"{' x '.join(map(str, shape))} = {math.prod(shape):,} cells; at most {MAX_CELLS:,}")
     cells = []
+    paths = [parse_path(a.path) for a in spec.axes]
     for key in cell_keys(grids):
         index, ijk, values = key.index, key.ijk, key.values
         payload = json.loads(json.dumps(base_json))
-        for axis, v in zip(spec.axes, values):
-            _assign(payload, _parts(axis.path), v)
+        for parts, v in zip(paths, values):
+            _assign(payload, parts, v)
         payload.update(trials=spec.trials, seed=spec.seed, name=cell_name(spec.name, index))
         try:
             scenario = Scenario.model_validate(payload)
