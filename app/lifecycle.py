@@ -172,6 +172,69 @@ def insert_bound_job(conn: Connection, *, scenario: Scenario, preset: str | None
     return job_id
 
 
+@dataclass(frozen=True)
+class PreparedJob:
+    """A job's row values computed before the write lock is taken (see :func:`insert_prepared`)."""
+
+    name: str
+    trials: int  # 0 for a bounds-only job
+    seed: int
+    canonical: str
+    sha256: str
+
+
+def prepare_job(scenario: Scenario, bound: bool = False) -> PreparedJob:
+    canonical = canonical_json(scenario)
+    return PreparedJob(scenario.name, 0 if bound else scenario.trials, scenario.seed, canonical,
+                       content_sha256(canonical))
+
+
+def insert_prepared(conn: Connection, jobs: list[PreparedJob], *, preset: str | None, engine_version: str,
+                    bound: bool) -> list[int]:
+    """Insert many queued jobs at once (a study's cells), as :func:`insert_job` or
+    :func:`insert_bound_job` would one by one, with one ``executemany`` per table. Their ids
+    follow the largest id ever used (inside BEGIN IMMEDIATE nobody else inserts meanwhile)."""
+    start = 1 + conn.execute(text("SELECT MAX(COALESCE((SELECT seq FROM sqlite_sequence WHERE name = 'job'), 0), "
+                                  "COALESCE((SELECT MAX(id) FROM job), 0))")).scalar_one()
+    ids = list(range(start, start + len(jobs)))
+    now, t = db_now(), time.time()
+    q, raw = Status.queued.value, conn.exec_driver_sql
+    raw("INSERT INTO job (id, name, preset, trials, seed, engine_version, scenario_sha256, status, scenario_id, "
+        "scenario_json, trials_done, cancel_requested, created_at) VALUES (?, ?, ?, ?, ?, ?, ?, ?, NULL, ?, 0, 0, ?)",
+        [(i, j.name, preset, j.trials, j.seed, engine_version, j.sha256, q, j.canonical, now) for i, j in zip(ids, jobs)])
+    if bound:
+        tasks = [(i, Kind.bound.value, -1, q) for i in ids]
+    else:
+        tasks = [(i, Kind.trial.value, k, q) for i, j in zip(ids, jobs) for k in range(j.trials)]
+        tasks += [(i, Kind.aggregate.value, -1, q) for i in ids]
+    raw("INSERT INTO task (job_id, kind, trial_index, status, attempts, storage_failures) VALUES (?, ?, ?, ?, 0, 0)",
+        tasks)
+    raw("INSERT INTO event (job_id, type, trial_index, data, created_at) VALUES (?, 'progress', NULL, ?, ?)",
+        [(i, dumps({"job_id": i, "status": q, "trials_done": 0, "trials_total": j.trials}), t)
+         for i, j in zip(ids, jobs)])
+    return ids
+
+
+def cancel_jobs_of_study(conn: Connection, *, study_id: int) -> int:
+    """Cancel every queued or running job of a study's cells in a few set-based statements
+    (as :func:`cancel_job` does one by one). Returns how many were cancelled."""
+    cells = "SELECT job_id FROM study_cell WHERE study_id = :s AND job_id IS NOT NULL"
+    rows = conn.execute(text(f"UPDATE job SET status = :cancelled, cancel_requested = 1, finished_at = :now, "
+                             f"error = COALESCE(error, 'cancelled by request') WHERE id IN ({cells}) "
+                             f"AND status IN (:queued, :running) RETURNING id, trials_done, trials, error"),
+                        _bind(s=study_id, now=db_now())).all()
+    conn.execute(text(f"UPDATE task SET status = :cancelled, finished_at = :now WHERE status = :queued "
+                      f"AND job_id IN ({cells})"), _bind(s=study_id, now=db_now()))
+    t, c = time.time(), Status.cancelled.value
+    if rows:
+        conn.exec_driver_sql(
+            "INSERT INTO event (job_id, type, trial_index, data, created_at) VALUES (?, ?, NULL, ?, ?)",
+            [(r.id, "progress", dumps({"job_id": r.id, "status": c, "trials_done": r.trials_done,
+                                       "trials_total": r.trials}), t) for r in rows]
+            + [(r.id, "status", dumps({"job_id": r.id, "status": c, "error": r.error}), t) for r in rows])
+    return len(rows)
+
+
 def cancel_job(conn: Connection, *, job_id: int) -> Status | None:
     """Cancel a queued or running job. Returns the job's status before, or None if unknown.
 

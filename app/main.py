@@ -32,10 +32,26 @@ PAGE_PARTS = {"home": ("Jobs", "home.js", False), "job": ("Job", "job.js", True)
 PAGES = {"/": "home", "/compare": "compare", "/body": "body", "/studies": "studies"}
 WRITE_METHODS = {"POST", "PUT", "PATCH", "DELETE"}
 CUSTOM_HEADERS = (b"x-requested-with", b"authorization")  # headers a cross-site page cannot send without a preflight
+LOOPBACK_NAMES = ("localhost", "127.0.0.1", "::1")
+
+
+def host_name(host: str) -> str:
+    """The name part of a ``Host`` header, lower case, without its port (``[::1]:8000`` -> ``::1``)."""
+    host = host.strip().lower()
+    if host.startswith("["):
+        return host[1:host.find("]")] if "]" in host else host
+    return host.rsplit(":", 1)[0] if host.count(":") == 1 else host
 
 
 class SameOriginWrites:
     """Refuse state-changing requests that a cross-site page could send without a preflight.
+
+    With no token set (``token_required`` False), a write's ``Host`` must name this server:
+    the address the connection came in on (the ASGI ``server``), a loopback name, or one of
+    ``allowed_hosts`` (``LIAISON_ALLOWED_HOSTS``); otherwise a page whose name was rebound to
+    this address (DNS rebinding) would pass the same-origin check below (403). The port is
+    not compared (a proxy or a published container port changes it). With a token, every
+    write needs it, which no page of another origin has.
 
     A write is refused (403) when the browser says it comes from another site
     (``Sec-Fetch-Site``) or from an ``Origin`` that is neither this server nor one of
@@ -45,8 +61,10 @@ class SameOriginWrites:
     request can.
     """
 
-    def __init__(self, app, allowed_origins: list[str]):
+    def __init__(self, app, allowed_origins: list[str], allowed_hosts: list[str] = (), token_required: bool = False):
         self.app, self.allowed = app, {o.rstrip("/") for o in allowed_origins}
+        self.hosts = set(LOOPBACK_NAMES) | {host_name(h) for h in allowed_hosts}
+        self.token_required = token_required
 
     async def __call__(self, scope, receive, send):
         if scope["type"] == "http" and scope["method"] in WRITE_METHODS:
@@ -63,6 +81,12 @@ class SameOriginWrites:
 
     def _refusal(self, scope) -> tuple[int, str] | None:
         h = {k.decode("latin-1").lower(): v.decode("latin-1") for k, v in scope.get("headers", [])}
+        if not self.token_required:
+            name = host_name(h.get("host", ""))
+            server = (scope.get("server") or ("",))[0] or ""
+            if name not in self.hosts and name != host_name(server):
+                return 403, (f"write refused: Host {h.get('host', '')!r} is not a name of this server; add it to "
+                             "LIAISON_ALLOWED_HOSTS, or set LIAISON_API_TOKEN")
         origin = h.get("origin", "").rstrip("/")
         own = f"{scope.get('scheme', 'http')}://{h.get('host', '')}"
         allowed = (origin == own) or (origin in self.allowed)
@@ -154,7 +178,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     if settings.cors_origins:
         api.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins, allow_methods=["*"],
                            allow_headers=["Authorization", "Content-Type", "Last-Event-ID"])
-    api.add_middleware(SameOriginWrites, allowed_origins=settings.cors_origins)
+    api.add_middleware(SameOriginWrites, allowed_origins=settings.cors_origins, allowed_hosts=settings.allowed_hosts,
+                       token_required=settings.api_token is not None)
     api.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)
     return api
 

@@ -164,6 +164,22 @@ def read_verified(data_dir: Path, rel: str | None, sha256: str | None) -> bytes:
     return data
 
 
+def verify(data_dir: Path, rel: str | None, sha256: str | None) -> None:
+    """Raise :class:`IntegrityError` unless the stored file exists and matches its sha256
+    (read in 1 MiB blocks: nothing kept in memory)."""
+    if not rel or not sha256:
+        raise IntegrityError("no stored file")
+    h = hashlib.sha256()
+    try:
+        with resolve(data_dir, rel).open("rb") as f:
+            for block in iter(lambda: f.read(2**20), b""):
+                h.update(block)
+    except FileNotFoundError:
+        raise IntegrityError(f"stored file is missing: {rel}") from None
+    if h.hexdigest() != sha256:
+        raise IntegrityError(f"stored file does not match its sha256: {rel}")
+
+
 def load_npz(data: bytes) -> dict[str, np.ndarray]:
     """The arrays of an ``.npz`` (``allow_pickle=False``).
 

@@ -116,10 +116,19 @@ def results(session: Session, data_dir: Path, job_id: int) -> dict:
     return json.loads(verified_bytes(data_dir, job.results_path, job.results_sha256, "results are"))
 
 
-def trial_loaders(session: Session, data_dir: Path, job_id: int):
-    """[(index, load)] of a succeeded job's trials; ``load()`` reads one trial's arrays."""
+def trial_loaders(session: Session, data_dir: Path, job_id: int, verify_first: bool = False):
+    """[(index, load)] of a succeeded job's trials; ``load()`` reads one trial's arrays.
+
+    ``verify_first``: check every trial file against its sha256 now (410 if one is missing or
+    damaged), for a streamed download that must not break off after its 200 has been sent."""
     results(session, data_dir, job_id)  # 404 / 409 / 410 first
     files = lifecycle.trial_files(session.connection(), job_id=job_id)
+    if verify_first:
+        for index, rel, sha in files:
+            try:
+                storage.verify(data_dir, rel, sha)
+            except storage.IntegrityError as exc:
+                raise Gone(f"trial data unavailable: trial {index}: {exc}") from None
     return [(index, lambda rel=rel, sha=sha: trial_arrays(data_dir, rel, sha)) for index, rel, sha in files]
 
 

@@ -36,12 +36,18 @@ class Settings(BaseSettings):
                                      description="estimated bytes one job stores, bytes (default 2 GiB)")
     max_trials: int = Field(10_000, ge=1, description="trials per job")
     cors_origins: Annotated[list[str], NoDecode] = Field(default_factory=list, description="comma-separated; empty = CORS closed")
+    allowed_hosts: Annotated[list[str], NoDecode] = Field(
+        default_factory=list, description="comma-separated host names (no port) that writes may name in their Host "
+        "header, besides the address the connection came in on and localhost/127.0.0.1/::1; with no token set, a "
+        "write naming another Host is refused (DNS rebinding)")
     lease_s: float = Field(30.0, gt=0, description="task lease, seconds; a dead worker's task is re-claimed after it")
     heartbeat_s: float | None = Field(None, gt=0, description="lease renewal period, seconds; default lease_s / 3")
     poll_s: float = Field(0.5, gt=0, description="idle worker poll period, seconds")
     flush_s: float = Field(0.25, gt=0, description="period of step-event flushes and cancel checks, seconds")
     max_attempts: int = Field(3, ge=1, description="claims of one task before its job fails as lost")
     sse_poll_s: float = Field(0.25, gt=0, description="SSE database poll period, seconds")
+    sse_keepalive_s: float = Field(15.0, gt=0, le=3600, description="an idle SSE stream gets a ': ping' comment "
+                                   "this often, seconds (so proxies and clients with read timeouts keep it)")
 
     @field_validator("api_token", "dask_scheduler", mode="before")
     @classmethod
@@ -49,7 +55,7 @@ class Settings(BaseSettings):
         # compose passes ${LIAISON_API_TOKEN:-} as "": that means "no token", never "the empty token"
         return None if isinstance(v, str) and not v.strip() else v
 
-    @field_validator("cors_origins", mode="before")
+    @field_validator("cors_origins", "allowed_hosts", mode="before")
     @classmethod
     def _split(cls, v):
         if isinstance(v, str):

@@ -4,7 +4,8 @@ Event types: ``progress`` {job_id, status, trials_done, trials_total}; ``step`` 
 filter step of a trial: trial, step, steps, t, psi, J, sigma_J, refined; kept for the
 job's lifetime, so a client that connects late, or follows a short job, gets every step
 from t0); ``trial`` (a finished trial's summary); ``status`` {status, ...} when the job
-ends, after which the stream closes. Each event's ``id`` is its integer row id.
+ends, after which the stream closes. An idle stream (a queued job) gets a ``: ping``
+comment every ``LIAISON_SSE_KEEPALIVE_S`` seconds (15). Each event's ``id`` is its integer row id.
 
 One :class:`JobFeed` per watched job polls the database and keeps its recent events in
 memory; every client of that job reads from it, so 50 clients cost one poll, not 50.
@@ -18,6 +19,7 @@ from __future__ import annotations
 import asyncio
 import bisect
 import json
+import time
 from collections.abc import AsyncIterable
 from typing import Annotated
 
@@ -33,7 +35,6 @@ router = APIRouter(prefix="/api/jobs", tags=["events"])
 BATCH = 500  # events read per poll
 RETRY_MS = 2000  # reconnection delay suggested to EventSource clients
 WINDOW = 20_000  # events a feed keeps in memory
-KEEPALIVE_S = 15.0  # idle seconds between ": ping" comments
 FINAL_WORDS = {s.value for s in FINAL}
 
 
@@ -135,7 +136,8 @@ async def job_events(request: Request, job_id: Annotated[int, Depends(existing_j
                      ) -> EventSourceResponse:
     """The job's events after ``Last-Event-ID`` (or ``after``), then live ones until the job ends."""
     feed = await _feed(request, job_id)
-    return EventSourceResponse(_stream(request, feed, last_event_id or after or 0),
+    return EventSourceResponse(_stream(request, feed, last_event_id or after or 0,
+                                       request.app.state.settings.sse_keepalive_s),
                                headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"})
 
 
@@ -151,8 +153,11 @@ def _encode(rows: list, first: bool) -> tuple[bytes, bool]:
     return b"".join(out), final
 
 
-async def _stream(request: Request, feed: JobFeed, cursor: int) -> AsyncIterable[bytes]:
-    engine, first, idle = request.app.state.engine, True, 0.0
+async def _stream(request: Request, feed: JobFeed, cursor: int, keepalive_s: float) -> AsyncIterable[bytes]:
+    """The events after ``cursor``, then live ones; a ``: ping`` comment after ``keepalive_s``
+    seconds without a byte sent (the feed wakes its clients at every poll, so idleness is
+    measured by the clock, not by wake-ups)."""
+    engine, first, last_sent = request.app.state.engine, True, time.monotonic()
     try:
         while True:
             changed = feed.changed
@@ -166,7 +171,7 @@ async def _stream(request: Request, feed: JobFeed, cursor: int) -> AsyncIterable
             if rows:
                 chunk, final = _encode(rows, first)
                 yield chunk
-                first, idle, cursor = False, 0.0, rows[-1][0]
+                first, last_sent, cursor = False, time.monotonic(), rows[-1][0]
                 if final:
                     return
                 continue
@@ -177,9 +182,9 @@ async def _stream(request: Request, feed: JobFeed, cursor: int) -> AsyncIterable
             try:
                 await asyncio.wait_for(changed.wait(), timeout=5 * feed.period)
             except asyncio.TimeoutError:
-                idle += 5 * feed.period
-                if idle >= KEEPALIVE_S:
-                    yield KEEPALIVE_COMMENT
-                    idle = 0.0
+                pass
+            if time.monotonic() - last_sent >= keepalive_s:
+                yield KEEPALIVE_COMMENT
+                last_sent = time.monotonic()
     finally:
         feed.clients -= 1

@@ -13,7 +13,7 @@ from typing import Annotated, Any
 from fastapi import APIRouter, HTTPException, Query, Response
 from fastapi.responses import StreamingResponse
 
-from app import exports, lifecycle, storage, views
+from app import exports, lifecycle, storage, studies, views
 from app.api.deps import SessionDep, SettingsDep, WriteAuth, WriteSessionDep
 from app.api.errors import located_error, validate_scenario
 from app.lifecycle import Status
@@ -123,10 +123,18 @@ def cancel_job(job_id: int, session: WriteSessionDep) -> JobPublic:
     return public
 
 
-@router.delete("/{job_id}", status_code=204, dependencies=[WriteAuth])
+@router.delete("/{job_id}", status_code=204, dependencies=[WriteAuth],
+               responses={409: {"description": "the job is a study's cell"}})
 def delete_job(job_id: int, session: WriteSessionDep, settings: SettingsDep) -> Response:
-    """Delete a job, its tasks, events and files (a running job is cancelled first). Its id is never reused."""
-    session.delete(get_or_404(session, Job, job_id, "Job"))
+    """Delete a job, its tasks, events and files (a running job is cancelled first). Its id is never reused.
+    A study's cell is deleted with its study (``DELETE /api/studies/{id}``), never alone: 409."""
+    job = get_or_404(session, Job, job_id, "Job")
+    cell = studies.cell_job_of(session.connection(), job_id)
+    if cell is not None:
+        session.rollback()
+        raise HTTPException(409, f"job {job_id} is cell {cell[1]} of study {cell[0]}; cancel or delete the study "
+                                 f"(/api/studies/{cell[0]}) instead")
+    session.delete(job)
     session.commit()
     storage.remove_job_files(settings.data_dir, job_id)
     return Response(status_code=204)
@@ -150,8 +158,10 @@ def results_csv(job_id: int, session: SessionDep, settings: SettingsDep) -> Stre
 @router.get("/{job_id}/results.npz", response_class=StreamingResponse,
             responses={200: {"content": {"application/octet-stream": {}}}, **NOT_SUCCEEDED})
 def results_npz(job_id: int, session: SessionDep, settings: SettingsDep) -> StreamingResponse:
-    """All trials' arrays in one ``.npz``, keys ``trial<index>/<field>`` (load with allow_pickle=False)."""
-    return _stream(exports.results_npz(job_id, views.trial_loaders(session, settings.data_dir, job_id)))
+    """All trials' arrays in one ``.npz``, keys ``trial<index>/<field>`` (load with allow_pickle=False).
+    Every trial file is checked first: a missing or damaged one is a 410, never a body cut short."""
+    loaders = views.trial_loaders(session, settings.data_dir, job_id, verify_first=True)
+    return _stream(exports.results_npz(job_id, loaders))
 
 
 @router.get("/{job_id}/results.nc", response_class=Response,

@@ -9,9 +9,11 @@ counts against the budget.
 from __future__ import annotations
 
 import asyncio
+import bisect
 import csv
 import io
 import json
+import time
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Header, HTTPException, Query, Request, Response
@@ -23,12 +25,12 @@ from app import studies
 from app.api.deps import SessionDep, SettingsDep, WriteAuth, WriteSessionDep
 from app.api.errors import located_error
 from app.lifecycle import FINAL, Status
+from app.study_models import Study
 from app.views import ID_MAX
-from liaison.study import StudyError, StudySpec, check_study_budget, expand
+from liaison.study import StudyError, StudySpec, cell_keys, check_study_budget, expand
 
 router = APIRouter(prefix="/api/studies", tags=["studies"])
 RETRY_MS = 2000  # reconnection delay suggested to EventSource clients
-KEEPALIVE_S = 15.0  # idle seconds between ": ping" comments
 FINAL_WORDS = {s.value for s in FINAL}
 
 
@@ -53,10 +55,11 @@ def create_study(body: StudySpec, session: WriteSessionDep, settings: SettingsDe
     """
     import liaison
 
-    cells = _cells(body, settings)
+    cells = _cells(body, settings)  # validation, budget and the rows' JSON: all before the write lock
+    prepared = studies.prepare_cells(body, cells)
     preset = body.base if isinstance(body.base, str) else None
     study_id = studies.insert_study(session.connection(), spec=body, cells=cells, preset=preset,
-                                    engine_version=liaison.__version__)
+                                    engine_version=liaison.__version__, prepared=prepared)
     session.commit()
     return studies.read_study(session, study_id)
 
@@ -129,21 +132,99 @@ def results_nc(study_id: int, session: SessionDep) -> Response:
 
 # --- live events ---------------------------------------------------------------------------
 
-def _poll(engine, study_id: int, after: int):
+def _poll(engine, study_id: int, after: int, keys: dict | None):
+    """One read snapshot: (exists, status, changed cells [(event id, record)], summary, keys).
+    The counts are read only when something changed (or on the first poll)."""
     with Session(engine, expire_on_commit=False) as session:
-        status, rows = studies.changes(session, study_id, after)
-        summary = None
-        if rows:
-            public = studies.read_study(session, study_id)
-            summary = {"study_id": study_id, "status": public["status"], **public["progress"]}
+        study = session.get(Study, study_id)
+        if study is None:
+            return False, None, [], None, keys
+        conn = session.connection()
+        heads = studies.changed_heads(conn, study_id, after)
+        status = summary = None
+        if heads or keys is None:
+            n = studies.counts(conn, study_id, study.mode)
+            status = studies.study_status(n).value
+            summary = {"study_id": study_id, "status": status, **studies.progress(n)}
+        if keys is None:
+            keys = {k.index: k for k in cell_keys([a["values"] for a in json.loads(study.axes_json)])}
+        rows = studies.cell_records(session, study, heads, keys, studies.spec_of(study)) if heads else []
         session.rollback()
-    return status, rows, summary
+    return True, status, rows, summary, keys
+
+
+class StudyFeed:
+    """The live state of one study's cells, shared by all its SSE clients: one cheap poll per
+    period however many clients watch (the changed cells since the last poll, and the counts
+    only when some changed), never a read of every cell per client per poll.
+
+    ``log`` holds (event id, cell index) in id order; a cell changed twice appears twice, and
+    only its latest entry is sent (:meth:`after`)."""
+
+    def __init__(self, engine, study_id: int, period: float):
+        self.engine, self.study_id, self.period = engine, study_id, period
+        self.head, self.ids, self.log = 0, [], []
+        self.cells: dict[int, tuple[int, dict]] = {}
+        self.status: str | None = None
+        self.summary: dict | None = None
+        self.gone = False
+        self.clients = 0
+        self.changed = asyncio.Event()
+        self.task: asyncio.Task | None = None
+
+    async def run(self, registry: dict) -> None:
+        keys = None
+        try:
+            while self.clients > 0:
+                exists, status, rows, summary, keys = await run_in_threadpool(_poll, self.engine, self.study_id,
+                                                                              self.head, keys)
+                if not exists:
+                    self.gone = True
+                    return
+                for event_id, rec in rows:
+                    self.cells[rec["cell"]] = (event_id, rec)
+                    self.ids.append(event_id)
+                    self.log.append((event_id, rec["cell"]))
+                    self.head = max(self.head, event_id)
+                if summary is not None:
+                    self.status, self.summary = status, summary
+                self.changed.set()
+                self.changed = asyncio.Event()
+                if self.status in FINAL_WORDS and not rows:
+                    return
+                await asyncio.sleep(self.period)
+        finally:
+            registry.pop(self.study_id, None)
+            self.changed.set()
+
+    def after(self, cursor: int) -> list[tuple[int, dict]]:
+        """The latest record of each cell changed after ``cursor``, in event-id order."""
+        out = []
+        for event_id, index in self.log[bisect.bisect_right(self.ids, cursor):]:
+            if self.cells[index][0] == event_id:
+                out.append(self.cells[index])
+        return out
+
+    @property
+    def ended(self) -> bool:
+        return self.task is not None and self.task.done()
+
+
+def _feed(request: Request, study_id: int) -> StudyFeed:
+    registry = request.app.state.__dict__.setdefault("study_feeds", {})
+    feed = registry.get(study_id)
+    if feed is None or feed.ended:
+        feed = StudyFeed(request.app.state.engine, study_id, request.app.state.settings.sse_poll_s)
+        registry[study_id] = feed
+        feed.clients += 1
+        feed.task = asyncio.create_task(feed.run(registry))
+        return feed
+    feed.clients += 1
+    return feed
 
 
 def _exists(engine, study_id: int) -> bool:
     with Session(engine) as session:
-        from app.study_models import Study
-
         return 0 < study_id < ID_MAX and session.get(Study, study_id) is not None
 
 
@@ -154,39 +235,44 @@ async def study_events(request: Request, study_id: int,
                        after: Annotated[int | None, Query(ge=0, le=2**62, description="same as Last-Event-ID")] = None,
                        ) -> EventSourceResponse:
     """``cell`` events (a cell's job, status, progress and, once done, its numbers) as cells change,
-    ``progress`` after each batch, and ``status`` when the study ends. Each ``cell`` event's id is
-    the id of its job's latest event, so ``Last-Event-ID`` resumes where a client left off."""
-    engine = request.app.state.engine
-    if not await run_in_threadpool(_exists, engine, study_id):
+    ``progress`` after each batch, and ``status`` when the study ends; a ``: ping`` comment every
+    ``LIAISON_SSE_KEEPALIVE_S`` (15 s) while idle. Each ``cell`` event's id is the id of its job's
+    latest event, so ``Last-Event-ID`` resumes where a client left off."""
+    if not await run_in_threadpool(_exists, request.app.state.engine, study_id):
         raise HTTPException(404, "Study not found")
-    period = request.app.state.settings.sse_poll_s
-    return EventSourceResponse(_stream(request, engine, study_id, last_event_id or after or 0, period),
+    feed = _feed(request, study_id)
+    keepalive = request.app.state.settings.sse_keepalive_s
+    return EventSourceResponse(_stream(request, feed, last_event_id or after or 0, keepalive),
                                headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"})
 
 
-async def _stream(request: Request, engine, study_id: int, cursor: int, period: float):
-    first, idle = True, 0.0
-    while True:
-        status, rows, summary = await run_in_threadpool(_poll, engine, study_id, cursor)
-        if status is None:
-            return
-        chunks = []
-        for k, (event_id, cell) in enumerate(rows):
-            chunks.append(format_sse_event(data_str=json.dumps(cell, default=str), event="cell", id=str(event_id),
-                                           retry=RETRY_MS if first and k == 0 else None))
-            cursor = event_id
-        if rows:
-            chunks.append(format_sse_event(data_str=json.dumps(summary), event="progress"))
-            first, idle = False, 0.0
-            yield b"".join(chunks)
-        elif status in FINAL_WORDS:
-            yield format_sse_event(data_str=json.dumps({"study_id": study_id, "status": status}), event="status",
-                                   id=str(cursor))
-            return
-        if await request.is_disconnected():
-            return
-        await asyncio.sleep(period)
-        idle += period
-        if idle >= KEEPALIVE_S:
-            yield KEEPALIVE_COMMENT
-            idle = 0.0
+async def _stream(request: Request, feed: StudyFeed, cursor: int, keepalive_s: float):
+    first, last_sent = True, time.monotonic()
+    try:
+        while True:
+            changed = feed.changed
+            rows = feed.after(cursor)
+            if rows:
+                chunks = [format_sse_event(data_str=json.dumps(cell, default=str), event="cell", id=str(event_id),
+                                           retry=RETRY_MS if first and k == 0 else None)
+                          for k, (event_id, cell) in enumerate(rows)]
+                cursor = rows[-1][0]
+                chunks.append(format_sse_event(data_str=json.dumps(feed.summary), event="progress"))
+                first, last_sent = False, time.monotonic()
+                yield b"".join(chunks)
+                continue
+            if feed.status in FINAL_WORDS:
+                yield format_sse_event(data_str=json.dumps({"study_id": feed.study_id, "status": feed.status}),
+                                       event="status", id=str(cursor))
+                return
+            if feed.gone or (feed.ended and not feed.after(cursor)) or await request.is_disconnected():
+                return
+            try:
+                await asyncio.wait_for(changed.wait(), timeout=5 * feed.period)
+            except asyncio.TimeoutError:
+                pass
+            if time.monotonic() - last_sent >= keepalive_s:
+                yield KEEPALIVE_COMMENT
+                last_sent = time.monotonic()
+    finally:
+        feed.clients -= 1
