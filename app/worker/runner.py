@@ -28,7 +28,7 @@ import uuid
 from sqlalchemy import Engine
 from sqlalchemy.exc import OperationalError
 
-from app import lifecycle, storage
+from app import lifecycle, storage, worker_state
 from app.core.config import Settings
 from app.db import make_engine, write_engine
 from app.executors import Executor, make_executor
@@ -298,18 +298,24 @@ class Worker:
 
     # --- loop --------------------------------------------------------------------
     def run(self, *, idle_exit: bool = False) -> int:
-        """Claim and run tasks until ``shutdown`` is set (or, with ``idle_exit``, the queue is empty)."""
-        self.wait_for_schema()
-        self.sweep()
-        self.warm_up()
-        threads = [threading.Thread(target=self._loop, args=(idle_exit,), name=f"slot-{k}", daemon=True)
-                   for k in range(1, self.executor.slots)]
-        for t in threads:
-            t.start()
-        self._loop(idle_exit)
-        for t in threads:
-            t.join()
-        self.executor.close()
+        """Claim and run tasks until ``shutdown`` is set (or, with ``idle_exit``, the queue is empty).
+        While it waits for the schema and warms up, ``/api/health`` counts it as starting."""
+        worker_state.mark(self.settings.data_dir, self.worker_id, "starting")
+        try:
+            self.wait_for_schema()
+            self.sweep()
+            self.warm_up()
+            worker_state.mark(self.settings.data_dir, self.worker_id, "ready")
+            threads = [threading.Thread(target=self._loop, args=(idle_exit,), name=f"slot-{k}", daemon=True)
+                       for k in range(1, self.executor.slots)]
+            for t in threads:
+                t.start()
+            self._loop(idle_exit)
+            for t in threads:
+                t.join()
+            self.executor.close()
+        finally:
+            worker_state.clear(self.settings.data_dir, self.worker_id)
         return 0
 
     def warm_up(self) -> None:

@@ -39,13 +39,15 @@ const progressCard = el("section", { class: "card", id: "progress-card" },
     el("span", {}, el("span", { class: "chip outlier" }), "outlier (not converged)")),
   el("div", { class: "chips", id: "chips" }));
 
-const liveSection = el("section", { id: "live" },
+// hidden until the job is known to be unfinished (a finished job's page goes straight to its results)
+const liveSection = el("section", { id: "live", class: "hidden" },
   el("h2", { id: "live-title", text: "Live: the running trial" }),
   el("p", { class: "hint", text: "Points arrive over server-sent events and are appended to the plots as each filter step finishes." }),
   el("div", { class: "figs", id: "live-figs" }));
 const doneSection = el("section", { id: "done", class: "hidden" });
 
-main.append(header, pageError, connBanner, info, progressCard, liveSection, doneSection);
+const workersNote = el("p", { id: "workers-note", class: "hint hidden" });
+main.append(header, pageError, workersNote, connBanner, info, progressCard, liveSection, doneSection);
 
 if (!jobId) showError(pageError, "No job id in the address. Open a job from the Jobs page.");
 
@@ -60,6 +62,7 @@ async function loadScenario(j) {
 }
 
 function renderHeader() {
+  if (job.status !== "queued") workersNote.classList.add("hidden");
   $("#job-title").textContent = `Job ${job.id} · ${job.name || (scenario && scenario.name) || ""}`;
   document.title = `Job ${job.id} · liaison`;
   $("#job-badge").replaceChildren(badge(job.status));
@@ -242,6 +245,17 @@ function startStream() {
     });
 }
 
+// A queued job with no busy worker: say whether the workers are still starting (loading the engine).
+async function renderWorkersNote() {
+  let starting = 0;
+  if (job && job.status === "queued") {
+    try { starting = (await api("/api/health")).workers_starting || 0; } catch { /* only a hint */ }
+  }
+  workersNote.textContent = starting ? `Workers starting (${starting} loading the engine, up to about a minute); ` +
+    "the job starts when one is ready." : "";
+  workersNote.classList.toggle("hidden", !starting);
+}
+
 async function refreshJob() {
   clearTimeout(pollTimer);
   try {
@@ -249,6 +263,7 @@ async function refreshJob() {
     showError(pageError, null);
     renderHeader();
     ensureChips(job.progress ? job.progress.trials_total : job.trials);
+    renderWorkersNote();
     if (STATUS_DONE.has(job.status)) { finish(); return; }
   } catch (e) {
     if (e.status === 404) { showError(pageError, `There is no job ${jobId} on this server (it may have been deleted).`); return; }
@@ -521,6 +536,8 @@ async function drawOrbits(fig, index) {
   renderHeader();
   ensureChips(job.progress ? job.progress.trials_total : job.trials);
   if (STATUS_DONE.has(job.status)) { finish(); return; }
+  liveSection.classList.remove("hidden");
+  renderWorkersNote();
   await loadTrialStates();
   startLive(null); live.trial = null;        // empty live plots until the first step event arrives
   startStream();

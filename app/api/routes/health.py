@@ -10,7 +10,7 @@ from concurrent.futures import ThreadPoolExecutor
 from fastapi import APIRouter, Request
 from sqlalchemy import text
 
-from app import lifecycle, storage
+from app import lifecycle, storage, worker_state
 from app.lifecycle import Status
 
 router = APIRouter(prefix="/api", tags=["health"])
@@ -33,7 +33,8 @@ def _storage(conn, data_dir) -> dict:
 
 @router.get("/health")
 async def health(request: Request) -> dict:
-    """``status`` is ``ok``, or ``degraded`` when storage cannot be written (jobs then wait, see ``storage``)."""
+    """``status`` is ``ok``, or ``degraded`` when storage cannot be written (jobs then wait, see ``storage``).
+    ``workers_starting``: workers still loading the engine (queued jobs wait for them, up to about a minute)."""
     state = request.app.state
     return await asyncio.get_running_loop().run_in_executor(_EXECUTOR, _health, state.health_engine,
                                                             state.settings.data_dir)
@@ -50,4 +51,5 @@ def _health(engine, data_dir) -> dict:
         store = _storage(conn, data_dir)
         conn.rollback()
     return {"status": "ok" if store["ok"] else "degraded", "engine_version": liaison.__version__, "database": "ok",
-            "storage": store, "jobs": {r.status: r.n for r in rows}, "busy_workers": workers}
+            "storage": store, "jobs": {r.status: r.n for r in rows}, "busy_workers": workers,
+            "workers_starting": worker_state.starting(data_dir)}
