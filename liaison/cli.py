@@ -308,6 +308,21 @@ def _round_floats(obj, digits: int = 15):
     return obj
 
 
+def _terminal_columns() -> int:
+    """The terminal's width in characters (100 when not a terminal, as in a pipe or a file)."""
+    import shutil
+
+    return shutil.get_terminal_size((100, 24)).columns
+
+
+def _clip(text: str, width: int) -> str:
+    """``text`` cut at a word boundary to at most ``width`` characters, with an ellipsis if cut."""
+    if len(text) <= width:
+        return text
+    cut = text[:width - 1].rsplit(" ", 1)[0].rstrip(" ,;:")
+    return cut + "\u2026"
+
+
 def cmd_presets(args) -> int:
     from liaison.presets import get_preset
 
@@ -322,10 +337,13 @@ def cmd_presets(args) -> int:
     if args.json:
         print(json.dumps(rows, indent=2))
         return 0
-    print(table(["preset", "body", "estimates", "hypotheses", "steps", "step (s)", "trials", "description"],
-                [[r["name"], r["body"], ", ".join(r["estimated"]), r["hypotheses"], r["steps"], f"{r['step_s']:.0f}",
-                  r["trials"], r["description"]] for r in rows], indent=""))
-    print("\n`liaison presets NAME > my.json` writes one as a scenario file to edit.")
+    header = ["preset", "body", "estimates", "hypotheses", "steps", "step (s)", "trials", "description"]
+    cells = [[r["name"], r["body"], ", ".join(r["estimated"]), r["hypotheses"], r["steps"], f"{r['step_s']:.0f}",
+              r["trials"]] for r in rows]
+    room = _terminal_columns() - sum(2 + max(len(str(v)) for v in col) for col in zip(header, *cells))
+    print(table(header, [c + [_clip(r["description"], max(24, room))] for c, r in zip(cells, rows)], indent=""))
+    print("\n`liaison presets NAME > my.json` writes one as a scenario file to edit;\n"
+          "its whole description is there, and in `liaison presets --json`.")
     return 0
 
 
