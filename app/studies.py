@@ -200,23 +200,39 @@ def links(study_id: int) -> dict[str, str]:
             "results_csv": f"{base}/results.csv", "cancel": f"{base}/cancel", "dashboard": f"/studies/{study_id}"}
 
 
-def study_public(session: Session, study: Study, with_cells: bool = True) -> dict[str, Any]:
-    """The study's JSON; without its cells, its status and progress come from one GROUP BY."""
+_CELL_ROWS = ("SELECT c.cell_index, j.id, j.status, j.trials_done, j.trials, j.error FROM study_cell c "
+              "LEFT JOIN job j ON j.id = c.job_id WHERE c.study_id = :s ORDER BY c.cell_index")
+
+
+def cell_infos(conn: Connection, study: Study) -> list[dict[str, Any]]:
+    """Every cell's place, axis values, job and progress (:meth:`CellState.info`), from one
+    plain SQL read (10,000 cells: a fraction of the ORM's time)."""
     axes = json.loads(study.axes_json)
-    if with_cells:
-        cells = cells_of(session, study)
-        n = counts_of(cells, study.mode)
-    else:
-        n = counts(session.connection(), study.id, study.mode)
+    paths = [a["path"] for a in axes]
+    keys = cell_keys([a["values"] for a in axes])
+    out = []
+    for r in conn.execute(text(_CELL_ROWS), {"s": study.id}).all():
+        k = keys[r.cell_index]
+        gone = r.id is None
+        out.append({"cell": k.index, "index": list(k.ijk), "values": dict(zip(paths, k.values)),
+                    "job_id": r.id, "status": Status.cancelled.value if gone else r.status,
+                    "trials_done": 0 if gone else r.trials_done, "trials_total": 0 if gone else r.trials,
+                    "error": r.error, "dashboard_url": None if gone else f"/jobs/{r.id}"})
+    return out
+
+
+def study_public(session: Session, study: Study, with_cells: bool = True) -> dict[str, Any]:
+    """The study's JSON: its status and progress from one GROUP BY, its cells (if asked) from
+    one plain SQL read."""
+    axes = json.loads(study.axes_json)
+    n = counts(session.connection(), study.id, study.mode)
     out = {"id": study.id, "name": study.name, "mode": study.mode, "trials": study.trials, "seed": study.seed,
            "axes": axes, "shape": [len(a["values"]) for a in axes],
            "status": study_status(n).value, "cancel_requested": bool(study.cancel_requested),
            "progress": progress(n), "created_at": study.created_at, "dashboard_url": f"/studies/{study.id}",
            "links": links(study.id)}
     if with_cells:
-        spec = spec_of(study)
-        out["cells"] = [{"cell": c.key.index, "index": list(c.key.ijk), "values": c.key.coords(spec), **c.info()}
-                        for c in cells]
+        out["cells"] = cell_infos(session.connection(), study)
     return out
 
 

@@ -68,6 +68,17 @@ def test_bounds_total_work_counts_against_the_budget(tmp_path):
         assert r.json()["detail"][0]["field"] == "trials" and "study too large" in r.json()["detail"][0]["msg"]
 
 
+def test_a_jobs_aggregation_is_held_to_the_memory_budget(svc):
+    # 5,000 trials x 201 steps: 0.8 GB stored (under 2 GiB) but every trial in memory at once to aggregate
+    # (about 8 kB a trial-step measured: 8 GB); before, accepted
+    _, c = svc
+    r = c.post("/api/jobs", json={"scenario": small_scenario(trials=5000, steps=200)})
+    assert r.status_code == 422, r.text
+    d = r.json()["detail"][0]
+    assert d["field"] == "trials" and "aggregating" in d["msg"] and "GiB" in d["msg"], d
+    assert c.post("/api/jobs", json={"scenario": small_scenario(trials=500, steps=200)}).status_code == 201
+
+
 def test_the_bound_runs_in_batches_of_bounded_memory_and_the_same_numbers(monkeypatch):
     from liaison.crlb import bound_from_fisher, fisher_information
     from liaison.study import cell_bounds, trial_anomalies

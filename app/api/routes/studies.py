@@ -31,6 +31,7 @@ from liaison.study import StudyError, StudySpec, cell_keys, check_study_budget, 
 
 router = APIRouter(prefix="/api/studies", tags=["studies"])
 RETRY_MS = 2000  # reconnection delay suggested to EventSource clients
+RETRY = f"retry: {RETRY_MS}\n\n".encode()  # sent once, before a client's first cell event
 FINAL_WORDS = {s.value for s in FINAL}
 
 
@@ -150,6 +151,9 @@ def _poll(engine, study_id: int, after: int, keys: dict | None):
             keys = {k.index: k for k in cell_keys([a["values"] for a in json.loads(study.axes_json)])}
         rows = studies.cell_records(session, study, heads, keys, studies.spec_of(study)) if heads else []
         session.rollback()
+    # each cell event is encoded once here, in the pool, not once per client on the event loop
+    rows = [(event_id, rec["cell"], format_sse_event(data_str=json.dumps(rec, default=str), event="cell",
+                                                      id=str(event_id))) for event_id, rec in rows]
     return True, status, rows, summary, keys
 
 
@@ -159,12 +163,13 @@ class StudyFeed:
     only when some changed), never a read of every cell per client per poll.
 
     ``log`` holds (event id, cell index) in id order; a cell changed twice appears twice, and
-    only its latest entry is sent (:meth:`after`)."""
+    only its latest entry is sent (:meth:`after`). ``cells`` holds each cell's latest event,
+    already encoded."""
 
     def __init__(self, engine, study_id: int, period: float):
         self.engine, self.study_id, self.period = engine, study_id, period
         self.head, self.ids, self.log = 0, [], []
-        self.cells: dict[int, tuple[int, dict]] = {}
+        self.cells: dict[int, tuple[int, bytes]] = {}
         self.status: str | None = None
         self.summary: dict | None = None
         self.gone = False
@@ -181,10 +186,10 @@ class StudyFeed:
                 if not exists:
                     self.gone = True
                     return
-                for event_id, rec in rows:
-                    self.cells[rec["cell"]] = (event_id, rec)
+                for event_id, index, chunk in rows:
+                    self.cells[index] = (event_id, chunk)
                     self.ids.append(event_id)
-                    self.log.append((event_id, rec["cell"]))
+                    self.log.append((event_id, index))
                     self.head = max(self.head, event_id)
                 if summary is not None:
                     self.status, self.summary = status, summary
@@ -197,8 +202,8 @@ class StudyFeed:
             registry.pop(self.study_id, None)
             self.changed.set()
 
-    def after(self, cursor: int) -> list[tuple[int, dict]]:
-        """The latest record of each cell changed after ``cursor``, in event-id order."""
+    def after(self, cursor: int) -> list[tuple[int, bytes]]:
+        """(event id, encoded ``cell`` event) of each cell changed after ``cursor``, in event-id order."""
         out = []
         for event_id, index in self.log[bisect.bisect_right(self.ids, cursor):]:
             if self.cells[index][0] == event_id:
@@ -253,9 +258,7 @@ async def _stream(request: Request, feed: StudyFeed, cursor: int, keepalive_s: f
             changed = feed.changed
             rows = feed.after(cursor)
             if rows:
-                chunks = [format_sse_event(data_str=json.dumps(cell, default=str), event="cell", id=str(event_id),
-                                           retry=RETRY_MS if first and k == 0 else None)
-                          for k, (event_id, cell) in enumerate(rows)]
+                chunks = ([RETRY] if first else []) + [chunk for _, chunk in rows]
                 cursor = rows[-1][0]
                 chunks.append(format_sse_event(data_str=json.dumps(feed.summary), event="progress"))
                 first, last_sent = False, time.monotonic()
