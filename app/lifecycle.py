@@ -155,23 +155,6 @@ def insert_job(conn: Connection, *, scenario: Scenario, preset: str | None, scen
     return job_id
 
 
-def insert_bound_job(conn: Connection, *, scenario: Scenario, preset: str | None, engine_version: str) -> int:
-    """Insert a queued bounds-only job: no trials (``trials`` 0), one ``bound`` task that
-    computes the Cramer-Rao bound along the anomalies of the scenario's trials 0..N-1."""
-    canonical = canonical_json(scenario)
-    job_id = conn.execute(
-        text("INSERT INTO job (name, preset, trials, seed, engine_version, scenario_sha256, status, scenario_id, "
-             "scenario_json, trials_done, cancel_requested, created_at) "
-             "VALUES (:name, :preset, 0, :seed, :ev, :sha, :queued, NULL, :sj, 0, 0, :now) RETURNING id"),
-        _bind(name=scenario.name, preset=preset, seed=scenario.seed, ev=engine_version,
-              sha=content_sha256(canonical), sj=canonical, now=db_now()),
-    ).scalar_one()
-    conn.execute(text("INSERT INTO task (job_id, kind, trial_index, status, attempts, storage_failures) "
-                      "VALUES (:j, :k, -1, :queued, 0, 0)"), _bind(j=job_id, k=Kind.bound))
-    add_progress_event(conn, job_id=job_id)
-    return job_id
-
-
 @dataclass(frozen=True)
 class PreparedJob:
     """A job's row values computed before the write lock is taken (see :func:`insert_prepared`)."""
@@ -191,9 +174,10 @@ def prepare_job(scenario: Scenario, bound: bool = False) -> PreparedJob:
 
 def insert_prepared(conn: Connection, jobs: list[PreparedJob], *, preset: str | None, engine_version: str,
                     bound: bool) -> list[int]:
-    """Insert many queued jobs at once (a study's cells), as :func:`insert_job` or
-    :func:`insert_bound_job` would one by one, with one ``executemany`` per table. Their ids
-    follow the largest id ever used (inside BEGIN IMMEDIATE nobody else inserts meanwhile)."""
+    """Insert many queued jobs at once (a study's cells), as :func:`insert_job` would one by one,
+    with one ``executemany`` per table. ``bound``: bounds-only jobs (``trials`` 0, one ``bound``
+    task computing the Cramer-Rao bound along the anomalies of the scenario's trials 0..N-1).
+    Their ids follow the largest id ever used (inside BEGIN IMMEDIATE nobody else inserts)."""
     start = 1 + conn.execute(text("SELECT MAX(COALESCE((SELECT seq FROM sqlite_sequence WHERE name = 'job'), 0), "
                                   "COALESCE((SELECT MAX(id) FROM job), 0))")).scalar_one()
     ids = list(range(start, start + len(jobs)))

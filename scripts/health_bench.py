@@ -6,8 +6,12 @@ phases, each sampled ``--samples`` times, one request every 0.1 s:
 
 1. ``--jobs`` queued jobs (20) and ``--job-clients`` SSE streams (50) spread over them;
 2. one bounds study of ``--cells`` cells (10,000) and ``--study-clients`` SSE streams (20) on it,
-   sampled once every client has received the study's cells (the time that took is reported,
-   with the time of the study's POST, of its list and of its cancel).
+   sampled while the clients load the study's cells and once all have them (the time that
+   took is reported, with the time of the study's POST, of a small job's POST sent 1 s into
+   it, of the study list, of the study's read and of its cancel).
+
+Each health sample also gives ``server_cpu_share``: the server's CPU seconds per wall second
+meanwhile, which does not depend on what else loads the machine.
 
 Prints one JSON report (milliseconds). ``--source DIR`` runs the server from another checkout
 of the project (for example ``git archive main | tar -x -C /tmp/main``), so one run of this
@@ -132,7 +136,7 @@ def cpu_s(pid: int) -> float:
 def sample_health(url: str, n: int, period: float = 0.1, pid: int | None = None) -> dict:
     """p50, p95 and max of ``n`` sequential health requests, ms, and (with ``pid``) the server's
     CPU share meanwhile (CPU seconds / wall seconds: independent of what else loads the machine)."""
-    times, cpu0, t0 = [], cpu_s(pid) if pid else 0.0, time.monotonic()
+    times, cpu0, start = [], cpu_s(pid) if pid else 0.0, time.monotonic()
     for _ in range(n):
         t0 = time.perf_counter()
         try:
@@ -145,7 +149,7 @@ def sample_health(url: str, n: int, period: float = 0.1, pid: int | None = None)
     out = {"n": n, "p50_ms": round(statistics.median(times), 1),
            "p95_ms": round(times[min(n - 1, int(0.95 * n))], 1), "max_ms": round(times[-1], 1)}
     if pid:
-        out["server_cpu_share"] = round((cpu_s(pid) - cpu0) / (time.monotonic() - t0), 3)
+        out["server_cpu_share"] = round((cpu_s(pid) - cpu0) / (time.monotonic() - start), 3)
     return out
 
 
@@ -169,7 +173,16 @@ def phase_jobs(server: Server, c: httpx.Client, jobs: int, clients: int, samples
 
 
 def phase_study(server: Server, c: httpx.Client, cells: int, clients: int, samples: int, timeout: float) -> dict:
+    beside = {}
+
+    def small_post():  # a job submitted while the study is being created: how long it waits for the lock
+        time.sleep(1.0)
+        beside["ms"], _ = timed(lambda: c.post("/api/jobs", json={"scenario": small_scenario()}, timeout=timeout))
+
+    t = threading.Thread(target=small_post, daemon=True)
+    t.start()
     post_ms, r = timed(lambda: c.post("/api/studies", json=study_body(cells), timeout=timeout))
+    t.join(timeout)
     if r.status_code != 201:
         return {"cells": cells, "error": f"{r.status_code} {r.text[:300]}"}
     study_id = r.json()["id"]
@@ -186,7 +199,7 @@ def phase_study(server: Server, c: httpx.Client, cells: int, clients: int, sampl
     cancel_ms, r = timed(lambda: c.post(f"/api/studies/{study_id}/cancel", timeout=timeout))
     streams.close()
     return {"cells": len(r.json().get("cells", [])) if r.status_code == 200 else cells, "clients": clients,
-            "clients_ready": streams.ready, "clients_ready_s": ready_s, "post_ms": post_ms, "list_ms": list_ms, "read_ms": read_ms,
+            "clients_ready": streams.ready, "clients_ready_s": ready_s, "post_ms": post_ms, "job_post_beside_ms": beside.get("ms"), "list_ms": list_ms, "read_ms": read_ms,
             "cancel_ms": cancel_ms, "cancel_status": r.status_code, "health_while_loading": during,
             "health_after": idle}
 

@@ -4,7 +4,6 @@ and processes, the real HTTP stack through httpx)."""
 from __future__ import annotations
 
 import io
-import json
 import threading
 import time
 import tracemalloc
@@ -18,11 +17,11 @@ from fastapi.testclient import TestClient
 from app.core.config import get_settings
 from app.main import create_app
 from app.migrate import upgrade
-from app.worker.runner import Worker, describe_failure
 from app.lifecycle import ClaimedTask, Kind
+from app.worker.runner import Worker, describe_failure
 from liaison import budgets
 from liaison.scenario import Scenario
-from service_utils import parse_sse, query, run_migrate, running_server, small_scenario, start_worker, stop, wait_for
+from service_utils import query, run_migrate, running_server, small_scenario, start_worker, stop, wait_for
 
 HDR = {"X-Requested-With": "tests"}
 
@@ -148,31 +147,20 @@ def test_cancel_reaches_a_trials_bound_phase():
 
 
 @pytest.mark.xfail(strict=False, reason="smoother cancel: lead")
-def test_cancel_reaches_a_trials_smoother_phase():
-    from liaison.crlb import trial_bound
-    from liaison.montecarlo import Cancelled, run_trial
+def test_cancel_reaches_a_trials_smoother_phase(monkeypatch):
+    import liaison.montecarlo as mc
 
-    sc = Scenario.model_validate(small_scenario(steps=40, count=12, trials=1))
+    sc = Scenario.model_validate(small_scenario(steps=40, count=12, trials=1))  # smoother on (the default)
     seen = []
-    run_trial(sc, 0, on_step=seen.append)
+    mc.run_trial(sc, 0, on_step=seen.append)
     last = seen[-1]["step"]
     seen.clear()
-    calls = []
-
-    def should_stop():  # True once the filter's last step is out; the smoother must poll before the bound
-        calls.append(time.perf_counter())
-        return bool(seen) and seen[-1]["step"] == last
-
-    import liaison.montecarlo as mc
-    polled_bound = []
-    orig = mc.trial_bound
-    try:
-        mc.trial_bound = lambda *a, **k: polled_bound.append(1) or orig(*a, **k)
-        with pytest.raises(Cancelled):
-            run_trial(sc, 0, on_step=seen.append, should_stop=should_stop)
-    finally:
-        mc.trial_bound = orig
-    assert not polled_bound and trial_bound  # stopped in the smoother, before the bound started
+    bound_started = []
+    real_bound = mc.trial_bound
+    monkeypatch.setattr(mc, "trial_bound", lambda *a, **k: bound_started.append(1) or real_bound(*a, **k))
+    with pytest.raises(mc.Cancelled):  # True once the filter's last step is out
+        mc.run_trial(sc, 0, on_step=seen.append, should_stop=lambda: bool(seen) and seen[-1]["step"] == last)
+    assert not bound_started  # stopped in the smoother, before the bound began
 
 
 # --- finding 2: study reads and writes scale with the cell count -------------------------------------
