@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from datetime import datetime
 from typing import Any
 
-from sqlalchemy import Connection, text
+from sqlalchemy import Connection, bindparam, text
 from sqlmodel import Session, select
 
 from app import lifecycle, storage
@@ -94,6 +94,8 @@ def delete_study(session: Session, data_dir, study_id: int) -> None:
 
 @dataclass(frozen=True)
 class CellState:
+    """A cell and its job (a :class:`Job`, or a plain SQL row with the same columns; None if deleted)."""
+
     key: CellKey
     job: Job | None
     mode: str = "monte_carlo"
@@ -118,8 +120,12 @@ class CellState:
         return rec
 
 
-def _seconds(start: datetime | None, end: datetime | None) -> float | None:
-    return None if start is None or end is None else max(0.0, (end - start).total_seconds())
+def _seconds(start: datetime | str | None, end: datetime | str | None) -> float | None:
+    """Seconds from ``start`` to ``end`` (datetimes, or SQLite's stored text of them)."""
+    if start is None or end is None:
+        return None
+    start, end = (datetime.fromisoformat(v) if isinstance(v, str) else v for v in (start, end))
+    return max(0.0, (end - start).total_seconds())
 
 
 def spec_of(study: Study) -> StudySpec:
@@ -281,18 +287,23 @@ def changed_heads(conn: Connection, study_id: int, after: int) -> dict[int, int]
 CHUNK = 900  # ids per IN (...) (SQLite's default limit of bound parameters is 999 on old builds)
 
 
+_CHANGED_CELLS = ("SELECT c.cell_index, j.id, j.status, j.trials_done, j.trials, j.error, j.summary_json, "
+                  "j.started_at, j.finished_at FROM study_cell c JOIN job j ON j.id = c.job_id "
+                  "WHERE c.study_id = :s AND c.job_id IN :ids")
+
+
 def cell_records(session: Session, study: Study, heads: dict[int, int], keys: dict[int, CellKey],
                  spec: StudySpec) -> list[tuple[int, dict]]:
-    """(event id, cell record) of the cells whose jobs are in ``heads``, in event-id order."""
+    """(event id, cell record) of the cells whose jobs are in ``heads``, in event-id order
+    (plain SQL rows: a 10,000-cell study's first poll reads them all)."""
     out = []
     job_ids = sorted(heads)
+    conn = session.connection()
+    sql = text(_CHANGED_CELLS).bindparams(bindparam("ids", expanding=True))
     for k in range(0, len(job_ids), CHUNK):
-        chunk = job_ids[k:k + CHUNK]
-        rows = session.exec(select(StudyCell, Job).join(Job, Job.id == StudyCell.job_id)
-                            .where(StudyCell.study_id == study.id, StudyCell.job_id.in_(chunk))).all()
-        for cell, job in rows:
-            c = CellState(key=keys[cell.cell_index], job=job, mode=study.mode)
-            out.append((heads[job.id], {"cell": c.key.index, "index": list(c.key.ijk), "values": c.key.coords(spec),
+        for row in conn.execute(sql, {"s": study.id, "ids": job_ids[k:k + CHUNK]}).all():
+            c = CellState(key=keys[row.cell_index], job=row, mode=study.mode)
+            out.append((heads[row.id], {"cell": c.key.index, "index": list(c.key.ijk), "values": c.key.coords(spec),
                                         **c.info(), **c.record()}))
     out.sort(key=lambda r: r[0])
     return out
