@@ -28,7 +28,7 @@ import uuid
 from sqlalchemy import Engine
 from sqlalchemy.exc import OperationalError
 
-from app import lifecycle, storage
+from app import lifecycle, storage, worker_state
 from app.core.config import Settings
 from app.db import make_engine, write_engine
 from app.executors import Executor, make_executor
@@ -85,6 +85,9 @@ def describe_failure(task: ClaimedTask, exc: BaseException) -> str:
     elif isinstance(exc, np.linalg.LinAlgError):
         why = (f"a covariance matrix stopped being positive definite ({exc}); the noise or covariance "
                "variances are probably outside a usable range")
+    elif isinstance(exc, MemoryError):
+        why = (f"out of memory ({exc}); the job needs more memory than this machine has: use fewer steps, "
+               "trials or hypotheses, or lower LIAISON_BUDGET_MEMORY_BYTES so the budget refuses such jobs")
     elif isinstance(exc, (ZeroDivisionError, FloatingPointError, OverflowError)):
         why = f"a division by zero or an overflow ({exc}); a scenario value is probably at an extreme"
     else:
@@ -295,18 +298,24 @@ class Worker:
 
     # --- loop --------------------------------------------------------------------
     def run(self, *, idle_exit: bool = False) -> int:
-        """Claim and run tasks until ``shutdown`` is set (or, with ``idle_exit``, the queue is empty)."""
-        self.wait_for_schema()
-        self.sweep()
-        self.warm_up()
-        threads = [threading.Thread(target=self._loop, args=(idle_exit,), name=f"slot-{k}", daemon=True)
-                   for k in range(1, self.executor.slots)]
-        for t in threads:
-            t.start()
-        self._loop(idle_exit)
-        for t in threads:
-            t.join()
-        self.executor.close()
+        """Claim and run tasks until ``shutdown`` is set (or, with ``idle_exit``, the queue is empty).
+        While it waits for the schema and warms up, ``/api/health`` counts it as starting."""
+        worker_state.mark(self.settings.data_dir, self.worker_id, "starting")
+        try:
+            self.wait_for_schema()
+            self.sweep()
+            self.warm_up()
+            worker_state.mark(self.settings.data_dir, self.worker_id, "ready")
+            threads = [threading.Thread(target=self._loop, args=(idle_exit,), name=f"slot-{k}", daemon=True)
+                       for k in range(1, self.executor.slots)]
+            for t in threads:
+                t.start()
+            self._loop(idle_exit)
+            for t in threads:
+                t.join()
+            self.executor.close()
+        finally:
+            worker_state.clear(self.settings.data_dir, self.worker_id)
         return 0
 
     def warm_up(self) -> None:
@@ -455,12 +464,13 @@ class Worker:
 
     def _compute_bound(self, task: ClaimedTask, keeper: LeaseKeeper):
         """A bounds-only study cell: the trial-matched bound along the anomalies of its trials
-        0..N-1 (N = the scenario's trials), computed here (it takes milliseconds)."""
+        0..N-1 (N = the scenario's trials), computed here in batches of bounded memory
+        (:func:`liaison.study.cell_bounds`); a cancel stops it within one step."""
         from liaison.scenario import Scenario
         from liaison.study import bounds_record, cell_bounds
 
         scenario = Scenario.model_validate_json(task.scenario_json)
-        sigma = cell_bounds(scenario, scenario.trials, task.seed)
+        sigma = cell_bounds(scenario, scenario.trials, task.seed, should_stop=keeper.should_stop)
         record = bounds_record(scenario, sigma)
         sigma_json = [[float(v) if math.isfinite(v) else None for v in row] for row in sigma]
         data = json.dumps({"summary": record, "crlb_sigma_J": sigma_json, "J_names": scenario.estimated},

@@ -12,7 +12,7 @@ from urllib.parse import urlsplit
 from fastapi import APIRouter, Request
 from sqlalchemy import text
 
-from app import lifecycle, storage
+from app import lifecycle, storage, worker_state
 from app.core.config import DB_FILENAME
 from app.lifecycle import Status
 
@@ -76,7 +76,8 @@ def _missing_database(data_dir) -> str | None:
 async def health(request: Request) -> dict:
     """``status`` is ``ok``, or ``degraded`` naming why in ``problems``: storage cannot be
     written (jobs then wait, see ``storage``), the database file is missing (a data volume
-    not mounted), or the Dask scheduler does not answer (``dask``)."""
+    not mounted), or the Dask scheduler does not answer (``dask``). ``workers_starting``:
+    workers still loading the engine (queued jobs wait for them, up to about a minute)."""
     state = request.app.state
     return await asyncio.get_running_loop().run_in_executor(_EXECUTOR, _health, state.health_engine,
                                                             state.settings.data_dir, state.settings.dask_scheduler)
@@ -103,4 +104,4 @@ def _health(engine, data_dir, dask_scheduler: str | None = None) -> dict:
                             None if dask is None or dask["ok"] else dask["error"]) if p]
     return {"status": "degraded" if problems else "ok", "problems": problems, "engine_version": liaison.__version__,
             "database": missing or "ok", "storage": store, "dask": dask, "jobs": {r.status: r.n for r in rows},
-            "busy_workers": workers}
+            "busy_workers": workers, "workers_starting": worker_state.starting(data_dir)}
