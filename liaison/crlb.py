@@ -122,7 +122,10 @@ def _perturbed_batch(scenario, x0, h):
 def _poll(should_stop, k: int) -> None:
     """Raise :class:`liaison.estimate.Cancelled` if ``should_stop()`` says so (step ``k``)."""
     if should_stop is not None and should_stop():
-        from liaison.estimate import Cancelled
+        try:  # liaison.errors holds it once the estimator's restructuring (liaison/estimator/) is merged
+            from liaison.errors import Cancelled
+        except ImportError:
+            from liaison.estimate import Cancelled
 
         raise Cancelled(f"stopped while computing the bound at step {k}")
 

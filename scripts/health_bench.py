@@ -43,10 +43,12 @@ ROOT = Path(__file__).resolve().parent.parent
 HDR = {"X-Requested-With": "health_bench"}
 
 
-def small_scenario(steps: int = 10) -> dict:
-    from liaison.presets import get_preset
+BASE: dict = {}  # vesta-j2 as the server under test serves it (GET /api/presets/vesta-j2)
 
-    d = get_preset("vesta-j2").model_dump(mode="json")
+
+def small_scenario(steps: int = 10) -> dict:
+    """vesta-j2 with 10 steps, 2 trials and a 12-value grid."""
+    d = json.loads(json.dumps(BASE))
     d.update(name="bench", steps=steps, trials=2, seed=1)
     d["mmae"]["grids"]["J2"]["count"] = 12
     return d
@@ -214,12 +216,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--samples", type=int, default=100, help="health requests per phase")
     ap.add_argument("--timeout", type=float, default=120.0, help="seconds any one wait may take")
     args = ap.parse_args(argv)
-    sys.path.insert(0, str(ROOT))
     report = {"source": str(args.source)}
     with tempfile.TemporaryDirectory(prefix="health-bench-") as tmp:
         server = Server(args.source.resolve(), Path(tmp) / "data")
         try:
             with httpx.Client(base_url=server.url, headers=HDR, timeout=args.timeout) as c:
+                BASE.update(c.get("/api/presets/vesta-j2").raise_for_status().json())
                 report["idle"] = sample_health(server.url, min(20, args.samples), pid=server.proc.pid)
                 report["queued_jobs"] = phase_jobs(server, c, args.jobs, args.job_clients, args.samples, args.timeout)
                 report["study"] = phase_study(server, c, args.cells, args.study_clients, args.samples, args.timeout)

@@ -10,8 +10,6 @@ import sys
 
 import pytest
 
-from liaison.presets import PRESET_NAMES, get_preset
-
 
 def presets(*args, columns: int | None = None) -> str:
     env = {**os.environ}
@@ -25,9 +23,9 @@ def presets(*args, columns: int | None = None) -> str:
 def test_presets_table_fits_the_terminal(columns):
     out = presets(columns=columns)
     assert max(len(line) for line in out.splitlines()) <= columns, out
-    for name in PRESET_NAMES:
-        row = next(line for line in out.splitlines() if line.startswith(name + " "))
-        words = get_preset(name).description.split()[:2]
-        assert " ".join(words) in row  # each description starts as written, clipped with an ellipsis if long
     listed = {r["name"]: r["description"] for r in json.loads(presets("--json"))}
-    assert listed == {n: get_preset(n).description for n in PRESET_NAMES}  # the whole text is still there
+    assert max(map(len, listed.values())) > columns  # some description is longer than the terminal
+    for name, description in listed.items():
+        row = next(line for line in out.splitlines() if line.startswith(name + " "))
+        assert " ".join(description.split()[:2]) in row  # starts as written, clipped with an ellipsis if long
+        assert json.loads(presets(name))["description"] == description  # the whole text is still there
