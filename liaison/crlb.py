@@ -37,6 +37,7 @@ from __future__ import annotations
 import numpy as np
 
 from liaison.dynamics import propagate
+from liaison.errors import Cancelled
 from liaison.measurements import range_rangerate
 from liaison.orbits import elements_to_cartesian
 
@@ -120,10 +121,8 @@ def _perturbed_batch(scenario, x0, h):
 
 
 def _poll(should_stop, k: int) -> None:
-    """Raise :class:`liaison.estimate.Cancelled` if ``should_stop()`` says so (step ``k``)."""
+    """Raise :class:`liaison.errors.Cancelled` if ``should_stop()`` says so (step ``k``)."""
     if should_stop is not None and should_stop():
-        from liaison.estimate import Cancelled
-
         raise Cancelled(f"stopped while computing the bound at step {k}")
 
 

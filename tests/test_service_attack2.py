@@ -146,7 +146,6 @@ def test_cancel_reaches_a_trials_bound_phase():
         run_trial(sc, 0, on_step=seen.append, should_stop=should_stop)
 
 
-@pytest.mark.xfail(strict=False, reason="smoother cancel: lead")
 def test_cancel_reaches_a_trials_smoother_phase(monkeypatch):
     import liaison.montecarlo as mc
 
