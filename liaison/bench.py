@@ -285,9 +285,10 @@ def _stage_timers(totals: dict):
 
 def bench_stages(scenario: Scenario, trials: int = 2, seed: int = 0) -> dict:
     """Seconds per trial in each stage of the pipeline (:data:`STAGE_FUNCTIONS`), over
-    ``trials`` full trials after a warm-up, and ``other``: the rest of the trial (the
+    ``trials`` full trials after a warm-up trial (a short one would leave the batch fits'
+    and the smoother's kernels to compile inside the timed trials), and ``other``: the rest of the trial (the
     drivers, the records, the verdicts). The timers cost a few microseconds a call."""
-    run_trial(scenario.model_copy(update={"steps": 2}), 0, seed)  # warm-up: compile caches
+    run_trial(scenario, trials, seed)  # warm-up, a whole trial: every stage's kernels compiled (not timed)
     totals: dict[str, float] = {}
     t0 = time.perf_counter()
     with _stage_timers(totals):
