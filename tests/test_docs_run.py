@@ -47,12 +47,13 @@ BIN = Path(sys.executable).parent
 FENCE = re.compile(r"^```(\w*)[^\n]*\n(.*?)^```", re.S | re.M)
 
 COVERAGE = {
-    "README.md": ["ci", "python", "bash"],
+    "README.md": ["ci", "python", "bash", "docker"],
     "docs/engine-api.md": ["python"] * 6 + ["text", "python"],
     "docs/method.md": [],
     "docs/notebook.md": ["notebook"] * 7,
     "docs/pipeline.md": ["text", "text", "settings-fragment"],
     "docs/reproduction.md": [],
+    "docs/service.md": [],
     "docs/studies.md": ["study-file", "bash", "text", "yaml"],
 }
 LONG_RUNNING = ("liaison serve", "liaison worker")
@@ -113,7 +114,7 @@ def test_every_block_is_claimed():
         langs = [lang for lang, _ in blocks(rel)]
         assert len(langs) == len(kinds), f"{rel}: {len(langs)} blocks, {len(kinds)} claimed; claim the new one"
         for lang, kind in zip(langs, kinds):
-            expected = {"ci": "bash", "notebook": "python", "study-file": "json", "settings-fragment": "json",
+            expected = {"ci": "bash", "docker": "bash", "notebook": "python", "study-file": "json", "settings-fragment": "json",
                         "text": ""}.get(kind, kind)
             assert lang == expected or (kind == "text" and lang == "text"), (rel, lang, kind)
 
@@ -127,6 +128,17 @@ def test_readme_starts_with_the_two_install_lines_ci_runs():
     assert 'pip install' in ci and "pytest" in ci and "wheel_smoke.py" in ci
     smoke = (ROOT / ".ci" / "wheel_smoke.py").read_text()
     assert "serve" in smoke
+
+
+def test_readme_compose_block_is_what_the_docker_e2e_runs():
+    """README's Docker Compose block needs a Docker engine: .ci/docker_e2e.sh (which .ci/run
+    calls) builds, brings the default and the dask profile up, checks ``ps`` and brings them down."""
+    lines = commands(blocks("README.md")[3][1])
+    assert [line.split()[1] for line in lines if line.startswith("docker-compose")][:2] == ["build", "up"]
+    e2e = (ROOT / ".ci" / "docker_e2e.sh").read_text()
+    assert "bash .ci/docker_e2e.sh" in (ROOT / ".ci" / "run").read_text()
+    for word in ("docker-compose build", "ps", "--profile dask", "down"):
+        assert word in e2e, word
 
 
 # --- README ---------------------------------------------------------------------------------------
