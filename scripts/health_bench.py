@@ -43,12 +43,7 @@ ROOT = Path(__file__).resolve().parent.parent
 HDR = {"X-Requested-With": "health_bench"}
 
 
-<<<<<<< HEAD
-def small_scenario(steps: int = 10) -> dict:
-    from liaison.catalog import get_preset
-=======
 BASE: dict = {}  # vesta-j2 as the server under test serves it (GET /api/presets/vesta-j2)
->>>>>>> issue-26
 
 
 def small_scenario(steps: int = 10) -> dict:
