@@ -347,6 +347,10 @@ class HandoverSpec(_Strict):
                              "a batch fit of every measurement so far and re-start it from the fit when the fit passes "
                              "its chi-square test and the filter's mean lies beyond its own chi-square limit from it "
                              "(docs/method.md, \"Pass check\")")
+    fit_test_alpha: float = Field(1e-3, gt=0, lt=1, description="false-alarm probability of a batch fit's chi-square "
+                                  "test (the batch start's fit and the checks' fits): a fit beyond its limit is not used")
+    check_alpha: float = Field(1e-3, gt=0, lt=1, description="false-alarm probability of the pass check's (and the "
+                               "bank check's) disagreement test: the filter is re-started from the fit only beyond it")
     alpha: float = Field(1.0, gt=0, le=1, description="unscented alpha of the augmented filter")
     beta: float = Field(2.0, ge=0)
     kappa: float = Field(0.0, ge=-13.0, description="must keep L + kappa > 0 (L = 12 + nJ)")
@@ -372,6 +376,8 @@ class ExperimentalSpec(_Strict):
                              "stored measurements with the bank's J as its prior, kept when it agrees with the bank's "
                              "state (needs estimator.handover.start 'bank'; refused on vesta-j2: docs/method.md, "
                              "\"Restart at t0\")")
+    restart_test_alpha: float = Field(1e-3, gt=0, lt=1, description="false-alarm probability of the restart's "
+                                      "agreement test with the bank's state (with restart_t0)")
     pass_check_warm_start: bool = Field(False, description="the pass check's fit is also started from the last "
                                         "accepted batch fit's (x0, J) (refused on held-out seed 3: docs/method.md, "
                                         "\"Warm start and bank check\")")

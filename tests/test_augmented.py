@@ -159,9 +159,8 @@ def test_the_restart_at_t0_re_runs_the_pass_and_agrees_with_the_bank():
     k = plain.handover_step
     np.testing.assert_array_equal(restarted.nees[:k + 1], plain.nees[:k + 1])
     distance = restarted.stages["bank"]["restart_distance"]
-    from liaison.estimator.handover import RESTART_TEST_ALPHA
     from scipy.stats import chi2
-    assert 0 <= distance <= chi2.isf(RESTART_TEST_ALPHA, 13)
+    assert 0 <= distance <= chi2.isf(_restarting(s).experimental.restart_test_alpha, 13)
     assert not np.array_equal(restarted.stages["handover"]["J"], plain.stages["handover"]["J"])
     assert "restart_distance" not in plain.stages["bank"]
     assert restarted.stages_json()["bank"]["restart_distance"] == distance  # kept in the results
@@ -230,7 +229,7 @@ def test_the_batch_start_is_the_fit_to_the_measurements_so_far_carried_to_the_ha
     config = FilterConfig.from_scenario(s)
     axis = config.grid.axes[0]
     priors = {"J2": (0.5 * (axis.min() + axis.max()), np.ptp(axis) / np.sqrt(12.0))}
-    assert bank["batch_chi2"] <= smoother.chi2_limit(k, 1, checks.BATCH_TEST_ALPHA, priors=1)
+    assert bank["batch_chi2"] <= smoother.chi2_limit(k, 1, config.handover.fit_test_alpha, priors=1)
     dts = np.diff(sim.t[:k + 1])
     reference = smoother.smooth(sim.z[:k], dts, sim.x0_est, sim.P0, sim.x_true[0], plain.J_true, config.names,
                                 config.fixed, config.mu, config.radius, config.R, config.substeps, priors=priors)
@@ -253,15 +252,14 @@ def test_the_batch_start_is_the_fit_to_the_measurements_so_far_carried_to_the_ha
     np.testing.assert_allclose(P, M @ reference.cov @ M.T, rtol=2e-3, atol=1e-14)
 
 
-def test_a_batch_start_that_fails_its_test_is_dropped(monkeypatch):
+def test_a_batch_start_that_fails_its_test_is_dropped():
     """A fit whose chi-square fails the test is not used: the augmented filter starts from
     the bank's state, bit for bit as without the batch start."""
-    from liaison.estimator import checks
-
     s = small_scenario(steps=30, count=30)
     plain = run_trial(_batch_started(s, restart="none"), 0, seed=2)
-    monkeypatch.setattr(checks, "BATCH_TEST_ALPHA", 1.0 - 1e-12)  # a chi-square limit no fit can meet
-    dropped = run_trial(_batch_started(s), 0, seed=2)
+    d = _batch_started(s).model_dump()
+    d["estimator"]["handover"]["fit_test_alpha"] = 1.0 - 1e-12  # a chi-square limit no fit can meet
+    dropped = run_trial(Scenario.model_validate(d), 0, seed=2)
     assert dropped.stages["bank"]["batch_accepted"] is False
     for key, v in plain.to_arrays().items():
         if key != "stages":  # which records the refused fit

@@ -4,9 +4,7 @@ process, headless Chromium)."""
 
 from __future__ import annotations
 
-import time
 
-import httpx
 import pytest
 
 from dashboard_utils import CHROMIUM, CHROMIUM_ARGS, Guard, require_browser

@@ -20,10 +20,6 @@ from liaison.estimator.results import BatchFit, Series
 from liaison.estimator.settings import FilterConfig
 from liaison.orbits import orbital_period
 
-BATCH_TEST_ALPHA = 1e-3  # false-alarm probability of the batch start's chi-square test
-PASS_CHECK_ALPHA = 1e-3  # false-alarm probability of the pass check's disagreement test
-
-
 @dataclass(frozen=True)
 class FitOutcome:
     """A batch fit to measurements 1..k: its ``record``; ``start``, the augmented Gaussian
@@ -56,7 +52,7 @@ def batch_fit(series: Series, k, J_start, filter_x, config: FilterConfig, warm_s
     with no recursive update at a close pass and no double count of the bank's J. Its
     covariance is the inverse Gauss-Newton information, carried to step k by the
     variational sensitivities: P_k = M cov M^T with M = [[dx_k/d(x0, J)], [0, I]]. The
-    outcome has no start when the fit fails its chi-square test at ``BATCH_TEST_ALPHA`` or
+    outcome has no start when the fit fails its chi-square test at ``handover.fit_test_alpha`` or
     is not finite.
 
     filter_x : (k + 1, 12) the filter's states at t0 and steps 1..k (the fit's start);
@@ -72,7 +68,7 @@ def batch_fit(series: Series, k, J_start, filter_x, config: FilterConfig, warm_s
         priors[name] = (mean, span / np.sqrt(12.0) if span > 0 else abs(mean))
     try:
         found = smoother.fit_pass(z[:k], dts, x0, P0, filter_x, J_start, config.names, config.fixed, config.mu,
-                                  config.radius, config.R, config.substeps, BATCH_TEST_ALPHA, priors=priors,
+                                  config.radius, config.R, config.substeps, config.handover.fit_test_alpha, priors=priors,
                                   rotation=rotation(t0, config), warm_starts=warm_starts, should_stop=should_stop)
     except np.linalg.LinAlgError:
         return FitOutcome(BatchFit(k, float("nan"), False))
@@ -150,7 +146,7 @@ def pass_check(series: Series, k, handed, a_c, P_c, aug, filter_x, config: Filte
     filter's own states, with the arc-continuation re-start when that fit fails its
     chi-square test; unlike the batch start it does not wait for a full orbit). When the fit
     passes its test and the filter's mean lies beyond the chi-square limit at
-    ``PASS_CHECK_ALPHA`` (12 + nJ dof) from the fit's in the filter's own covariance, the
+    ``handover.check_alpha`` (12 + nJ dof) from the fit's in the filter's own covariance, the
     filter is re-started from the fit. With ``experimental.pass_check_warm_start`` the fit is
     also started from the last accepted fit's (x0, J) (:func:`warm_starts`). With
     ``handover.passes.weights`` "innovation-fit" the augmented stage does not call it on a mixture of several
@@ -165,7 +161,7 @@ def pass_check(series: Series, k, handed, a_c, P_c, aug, filter_x, config: Filte
     if found.start is None:
         return CheckOutcome(handed, a_c, P_c, False, found)
     a_b, P_b = found.start
-    if squared_distance(a_c - a_b, P_c) <= chi2.isf(PASS_CHECK_ALPHA, a_c.size):
+    if squared_distance(a_c - a_b, P_c) <= chi2.isf(config.handover.check_alpha, a_c.size):
         return CheckOutcome(handed, a_c, P_c, False, found)
     return CheckOutcome(as_handed(a_b, P_b, aug, config), a_b, P_b, True, found)
 
@@ -178,7 +174,7 @@ def bank_check(series: Series, k, x_f, P_f, J_f, filter_x, config: FilterConfig,
 
     Returns None when no fit was tried, else (the fit's :class:`FitOutcome`, diverged): the
     bank has diverged when the fit passes its test and x_f lies beyond the chi-square limit
-    at ``PASS_CHECK_ALPHA`` (12 dof) from it in the bank's own fused covariance P_f (12, 12);
+    at ``handover.check_alpha`` (12 dof) from it in the bank's own fused covariance P_f (12, 12);
     it then hands over at once, from the fit. On vesta-j2j3 seed-1 trial 293 the bank's NEES
     was about 9000 over steps 60-146, until a hand-over at step 147 whose batch start agreed
     with a fit started from the truth."""
@@ -186,5 +182,5 @@ def bank_check(series: Series, k, x_f, P_f, J_f, filter_x, config: FilterConfig,
         return None
     found = batch_fit(series, k, J_f, filter_x, config, warm_starts(last_fit, config), should_stop)
     diverged = (found.start is not None
-                and squared_distance(x_f - found.start[0][:12], P_f) > chi2.isf(PASS_CHECK_ALPHA, 12))
+                and squared_distance(x_f - found.start[0][:12], P_f) > chi2.isf(config.handover.check_alpha, 12))
     return found, diverged

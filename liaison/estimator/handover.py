@@ -37,9 +37,6 @@ from liaison.estimator import checks, gaussian, mixture
 from liaison.estimator.results import ProcessNoise, Series, frozen
 from liaison.estimator.settings import FilterConfig
 
-RESTART_TEST_ALPHA = 1e-3  # false-alarm probability of the restart's agreement test
-
-
 def due(rule, grid: mmae.Grid, w, J_mmse, sigma_J, n_refinements: int) -> bool:
     """Whether the bank has localised J enough to hand over (never uses the truth).
 
@@ -204,7 +201,7 @@ def start(request: Request, series: Series, filter_x, config: FilterConfig, last
         handed, repairs = replay_from_t0(series, k, a, P, config)
         distance = restart_distance(handed, a, P, config)
         diagnostics["restart_distance"] = distance
-        if distance <= chi2.isf(RESTART_TEST_ALPHA, a.size):
+        if distance <= chi2.isf(config.experimental.restart_test_alpha, a.size):
             return Start(handed, frozen(diagnostics), fits, last_fit, repairs)
         return Start(gaussian.as_handed(a, P, aug, config), frozen(diagnostics), fits, last_fit, repairs)
     return Start(gaussian.as_handed(a, P, aug, config), frozen(diagnostics), fits, last_fit)
