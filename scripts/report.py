@@ -361,7 +361,9 @@ def render(arms, data: Path, out: Path, readme: Path | None) -> None:
       "stage's answer, the NEES and NIS window statistics and the time; the per-step series only for the default on "
       "seed 1 (the figures). `python scripts/reproduce.py --check` says whether each was computed by this engine code; "
       "after a change that moves no answer, `--restamp` re-runs the first 3 trials of each stale arm and re-stamps it "
-      "when they give the stored answers (verdicts and stage steps equal, z within 1e-6, NEES within 1e-6 relative), "
+      "when they give the stored answers (verdicts and stage steps equal, z within 1e-6, NEES within 1e-6 relative; "
+      "the re-stamp is kept in `docs/data/reproduced.json`, keyed by the data file's sha256, so the data files "
+      "themselves do not change), "
       "then `--render` writes this report again; `--arms 'PRESET/ARM/sSEED' --trials N` re-runs arms.\n")
     w("| arm | trials | engine code | computed | re-stamped |")
     w("|---|---|---|---|---|")

@@ -15,7 +15,9 @@ through the library's public :func:`liaison.montecarlo.run_trials`; its data fil
 ``docs/data/{preset}__{arm}__s{seed}.nc`` is the campaign Dataset (:func:`liaison.dataset.campaign_dataset`)
 kept compact: one value per trial (answers, bounds, verdicts, each stage's answer, the NEES and
 NIS window statistics, timings), per-step series only for the default on seed 1 (the figures),
-stamped with the scenario JSON and :func:`engine_identity`.
+stamped with the scenario JSON and :func:`engine_identity`. A later engine code that re-runs an
+arm's first trials to the same answers (``--restamp``) is recorded beside the files, in
+``docs/data/reproduced.json`` (:data:`REPRODUCED`), not by rewriting them.
 """
 
 from __future__ import annotations
@@ -257,7 +259,21 @@ class DataError(Exception):
     """A data file that is missing or unreadable; names the file and the arm."""
 
 
+def _unreadable_reason(exc: Exception) -> str:
+    """Why a data file could not be read, in words about the file. xarray's own message for a
+    file that is not NetCDF suggests installing other IO backends (netcdf4, h5netcdf, ...),
+    which would not help: the files are NetCDF 3, read by scipy."""
+    text = str(exc).strip()
+    if "not a valid NetCDF 3 file" in text or "IO backends" in text:
+        return "not a NetCDF 3 file"
+    if isinstance(exc, IndexError):
+        return "a truncated NetCDF file"
+    return f"{type(exc).__name__}: {text.splitlines()[0] if text else ''}"
+
+
 def load_arm(arm: Arm, data: Path) -> xr.Dataset:
+    """The arm's campaign Dataset, with its engine stamp as :data:`REPRODUCED` records it
+    (:func:`reproduced_stamp`). Raises :class:`DataError` naming the arm and the file."""
     path = arm.path(data)
     if not path.exists():
         raise DataError(f"{arm.key}: {path} no data file")
@@ -269,8 +285,55 @@ def load_arm(arm: Arm, data: Path) -> xr.Dataset:
         json.loads(ds.attrs["scenario_json"])
         ds.attrs["engine_identity"]
     except Exception as exc:  # noqa: BLE001 - any failure to read is the file's
-        raise DataError(f"{arm.key}: {path} unreadable ({type(exc).__name__}: {exc})") from None
+        raise DataError(f"{arm.key}: {path} unreadable ({_unreadable_reason(exc)})") from None
+    stamp = reproduced_stamp(arm, data)
+    if stamp is not None:
+        ds.attrs["engine_identity"] = stamp["engine_identity"]
+        ds.attrs["restamps"] = (ds.attrs.get("restamps", "") + " " + stamp["restamps"]).strip()
     return ds
+
+
+# --- re-stamps, kept beside the data ------------------------------------------------------------
+# A re-stamp says "this engine code re-ran the arm's first trials to the stored answers". It is
+# recorded in one small JSON file beside the data, keyed by arm and by the sha256 of the data
+# file it vouches for, so that a re-stamp rewrites a few hundred bytes instead of every
+# campaign file (3.7 MB), and a re-run arm (new bytes) drops its old re-stamps by itself.
+
+REPRODUCED = "reproduced.json"  # in the data directory
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _reproduced(data: Path) -> dict:
+    path = data / REPRODUCED
+    if not path.exists():
+        return {}
+    try:
+        table = json.loads(path.read_text())
+    except ValueError as exc:
+        raise DataError(f"{path}: unreadable ({exc})") from None
+    if not isinstance(table, dict):
+        raise DataError(f"{path}: not a table of arms")
+    return table
+
+
+def reproduced_stamp(arm: Arm, data: Path) -> dict | None:
+    """The re-stamp recorded for ``arm``'s data file as it is now, or None (none, or one
+    recorded for other bytes)."""
+    stamp = _reproduced(data).get(arm.key)
+    if stamp and stamp.get("data_sha256") == _sha256(arm.path(data)):
+        return stamp
+    return None
+
+
+def _record_reproduced(arm: Arm, data: Path, engine: str, restamps: str) -> None:
+    table = _reproduced(data)
+    table[arm.key] = {"data_sha256": _sha256(arm.path(data)), "engine_identity": engine, "restamps": restamps}
+    tmp = data / (REPRODUCED + ".tmp")
+    tmp.write_text(json.dumps(dict(sorted(table.items())), indent=1) + "\n")
+    tmp.replace(data / REPRODUCED)
 
 
 def scenario_changes(a, b, path: str = "") -> list[str]:
@@ -344,12 +407,9 @@ def restamp(arms, data: Path) -> int:
             print(f"refused  {a.key}: {why}; re-run it")
             failed += 1
             continue
-        ds.attrs["restamps"] = (ds.attrs.get("restamps", "") + f" {ds.attrs['engine_identity'][:12]}->"
-                                f"{engine_identity()[:12]}({min(RESTAMP_TRIALS, ds.sizes['trial'])} trials)").strip()
-        ds.attrs["engine_identity"] = engine_identity()
-        tmp = a.path(data).with_suffix(".tmp")
-        to_netcdf(ds, tmp)
-        tmp.replace(a.path(data))
+        previous = reproduced_stamp(a, data)
+        step = f"{ds.attrs['engine_identity'][:12]}->{engine_identity()[:12]}({min(RESTAMP_TRIALS, ds.sizes['trial'])} trials)"
+        _record_reproduced(a, data, engine_identity(), ((previous["restamps"] + " ") if previous else "") + step)
         print(f"restamped {a.key}")
     return 1 if failed else 0
 

@@ -5,6 +5,7 @@ rebuilt byte for byte from the committed data in docs/data/ without running a tr
 
 from __future__ import annotations
 
+import json
 import shutil
 import sys
 import time
@@ -73,8 +74,11 @@ def test_check_restamp_and_render_name_each_arm_state(tiny, tmp_path, capsys, mo
     monkeypatch.setattr(R, "engine_identity", lambda: "0" * 64)  # the engine code changed
     code, out, _ = _main(capsys, "--check", *d)
     assert code == 1 and "stale    vesta-j2/default/s1: computed by other engine code" in out
+    before = {a.key: a.path(data).read_bytes() for a in tiny}
     code, out, _ = _main(capsys, "--restamp", *d)  # the same answers: re-stamped
     assert code == 0 and "restamped vesta-j2/default/s1" in out
+    assert {a.key: a.path(data).read_bytes() for a in tiny} == before  # beside the data, not in it
+    assert set(json.loads((data / R.REPRODUCED).read_text())) == {a.key for a in tiny}
     code, out, _ = _main(capsys, "--check", *d)
     assert code == 0 and R.load_arm(tiny[0], data).attrs["restamps"].endswith("->000000000000(2 trials)")
 
@@ -95,6 +99,7 @@ def test_check_restamp_and_render_name_each_arm_state(tiny, tmp_path, capsys, mo
     def no_trials(*a, **k):
         raise AssertionError("--render ran a trial")
     monkeypatch.setattr(R, "run_trials", no_trials)
+    good = R.arm_of("vesta-j2/paper/s1", tiny).path(data).read_bytes()
     R.arm_of("vesta-j2/paper/s1", tiny).path(data).write_bytes(b"CDF\x02 not a campaign")
     R.arm_of("vesta-j2/default/s1", tiny).path(data).unlink()
     code, out, _ = _main(capsys, "--check", *d)
@@ -103,7 +108,13 @@ def test_check_restamp_and_render_name_each_arm_state(tiny, tmp_path, capsys, mo
     code, _, err = _main(capsys, "--render", *d, "--out", str(target), "--readme", "")
     assert code == 2 and "--render needs every arm's data file" in err
     assert f"vesta-j2/default/s1: {data / 'vesta-j2__default__s1.nc'} no data file" in err
-    assert f"vesta-j2/paper/s1: {data / 'vesta-j2__paper__s1.nc'} unreadable" in err
+    assert f"vesta-j2/paper/s1: {data / 'vesta-j2__paper__s1.nc'} unreadable (ValueError: Unexpected header" in err
+    assert not target.exists()
+    for junk, why in ((b"not netcdf at all", "not a NetCDF 3 file"), (good[:100], "a truncated NetCDF file")):
+        R.arm_of("vesta-j2/paper/s1", tiny).path(data).write_bytes(junk)
+        with pytest.raises(R.DataError, match=why) as err:  # not xarray's advice to install netcdf4
+            R.load_arm(R.arm_of("vesta-j2/paper/s1", tiny), data)
+        assert "netcdf4" not in str(err.value)
     assert not target.exists()
 
 
