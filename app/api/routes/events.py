@@ -179,12 +179,18 @@ async def _stream(request: Request, feed: JobFeed, cursor: int, keepalive_s: flo
                 return
             if await request.is_disconnected():
                 return
-            try:
-                await asyncio.wait_for(changed.wait(), timeout=5 * feed.period)
-            except asyncio.TimeoutError:
-                pass
-            if time.monotonic() - last_sent >= keepalive_s:
+            if await idle_until_change(changed, feed.period, last_sent, keepalive_s):
                 yield KEEPALIVE_COMMENT
                 last_sent = time.monotonic()
     finally:
         feed.clients -= 1
+
+
+async def idle_until_change(changed: asyncio.Event, period_s: float, last_sent: float, keepalive_s: float) -> bool:
+    """Wait for the feed's next wake-up (at most 5 poll periods, ``period_s`` s each); True
+    when a keep-alive is due: ``keepalive_s`` s or more since ``last_sent`` (time.monotonic)."""
+    try:
+        await asyncio.wait_for(changed.wait(), timeout=5 * period_s)
+    except asyncio.TimeoutError:
+        pass
+    return time.monotonic() - last_sent >= keepalive_s

@@ -24,6 +24,7 @@ from sqlmodel import Session
 from app import studies
 from app.api.deps import SessionDep, SettingsDep, WriteAuth, WriteSessionDep
 from app.api.errors import located_error
+from app.api.routes.events import idle_until_change
 from app.lifecycle import FINAL, Status
 from app.study_models import Study
 from app.views import ID_MAX
@@ -270,11 +271,7 @@ async def _stream(request: Request, feed: StudyFeed, cursor: int, keepalive_s: f
                 return
             if feed.gone or (feed.ended and not feed.after(cursor)) or await request.is_disconnected():
                 return
-            try:
-                await asyncio.wait_for(changed.wait(), timeout=5 * feed.period)
-            except asyncio.TimeoutError:
-                pass
-            if time.monotonic() - last_sent >= keepalive_s:
+            if await idle_until_change(changed, feed.period, last_sent, keepalive_s):
                 yield KEEPALIVE_COMMENT
                 last_sent = time.monotonic()
     finally:
