@@ -55,6 +55,7 @@ Measured accuracy and speed are in docs/method.md, "A degree-N field".
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -155,19 +156,16 @@ def _field_arrays(C, S, max_degree: int = MAX_DEGREE) -> tuple[np.ndarray, np.nd
     N = C.shape[0] - 1
     if N > max_degree:
         raise GravityInputError("C", f"degree {N} is beyond MAX_DEGREE = {max_degree}")
-    for name, a in (("C", C), ("S", S)):
-        bad = np.argwhere(~np.isfinite(a))
-        if bad.size:
-            n, m = bad[0]
+    for name, a in (("C", C), ("S", S)):  # each check a fast whole-table test, then the first bad entry
+        if not np.isfinite(a).all():
+            n, m = np.argwhere(~np.isfinite(a))[0]
             raise GravityInputError(name, f"{name}[{n}, {m}] is {a[n, m]}; coefficients must be finite")
-        upper = np.argwhere(np.triu(a, 1) != 0.0)
-        if upper.size:
-            n, m = upper[0]
+        if np.triu(a, 1).any():
+            n, m = np.argwhere(np.triu(a, 1) != 0.0)[0]
             raise GravityInputError(name, f"{name}[{n}, {m}] = {a[n, m]} is above the diagonal (m > n); the "
                                           f"table is indexed [n, m] with m <= n (transposed?)")
-    zero_order = np.flatnonzero(S[:, 0] != 0.0)
-    if zero_order.size:
-        n = zero_order[0]
+    if S[:, 0].any():
+        n = np.flatnonzero(S[:, 0] != 0.0)[0]
         raise GravityInputError("S", f"S[{n}, 0] = {S[n, 0]}; order 0 has no sine term, it must be 0")
     return C, S
 
@@ -191,11 +189,11 @@ def _positions(r, radius: float, inside: str) -> np.ndarray:
     if r.ndim == 0 or r.shape[-1] != 3:
         raise GravityInputError("r", f"shape {r.shape} is not (..., 3)")
     flat = r.reshape(-1, 3)
-    bad = np.flatnonzero(~np.all(np.isfinite(flat), axis=1))
-    if bad.size:
+    if not np.isfinite(flat).all():
+        bad = np.flatnonzero(~np.all(np.isfinite(flat), axis=1))
         raise GravityInputError("r", f"point {bad[0]} is {flat[bad[0]].tolist()}; positions must be finite")
     rn = np.sqrt(np.einsum("pi,pi->p", flat, flat))
-    if np.any(rn == 0.0):
+    if not rn.all():
         raise GravityInputError("r", f"point {np.flatnonzero(rn == 0.0)[0]} is at the origin")
     if inside == "refuse" and np.any(rn < radius):
         p = int(np.argmin(rn))
@@ -246,7 +244,26 @@ def derivative_fields(A, B) -> np.ndarray:
 GRADIENT_PAIRS = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))  # the six components of the symmetric tensor
 
 
+TABLE_CACHE_SIZE = 16  # fields whose tables are kept (a map or a truth field calls with one field many times)
+_TABLE_CACHE: dict = {}
+
+
 def _tables(C, S, kind: str) -> np.ndarray:
+    """:func:`_form_tables`, kept for the last :data:`TABLE_CACHE_SIZE` fields (keyed by the
+    tables' bytes and ``kind``): forming them is Python loops, 0.1 ms at degree 4 and 0.3 s
+    at 200, against a few microseconds of the recursion per point. Returns a fresh copy."""
+    C, S = np.ascontiguousarray(C, dtype=float), np.ascontiguousarray(S, dtype=float)
+    key = (kind, C.shape, C.tobytes(), S.tobytes())
+    T = _TABLE_CACHE.get(key)
+    if T is None:
+        T = _form_tables(C, S, kind)
+        if len(_TABLE_CACHE) >= TABLE_CACHE_SIZE:
+            _TABLE_CACHE.pop(next(iter(_TABLE_CACHE)))  # the oldest
+        _TABLE_CACHE[key] = T
+    return T.copy()
+
+
+def _form_tables(C, S, kind: str) -> np.ndarray:
     """The field-sum tables of ``kind`` as one (2K, M, M) array, [2k] cosine and [2k+1] sine
     coefficients of output k, each indexed [m, n] (contiguous down a column, as the recursion
     runs). potential: K = 1, degree N; acceleration: K = 3, N + 1; gradient: K = 6, N + 2."""
@@ -268,7 +285,17 @@ _SCALE = {"potential": (-1.0, 1), "acceleration": (1.0, 2), "gradient": (1.0, 3)
 # --- the recursion: NumPy reference ---------------------------------------------------------
 
 def _column_factors(M: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """f (M,): the sectorial factors; a, b (M, M) indexed [m, n]: the column recursion's."""
+    """f (M,): the sectorial factors; a, b (M, M) indexed [m, n]: the column recursion's.
+    Formed once per M (:func:`_form_column_factors`); each call returns fresh copies."""
+    return tuple(t.copy() for t in _cached_column_factors(int(M)))
+
+
+@functools.lru_cache(maxsize=8)
+def _cached_column_factors(M: int):
+    return _form_column_factors(M)
+
+
+def _form_column_factors(M: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     f = np.zeros(M)
     a = np.zeros((M, M))
     b = np.zeros((M, M))
@@ -369,7 +396,10 @@ def _block_acceleration(x, y, z, npts, radius, T, f, a, b, ax, ay, az, xr, yr, z
     """:func:`_block_sums` for the three acceleration tables (the hot loop of :func:`_rkn8_sh`),
     the sums fused into the recursion's pass: one pass over the block per (n, m) instead of
     four (measured 30 -> 24 ns per point and stage at degree 4; two degrees per pass gained
-    nothing more, and a separate setup loop cost 1.5 ns). The same terms, summed in the same order."""
+    nothing more, and a separate setup loop cost 1.5 ns). The same terms, summed in the same order;
+    a pair whose six coefficients are all 0 (the tables' degree 0, and degree 2 when the field
+    has no degree 1: 4 of the 21 pairs at degree 4) runs the recursion without the sums, which
+    changes no bit (adding 0 * V is exact for finite V)."""
     M = T.shape[1]
     for p in range(npts):  # _block_start's loop, fused with the central term's
         r2 = x[p] * x[p] + y[p] * y[p] + z[p] * z[p]
@@ -388,6 +418,12 @@ def _block_acceleration(x, y, z, npts, radius, T, f, a, b, ax, ay, az, xr, yr, z
     for n in range(1, M):  # the zonal column: no sine terms
         an, bn = a[0, n], b[0, n]
         cx, cy, cz = T[0, 0, n], T[2, 0, n], T[4, 0, n]
+        if cx == 0.0 and cy == 0.0 and cz == 0.0:  # a row of zeros (degree 2 without degree 1): recursion only
+            for p in range(npts):
+                vn = an * zr[p] * v1[p] - bn * q2[p] * v2[p]
+                v2[p] = v1[p]
+                v1[p] = vn
+            continue
         for p in range(npts):
             vn = an * zr[p] * v1[p] - bn * q2[p] * v2[p]
             v2[p] = v1[p]
@@ -400,6 +436,7 @@ def _block_acceleration(x, y, z, npts, radius, T, f, a, b, ax, ay, az, xr, yr, z
         for n in range(m, M):
             an, bn = a[m, n], b[m, n]
             cx, sx, cy, sy, cz, sz = T[0, m, n], T[1, m, n], T[2, m, n], T[3, m, n], T[4, m, n], T[5, m, n]
+            zero = cx == 0.0 and sx == 0.0 and cy == 0.0 and sy == 0.0 and cz == 0.0 and sz == 0.0
             if n == m:
                 for p in range(npts):
                     vn = fm * (xr[p] * vmm[p] - yr[p] * wmm[p])
@@ -410,9 +447,18 @@ def _block_acceleration(x, y, z, npts, radius, T, f, a, b, ax, ay, az, xr, yr, z
                     w1[p] = wn
                     v2[p] = 0.0
                     w2[p] = 0.0
-                    ax[p] += cx * vn + sx * wn
-                    ay[p] += cy * vn + sy * wn
-                    az[p] += cz * vn + sz * wn
+                    if not zero:  # a per-pair constant: LLVM hoists it and keeps two loops
+                        ax[p] += cx * vn + sx * wn
+                        ay[p] += cy * vn + sy * wn
+                        az[p] += cz * vn + sz * wn
+            elif zero:  # the pair's sums are all 0 (an all-zero row of the tables): the recursion only
+                for p in range(npts):
+                    vn = an * zr[p] * v1[p] - bn * q2[p] * v2[p]
+                    wn = an * zr[p] * w1[p] - bn * q2[p] * w2[p]
+                    v2[p] = v1[p]
+                    v1[p] = vn
+                    w2[p] = w1[p]
+                    w1[p] = wn
             else:
                 for p in range(npts):
                     vn = an * zr[p] * v1[p] - bn * q2[p] * v2[p]

@@ -371,3 +371,39 @@ def test_shapes_follow_the_leading_axes():
     assert potential_sh(r, MU, RB, C, S).shape == (2, 3)
     assert gravity_gradient_sh(r, MU, RB, C, S).shape == (2, 3, 3, 3)
     assert acceleration_sh(r[0, 0], MU, RB, C, S).shape == (3,)
+
+
+def test_cached_tables_are_the_formed_ones_and_fresh_copies():
+    """The table and factor caches return what forming them returns, bit for bit, and a copy
+    a caller may write to without changing the next call's."""
+    C, S = _random_field(6, 11)
+    T = gravity._tables(C, S, "acceleration")
+    np.testing.assert_array_equal(T, gravity._form_tables(C, S, "acceleration"))
+    T[:] = 0.0
+    np.testing.assert_array_equal(gravity._tables(C, S, "acceleration"), gravity._form_tables(C, S, "acceleration"))
+    C2 = C.copy()
+    C2[3, 1] += 1e-9  # a different field is a different key
+    assert not np.array_equal(gravity._tables(C2, S, "acceleration"), gravity._form_tables(C, S, "acceleration"))
+    f, a, b = gravity._column_factors(9)
+    a[:] = 0.0
+    for got, want in zip(gravity._column_factors(9), gravity._form_column_factors(9)):
+        np.testing.assert_array_equal(got, want)
+    for k in range(gravity.TABLE_CACHE_SIZE + 3):  # the cache stays bounded
+        gravity._tables(*_random_field(3, 100 + k), "potential")
+    assert len(gravity._TABLE_CACHE) <= gravity.TABLE_CACHE_SIZE
+
+
+def test_zero_pairs_skipped_without_changing_a_bit():
+    """The kernel skips the sums of a pair whose six coefficients are 0 (the tables' degree 0,
+    and degree 2 without degree 1): those rows are zero, and the compiled sums equal the NumPy
+    reference's (which skips nothing) to 1e-13 with degree 1 zero (skipped) and not."""
+    rng = np.random.default_rng(5)
+    r = _points(rng, 300)
+    C, S = _random_field(4, 12)
+    T = gravity._tables(C, S, "acceleration")
+    assert np.all(T[:, :, 0] == 0.0) and np.all(T[:, :3, 2] == 0.0)  # degree 0 and degree 2 of the tables
+    for C1 in (0.0, 1e-4):
+        Cx = C.copy()
+        Cx[1, 1] = C1
+        a, ref = acceleration_sh(r, MU, RB, Cx, S), acceleration_sh_numpy(r, MU, RB, Cx, S)
+        assert np.max(np.abs(a - ref)) <= 1e-13 * np.max(np.abs(ref))
