@@ -329,19 +329,56 @@ def run_bench(preset: str = "vesta-j2", trials: int = 2, reference: bool = False
     return out
 
 
-def bench_gravity_sh(scenario: Scenario, degrees=(2, 4, 8, 12, 20, 50), points: int = 1024, steps: int = 3,
-                     repeats: int = 5, seed: int = 0) -> dict:
-    """Cost of the degree-N field (:mod:`liaison.gravity`) in the compiled RKN8 propagator, in ns
-    per point and acceleration evaluation (one RKN8 stage of one point), by degree, against the
-    project's degree-3 kernels measured in the same run.
+GRAVITY_DEGREES = (2, 3, 4, 8, 12, 20, 50, 100, 200)
 
-    ``points`` positions about spacecraft 1's initial orbit, propagated over ``steps`` filter
-    steps (the scenario's dt and substeps) by :func:`liaison.gravity.rkn8_sh` with a full
-    degree-N table (no zero coefficients), by the rotating degree-3 kernel
-    (``_kernels.rkn8_rotating``, J2, J3, C22, S22) and by the zonal one (``_kernels.rkn8``).
-    Each degree is interleaved with the rotating kernel (:func:`_interleaved_medians`,
-    ``repeats`` passes after a compiling warm-up, medians), and the zonal kernel with the
-    rotating one, so the ratios are of times taken side by side.
+
+def _interleaved_samples(runs: dict, repeats: int, sample_s: float = 0.05) -> dict:
+    """Seconds per step of each ``runs[name](steps)``: after two warm-up steps each (compiling,
+    warming caches) each run gets the number of steps that takes about ``sample_s``, and the
+    runs are alternated ``repeats`` times. Returns name -> (repeats,) array, round by round (so
+    a ratio can be taken within each round, of samples taken side by side)."""
+    steps = {}
+    for name, run in runs.items():
+        run(1)
+        steps[name] = max(1, int(round(sample_s / max(run(1), 1e-9))))
+    out = {name: [] for name in runs}
+    for _ in range(repeats):
+        for name, run in runs.items():
+            out[name].append(run(steps[name]) / steps[name])
+    return {name: np.asarray(t) for name, t in out.items()}
+
+
+def _paired_ratio(a: np.ndarray, b: np.ndarray) -> dict:
+    """median and quartiles of the round-by-round ratio a / b (:func:`_interleaved_samples`)."""
+    q25, q50, q75 = np.percentile(a / b, [25, 50, 75])
+    return {"median": float(q50), "q25": float(q25), "q75": float(q75)}
+
+
+def _spread(t: np.ndarray, scale: float) -> dict:
+    """median, 25th and 75th percentiles and min of ``t * scale``."""
+    q25, q50, q75 = np.percentile(t * scale, [25, 50, 75])
+    return {"median": float(q50), "q25": float(q25), "q75": float(q75), "min": float(np.min(t * scale))}
+
+
+def bench_gravity_sh(scenario: Scenario, degrees=GRAVITY_DEGREES, points: int = 1024, repeats: int = 9,
+                     seed: int = 0, call_points: int = 4096) -> dict:
+    """Cost of the degree-N field (:mod:`liaison.gravity`), in ns per point and acceleration
+    evaluation, by degree, against **the degree-3 kernel: the same compiled field kernel with a
+    full degree-3 table** (:func:`liaison.gravity.rkn8_sh`), and for context against the
+    project's closed-form degree-3 kernels, all measured in the same run.
+
+    In the propagator: ``points`` positions about spacecraft 1's initial orbit, propagated over
+    filter steps (the scenario's dt and substeps; as many as take about 50 ms a sample) by
+    :func:`liaison.gravity.rkn8_sh` with a full degree-N table (no zero coefficients above
+    degree 1), by the same at degree 3, by the rotating closed-form kernel
+    (``_kernels.rkn8_rotating``, J2, J3, C22, S22) and by the zonal one (``_kernels.rkn8``,
+    J2, J3). Each degree is interleaved with the degree-3 field and the rotating kernel
+    (:func:`_interleaved_samples`, ``repeats`` rounds after a compiling warm-up); each ratio is
+    the median of the round-by-round ratios (:func:`_paired_ratio`), with its quartiles. ns per (point, RKN8 stage): the stage bookkeeping (about 11 ns) included.
+
+    The public function: :func:`liaison.gravity.acceleration_sh` on ``call_points`` positions
+    per call (its checks, cached tables and dispatch included), interleaved with the same at
+    degree 3, ns per point.
     """
     from liaison import _kernels, gravity
     from liaison.dynamics import RKN_A, RKN_B, RKN_BBAR, RKN_C
@@ -356,7 +393,7 @@ def bench_gravity_sh(scenario: Scenario, degrees=(2, 4, 8, 12, 20, 50), points: 
     J2, J3, C22, S22 = b.J2, b.J3 or 0.0, ILLUSTRATIVE_VESTA_C22, ILLUSTRATIVE_VESTA_S22
     omega = b.omega or get_preset("vesta-mismatch").body.omega
     col = [np.full(points, c) for c in (J2, J3, C22, S22)]
-    per_eval = 1e9 / (steps * points * len(RKN_C) * sub)  # s per pass -> ns per point and stage
+    per_eval = 1e9 / (points * len(RKN_C) * sub)  # s per step -> ns per point and stage
 
     def rotating(n):
         t0 = time.perf_counter()
@@ -371,16 +408,16 @@ def bench_gravity_sh(scenario: Scenario, degrees=(2, 4, 8, 12, 20, 50), points: 
             _kernels.rkn8(r0, v0, dt, b.mu, b.radius, col[0], col[1], sub, RKN_A, RKN_C, RKN_B, RKN_BBAR)
         return time.perf_counter() - t0
 
-    def field(N):  # a full table: the kernel skips no zero, so the values do not matter
+    def field(N):  # a full table: the kernel skips no pair above degree 1, so the values do not matter
         C, S = np.zeros((N + 1, N + 1)), np.zeros((N + 1, N + 1))
         C[0, 0] = 1.0
         for n in range(2, N + 1):
             C[n, : n + 1], S[n, 1 : n + 1] = 1e-3 / n**2, 1e-3 / n**2
-        T = gravity._tables(C, S, "acceleration")
-        return (T, *gravity._column_factors(T.shape[1]))
+        return C, S
 
     def sh(N):
-        T, f, a, bb = field(N)
+        T = gravity._tables(*field(N), "acceleration")
+        f, a, bb = gravity._column_factors(T.shape[1])
 
         def run(n):
             t0 = time.perf_counter()
@@ -390,12 +427,43 @@ def bench_gravity_sh(scenario: Scenario, degrees=(2, 4, 8, 12, 20, 50), points: 
             return time.perf_counter() - t0
         return run
 
-    by_degree, ratio = {}, {}
+    u = rng.normal(size=(call_points, 3))
+    rc = u / np.linalg.norm(u, axis=1, keepdims=True) * rng.uniform(1.05, 3.0, (call_points, 1)) * b.radius
+
+    def call(N):
+        C, S = field(N)
+
+        def run(n):
+            t0 = time.perf_counter()
+            for _ in range(n):
+                gravity.acceleration_sh(rc, b.mu, b.radius, C, S)
+            return time.perf_counter() - t0
+        return run
+
+    by_degree, over3, over_rot, calls, call_over3 = {}, {}, {}, {}, {}
+    ref3, rot_all = [], []
     for N in degrees:
-        t_sh, t_rot = _interleaved_medians(sh(N), rotating, steps, repeats)
-        by_degree[str(N)] = per_eval * t_sh
-        ratio[str(N)] = t_sh / t_rot
-    t_zon, t_rot = _interleaved_medians(zonal, rotating, steps, repeats)
-    return {"ns_per_point_by_degree": by_degree, "over_degree3_rotating_by_degree": ratio,
-            "degree3_rotating_ns_per_point": per_eval * t_rot, "degree3_zonal_ns_per_point": per_eval * t_zon,
-            "degree3_rotating_over_zonal": t_rot / t_zon, "points": points}
+        t = _interleaved_samples({"N": sh(N), "3": sh(3), "rot": rotating}, repeats)
+        by_degree[str(N)] = _spread(t["N"], per_eval)
+        over3[str(N)] = _paired_ratio(t["N"], t["3"])
+        over_rot[str(N)] = _paired_ratio(t["N"], t["rot"])
+        ref3.append(t["3"])
+        rot_all.append(t["rot"])
+        c = _interleaved_samples({"N": call(N), "3": call(3)}, repeats)
+        calls[str(N)] = _spread(c["N"], 1e9 / call_points)
+        call_over3[str(N)] = _paired_ratio(c["N"], c["3"])
+    t = _interleaved_samples({"zonal": zonal, "rot": rotating}, repeats)
+    return {"definition": "ns per point and acceleration evaluation (one RKN8 stage of one point, stage "
+                          "bookkeeping included); 'degree-3 kernel': gravity.rkn8_sh with a full degree-3 table, "
+                          "interleaved with each degree; ratios are medians of round-by-round ratios",
+            "ns_per_point_by_degree": {k: v["median"] for k, v in by_degree.items()},
+            "spread_ns_per_point_by_degree": by_degree,
+            "over_degree3_sh_by_degree": over3,
+            "over_degree3_rotating_by_degree": over_rot,
+            "degree3_sh_ns_per_point": _spread(np.concatenate(ref3), per_eval),
+            "degree3_rotating_ns_per_point": _spread(np.concatenate(rot_all), per_eval),
+            "degree3_zonal_ns_per_point": _spread(t["zonal"], per_eval),
+            "degree3_rotating_over_zonal": _paired_ratio(t["rot"], t["zonal"]),
+            "acceleration_sh_ns_per_point_by_degree": calls,
+            "acceleration_sh_over_degree3_by_degree": call_over3,
+            "points": points, "call_points": call_points, "repeats": repeats}

@@ -19,6 +19,11 @@ At W = 0 (the default) the two frames coincide and the maps are the body-fixed o
 zonal field is symmetric about z, so with C22 = S22 = 0 the angle changes nothing and
 is not applied (the output is exactly the zonal one).
 
+A degree-N field (issue 29, :func:`field_maps_sh`): the same maps for 4-pi normalised
+tables (:mod:`liaison.gravity`), by :func:`liaison.gravity.acceleration_sh`, the terms of
+alpha being the central one and each degree (the first few on their own, the rest
+together), with the field's degree-variance spectrum (:func:`degree_spectrum`).
+
 Grid layout: ``axis1`` and ``axis2`` are the two in-plane coordinates (``"xz"``: x and
 z, ``"xy"``: x and y, ``"yz"``: y and z; the third coordinate is 0). Every map is a
 list of ``n`` rows, row ``j`` at ``axis2[j]`` and column ``i`` at ``axis1[i]`` (the
@@ -194,3 +199,172 @@ def field_maps(mu, radius, J2, J3, plane: str = "xz", extent_radii: float = 3.0,
     if tesseral:
         out.update(angle_deg=angle_deg, g_22=_masked(g_22, inside), alpha_22=_masked(g_22 / total, inside))
     return out
+
+
+# --- a degree-N field (issue 29) -------------------------------------------------------------
+# The same maps for a field given as 4-pi normalised tables (liaison.gravity): the terms are
+# the central one (two-body), each degree n = 1 .. split_degree on its own, and the degrees
+# above split_degree together ("the rest"); alpha_j = |a_j| / sum_i |a_i| over those terms.
+
+SPLIT_MAX = 12  # at most this many single-degree alpha maps
+MAP_BUDGET = 101 * 101 * 202 * 202  # grid points x (degree + 2)^2: a 101 x 101 grid at degree 200, about 1 s
+
+
+def kaula_field(K: float, degree: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """A Kaula-rule draw: normalised (C, S), each (N+1, N+1), C[0, 0] = 1 and, for n = 2..N,
+    every Cbar_nm and Sbar_nm (m >= 1) = K / n^2 times a standard normal from
+    ``numpy.random.default_rng(seed)``, drawn in the order n, then m, then C before S (the
+    order of ``truth.field.power_law``). Degree 1 is 0 (a centre-of-mass frame).
+
+    K : >= 0, finite;  degree : 2..gravity.MAX_DEGREE;  seed : integer >= 0.
+    """
+    from liaison.gravity import MAX_DEGREE
+
+    K = _check_number("K", K, nonnegative=True)
+    if isinstance(degree, bool) or not isinstance(degree, Integral) or not 2 <= degree <= MAX_DEGREE:
+        raise ValueError(f"degree must be an integer between 2 and {MAX_DEGREE}, got {degree!r}")
+    if isinstance(seed, bool) or not isinstance(seed, Integral) or seed < 0:
+        raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
+    rng = np.random.default_rng(int(seed))
+    N = int(degree)
+    C, S = np.zeros((N + 1, N + 1)), np.zeros((N + 1, N + 1))
+    C[0, 0] = 1.0
+    for n in range(2, N + 1):
+        for m in range(n + 1):
+            C[n, m] = K / n**2 * rng.standard_normal()
+            if m:
+                S[n, m] = K / n**2 * rng.standard_normal()
+    return C, S
+
+
+def degree_spectrum(C, S) -> dict:
+    """The degree-variance (power) spectrum of normalised (C, S), each (N+1, N+1).
+
+    Returns ``degrees`` [1..N], ``power`` sigma_n^2 = sum_m (Cbar_nm^2 + Sbar_nm^2) and ``rms``
+    sqrt(sigma_n^2 / (2n + 1)), the RMS coefficient of degree n (a Kaula rule K / n^2 is a
+    straight line of slope -2 in log-log). Dimensionless lists of N entries.
+    """
+    C, S = np.asarray(C, float), np.asarray(S, float)
+    n = np.arange(1, C.shape[0])
+    power = np.sum(C[1:] ** 2 + S[1:] ** 2, axis=1)
+    return {"degrees": n.tolist(), "power": power.tolist(), "rms": np.sqrt(power / (2 * n + 1)).tolist()}
+
+
+def degree_terms(C, S, split_degree: int) -> list[tuple[str, int, int]]:
+    """The terms of the maps other than the central one, as (key, lowest, highest degree):
+    each degree 1..min(N, split_degree) with a non-zero coefficient on its own (key ``"n"``),
+    then degrees split_degree + 1..N together (key ``"rest"``) when any is non-zero."""
+    C, S = np.asarray(C, float), np.asarray(S, float)
+    N = C.shape[0] - 1
+    live = [bool(np.any(C[n] != 0.0) or np.any(S[n] != 0.0)) for n in range(N + 1)]
+    terms = [(str(n), n, n) for n in range(1, min(N, split_degree) + 1) if live[n]]
+    if N > split_degree and any(live[split_degree + 1:]):
+        terms.append(("rest", split_degree + 1, N))
+    return terms
+
+
+def _degrees_only(C, S, lo: int, hi: int) -> tuple[np.ndarray, np.ndarray]:
+    """(C, S) with every degree outside lo..hi set to 0, truncated to degree hi."""
+    Cd, Sd = np.zeros((hi + 1, hi + 1)), np.zeros((hi + 1, hi + 1))
+    Cd[lo:hi + 1], Sd[lo:hi + 1] = np.asarray(C, float)[lo:hi + 1, :hi + 1], np.asarray(S, float)[lo:hi + 1, :hi + 1]
+    return Cd, Sd
+
+
+def degree_accelerations(r, mu, radius, C, S, split_degree: int = 8):
+    """The accelerations of a degree-N field split by degree, by :func:`liaison.gravity.acceleration_sh`.
+
+    r : (P, 3) km, body-fixed, outside ``radius``;  mu km^3/s^2;  radius km (the tables');
+    C, S : (N+1, N+1) normalised, C[0, 0] the central term. Returns ``a_central`` (P, 3) (the
+    C[0, 0] term), ``a_noncentral`` (P, 3) (every other term, one sum) and ``terms``: a list of
+    (key, lo, hi, a (P, 3)) per :func:`degree_terms`; the terms sum to ``a_noncentral`` to
+    rounding. km/s^2.
+    """
+    from liaison.gravity import acceleration_sh
+
+    C, S = np.asarray(C, float), np.asarray(S, float)
+    central = np.zeros((1, 1))
+    central[0, 0] = C[0, 0]
+    a_c = acceleration_sh(r, mu, radius, central, np.zeros((1, 1)))
+    Cn = C.copy()
+    Cn[0, 0] = 0.0
+    a_nc = acceleration_sh(r, mu, radius, Cn, S)
+    terms = [(key, lo, hi, acceleration_sh(r, mu, radius, *_degrees_only(C, S, lo, hi)))
+             for key, lo, hi in degree_terms(C, S, split_degree)]
+    return a_c, a_nc, terms
+
+
+def field_maps_sh(mu, radius, C, S, plane: str = "xz", extent_radii: float = 3.0, n: int = 101,
+                  exaggeration: float = 1.0, angle_deg: float = 0.0, split_degree: int = 8) -> dict:
+    """Figures 1 and 2 of the paper for a degree-N field: magnitude and alpha maps by degree.
+
+    Parameters
+    ----------
+    mu : km^3/s^2 (> 0);  radius : km (> 0), the tables' reference radius and the mask radius
+    C, S : (N+1, N+1) 4-pi normalised Cbar, Sbar (:mod:`liaison.gravity`; C[0, 0] the central
+        term, 1 for the whole field), N <= gravity.MAX_DEGREE
+    plane, extent_radii, n : the grid, as :func:`field_maps`;  n^2 (N + 2)^2 <= MAP_BUDGET
+    exaggeration : factor on the non-central part in ``g_total`` only (>= 0)
+    angle_deg : W, degrees: the body turned by W about z, the grid inertial (module docstring);
+        applied to every field (a degree-N field is not symmetric about z)
+    split_degree : 1..SPLIT_MAX: degrees up to it get their own alpha map, those above one
+        map together ("rest")
+
+    Returns
+    -------
+    JSON-ready dict: ``plane``, ``axis1``, ``axis2`` (km), ``radius``, ``exaggeration``,
+    ``angle_deg``, ``degree`` N, ``split_degree``; ``g_total`` |a_central + exaggeration
+    a_noncentral|, ``g_central``, ``g_noncentral`` |a_noncentral| (km/s^2);
+    ``alpha_two_body`` and ``alpha`` {key: map} per term of ``terms`` ([{key, lo, hi,
+    label}]), alpha_j = |a_j| / (|a_central| + sum over terms |a_term|), summing to 1;
+    ``g_terms`` {key: |a_term| map}; ``spectrum`` (:func:`degree_spectrum`); ``max`` {
+    "g_noncentral_over_central": the largest |a_noncentral| / |a_central| on the grid}.
+    Maps n x n, row = axis2, ``None`` inside the body.
+
+    Raises
+    ------
+    ValueError naming the argument (``C``, ``S`` as :class:`liaison.gravity.GravityInputError`).
+    """
+    from liaison.gravity import _field_arrays
+
+    if plane not in PLANES:
+        raise ValueError(f"plane must be one of {sorted(PLANES)}, got {plane!r}")
+    if isinstance(n, bool) or not isinstance(n, Integral) or not N_MIN <= n <= N_MAX:
+        raise ValueError(f"n must be an integer between {N_MIN} and {N_MAX}, got {n!r}")
+    if isinstance(split_degree, bool) or not isinstance(split_degree, Integral) or not 1 <= split_degree <= SPLIT_MAX:
+        raise ValueError(f"split_degree must be an integer between 1 and {SPLIT_MAX}, got {split_degree!r}")
+    mu, radius = _check_number("mu", mu, positive=True), _check_number("radius", radius, positive=True)
+    extent_radii = _check_number("extent_radii", extent_radii, above=1.0)
+    exaggeration = _check_number("exaggeration", exaggeration, nonnegative=True)
+    angle_deg = _check_number("angle_deg", angle_deg)
+    C, S = _field_arrays(C, S)
+    N = C.shape[0] - 1
+    if n * n * (N + 2) ** 2 > MAP_BUDGET:
+        raise ValueError(f"n must be at most {int(math.sqrt(MAP_BUDGET) / (N + 2))} at degree {N} (the grid's "
+                         f"points x (degree + 2)^2 are capped at {MAP_BUDGET:.3g}), got {n}")
+    axis, r = grid_points(plane, extent_radii * radius, n)
+    inside = np.linalg.norm(r, axis=-1) < radius
+    outside = to_body_frame(r[~inside], angle_deg)  # (P, 3) body-fixed; magnitudes are frame-free
+    a_c, a_nc, terms = degree_accelerations(outside, mu, radius, C, S, int(split_degree))
+
+    def grid(values: np.ndarray) -> list:
+        full = np.zeros((n, n))
+        full[~inside] = values
+        return _masked(full, inside)
+
+    g_c, g_nc = np.linalg.norm(a_c, axis=-1), np.linalg.norm(a_nc, axis=-1)
+    g_terms = {key: np.linalg.norm(a, axis=-1) for key, _, _, a in terms}
+    total = g_c + sum(g_terms.values())
+    labels = [{"key": key, "lo": lo, "hi": hi, "label": f"degree {lo}" if lo == hi else f"degrees {lo}-{hi}"}
+              for key, lo, hi, _ in terms]
+    return {
+        "plane": plane, "axis1": axis.tolist(), "axis2": axis.tolist(), "radius": radius,
+        "exaggeration": exaggeration, "angle_deg": angle_deg, "degree": N, "split_degree": int(split_degree),
+        "g_total": grid(np.linalg.norm(a_c + exaggeration * a_nc, axis=-1)),
+        "g_central": grid(g_c), "g_noncentral": grid(g_nc),
+        "alpha_two_body": grid(g_c / total),
+        "alpha": {key: grid(g / total) for key, g in g_terms.items()},
+        "g_terms": {key: grid(g) for key, g in g_terms.items()},
+        "terms": labels,
+        "spectrum": degree_spectrum(C, S),
+        "max": {"g_noncentral_over_central": float(np.max(g_nc / g_c)) if g_c.size else None},
+    }
