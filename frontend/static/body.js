@@ -1,7 +1,7 @@
 // Body page: the paper's Figures 1 and 2 (gravity field with exaggerated non-central terms
 // and the maps of alpha), computed by the engine for any body and grid; a rotating, triaxial
 // body adds the degree-2 tesseral term (C22, S22), drawn at the body's rotation angle W.
-import { $, el, api, fmt, showError, figure, baseLayout, axis, plainMessage } from "/static/common.js";
+import { $, el, api, fmt, showError, figure, baseLayout, axis, logAxis, plainMessage, COLORS } from "/static/common.js";
 
 const main = document.getElementById("main");
 document.querySelector('[data-nav="body"]').classList.add("active");
@@ -165,3 +165,171 @@ async function compute(ev) {
 
 form.addEventListener("submit", compute);
 loadBodies().then(() => compute());
+
+// --- a degree-N field (issue 29): VESTA20H, an inline table or a Kaula draw -------------------
+// POST /api/bodies/field-sh returns |g| of the whole field (its non-central part exaggerated),
+// |a| of the non-central part, alpha and |a| per degree (the first few on their own, the rest
+// together) and the field's degree-variance spectrum; each 422 names its input (`field`).
+const SH_GRID = [
+  ["extent_radii", "Half-width (reference radii)", "3"],
+  ["n", "Grid points per axis", "61"],
+  ["exaggeration", "Exaggeration of the non-central part in Figure 1", "20"],
+  ["split_degree", "Own α map up to degree", "4"],
+];
+const SH_KIND = { VESTA20H: "VESTA20H (Konopliv et al. 2014), to degree ≤ 8", kaula: "Kaula draw (σₙ = K / n²)", table: "Inline table (normalised C̄, S̄)" };
+const shInput = (k, label, v, attrs = {}) => el("div", { class: "field", "data-kind": attrs.kind },
+  el("label", { for: `sh-${k}`, text: label }),
+  attrs.area ? el("textarea", { id: `sh-${k}`, rows: "5", spellcheck: "false", text: v })
+    : el("input", { id: `sh-${k}`, type: "text", inputmode: "decimal", value: v }),
+  el("div", { class: "err", id: `err-sh-${k}` }));
+const shForm = el("form", { id: "sh-form", class: "job-form", novalidate: true },
+  el("fieldset", {},
+    el("legend", { text: "A degree-N field" }),
+    el("div", { class: "fields" },
+      el("div", { class: "field" }, el("label", { for: "sh-kind", text: "Field" }),
+        el("select", { id: "sh-kind" }, ...Object.entries(SH_KIND).map(([v, t]) => el("option", { value: v, text: t }))),
+        el("div", { class: "err", id: "err-sh-kind" })),
+      shInput("degree", "Degree N", "8"),
+      shInput("K", "K", "0.01", { kind: "kaula" }),
+      shInput("seed", "Seed", "0", { kind: "kaula" }),
+      shInput("mu", "μ (km³/s²; empty: the table's or Vesta's)", ""),
+      shInput("radius", "Reference radius (km; empty: the table's or Vesta's)", ""),
+      shInput("table", "Table {\"C\": [[…]], \"S\": [[…]], \"radius\": km}", '{"C": [[1], [0, 0], [-0.0318, 0, 0.0042]], "S": [[0], [0, 0], [0, 0, 0.0011]]}', { kind: "table", area: true }),
+      ...SH_GRID.map(([k, label, v]) => shInput(k, label, v)),
+      el("div", { class: "field" }, el("label", { for: "sh-plane", text: "Plane" }),
+        el("select", { id: "sh-plane" }, ...["xz", "xy", "yz"].map((p) => el("option", { value: p, text: `${p[0]}–${p[1]} plane` }))),
+        el("div", { class: "err", id: "err-sh-plane" })),
+      shInput("angle_deg", "Rotation angle W (deg)", "0")),
+    el("div", { class: "form-actions" }, el("button", { class: "primary", type: "submit", text: "Compute degree-N maps" }), el("span", { id: "sh-info", class: "muted" }))));
+
+main.append(
+  el("h2", { text: "A degree-N field" }),
+  el("p", { class: "hint", text: "A real field is more than J₂, J₃, C₂₂ and S₂₂. Choose a published table (VESTA20H, to degree 8), a table of your own (4-π normalised C̄ₙₘ, S̄ₙₘ without the Condon–Shortley phase, C̄₀₀ the central term), or a Kaula-rule draw (every C̄ₙₘ, S̄ₙₘ of degree n ≥ 2 drawn with σ = K / n², seeded). Figure 1 shows |g| with the non-central part exaggerated; the α maps give each degree's share |aₙ| / Σ|aᵢ| (the degrees above the chosen one together); the spectrum is the RMS coefficient per degree." }),
+  el("div", { id: "sh-error", class: "banner error hidden", role: "alert" }),
+  el("section", { class: "card" }, shForm),
+  el("section", { class: "card hidden", id: "sh-values" }),
+  el("div", { class: "figs", id: "sh-figs" }));
+
+// the inputs a field kind does not use are hidden (and not sent)
+function shKindChanged() {
+  const kind = $("#sh-kind").value;
+  shForm.querySelectorAll("[data-kind]").forEach((f) => f.classList.toggle("hidden", f.dataset.kind !== kind));
+  const deg = $("#sh-degree");
+  deg.closest(".field").classList.toggle("hidden", kind === "table");
+  if (kind === "VESTA20H" && Number(deg.value) > 8) deg.value = "8";
+}
+$("#sh-kind").addEventListener("change", shKindChanged);
+shKindChanged();
+
+const shFigs = {};
+function shFig(id, title, cls = "square") {
+  if (!shFigs[id]) shFigs[id] = figure($("#sh-figs"), { id, title, cls });
+  return shFigs[id];
+}
+function shDrop(keep) {                      // the per-degree maps a new field does not have
+  for (const id of Object.keys(shFigs)) {
+    if (!keep.has(id)) { Plotly.purge(shFigs[id].gd); shFigs[id].card.remove(); delete shFigs[id]; }
+  }
+}
+const num = (id) => { const v = $(`#sh-${id}`).value.trim(); return v === "" ? null : Number(v); };
+const raw = (id) => { const v = $(`#sh-${id}`).value.trim(); return v === "" ? null : (Number.isFinite(Number(v)) ? Number(v) : v); };
+
+function shRequest() {
+  const kind = $("#sh-kind").value;
+  let field;
+  if (kind === "VESTA20H") field = { kind, degree: raw("degree") };
+  else if (kind === "kaula") field = { kind, K: raw("K"), degree: raw("degree"), seed: raw("seed") };
+  else {
+    let t;
+    try { t = JSON.parse($("#sh-table").value); } catch (e) { return { error: `the table is not JSON: ${e.message}` }; }
+    field = { kind, ...t };
+  }
+  const body = { field, plane: $("#sh-plane").value };
+  for (const k of ["mu", "radius"]) if (num(k) !== null) body[k] = raw(k);
+  for (const [k] of SH_GRID) body[k] = raw(k);
+  body.angle_deg = raw("angle_deg");
+  return { body };
+}
+// a 422's `field` ("field.kaula.degree", "field.C", "n") to the input that holds it
+function shInputOf(field) {
+  const parts = String(field).split(".");
+  if (parts[0] !== "field") return parts[0];
+  const leaf = parts.find((p) => ["C", "S", "radius"].includes(p)) ? "table" : parts[parts.length > 2 ? 2 : 1];
+  return { degree: "degree", K: "K", seed: "seed", kind: "kind" }[leaf] || (leaf === "table" ? "table" : "kind");
+}
+
+async function computeSh(ev) {
+  if (ev) ev.preventDefault();
+  shForm.querySelectorAll(".err").forEach((e) => { e.textContent = ""; });
+  shForm.querySelectorAll(".invalid").forEach((e) => e.classList.remove("invalid"));
+  showError($("#sh-error"), null);
+  const { body, error } = shRequest();
+  if (error) { $("#err-sh-table").textContent = error; $("#sh-table").classList.add("invalid"); return; }
+  $("#sh-info").textContent = "computing…";
+  let d;
+  try {
+    d = await api("/api/bodies/field-sh", { method: "POST", body });
+  } catch (e) {
+    $("#sh-info").textContent = "";
+    if (e.status === 422 && Array.isArray(e.detail)) {
+      for (const item of e.detail) {
+        const id = shInputOf(item.field), box = document.getElementById(`err-sh-${id}`);
+        if (box) { box.textContent = `${item.field}: ${plainMessage(item.msg)}`; $(`#sh-${id}`).classList.add("invalid"); }
+      }
+    }
+    showError($("#sh-error"), e);
+    return;
+  }
+  drawSh(d);
+}
+
+function drawSh(d) {
+  const [a1, a2] = d.plane.split("");
+  const R = d.radius;
+  const circle = [{ type: "circle", xref: "x", yref: "y", x0: -R, x1: R, y0: -R, y1: R, fillcolor: "#cdbf9e", line: { color: "#6b5d43", width: 1 } }];
+  const lay = (title) => baseLayout(title, {
+    xaxis: axis(`${a1} (km)`, { constrain: "domain" }), yaxis: axis(`${a2} (km)`, { scaleanchor: "x", constrain: "domain" }),
+    shapes: circle, margin: { l: 70, r: 20, t: 44, b: 50 },
+  });
+  const base = { x: d.axis1, y: d.axis2, hoverongaps: false };
+  const name = d.source;
+  const atW = d.angle_deg ? `, W = ${fmt(d.angle_deg)}°` : "";
+  const keep = new Set(["sh-g", "sh-nc", "sh-spectrum"]);
+  $("#sh-info").textContent = `${d.axis1.length} × ${d.axis2.length} grid, ${d.plane} plane, degree ${d.degree}`;
+
+  shFig("sh-g", "Degree-N field").plot([
+    { ...base, type: "contour", name: "|g|", showlegend: true, z: d.g_total, colorscale: "Viridis", ncontours: 30, contours: { coloring: "heatmap" }, line: { width: 0.5 }, colorbar: { title: { text: "|g| (km/s²)", side: "right" }, exponentformat: "e" } },
+  ], lay(`Figure 1: |g|, degree ${d.degree}, non-central part ×${fmt(d.exaggeration)}${atW}`));
+  shFig("sh-nc", "Non-central part").plot([
+    { ...base, type: "heatmap", name: "|a − a₀|", showlegend: true, z: d.g_noncentral, colorscale: "Cividis", colorbar: { title: { text: "|a_non-central| (km/s²)", side: "right" }, exponentformat: "e" } },
+  ], lay(`|a| of the non-central part (degrees 1–${d.degree}), not exaggerated${atW}`));
+  for (const t of d.terms) {
+    const id = `sh-alpha-${t.key}`;
+    keep.add(id);
+    shFig(id, `alpha ${t.label}`).plot([
+      { ...base, type: "heatmap", name: `α of ${t.label}`, showlegend: true, z: d.alpha[t.key], colorscale: "Jet", colorbar: { title: { text: `α (${t.label})`, side: "right" }, exponentformat: "e" } },
+    ], lay(`Figure 2: α of ${t.label}${atW}`));
+  }
+  const n = d.spectrum.degrees, rms = d.spectrum.rms;
+  const pos = n.map((k, i) => [k, rms[i]]).filter(([, v]) => v > 0);
+  const traces = [{ type: "scatter", mode: "lines+markers", name: "RMS coefficient per degree", x: pos.map((p) => p[0]), y: pos.map((p) => p[1]), line: { color: COLORS[0] } }];
+  if (d.kaula_K) traces.push({ type: "scatter", mode: "lines", name: `Kaula rule K / n², K = ${fmt(d.kaula_K)}`, x: pos.map((p) => p[0]), y: pos.map((p) => d.kaula_K / (p[0] * p[0])), line: { color: COLORS[1], dash: "dash" } });
+  shFig("sh-spectrum", "Spectrum", "").plot(traces, baseLayout(`Spectrum: RMS coefficient √(Σₘ(C̄ₙₘ² + S̄ₙₘ²) / (2n+1)) per degree`, {
+    xaxis: logAxis("degree n"), yaxis: logAxis("RMS normalised coefficient"),
+  }));
+  shDrop(keep);
+  showShValues(d);
+}
+
+function mapMax(z) { let m = -Infinity; for (const row of z) for (const v of row) if (v !== null && v > m) m = v; return m; }
+function showShValues(d) {
+  const box = $("#sh-values");
+  const rows = [["Field", d.source], ["Degree N", String(d.degree)], ["μ (km³/s²)", fmt(d.mu, 8)], ["Reference radius (km)", fmt(d.radius, 6)],
+    ["max |a_non-central| / |a_central| on the grid", fmt(d.max.g_noncentral_over_central, 4)],
+    ...d.terms.map((t) => [`max α of ${t.label}`, fmt(mapMax(d.alpha[t.key]), 4)])];
+  box.replaceChildren(el("h3", { text: "Values" }), el("table", { id: "sh-values-table", class: "values" },
+    el("tbody", {}, ...rows.map(([k, v]) => el("tr", {}, el("th", { text: k }), el("td", { text: v }))))));
+  box.classList.remove("hidden");
+}
+
+shForm.addEventListener("submit", computeSh);
