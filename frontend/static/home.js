@@ -154,7 +154,10 @@ const GROUPS = [
     ["truth.measurement_noise.range_rate_variance", "Truth range-rate variance (km²/s²; blank = the filter's R)", "optnum"],
     ["truth.range_bias", "Range bias added to every range (km)", N],
     ["truth.gm_offset", "GM offset (relative: the truth's μ is μ(1 + offset))", N],
-  ], subgroups: ["truth.measurement_noise"] },
+    ["truth.field", "Degree-N truth field (issue 29; the filter's model is unchanged)", "truthfield"],
+    ["truth.field.degree", "Truth field degree N (VESTA20H: ≤ 8, or a Kaula K on top)", "optnum"],
+    ["truth.field.power_law.K", "Kaula K (σₙ = K / n² per normalised coefficient; blank: none)", "optnum"],
+  ], subgroups: ["truth.measurement_noise", "truth.field.coefficients", "truth.field.power_law"] },
   { path: "orbits.0", legend: "Spacecraft 1 orbit", fields: ORBIT(0) },
   { path: "orbits.1", legend: "Spacecraft 2 orbit", fields: ORBIT(1) },
   { path: "noise", legend: "Initial covariance and noise", fields: [
@@ -177,6 +180,35 @@ const GROUPS = [
 ];
 
 const TRUTH_TERMS = [["J2", "J₂"], ["J3", "J₃"], ["C22", "C₂₂"], ["S22", "S₂₂"]];  // liaison.scenario.TRUTH_COEFFICIENTS
+// truth.field (liaison.scenario.TruthFieldSpec): none, the VESTA20H table (plus a Kaula K above
+// its degree 8 when K is given), or Kaula draws alone; "preset" keeps a preset's own field as it is
+const TRUTH_FIELDS = [["none", "none (truth.coefficients only)"], ["VESTA20H", "VESTA20H table"], ["kaula", "Kaula draws (K, degree)"], ["preset", "the preset's own field"]];
+function truthFieldKind(f) {
+  if (!f) return "none";
+  if (f.coefficients === "VESTA20H") return "VESTA20H";
+  if (f.coefficients === null || f.coefficients === undefined) return f.power_law ? "kaula" : "preset";
+  return "preset";
+}
+function syncTruthField() {
+  const kind = $(`#${fieldId("truth.field")}`).value;
+  for (const path of ["truth.field.degree", "truth.field.power_law.K"]) {
+    const inp = $(`#${fieldId(path)}`);
+    const on = kind === "VESTA20H" || kind === "kaula";
+    inp.disabled = !on;
+    inp.closest(".field").style.opacity = on ? "1" : "0.45";
+  }
+}
+// the truth.field object the form's three inputs say (undefined: keep the preset's)
+function readTruthField() {
+  const kind = $(`#${fieldId("truth.field")}`).value;
+  if (kind === "preset") return undefined;
+  if (kind === "none") return null;
+  const degree = readValue($(`#${fieldId("truth.field.degree")}`));
+  const K = readValue($(`#${fieldId("truth.field.power_law.K")}`));
+  const field = { degree: degree === null ? (kind === "VESTA20H" ? 8 : "") : degree, coefficients: kind === "VESTA20H" ? "VESTA20H" : null };
+  field.power_law = K === null ? (kind === "kaula" ? { K: "" } : null) : { K };   // Kaula without K: the API names it
+  return field;
+}
 const fieldId = (path) => "f-" + path.replace(/\./g, "-");
 const errId = (path) => "err-" + (path || "form").replace(/\./g, "-");
 const form = $("#job-form");
@@ -197,7 +229,9 @@ function buildForm() {
       if (type === "preset") input = el("select", { id, name: path });
       else if (Array.isArray(type)) input = el("select", { id, name: path }, ...type.map((o) => el("option", { value: o, text: o })));
       else if (type === "checkbox") input = el("input", { id, name: path, type: "checkbox" });
-      else if (type === "truth") {
+      else if (type === "truthfield") {
+        input = el("select", { id, name: path }, ...TRUTH_FIELDS.map(([v, t]) => el("option", { value: v, text: t })));
+      } else if (type === "truth") {
         input = el("span", { id }, ...TRUTH_TERMS.map(([c, label]) =>
           el("label", { style: "display:inline;margin-right:0.6rem;color:inherit" }, el("input", { type: "checkbox", id: `${id}-${c}`, value: c }), ` ${label}`)));
       } else {
@@ -219,6 +253,7 @@ function buildForm() {
       el("button", { type: "button", id: "reset-form", text: "Reset to preset" }),
       el("span", { id: "cost", class: "muted" })));
   $(`#${fieldId("estimate_J3")}`).addEventListener("change", syncJ3);
+  $(`#${fieldId("truth.field")}`).addEventListener("change", syncTruthField);
   $(`#${fieldId("preset")}`).addEventListener("change", (e) => loadPreset(e.target.value));
   $("#reset-form").addEventListener("click", () => loadPreset($(`#${fieldId("preset")}`).value));
   form.addEventListener("input", updateCost);
@@ -256,12 +291,19 @@ function fill(s) {
       for (const [c] of TRUTH_TERMS) $(`#${fieldId(path)}-${c}`).checked = t.includes(c);
       continue;
     }
+    if (path === "truth.field") {
+      const kind = truthFieldKind(s.truth && s.truth.field);
+      inp.querySelector('option[value="preset"]').disabled = kind !== "preset";
+      inp.value = kind;
+      continue;
+    }
     let v = getPath(s, path);
     if (v === undefined && path.startsWith("mmae.grids.J3.")) v = { min: -1e-2, max: -1e-4, count: 20, spacing: "log" }[path.split(".").pop()];
     // 0.12000000000000002 -> 0.12: twelve significant digits are plenty for a form
     inp.value = v === null || v === undefined ? "" : (typeof v === "number" ? String(Number(v.toPrecision(12))) : String(v));
   }
   syncJ3();
+  syncTruthField();
   clearErrors();
 }
 
@@ -309,8 +351,11 @@ function buildScenario() {
       continue;
     }
     if (path.startsWith("mmae.grids.J3.") && !$(`#${fieldId("estimate_J3")}`).checked) continue;
+    if (path.startsWith("truth.field")) continue;                  // readTruthField, below
     setPath(s, path, readValue(document.getElementById(fieldId(path))));
   }
+  const tf = readTruthField();
+  if (tf !== undefined) { s.truth = s.truth || {}; s.truth.field = tf; }
   if (!$(`#${fieldId("estimate_J3")}`).checked && s.mmae && s.mmae.grids) delete s.mmae.grids.J3;
   // the truth's noise: both blank = null (the filter's R); one blank = that variance is the filter's
   const tn = s.truth && s.truth.measurement_noise;
