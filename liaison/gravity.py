@@ -397,9 +397,9 @@ def _block_acceleration(x, y, z, npts, radius, T, f, a, b, ax, ay, az, xr, yr, z
     the sums fused into the recursion's pass: one pass over the block per (n, m) instead of
     four (measured 30 -> 24 ns per point and stage at degree 4; two degrees per pass gained
     nothing more, and a separate setup loop cost 1.5 ns). The same terms, summed in the same order;
-    a pair whose six coefficients are all 0 (the tables' degree 0, and degree 2 when the field
-    has no degree 1: 4 of the 21 pairs at degree 4) runs the recursion without the sums, which
-    changes no bit (adding 0 * V is exact for finite V)."""
+    a pair above degree 0 whose six coefficients are all 0 (degree 2 of the tables when the
+    field has no degree 1: 3 of the 20 pairs above degree 0 at degree 4) runs the recursion
+    without the sums, which changes no bit (adding 0 * V is exact for finite V)."""
     M = T.shape[1]
     for p in range(npts):  # _block_start's loop, fused with the central term's
         r2 = x[p] * x[p] + y[p] * y[p] + z[p] * z[p]

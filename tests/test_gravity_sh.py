@@ -394,8 +394,8 @@ def test_cached_tables_are_the_formed_ones_and_fresh_copies():
 
 
 def test_zero_pairs_skipped_without_changing_a_bit():
-    """The kernel skips the sums of a pair whose six coefficients are 0 (the tables' degree 0,
-    and degree 2 without degree 1): those rows are zero, and the compiled sums equal the NumPy
+    """The kernel skips the sums of a pair whose six coefficients are 0 (degree 2 of the tables
+    when the field has no degree 1; degree 0 is always 0): those rows are zero, and the compiled sums equal the NumPy
     reference's (which skips nothing) to 1e-13 with degree 1 zero (skipped) and not."""
     rng = np.random.default_rng(5)
     r = _points(rng, 300)
