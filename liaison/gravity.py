@@ -57,6 +57,7 @@ from __future__ import annotations
 
 import functools
 import math
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -246,6 +247,7 @@ GRADIENT_PAIRS = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))  # the six com
 
 TABLE_CACHE_SIZE = 16  # fields whose tables are kept (a map or a truth field calls with one field many times)
 _TABLE_CACHE: dict = {}
+_TABLE_LOCK = threading.Lock()  # the service computes maps in a thread pool
 
 
 def _tables(C, S, kind: str) -> np.ndarray:
@@ -254,12 +256,14 @@ def _tables(C, S, kind: str) -> np.ndarray:
     at 200, against a few microseconds of the recursion per point. Returns a fresh copy."""
     C, S = np.ascontiguousarray(C, dtype=float), np.ascontiguousarray(S, dtype=float)
     key = (kind, C.shape, C.tobytes(), S.tobytes())
-    T = _TABLE_CACHE.get(key)
+    with _TABLE_LOCK:
+        T = _TABLE_CACHE.get(key)
     if T is None:
         T = _form_tables(C, S, kind)
-        if len(_TABLE_CACHE) >= TABLE_CACHE_SIZE:
-            _TABLE_CACHE.pop(next(iter(_TABLE_CACHE)))  # the oldest
-        _TABLE_CACHE[key] = T
+        with _TABLE_LOCK:
+            while len(_TABLE_CACHE) >= TABLE_CACHE_SIZE:
+                _TABLE_CACHE.pop(next(iter(_TABLE_CACHE)))  # the oldest
+            _TABLE_CACHE[key] = T
     return T.copy()
 
 
@@ -396,10 +400,7 @@ def _block_acceleration(x, y, z, npts, radius, T, f, a, b, ax, ay, az, xr, yr, z
     """:func:`_block_sums` for the three acceleration tables (the hot loop of :func:`_rkn8_sh`),
     the sums fused into the recursion's pass: one pass over the block per (n, m) instead of
     four (measured 30 -> 24 ns per point and stage at degree 4; two degrees per pass gained
-    nothing more, and a separate setup loop cost 1.5 ns). The same terms, summed in the same order;
-    a pair above degree 0 whose six coefficients are all 0 (degree 2 of the tables when the
-    field has no degree 1: 3 of the 20 pairs above degree 0 at degree 4) runs the recursion
-    without the sums, which changes no bit (adding 0 * V is exact for finite V)."""
+    nothing more, and a separate setup loop cost 1.5 ns). The same terms, summed in the same order."""
     M = T.shape[1]
     for p in range(npts):  # _block_start's loop, fused with the central term's
         r2 = x[p] * x[p] + y[p] * y[p] + z[p] * z[p]
@@ -418,12 +419,6 @@ def _block_acceleration(x, y, z, npts, radius, T, f, a, b, ax, ay, az, xr, yr, z
     for n in range(1, M):  # the zonal column: no sine terms
         an, bn = a[0, n], b[0, n]
         cx, cy, cz = T[0, 0, n], T[2, 0, n], T[4, 0, n]
-        if cx == 0.0 and cy == 0.0 and cz == 0.0:  # a row of zeros (degree 2 without degree 1): recursion only
-            for p in range(npts):
-                vn = an * zr[p] * v1[p] - bn * q2[p] * v2[p]
-                v2[p] = v1[p]
-                v1[p] = vn
-            continue
         for p in range(npts):
             vn = an * zr[p] * v1[p] - bn * q2[p] * v2[p]
             v2[p] = v1[p]
@@ -436,7 +431,6 @@ def _block_acceleration(x, y, z, npts, radius, T, f, a, b, ax, ay, az, xr, yr, z
         for n in range(m, M):
             an, bn = a[m, n], b[m, n]
             cx, sx, cy, sy, cz, sz = T[0, m, n], T[1, m, n], T[2, m, n], T[3, m, n], T[4, m, n], T[5, m, n]
-            zero = cx == 0.0 and sx == 0.0 and cy == 0.0 and sy == 0.0 and cz == 0.0 and sz == 0.0
             if n == m:
                 for p in range(npts):
                     vn = fm * (xr[p] * vmm[p] - yr[p] * wmm[p])
@@ -447,18 +441,9 @@ def _block_acceleration(x, y, z, npts, radius, T, f, a, b, ax, ay, az, xr, yr, z
                     w1[p] = wn
                     v2[p] = 0.0
                     w2[p] = 0.0
-                    if not zero:  # a per-pair constant: LLVM hoists it and keeps two loops
-                        ax[p] += cx * vn + sx * wn
-                        ay[p] += cy * vn + sy * wn
-                        az[p] += cz * vn + sz * wn
-            elif zero:  # the pair's sums are all 0 (an all-zero row of the tables): the recursion only
-                for p in range(npts):
-                    vn = an * zr[p] * v1[p] - bn * q2[p] * v2[p]
-                    wn = an * zr[p] * w1[p] - bn * q2[p] * w2[p]
-                    v2[p] = v1[p]
-                    v1[p] = vn
-                    w2[p] = w1[p]
-                    w1[p] = wn
+                    ax[p] += cx * vn + sx * wn
+                    ay[p] += cy * vn + sy * wn
+                    az[p] += cz * vn + sz * wn
             else:
                 for p in range(npts):
                     vn = an * zr[p] * v1[p] - bn * q2[p] * v2[p]

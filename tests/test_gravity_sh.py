@@ -392,18 +392,3 @@ def test_cached_tables_are_the_formed_ones_and_fresh_copies():
         gravity._tables(*_random_field(3, 100 + k), "potential")
     assert len(gravity._TABLE_CACHE) <= gravity.TABLE_CACHE_SIZE
 
-
-def test_zero_pairs_skipped_without_changing_a_bit():
-    """The kernel skips the sums of a pair whose six coefficients are 0 (degree 2 of the tables
-    when the field has no degree 1; degree 0 is always 0): those rows are zero, and the compiled sums equal the NumPy
-    reference's (which skips nothing) to 1e-13 with degree 1 zero (skipped) and not."""
-    rng = np.random.default_rng(5)
-    r = _points(rng, 300)
-    C, S = _random_field(4, 12)
-    T = gravity._tables(C, S, "acceleration")
-    assert np.all(T[:, :, 0] == 0.0) and np.all(T[:, :3, 2] == 0.0)  # degree 0 and degree 2 of the tables
-    for C1 in (0.0, 1e-4):
-        Cx = C.copy()
-        Cx[1, 1] = C1
-        a, ref = acceleration_sh(r, MU, RB, Cx, S), acceleration_sh_numpy(r, MU, RB, Cx, S)
-        assert np.max(np.abs(a - ref)) <= 1e-13 * np.max(np.abs(ref))
