@@ -332,26 +332,31 @@ def run_bench(preset: str = "vesta-j2", trials: int = 2, reference: bool = False
 GRAVITY_DEGREES = (2, 3, 4, 8, 12, 20, 50, 100, 200)
 
 
-def _interleaved_samples(runs: dict, repeats: int, sample_s: float = 0.05) -> dict:
-    """Seconds per step of each ``runs[name](steps)``: after two warm-up steps each (compiling,
-    warming caches) each run gets the number of steps that takes about ``sample_s``, and the
-    runs are alternated ``repeats`` times. Returns name -> (repeats,) array, round by round (so
-    a ratio can be taken within each round, of samples taken side by side)."""
+def _interleaved_samples(runs: dict, repeats: int, sample_s: float = 0.005) -> dict:
+    """Cost per unit of each ``runs[name](steps)`` (which returns seconds per unit of work):
+    after two warm-up calls each (compiling, warming caches) each run gets the number of steps
+    that takes about ``sample_s`` (at least 1), and the runs are alternated ``repeats`` times.
+    Returns name -> (repeats,) array, round by round. Short samples and many rounds make the
+    minimum a usable estimate of the uncontended cost on a shared machine (contention only
+    adds time); the median and quartiles say how shared it was."""
     steps = {}
     for name, run in runs.items():
         run(1)
-        steps[name] = max(1, int(round(sample_s / max(run(1), 1e-9))))
+        t0 = time.perf_counter()
+        run(1)
+        steps[name] = max(1, int(round(sample_s / max(time.perf_counter() - t0, 1e-9))))
     out = {name: [] for name in runs}
     for _ in range(repeats):
         for name, run in runs.items():
-            out[name].append(run(steps[name]) / steps[name])
+            out[name].append(run(steps[name]))
     return {name: np.asarray(t) for name, t in out.items()}
 
 
 def _paired_ratio(a: np.ndarray, b: np.ndarray) -> dict:
-    """median and quartiles of the round-by-round ratio a / b (:func:`_interleaved_samples`)."""
+    """The ratio of the minima of a and b (:func:`_interleaved_samples`), and the median and
+    quartiles of the round-by-round ratio a / b."""
     q25, q50, q75 = np.percentile(a / b, [25, 50, 75])
-    return {"median": float(q50), "q25": float(q25), "q75": float(q75)}
+    return {"of_minima": float(np.min(a) / np.min(b)), "median": float(q50), "q25": float(q25), "q75": float(q75)}
 
 
 def _spread(t: np.ndarray, scale: float) -> dict:
@@ -360,25 +365,29 @@ def _spread(t: np.ndarray, scale: float) -> dict:
     return {"median": float(q50), "q25": float(q25), "q75": float(q75), "min": float(np.min(t * scale))}
 
 
-def bench_gravity_sh(scenario: Scenario, degrees=GRAVITY_DEGREES, points: int = 1024, repeats: int = 9,
+def bench_gravity_sh(scenario: Scenario, degrees=GRAVITY_DEGREES, points: int = 1024, repeats: int = 61,
                      seed: int = 0, call_points: int = 4096) -> dict:
     """Cost of the degree-N field (:mod:`liaison.gravity`), in ns per point and acceleration
     evaluation, by degree, against **the degree-3 kernel: the same compiled field kernel with a
     full degree-3 table** (:func:`liaison.gravity.rkn8_sh`), and for context against the
     project's closed-form degree-3 kernels, all measured in the same run.
 
-    In the propagator: ``points`` positions about spacecraft 1's initial orbit, propagated over
-    filter steps (the scenario's dt and substeps; as many as take about 50 ms a sample) by
+    In the propagator: ``points`` positions about spacecraft 1's initial orbit (128 of them
+    from degree 50: the cost per point does not depend on the count, the kernel works in
+    blocks of 128), propagated over filter steps (the scenario's dt and substeps) by
     :func:`liaison.gravity.rkn8_sh` with a full degree-N table (no zero coefficients above
     degree 1), by the same at degree 3, by the rotating closed-form kernel
     (``_kernels.rkn8_rotating``, J2, J3, C22, S22) and by the zonal one (``_kernels.rkn8``,
     J2, J3). Each degree is interleaved with the degree-3 field and the rotating kernel
-    (:func:`_interleaved_samples`, ``repeats`` rounds after a compiling warm-up); each ratio is
-    the median of the round-by-round ratios (:func:`_paired_ratio`), with its quartiles. ns per (point, RKN8 stage): the stage bookkeeping (about 11 ns) included.
+    (:func:`_interleaved_samples`: ``repeats`` rounds of samples of about 5 ms after a
+    compiling warm-up). Per degree: the minimum, median and quartiles in ns per (point, RKN8
+    stage), the stage bookkeeping (about 11 ns) included; each ratio is that of the degree's
+    minimum to the reference's minimum over all its rounds, with the median and quartiles of
+    the round-by-round ratios (:func:`_paired_ratio`).
 
     The public function: :func:`liaison.gravity.acceleration_sh` on ``call_points`` positions
-    per call (its checks, cached tables and dispatch included), interleaved with the same at
-    degree 3, ns per point.
+    per call (512 from degree 50; its checks, cached tables and dispatch included),
+    interleaved with the same at degree 3, ns per point.
     """
     from liaison import _kernels, gravity
     from liaison.dynamics import RKN_A, RKN_B, RKN_BBAR, RKN_C
@@ -393,22 +402,22 @@ def bench_gravity_sh(scenario: Scenario, degrees=GRAVITY_DEGREES, points: int = 
     J2, J3, C22, S22 = b.J2, b.J3 or 0.0, ILLUSTRATIVE_VESTA_C22, ILLUSTRATIVE_VESTA_S22
     omega = b.omega or get_preset("vesta-mismatch").body.omega
     col = [np.full(points, c) for c in (J2, J3, C22, S22)]
-    per_eval = 1e9 / (points * len(RKN_C) * sub)  # s per step -> ns per point and stage
+    evals = len(RKN_C) * sub  # acceleration evaluations per point and step
 
     def rotating(n):
         t0 = time.perf_counter()
         for k in range(n):
             _kernels.rkn8_rotating(r0, v0, k * dt, dt, b.mu, b.radius, *col, omega, b.W0, sub, RKN_A, RKN_C, RKN_B,
                                    RKN_BBAR)
-        return time.perf_counter() - t0
+        return (time.perf_counter() - t0) / (n * points * evals)
 
     def zonal(n):
         t0 = time.perf_counter()
         for _ in range(n):
             _kernels.rkn8(r0, v0, dt, b.mu, b.radius, col[0], col[1], sub, RKN_A, RKN_C, RKN_B, RKN_BBAR)
-        return time.perf_counter() - t0
+        return (time.perf_counter() - t0) / (n * points * evals)
 
-    def field(N):  # a full table: the kernel skips no pair above degree 1, so the values do not matter
+    def field(N):  # a full table: the kernel skips nothing, so the values do not matter
         C, S = np.zeros((N + 1, N + 1)), np.zeros((N + 1, N + 1))
         C[0, 0] = 1.0
         for n in range(2, N + 1):
@@ -418,13 +427,15 @@ def bench_gravity_sh(scenario: Scenario, degrees=GRAVITY_DEGREES, points: int = 
     def sh(N):
         T = gravity._tables(*field(N), "acceleration")
         f, a, bb = gravity._column_factors(T.shape[1])
+        P = points if N < 50 else min(points, 128)
+        r, v = np.ascontiguousarray(r0[:, :P]), np.ascontiguousarray(v0[:, :P])
 
         def run(n):
             t0 = time.perf_counter()
             for k in range(n):
-                gravity.rkn8_sh(r0, v0, k * dt, dt, b.mu, b.radius, T, f, a, bb, omega, b.W0, sub, RKN_A, RKN_C,
+                gravity.rkn8_sh(r, v, k * dt, dt, b.mu, b.radius, T, f, a, bb, omega, b.W0, sub, RKN_A, RKN_C,
                                 RKN_B, RKN_BBAR)
-            return time.perf_counter() - t0
+            return (time.perf_counter() - t0) / (n * P * evals)
         return run
 
     u = rng.normal(size=(call_points, 3))
@@ -432,38 +443,46 @@ def bench_gravity_sh(scenario: Scenario, degrees=GRAVITY_DEGREES, points: int = 
 
     def call(N):
         C, S = field(N)
+        r = rc if N < 50 else rc[:512]
 
         def run(n):
             t0 = time.perf_counter()
             for _ in range(n):
-                gravity.acceleration_sh(rc, b.mu, b.radius, C, S)
-            return time.perf_counter() - t0
+                gravity.acceleration_sh(r, b.mu, b.radius, C, S)
+            return (time.perf_counter() - t0) / (n * r.shape[0])
         return run
 
     by_degree, over3, over_rot, calls, call_over3 = {}, {}, {}, {}, {}
     ref3, rot_all = [], []
     for N in degrees:
         t = _interleaved_samples({"N": sh(N), "3": sh(3), "rot": rotating}, repeats)
-        by_degree[str(N)] = _spread(t["N"], per_eval)
+        by_degree[str(N)] = _spread(t["N"], 1e9)
         over3[str(N)] = _paired_ratio(t["N"], t["3"])
         over_rot[str(N)] = _paired_ratio(t["N"], t["rot"])
         ref3.append(t["3"])
         rot_all.append(t["rot"])
-        c = _interleaved_samples({"N": call(N), "3": call(3)}, repeats)
-        calls[str(N)] = _spread(c["N"], 1e9 / call_points)
+        c = _interleaved_samples({"N": call(N), "3": call(3)}, max(5, repeats // 3))
+        calls[str(N)] = _spread(c["N"], 1e9)
         call_over3[str(N)] = _paired_ratio(c["N"], c["3"])
     t = _interleaved_samples({"zonal": zonal, "rot": rotating}, repeats)
+    # the ratios of minima against the minimum over every round of the reference (all degrees'
+    # groups and the zonal one): on a shared machine one group's minimum may still be contended
+    min3, min_rot = float(np.min(np.concatenate(ref3))), float(np.min(np.concatenate(rot_all + [t["rot"]])))
+    for N in degrees:
+        over3[str(N)]["of_minima"] = by_degree[str(N)]["min"] * 1e-9 / min3
+        over_rot[str(N)]["of_minima"] = by_degree[str(N)]["min"] * 1e-9 / min_rot
     return {"definition": "ns per point and acceleration evaluation (one RKN8 stage of one point, stage "
                           "bookkeeping included); 'degree-3 kernel': gravity.rkn8_sh with a full degree-3 table, "
-                          "interleaved with each degree; ratios are medians of round-by-round ratios",
-            "ns_per_point_by_degree": {k: v["median"] for k, v in by_degree.items()},
+                          "interleaved with each degree; ratios of the minima, with round-by-round medians",
+            "ns_per_point_by_degree": {k: v["min"] for k, v in by_degree.items()},
             "spread_ns_per_point_by_degree": by_degree,
             "over_degree3_sh_by_degree": over3,
             "over_degree3_rotating_by_degree": over_rot,
-            "degree3_sh_ns_per_point": _spread(np.concatenate(ref3), per_eval),
-            "degree3_rotating_ns_per_point": _spread(np.concatenate(rot_all), per_eval),
-            "degree3_zonal_ns_per_point": _spread(t["zonal"], per_eval),
+            "degree3_sh_ns_per_point": _spread(np.concatenate(ref3), 1e9),
+            "degree3_rotating_ns_per_point": _spread(np.concatenate(rot_all), 1e9),
+            "degree3_zonal_ns_per_point": _spread(t["zonal"], 1e9),
             "degree3_rotating_over_zonal": _paired_ratio(t["rot"], t["zonal"]),
             "acceleration_sh_ns_per_point_by_degree": calls,
             "acceleration_sh_over_degree3_by_degree": call_over3,
+            "degree3_sh_min_ns": min3 * 1e9, "degree3_rotating_min_ns": min_rot * 1e9,
             "points": points, "call_points": call_points, "repeats": repeats}

@@ -392,3 +392,21 @@ def test_cached_tables_are_the_formed_ones_and_fresh_copies():
         gravity._tables(*_random_field(3, 100 + k), "potential")
     assert len(gravity._TABLE_CACHE) <= gravity.TABLE_CACHE_SIZE
 
+
+
+def test_bench_gravity_reports_the_degree_table():
+    """``liaison bench``'s gravity section (a small run): every degree asked for, the ratios
+    against the degree-3 field kernel (1 at degree 3 itself, to the noise of a shared machine)
+    and against the closed-form kernels, and the public function's cost per point."""
+    from liaison.bench import GRAVITY_DEGREES, bench_gravity_sh
+    from liaison.catalog import get_preset
+
+    assert GRAVITY_DEGREES == (2, 3, 4, 8, 12, 20, 50, 100, 200)
+    out = bench_gravity_sh(get_preset("vesta-j2"), degrees=(3, 4), points=128, repeats=5, call_points=64)
+    assert set(out["ns_per_point_by_degree"]) == {"3", "4"}
+    for key in ("over_degree3_sh_by_degree", "over_degree3_rotating_by_degree", "acceleration_sh_over_degree3_by_degree"):
+        for ratio in out[key].values():
+            assert set(ratio) == {"of_minima", "median", "q25", "q75"} and ratio["of_minima"] > 0
+    assert 0.3 < out["over_degree3_sh_by_degree"]["3"]["of_minima"] < 3.0
+    assert out["spread_ns_per_point_by_degree"]["4"]["min"] <= out["spread_ns_per_point_by_degree"]["4"]["median"]
+    assert out["degree3_rotating_ns_per_point"]["min"] > 0 and out["degree3_zonal_ns_per_point"]["min"] > 0
