@@ -55,7 +55,9 @@ Measured accuracy and speed are in docs/method.md, "A degree-N field".
 
 from __future__ import annotations
 
+import functools
 import math
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -155,19 +157,16 @@ def _field_arrays(C, S, max_degree: int = MAX_DEGREE) -> tuple[np.ndarray, np.nd
     N = C.shape[0] - 1
     if N > max_degree:
         raise GravityInputError("C", f"degree {N} is beyond MAX_DEGREE = {max_degree}")
-    for name, a in (("C", C), ("S", S)):
-        bad = np.argwhere(~np.isfinite(a))
-        if bad.size:
-            n, m = bad[0]
+    for name, a in (("C", C), ("S", S)):  # each check a fast whole-table test, then the first bad entry
+        if not np.isfinite(a).all():
+            n, m = np.argwhere(~np.isfinite(a))[0]
             raise GravityInputError(name, f"{name}[{n}, {m}] is {a[n, m]}; coefficients must be finite")
-        upper = np.argwhere(np.triu(a, 1) != 0.0)
-        if upper.size:
-            n, m = upper[0]
+        if np.triu(a, 1).any():
+            n, m = np.argwhere(np.triu(a, 1) != 0.0)[0]
             raise GravityInputError(name, f"{name}[{n}, {m}] = {a[n, m]} is above the diagonal (m > n); the "
                                           f"table is indexed [n, m] with m <= n (transposed?)")
-    zero_order = np.flatnonzero(S[:, 0] != 0.0)
-    if zero_order.size:
-        n = zero_order[0]
+    if S[:, 0].any():
+        n = np.flatnonzero(S[:, 0] != 0.0)[0]
         raise GravityInputError("S", f"S[{n}, 0] = {S[n, 0]}; order 0 has no sine term, it must be 0")
     return C, S
 
@@ -191,11 +190,11 @@ def _positions(r, radius: float, inside: str) -> np.ndarray:
     if r.ndim == 0 or r.shape[-1] != 3:
         raise GravityInputError("r", f"shape {r.shape} is not (..., 3)")
     flat = r.reshape(-1, 3)
-    bad = np.flatnonzero(~np.all(np.isfinite(flat), axis=1))
-    if bad.size:
+    if not np.isfinite(flat).all():
+        bad = np.flatnonzero(~np.all(np.isfinite(flat), axis=1))
         raise GravityInputError("r", f"point {bad[0]} is {flat[bad[0]].tolist()}; positions must be finite")
     rn = np.sqrt(np.einsum("pi,pi->p", flat, flat))
-    if np.any(rn == 0.0):
+    if not rn.all():
         raise GravityInputError("r", f"point {np.flatnonzero(rn == 0.0)[0]} is at the origin")
     if inside == "refuse" and np.any(rn < radius):
         p = int(np.argmin(rn))
@@ -246,7 +245,29 @@ def derivative_fields(A, B) -> np.ndarray:
 GRADIENT_PAIRS = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))  # the six components of the symmetric tensor
 
 
+TABLE_CACHE_SIZE = 16  # fields whose tables are kept (a map or a truth field calls with one field many times)
+_TABLE_CACHE: dict = {}
+_TABLE_LOCK = threading.Lock()  # the service computes maps in a thread pool
+
+
 def _tables(C, S, kind: str) -> np.ndarray:
+    """:func:`_form_tables`, kept for the last :data:`TABLE_CACHE_SIZE` fields (keyed by the
+    tables' bytes and ``kind``): forming them is Python loops, 0.1 ms at degree 4 and 0.3 s
+    at 200, against a few microseconds of the recursion per point. Returns a fresh copy."""
+    C, S = np.ascontiguousarray(C, dtype=float), np.ascontiguousarray(S, dtype=float)
+    key = (kind, C.shape, C.tobytes(), S.tobytes())
+    with _TABLE_LOCK:
+        T = _TABLE_CACHE.get(key)
+    if T is None:
+        T = _form_tables(C, S, kind)
+        with _TABLE_LOCK:
+            while len(_TABLE_CACHE) >= TABLE_CACHE_SIZE:
+                _TABLE_CACHE.pop(next(iter(_TABLE_CACHE)))  # the oldest
+            _TABLE_CACHE[key] = T
+    return T.copy()
+
+
+def _form_tables(C, S, kind: str) -> np.ndarray:
     """The field-sum tables of ``kind`` as one (2K, M, M) array, [2k] cosine and [2k+1] sine
     coefficients of output k, each indexed [m, n] (contiguous down a column, as the recursion
     runs). potential: K = 1, degree N; acceleration: K = 3, N + 1; gradient: K = 6, N + 2."""
@@ -268,7 +289,17 @@ _SCALE = {"potential": (-1.0, 1), "acceleration": (1.0, 2), "gradient": (1.0, 3)
 # --- the recursion: NumPy reference ---------------------------------------------------------
 
 def _column_factors(M: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """f (M,): the sectorial factors; a, b (M, M) indexed [m, n]: the column recursion's."""
+    """f (M,): the sectorial factors; a, b (M, M) indexed [m, n]: the column recursion's.
+    Formed once per M (:func:`_form_column_factors`); each call returns fresh copies."""
+    return tuple(t.copy() for t in _cached_column_factors(int(M)))
+
+
+@functools.lru_cache(maxsize=8)
+def _cached_column_factors(M: int):
+    return _form_column_factors(M)
+
+
+def _form_column_factors(M: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     f = np.zeros(M)
     a = np.zeros((M, M))
     b = np.zeros((M, M))

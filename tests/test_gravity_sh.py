@@ -371,3 +371,42 @@ def test_shapes_follow_the_leading_axes():
     assert potential_sh(r, MU, RB, C, S).shape == (2, 3)
     assert gravity_gradient_sh(r, MU, RB, C, S).shape == (2, 3, 3, 3)
     assert acceleration_sh(r[0, 0], MU, RB, C, S).shape == (3,)
+
+
+def test_cached_tables_are_the_formed_ones_and_fresh_copies():
+    """The table and factor caches return what forming them returns, bit for bit, and a copy
+    a caller may write to without changing the next call's."""
+    C, S = _random_field(6, 11)
+    T = gravity._tables(C, S, "acceleration")
+    np.testing.assert_array_equal(T, gravity._form_tables(C, S, "acceleration"))
+    T[:] = 0.0
+    np.testing.assert_array_equal(gravity._tables(C, S, "acceleration"), gravity._form_tables(C, S, "acceleration"))
+    C2 = C.copy()
+    C2[3, 1] += 1e-9  # a different field is a different key
+    assert not np.array_equal(gravity._tables(C2, S, "acceleration"), gravity._form_tables(C, S, "acceleration"))
+    f, a, b = gravity._column_factors(9)
+    a[:] = 0.0
+    for got, want in zip(gravity._column_factors(9), gravity._form_column_factors(9)):
+        np.testing.assert_array_equal(got, want)
+    for k in range(gravity.TABLE_CACHE_SIZE + 3):  # the cache stays bounded
+        gravity._tables(*_random_field(3, 100 + k), "potential")
+    assert len(gravity._TABLE_CACHE) <= gravity.TABLE_CACHE_SIZE
+
+
+
+def test_bench_gravity_reports_the_degree_table():
+    """``liaison bench``'s gravity section (a small run): every degree asked for, the ratios
+    against the degree-3 field kernel (1 at degree 3 itself, to the noise of a shared machine)
+    and against the closed-form kernels, and the public function's cost per point."""
+    from liaison.bench import GRAVITY_DEGREES, bench_gravity_sh
+    from liaison.catalog import get_preset
+
+    assert GRAVITY_DEGREES == (2, 3, 4, 8, 12, 20, 50, 100, 200)
+    out = bench_gravity_sh(get_preset("vesta-j2"), degrees=(3, 4), points=128, repeats=5, call_points=64)
+    assert set(out["ns_per_point_by_degree"]) == {"3", "4"}
+    for key in ("over_degree3_sh_by_degree", "over_degree3_rotating_by_degree", "acceleration_sh_over_degree3_by_degree"):
+        for ratio in out[key].values():
+            assert set(ratio) == {"of_minima", "median", "q25", "q75"} and ratio["of_minima"] > 0
+    assert 0.3 < out["over_degree3_sh_by_degree"]["3"]["of_minima"] < 3.0
+    assert out["spread_ns_per_point_by_degree"]["4"]["min"] <= out["spread_ns_per_point_by_degree"]["4"]["median"]
+    assert out["degree3_rotating_ns_per_point"]["min"] > 0 and out["degree3_zonal_ns_per_point"]["min"] > 0
