@@ -1,7 +1,9 @@
 """The compiled RKN8 kernel against the NumPy reference path."""
 
+import importlib.util
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -51,3 +53,29 @@ def test_rotating_kernel_equals_numpy_reference(substeps):
     # and the rotation is not a no-op: another W0 moves the points by far more than round-off
     c = dynamics.propagate_components(r, v, 231.8, 17.2883, 261.385, J2, J3, substeps, **{**kw, "W0": 0.0})
     assert np.max(np.abs(c[0] - a[0])) > 1e-6
+
+
+def test_generated_stages_module_is_up_to_date():
+    """liaison/_rkn8_stages.py is what scripts/generate_rkn8_stages.py writes (edit the script, not it)."""
+    root = Path(__file__).resolve().parents[1]
+    spec = importlib.util.spec_from_file_location("generate_rkn8_stages", root / "scripts" / "generate_rkn8_stages.py")
+    gen = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(gen)
+    assert gen.main(["--check"]) == 0
+    assert gen.source().count("# stage ") == 2 * dynamics.N_STAGES  # both kernels, every stage written out
+
+
+@pytest.mark.skipif(not _kernels.AVAILABLE, reason="numba not installed")
+def test_kernel_is_the_same_arithmetic_as_its_python_source():
+    """The compiled zonal kernel gives to the bit what its Python source gives run by the
+    interpreter (the same IEEE operations in the same order: Numba adds no contraction or
+    reassociation), on a point count that is not a multiple of the vector width. (Not the
+    rotating kernel: NumPy's and LLVM's cos and sin may differ in the last place.)"""
+    rng = np.random.default_rng(6)
+    n = 7
+    r = rng.normal(size=(3, n)) * 20 + np.array([[300.0], [0.0], [50.0]])
+    v = rng.normal(size=(3, n)) * 0.01 + np.array([[0.0], [0.28], [0.0]])
+    J2, J3 = rng.uniform(0.001, 0.1, n), rng.uniform(-0.01, -1e-4, n)
+    args = (r, v, 231.8, 17.2883, 261.385, J2, J3, 2, dynamics.RKN_A, dynamics.RKN_C, dynamics.RKN_B, dynamics.RKN_BBAR)
+    compiled, interpreted = _kernels.rkn8(*args), _kernels.rkn8.py_func(*args)
+    assert np.array_equal(compiled[0], interpreted[0]) and np.array_equal(compiled[1], interpreted[1])
