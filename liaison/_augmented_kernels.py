@@ -28,8 +28,6 @@ from liaison import _elements_kernels, _kernels
 
 AVAILABLE = _kernels.AVAILABLE and _elements_kernels.AVAILABLE
 
-EIG_FLOOR = 1e-12  # liaison.ukf.EIG_FLOOR: the relative eigenvalue floor of a covariance repair
-TINY = np.finfo(float).tiny
 STEP = np.array([1e-4, 1e-4, 1e-4, 1e-7, 1e-7, 1e-7] * 2)  # km, km/s: liaison.augmented.element_process_noise
 ANGLES = (5, 11)  # the mean longitudes of the two spacecraft in an element state
 
@@ -39,28 +37,14 @@ def _sym(P):
 
 
 def _factor(P, spread):
-    """spread * the guarded lower Cholesky factor of P (liaison.ukf.cholesky_guarded):
-    symmetrised, scaled to a correlation matrix, factored; a failed factor is repaired by
-    clipping the eigenvalues. Returns (factor (L, L), repairs 0 or 1)."""
+    """spread * the guarded lower Cholesky factor of P (liaison.ukf.cholesky_guarded; the
+    compiled one is liaison._kernels._guarded_correlation_factor). Returns (factor (L, L),
+    repairs 0 or 1)."""
     n = P.shape[0]
-    Ps = _sym(P)
     d = np.empty(n)
-    for i in range(n):
-        d[i] = np.sqrt(max(Ps[i, i], TINY))
     C = np.empty((n, n))
-    for i in range(n):
-        for j in range(n):
-            C[i, j] = Ps[i, j] / (d[i] * d[j])
-    Lc = np.zeros((n, n))
-    repairs = 0
-    if not _kernels._cholesky_lower(C, Lc):
-        vals, vecs = np.linalg.eigh(C)
-        floor = EIG_FLOOR * max(vals.max(), 1.0)
-        for i in range(n):
-            vals[i] = max(vals[i], floor)
-        Cr = (vecs * vals) @ vecs.T + 0.0
-        Lc = np.linalg.cholesky(Cr)
-        repairs = 1
+    Lc = np.empty((n, n))
+    repairs = _kernels._guarded_correlation_factor(P, d, C, Lc)
     out = np.empty((n, n))
     for i in range(n):
         for j in range(n):

@@ -405,45 +405,52 @@ else:  # pragma: no cover
 # test runs the NumPy path with it off).
 
 ITERATED_UPDATE = AVAILABLE
-EIG_FLOOR = 1e-12  # liaison.ukf.EIG_FLOOR
+EIG_FLOOR = 1e-12  # the relative eigenvalue floor of a covariance repair, defined here once (liaison.ukf reads it)
 _TINY = np.finfo(float).tiny
 
 
-def _guarded_factor6(Py, Lf):
-    """Lf = the guarded lower Cholesky factor of the 6 x 6 Py (liaison.ukf.cholesky_guarded);
-    returns 1 when the eigenvalue repair was needed, else 0."""
-    d = np.empty(6)
-    C = np.empty((6, 6))
-    for i in range(6):
-        d[i] = np.sqrt(max(0.5 * (Py[i, i] + Py[i, i]), _TINY))
-    for i in range(6):
-        for j in range(6):
-            C[i, j] = 0.5 * (Py[i, j] + Py[j, i]) / (d[i] * d[j])
-    Lc = np.zeros((6, 6))
-    repaired = 0
-    if not _cholesky_lower(C, Lc):
-        vals, vecs = np.linalg.eigh(C)
-        floor = EIG_FLOOR * max(vals.max(), 1.0)
-        for i in range(6):
-            vals[i] = max(vals[i], floor)
-        Lc = np.linalg.cholesky((vecs * vals) @ vecs.T + 0.0)
-        repaired = 1
-    for i in range(6):
-        for j in range(6):
-            Lf[i, j] = d[i] * Lc[i, j]
-    return repaired
+def _guarded_correlation_factor(P, d, C, Lc):
+    """The guarded Cholesky factor of one covariance through its correlation matrix: P = (d Lc)(d Lc)^T.
+
+    The compiled counterpart of liaison.ukf.cholesky_guarded, for one matrix; the bank's
+    iterated update and liaison._augmented_kernels both use it. P : (n, n), symmetrised
+    here. Writes d (n,), the square roots of the diagonal (floored at the smallest normal
+    float), and Lc (n, n), the lower factor of the correlation matrix C (n, n) (scratch);
+    if a pivot is not positive, C's eigenvalues are clipped at EIG_FLOOR times the largest
+    (or 1) and the repaired matrix is factored. Returns 1 when the repair was needed, else 0.
+    """
+    n = P.shape[0]
+    for i in range(n):
+        d[i] = np.sqrt(max(0.5 * (P[i, i] + P[i, i]), _TINY))
+    for i in range(n):
+        for j in range(n):
+            C[i, j] = 0.5 * (P[i, j] + P[j, i]) / (d[i] * d[j])
+    if _cholesky_lower(C, Lc):
+        return 0
+    vals, vecs = np.linalg.eigh(C)
+    floor = EIG_FLOOR * max(vals.max(), 1.0)
+    for i in range(n):
+        vals[i] = max(vals[i], floor)
+    Lc[:, :] = np.linalg.cholesky((vecs * vals) @ vecs.T + 0.0)
+    return 1
 
 
 def _iterated_bank_update(x_pred, P_pred, x_post, P_post, z, Rm, iterations, x_out, P_out):
     """x_pred, x_post (M, 12); P_pred, P_post (M, 12, 12); z (2,); Rm (2, 2) -> x_out, P_out.
 
-    Loops instead of small matrix calls: Ay = Pyz^T Py^-1 by the factor's two triangular
+    Loops instead of small matrix calls, with every scratch array allocated once per call:
+    Ay = Pyz^T Py^-1 by the factor's two triangular
     solves, and the Joseph form (I - K A) P (I - K A)^T + K R K^T expanded as
     P - K (P A^T)^T - (P A^T) K^T + K (A P A^T + R) K^T (equal for any K)."""
     M = x_pred.shape[0]
     root6 = np.sqrt(6.0)
     Py = np.empty((6, 6))
     Lf = np.empty((6, 6))
+    d6 = np.empty(6)
+    C6 = np.empty((6, 6))
+    Lc6 = np.empty((6, 6))
+    xj = np.empty(12)
+    Pj = np.empty((12, 12))
     pts = np.empty((12, 6))
     Z = np.empty((12, 2))
     Pyz = np.empty((6, 2))
@@ -453,15 +460,18 @@ def _iterated_bank_update(x_pred, P_pred, x_post, P_post, z, Rm, iterations, x_o
     K = np.empty((12, 2))
     y = np.empty(6)
     for m in range(M):
-        xj = x_post[m].copy()
-        Pj = P_post[m].copy()
+        xj[:] = x_post[m]
+        Pj[:, :] = P_post[m]
         Pp = P_pred[m]
         for _ in range(iterations):
             for i in range(6):
                 y[i] = xj[i] - xj[6 + i]
                 for j in range(6):
                     Py[i, j] = Pj[i, j] + Pj[6 + i, 6 + j] - Pj[i, 6 + j] - Pj[6 + i, j]
-            _guarded_factor6(Py, Lf)
+            _guarded_correlation_factor(Py, d6, C6, Lc6)
+            for i in range(6):
+                for j in range(6):
+                    Lf[i, j] = d6[i] * Lc6[i, j]
             for i in range(6):
                 for s in range(6):
                     pts[i, s] = y[s] + root6 * Lf[s, i]
@@ -576,7 +586,7 @@ def _iterated_bank_update(x_pred, P_pred, x_post, P_post, z, Rm, iterations, x_o
 
 
 if AVAILABLE:
-    _guarded_factor6 = _inl(_guarded_factor6)
+    _guarded_correlation_factor = _inl(_guarded_correlation_factor)
     iterated_bank_update = _jit(_iterated_bank_update)
 else:  # pragma: no cover
     iterated_bank_update = None

@@ -44,7 +44,7 @@ from liaison.dynamics import propagate_components
 from liaison.layout import L_STATE, N_SC1_COLUMNS  # re-exported: other modules use ukf.L_STATE
 from liaison.measurements import range_rangerate
 
-EIG_FLOOR = 1e-12  # relative eigenvalue floor used by a covariance repair
+EIG_FLOOR = _kernels.EIG_FLOOR  # relative eigenvalue floor of a covariance repair (1e-12), defined once there
 
 
 @dataclass(frozen=True)
