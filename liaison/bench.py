@@ -18,8 +18,8 @@ from dataclasses import replace
 import numpy as np
 
 from liaison import ekf, ukf
-from liaison.dynamics import (acceleration, inertial_acceleration, process_noise, propagate, propagate_components,
-                               propagate_rk4)
+from liaison.dynamics import (N_STAGES, acceleration, inertial_acceleration, process_noise, propagate,
+                               propagate_components, propagate_rk4)
 from liaison.estimator import FilterConfig, bank
 from liaison.measurements import range_rangerate
 from liaison.montecarlo import run_trial
@@ -119,6 +119,8 @@ def bench_rotation(scenario: Scenario, steps: int = 10, repeats: int = 5, seed: 
     illustrative vesta-mismatch values when it has none; its spin, or Vesta's), interleaved,
     ``repeats`` passes each after a compiling warm-up, the median kept. Hypothesis-steps per
     second of the propagation alone; the bank step's other work does not depend on the field.
+    Also the zonal kernel's nanoseconds per point-stage (one acceleration evaluation of one
+    sigma state: 38 states x 12 stages x the substeps per hypothesis-step).
     """
     sim = simulate(scenario, trial_rng(seed, 0))
     N = scenario.hypothesis_count
@@ -143,7 +145,9 @@ def bench_rotation(scenario: Scenario, steps: int = 10, repeats: int = 5, seed: 
         return time.perf_counter() - t0
 
     zonal, rot = _interleaved_medians(lambda n: run(False, n), lambda n: run(True, n), steps, repeats)
+    point_stages = N * steps * N_POINTS * N_STAGES * scenario.propagator_substeps
     return {"propagation_zonal_hypothesis_steps_per_second": N * steps / zonal,
+            "propagation_zonal_ns_per_point_stage": 1e9 * zonal / point_stages,
             "propagation_rotating_hypothesis_steps_per_second": N * steps / rot,
             "rotating_over_zonal_propagation_cost": rot / zonal}
 

@@ -214,6 +214,10 @@ def test_bench_measures_the_rotating_truth_against_dop853():
     cost = bench_rotation(small_scenario("vesta-mismatch", steps=4, count=4), steps=2, repeats=1)
     assert cost["propagation_zonal_hypothesis_steps_per_second"] > 0
     assert cost["propagation_rotating_hypothesis_steps_per_second"] > 0
+    s = small_scenario("vesta-mismatch", steps=4, count=4)
+    per_hypothesis_step = 38 * 12 * s.propagator_substeps  # sigma states x stages x substeps
+    assert cost["propagation_zonal_ns_per_point_stage"] * per_hypothesis_step == pytest.approx(
+        1e9 / cost["propagation_zonal_hypothesis_steps_per_second"])
 
 
 def test_run_summary_labels_outlier_trials_and_uses_km(tmp_path):
