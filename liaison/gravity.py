@@ -338,8 +338,9 @@ def _field_sums_numpy(r: np.ndarray, radius: float, T: np.ndarray) -> np.ndarray
 
 
 # --- the recursion: compiled ----------------------------------------------------------------
-# Blocks of points with the point index innermost, as liaison._kernels._rkn8 does, so that
-# LLVM vectorises the loops; every (n, m) step of the recursion is one pass over the block.
+# Blocks of points with the point index innermost (the layout liaison._kernels._rkn8 had before its
+# stages were written out per point, liaison._rkn8_stages), so that LLVM vectorises the loops; every
+# (n, m) step of the recursion is one pass over the block.
 
 BLOCK = 128  # points per block: the recursion's ten work rows and the sums stay in L1
 
