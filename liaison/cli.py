@@ -255,6 +255,16 @@ def self_check_lines(sc: dict | None, n_trials: int) -> list[str]:
     return out
 
 
+def repair_lines(rep: dict | None) -> list[str]:
+    """The summary's repair line (``estimator.repair``; none with the repair off)."""
+    if not rep:
+        return []
+    line = (f"repair          {rep['setting']}: {rep['n_adopted']}/{rep['n_tried']} flagged trials repaired"
+            + (f"  (trial indices: {_indices(rep['adopted'])})" if rep["adopted"] else ""))
+    outcomes = ", ".join(f"{k} {v}" for k, v in sorted(rep["outcomes"].items(), key=lambda kv: str(kv[0])))
+    return [line] + ([f"  outcomes: {outcomes}"] if outcomes else [])
+
+
 def summary_table(results: dict, elapsed: float | None = None) -> str:
     """The ``liaison run`` summary: km and km/s (as the JSON and the dashboard)."""
     s = results["summary"]
@@ -271,6 +281,7 @@ def summary_table(results: dict, elapsed: float | None = None) -> str:
     if len(s["outliers"]) > 10:
         lines.append(f"  ... {len(s['outliers']) - 10} more in the results file")
     lines += self_check_lines(s.get("self_check"), s["n_trials"])
+    lines += repair_lines(s.get("repair"))
     crit = s.get("criteria")
     if isinstance(crit, dict) and crit:
         lines += ["", "criteria (pass rate, 95 % Wilson interval, failing trials by index)"]
@@ -416,7 +427,8 @@ def estimate_report(res, truth: dict | None, window_fraction: float = 0.2) -> di
            "stages": {k: {"J": [float(v) for v in st["J"]], "sigma_J": [float(v) for v in st["sigma_J"]]}
                       for k, st in res.stages.items()},
            "sigma_kind": "1 sigma", "coefficients": [],
-           "self_check": self_check(res, window_fraction).to_json()}
+           "self_check": self_check(res, window_fraction).to_json(),
+           **({"repair": res.repair} if getattr(res, "repair", None) is not None else {})}
     J_true = (truth or {}).get("J_true") or {}
     for c, name in enumerate(res.J_names):
         item = {"name": name, "estimate": float(res.J_final[c]), "sigma": float(res.sigma_J_final[c])}
@@ -455,6 +467,10 @@ def _estimate_text(r: dict) -> str:
         lines.append(f"self-check: {sc['verdict']}" + (f" ({'; '.join(sc['reasons'])}); checked 1 sigma "
                                                        + ", ".join(_e(v) for v in sc["sigma_J_checked"])
                                                        if sc["verdict"] != "ok" else ""))
+    rep = r.get("repair")
+    if rep and rep.get("tried"):
+        lines.append(f"repair: {rep['outcome']}" + (f", by {rep['repaired_by']}: the answer above is the repaired fit"
+                                                   if rep.get("adopted") else ": the answer stands with its verdict"))
     state_rows = [["position 1 sigma (rss)", f"{r['position_sigma_km'][0]:.3e} km", f"{r['position_sigma_km'][1]:.3e} km"],
                   ["velocity 1 sigma (rss)", f"{r['velocity_sigma_km_s'][0]:.3e} km/s", f"{r['velocity_sigma_km_s'][1]:.3e} km/s"]]
     if "position_error_km" in r:

@@ -106,6 +106,14 @@ def _verdicts(trials) -> dict[str, xr.Variable]:
                                                                       for c in checks]), "1",
                                   "1-sigma of J_final that covers what the self-check found (sigma_J_final when ok; "
                                   "NaN when not checked)")
+    repairs = [getattr(tr, "repair", None) for tr in trials]
+    if any(repairs):  # estimator.repair on (liaison.estimator.repair)
+        out["repair"] = _var(("trial",), np.array([_repair_word(r) for r in repairs], dtype=str), "1",
+                             "the repair of a flagged trial: 'not tried' (the self-check called it ok), its outcome "
+                             "(repaired, no-passing-fit, residuals, ambiguous), or 'off'")
+        out["repaired_by"] = _var(("trial",), np.array([(r or {}).get("repaired_by") or "" if (r or {}).get("adopted")
+                                                        else "" for r in repairs], dtype=str), "1",
+                                  "the start whose fit the repair adopted (empty when none was)")
     if all(hasattr(tr, "handover_step") for tr in trials):
         out["handover_step"] = _var(("trial",), np.array([int(tr.handover_step) for tr in trials], np.int32), "1",
                                     "step after which the augmented-state filter took over (-1: never)")
@@ -230,3 +238,10 @@ def scenario_of(ds: xr.Dataset):
 def summary_of(ds: xr.Dataset) -> dict:
     """The campaign summary (as in the results JSON) stored in ``ds.attrs``."""
     return json.loads(ds.attrs["summary_json"]) if ds.attrs.get("summary_json") else {}
+
+
+def _repair_word(record) -> str:
+    """A trial's ``repair`` variable: "off" (no record), "not tried", or the repair's outcome."""
+    if not record:
+        return "off"
+    return record.get("outcome") or "not tried" if record.get("tried") else "not tried"

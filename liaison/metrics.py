@@ -196,6 +196,9 @@ def aggregate(scenario: Scenario, trials: list, seed: int | None = None) -> dict
         "gated_trials": [tr.index for tr in trials if tr.gated_steps],
         "self_check": selfcheck.campaign_summary([tr.checked for tr in trials], [tr.index for tr in trials]),
     }
+    repair = selfcheck.repair_summary([getattr(tr, "repair", None) for tr in trials], [tr.index for tr in trials])
+    if repair is not None:  # left out with the repair off, so such results read as before
+        summary["repair"] = repair
     results = {
         "engine_version": __version__, "scenario": scenario.model_dump(mode="json"),
         "seed": scenario.seed if seed is None else seed,

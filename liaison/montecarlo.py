@@ -75,6 +75,7 @@ class TrialResult:
     P: np.ndarray | None = None  # (K+1, 12, 12) full fused covariance, km^2 .. km^2/s^2
     innovation: np.ndarray | None = None  # (K, 2) fused innovation z - z_hat, km and km/s
     self_check: selfcheck.SelfCheck | None = None  # the truth-free check (None: stored before it existed)
+    repair: dict | None = None  # the repair's record (liaison.estimator.repair; None: the repair off, or stored before it)
 
     @property
     def converged(self) -> bool:
@@ -125,6 +126,10 @@ class TrialResult:
                 if v is None:
                     continue
                 v = json.dumps(v.to_json())
+            elif f.name == "repair":
+                if v is None:
+                    continue
+                v = json.dumps(v)
             out[f.name] = np.asarray(v, dtype=np.int64 if f.name in ("refine_steps", "gated_steps") else None)
         return out
 
@@ -145,6 +150,7 @@ class TrialResult:
                             **{key: v[key] for key in STAGE_TEST_KEYS if key in v}}
                         for k, v in json.loads(str(kw.get("stages", "{}"))).items()}
         kw["self_check"] = selfcheck.SelfCheck.from_json(json.loads(str(kw["self_check"]))) if "self_check" in kw else None
+        kw["repair"] = json.loads(str(kw["repair"])) if "repair" in kw else None
         kw.setdefault("J_final", kw["J_est"][-1])
         kw.setdefault("sigma_J_final", kw["sigma_J"][-1])
         if "crlb_sigma_J" not in kw:
@@ -178,7 +184,14 @@ class TrialResult:
             "stop_step": None if self.stop_step < 0 else int(self.stop_step),
             "stages": self.stages_json(),
             "self_check": self.checked.to_json(),
+            **({"repair": self.repair} if self.repair is not None else {}),  # only with estimator.repair on
         }
+
+    @property
+    def trusted(self) -> bool:
+        """Whether the estimator stands by the answer: the self-check called it ok, or a repair
+        was adopted (its re-check passed)."""
+        return self.checked.ok or bool(self.repair and self.repair.get("adopted"))
 
     @property
     def checked(self) -> selfcheck.SelfCheck:
@@ -214,7 +227,7 @@ def run_trial(scenario: Scenario, trial_index: int, seed: int | None = None,
         handover_step=-1 if est.handover_step is None else int(est.handover_step), stages=est.stages,
         stop_step=-1 if est.stop_step is None else int(est.stop_step),
         J_final=est.J_final, sigma_J_final=est.sigma_J_final, psi_threshold=float(scenario.mmae.psi_threshold),
-        P=est.P, innovation=est.innovation,
+        P=est.P, innovation=est.innovation, repair=est.repair,
     )
     result.criteria = judge_trial(result, scenario)
     result.self_check = selfcheck.self_check(result, scenario.convergence.window_fraction)

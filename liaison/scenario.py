@@ -142,6 +142,7 @@ class MeasurementNoiseSpec(_Strict):
 
 RANGE_BIAS_MAX = 1000.0  # km: far beyond any range bias of a real link (ranges here are 10-1000 km)
 GM_OFFSET_MAX = 0.5  # relative: far beyond the GM uncertainty of any visited body (1e-4 to a few percent)
+INITIAL_ERROR_SCALE_MAX = 100.0  # truth.initial_error_scale: a hundred P0 sigmas is far past any filter's basin
 
 
 FIELD_SETS = ("VESTA20H",)  # published tables a truth field can name (liaison.gravity_data)
@@ -280,6 +281,11 @@ class TruthSpec(_Strict):
                              description="relative GM offset: the truth propagates with body.mu (1 + gm_offset), the "
                              f"filters with body.mu (|offset| <= {GM_OFFSET_MAX:g})")
 
+    initial_error_scale: float | None = Field(
+        None, gt=0, le=INITIAL_ERROR_SCALE_MAX,
+        description="the truth's initial states lie this many times farther from the filters' initial estimate "
+        "than P0 says (the estimate's error is drawn from scale^2 P0; the filters keep P0). null: 1, bit for bit "
+        "as before the field; a stress for the repair (issue 25), not a fault of the data")
     field: TruthFieldSpec | None = Field(
         None, description="a degree-N truth field (issue 29): {degree, coefficients (\"VESTA20H\" or an inline "
         "normalised table), power_law {K, from_degree}}; null: the field of truth.coefficients (J2, J3, C22, S22). "
@@ -290,8 +296,9 @@ class TruthSpec(_Strict):
         """``field`` is left out of a dump while it is null, so every scenario without it dumps
         (and hashes, and is stored) exactly as before the field existed."""
         out = handler(self)
-        if isinstance(out, dict) and out.get("field", 0) is None:
-            out.pop("field")
+        for name in ("field", "initial_error_scale"):
+            if isinstance(out, dict) and name in out and out[name] is None:
+                out.pop(name)
         return out
 
     @model_validator(mode="after")
@@ -602,6 +609,13 @@ class EstimatorSpec(_Strict):
         "pass, and when no start passes "
         "the filter's answer stands. 0 turns the test off: one start, always accepted (the smoother before the test)")
 
+    repair: Literal["off", "wider-fit"] = Field(
+        "off", description="when the truth-free self-check (liaison.selfcheck) flags a trial: \"off\", the answer "
+        "stands with its verdict and sigma_J_checked; \"wider-fit\", a wider search for the ground fit (starts from "
+        "the bank's surviving hypotheses, each mixture component, and along the fit's least-determined directions; "
+        "liaison.estimator.repair) whose best fit is adopted when it passes the smoother's chi-square test and the "
+        "re-check (docs/pipeline.md, \"Repair\")")
+
     @model_validator(mode="after")
     def _split_spread(self) -> "EstimatorSpec":
         """A split's narrowest child cannot be wider than its widest."""
@@ -609,6 +623,10 @@ class EstimatorSpec(_Strict):
         if split is not None and split.min_spread > split.max_spread:
             raise _located("EstimatorSpec", ("handover", "passes", "min_spread"),
                            f"min_spread {split.min_spread} is above max_spread {split.max_spread}", split.min_spread)
+        if self.repair != "off" and not (self.smoother and self.smoother_test_alpha > 0):
+            raise _located("EstimatorSpec", ("repair",), f"repair \"{self.repair}\" adopts a fit only when it passes "
+                           "the smoother's chi-square test: it needs smoother true and smoother_test_alpha > 0",
+                           self.repair)
         return self
 
 

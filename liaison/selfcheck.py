@@ -283,3 +283,23 @@ def campaign_summary(checks, indices) -> dict:
     return {"n_checked": n - counts[Verdict.not_checked.value], "n_flagged": len(flagged),
             "flagged": [int(k) for k in flagged], "flagged_reasons": flagged,
             "verdicts": {k: v for k, v in counts.items() if v}}
+
+
+def repair_summary(records, indices) -> dict | None:
+    """``summary.repair`` of a campaign (``estimator.repair``, :mod:`liaison.estimator.repair`):
+    how many flagged trials the repair tried, how many it adopted (their indices, and what
+    each was repaired by), each outcome's count; None when no trial carries a repair record
+    (the repair off, or results stored before it).
+
+    records : per trial, its repair record (a dict) or None;  indices : the trials' indices"""
+    if not any(records):
+        return None
+    tried = [(int(i), r) for i, r in zip(indices, records) if r and r.get("tried")]
+    adopted = {str(i): r.get("repaired_by") for i, r in tried if r.get("adopted")}
+    outcomes: dict = {}
+    for _, r in tried:
+        outcomes[r.get("outcome")] = outcomes.get(r.get("outcome"), 0) + 1
+    setting = next(r.get("setting") for r in records if r)
+    return {"setting": setting, "n_tried": len(tried), "n_adopted": len(adopted),
+            "adopted": [int(k) for k in adopted], "repaired_by": adopted, "outcomes": outcomes,
+            "n_flagged_after": len(tried) - len(adopted)}

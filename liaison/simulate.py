@@ -13,7 +13,8 @@ body (``body.omega``, ``body.W0``), each step propagated from its absolute time.
 Where the truth differs from the filters' model (the scenario's ``truth`` block, issue 25):
 the noise nu is drawn from the truth's R (``truth.measurement_noise``, else the filters'
 ``measurement_noise``), every range gets ``truth.range_bias`` km, and the truth propagates
-with ``Scenario.true_mu`` = ``body.mu (1 + truth.gm_offset)``. The initial true state is the
+with ``Scenario.true_mu`` = ``body.mu (1 + truth.gm_offset)``; with ``truth.initial_error_scale``
+the initial estimate's error is that many times the P0 draw. The initial true state is the
 orbits' elements with ``body.mu`` either way, and the draws are the same numbers in the same
 order: a different R only scales the same standard normals, so the default block gives
 bit for bit the simulation of before it existed.
@@ -161,7 +162,10 @@ def simulate(s: Scenario, rng: np.random.Generator, should_stop=None) -> Simulat
     nu0 = draw_true_anomalies(s, rng)
     P0 = initial_covariance(s)
     x0 = initial_true_state(s, nu0)
-    x0_est = x0 + rng.standard_normal(12) @ np.linalg.cholesky(P0).T
+    error = rng.standard_normal(12) @ np.linalg.cholesky(P0).T
+    if s.truth.initial_error_scale is not None:  # the estimate's error drawn from scale^2 P0 (null: as before, bit for bit)
+        error = s.truth.initial_error_scale * error
+    x0_est = x0 + error
     Q = process_noise(dt, s.process_noise.spectral_density)
     w = rng.standard_normal((K, 12)) @ np.linalg.cholesky(Q).T
     noise = s.true_measurement_noise  # the truth's R: the filters' own unless truth.measurement_noise

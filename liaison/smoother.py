@@ -248,3 +248,33 @@ def _fit_from_filter(z, dts, x0_prior, P0, filter_x, J_start, names, fixed, mu, 
         if fit.cost <= limit:
             return PassFit(fit, True, limit, tried)
     return PassFit(best, alpha <= 0, limit, tried)
+
+
+def fit_from_state(z, dts, x0_prior, P0, x_k, k, J_start, names, fixed, mu, R, R_meas, substeps,
+                   priors=None, rotation=None, should_stop=None) -> SmootherResult:
+    """The fit of the whole pass from a state known at step k: x_k (12,) propagated back to t0
+    with J_start (nJ,), fitted to measurements 1..k, then by arc continuation
+    (:func:`continuation_arcs`, the arcs longer than k) up to the whole pass, each arc from the
+    last one's solution. k = len(dts) is one fit of the whole pass from the back-propagated
+    state. The repair's start (:mod:`liaison.estimator.repair`); raises
+    ``np.linalg.LinAlgError`` when an arc's normal equations are singular."""
+    K = len(dts)
+    k = int(min(max(k, 1), K))
+    x0 = back_propagate(x_k, J_start, names, fixed, dts[:k], mu, R, substeps, rotation)
+    J = np.asarray(J_start, float)
+    fit = None
+    for m in [k] + [m for m in continuation_arcs(K) if m > k]:
+        fit = smooth(z[:m], dts[:m], x0_prior, P0, x0, J, names, fixed, mu, R, R_meas, substeps,
+                     priors=priors, rotation=rotation, should_stop=should_stop)
+        x0, J = fit.x0, fit.J
+    return fit
+
+
+def residual_chi2(fit: SmootherResult, z, dts, names, fixed, mu, R, R_meas, substeps, rotation=None) -> np.ndarray:
+    """(K,) each measurement's r_k^T R^-1 r_k about the fit's trajectory (r_k = z_k - h(x_k)):
+    the fit's own "NIS", for the steady-window test of :func:`liaison.selfcheck.nis_ratio`."""
+    t0, omega, W0 = (0.0, 0.0, 0.0) if rotation is None else rotation
+    X, _ = trajectory_sensitivities(fit.x0, fit.J, list(names), fixed, dts, mu, R, substeps, t0=t0, omega=omega,
+                                    W0=W0)
+    res = z - range_rangerate(X)
+    return np.einsum("ka,a,ka->k", res, 1.0 / np.diag(R_meas), res)

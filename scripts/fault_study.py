@@ -42,6 +42,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "scripts"))
 
 from liaison import protocol  # noqa: E402
 from liaison.catalog import get_preset  # noqa: E402
@@ -163,6 +164,10 @@ def markdown(data: dict) -> str:
                   f"{c['preset']} {100 * c['flagged_share']:.0f} %" for c in nine) + " (target: at least 80 %).",
               f"- vesta-mismatch flagged: {100 * mismatch['flagged_share']:.0f} % of {mismatch['trials']} "
               "(target: all, as the NIS test today)." if mismatch else "", ""]
+    repair = ROOT / "docs" / "data" / "repair_study.json"  # the repair's section (scripts/repair_study.py)
+    if repair.exists():
+        import repair_study
+        lines += [repair_study.section(json.loads(repair.read_text()))]
     return "\n".join(lines)
 
 

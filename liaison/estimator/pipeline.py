@@ -1,6 +1,7 @@
 """estimate(): the stages in order, on one measurement series.
 
     bank  ->  hand-over  ->  augmented filter (one Gaussian or a Gaussian sum, pass checks)  ->  smoother
+        [->  repair, with estimator.repair "wider-fit", when the self-check flags the answer]
 
 Each stage takes the series, the settings and what the stage before it gave, and returns a
 frozen outcome; the per-step history is written by whichever stage runs that step. A
@@ -12,7 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from liaison.estimator import augmented, bank, handover, smoother
+from liaison import selfcheck
+from liaison.estimator import augmented, bank, handover, repair, smoother
 from liaison.estimator.results import EstimateResult, History, ProcessNoise, Series, StageResult, frozen
 from liaison.estimator.settings import FilterConfig
 
@@ -100,12 +102,13 @@ def _finish(series: Series, config: FilterConfig, history: History, runs: _Runs,
                                           frozen({"resets": len(runs.resets)} if config.handover.pass_check else {}))}
         weights = banked.request.w
     J_final, sigma_J_final = history.J[-1].copy(), history.sigma_J[-1].copy()
+    smoothed = None
     if config.smoother:
-        stages["smoother"], adopted = smoother.run(series, history.x, history.J[-1], config.names, config,
-                                                     should_stop)
+        stages["smoother"], adopted, smoothed = smoother.run(series, history.x, history.J[-1], config.names, config,
+                                                               should_stop)
         if adopted:
             J_final, sigma_J_final = stages["smoother"].J.copy(), stages["smoother"].sigma_J.copy()
-    return EstimateResult(
+    result = EstimateResult(
         J_names=config.names, t=history.t, x=history.x, P=history.P, J=history.J, sigma_J=history.sigma_J,
         psi=history.psi, nis=history.nis, innovation=history.innovation, refine_steps=runs.refine_steps,
         gated_steps=runs.gated_steps, batch_fits=runs.batch_fits, resets=runs.resets, last_fit=runs.last_fit,
@@ -113,6 +116,25 @@ def _finish(series: Series, config: FilterConfig, history: History, runs: _Runs,
         handover_step=None if start is None else banked.request.k, lookahead_reverted=runs.reverted,
         stop_step=runs.stop_step, stages={name: st.as_record() for name, st in stages.items()},
         J_final=J_final, sigma_J_final=sigma_J_final)
+    if config.repair != "off":
+        _repair(result, series, config, banked, onboard, smoothed, runs.last_fit, should_stop)
+    return result
+
+
+def _repair(result: EstimateResult, series: Series, config: FilterConfig, banked, onboard, smoothed, last_fit,
+            should_stop=None) -> None:
+    """The repair stage (:mod:`liaison.estimator.repair`): when the self-check does not call
+    the answer ok, the wider search; its record goes in ``result.repair`` and, when adopted,
+    its fit's J and sigma_J become the answer. A trial the check calls ok is not touched."""
+    check = selfcheck.self_check(result, config.check_window)
+    if check.ok:
+        result.repair = repair.not_tried(config.repair)
+        return
+    found = repair.run(series, config, banked, onboard, smoothed, last_fit, check.verdict.value, should_stop)
+    result.repair = {**found.to_json(), "J_before": [float(v) for v in result.J_final],
+                     "sigma_J_before": [float(v) for v in result.sigma_J_final]}
+    if found.adopted:
+        result.J_final, result.sigma_J_final = found.best.fit.J.copy(), found.best.fit.sigma_J.copy()
 
 
 def _start_history(series: Series, config: FilterConfig) -> History:

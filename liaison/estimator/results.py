@@ -120,7 +120,7 @@ class EstimateResult:
     stages : stage name ("bank", "handover", "smoother") -> {"J", "sigma_J", "step", ...}: each
       stage's own final answer (the bank's at hand-over, or at the end if it never hands over);
     J_final, sigma_J_final : (nJ,) the pipeline's answer: the smoother's when it runs and
-      passes its test, else the filter's last step;
+      passes its test, else the filter's last step (the repaired fit's when a repair is adopted);
     gated_steps : steps whose measurement was skipped at a close approach;
     batch_fits : (step, chi-square, accepted) of every batch fit (the batch start, the checks);
     resets : steps at which the pass check re-started the augmented filter from its fit;
@@ -128,7 +128,11 @@ class EstimateResult:
       diverged at once and the bank took the step instead;
     last_fit : (x0 (12,) at t0, J (nJ,)) of the last accepted batch fit (None: none);
     repairs : covariance repairs plus non-finite hypotheses or components dropped;
-    grids : list of (step, axes) for every grid used, the initial one at step 0.
+    grids : list of (step, axes) for every grid used, the initial one at step 0;
+    repair : with ``estimator.repair`` "wider-fit", the repair's record
+      (:meth:`liaison.estimator.repair.Repair.to_json`; ``{"setting", "tried": False}`` when the
+      self-check called the answer ok); None with the repair off. When it is adopted,
+      J_final and sigma_J_final are the repaired fit's.
     J_names lists every estimated coefficient, the grid's then the off-grid ones; until the
     hand-over an off-grid coefficient's J and sigma_J are its prior mean and sigma.
     """
@@ -156,3 +160,4 @@ class EstimateResult:
     stages: dict = field(default_factory=dict)
     J_final: np.ndarray | None = None
     sigma_J_final: np.ndarray | None = None
+    repair: dict | None = None

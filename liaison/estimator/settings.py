@@ -32,6 +32,8 @@ class FilterConfig:
     prior_mean, prior_sigma : their priors (the bank's model holds them at the mean, the
       augmented filter starts from both; docs/method.md, "Estimating C22 and S22")
     omega : rad/s, W0 : rad, the body's rotation: it turns the model's C22/S22 when nonzero
+    repair : "off" or "wider-fit", what a flagged trial does (:mod:`liaison.estimator.repair`);
+    check_window : the self-check's steady-window fraction (the scenario's convergence window)
     """
 
     mu: float
@@ -57,6 +59,8 @@ class FilterConfig:
     omega: float = 0.0
     W0: float = 0.0
     experimental: ExperimentalSpec = field(default_factory=ExperimentalSpec)
+    repair: str = "off"  # estimator.repair: "off" or "wider-fit" (liaison.estimator.repair)
+    check_window: float = 0.2  # the self-check's steady window (convergence.window_fraction), for the repair
 
     @classmethod
     def from_scenario(cls, s: Scenario) -> "FilterConfig":
@@ -73,6 +77,7 @@ class FilterConfig:
             smoother=s.estimator.smoother, smoother_alpha=s.estimator.smoother_test_alpha, filter=s.estimator.filter, update_iterations=s.ukf.update_iterations,
             off_grid=tuple(s.estimated_off_grid), prior_mean=tuple(s.prior_of(n)[0] for n in s.estimated_off_grid),
             prior_sigma=tuple(s.prior_of(n)[1] for n in s.estimated_off_grid), omega=s.body.omega, W0=s.body.W0,
+            repair=s.estimator.repair, check_window=s.convergence.window_fraction,
         )
 
     @property

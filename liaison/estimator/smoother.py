@@ -18,8 +18,9 @@ from liaison.estimator.settings import FilterConfig
 
 
 def run(series: Series, filter_x, J_onboard, J_names, config: FilterConfig,
-        should_stop=None) -> tuple[StageResult, bool]:
-    """The smoother's stage result and whether its answer replaces the filter's.
+        should_stop=None) -> tuple[StageResult, bool, smoother.PassFit]:
+    """The smoother's stage result, whether its answer replaces the filter's, and the fit
+    itself (its x0 and covariance: the repair's least-determined directions).
 
     filter_x : (K + 1, 12) the filter's fused states at t0 and every step (the fit's start);
     J_onboard : (nJ,) the filter's final J;  should_stop : polled before each iteration of each
@@ -35,4 +36,4 @@ def run(series: Series, filter_x, J_onboard, J_names, config: FilterConfig,
                          frozen({"chi2": fit.cost, "chi2_limit": found.limit, "accepted": found.accepted,
                                  "starts": found.starts}))
     adopted = bool(found.accepted and np.all(np.isfinite(fit.J)) and np.all(np.isfinite(fit.sigma_J)))
-    return result, adopted
+    return result, adopted, found

@@ -1,0 +1,220 @@
+"""The repair study (issue 25, item 2): what ``estimator.repair`` "wider-fit" does to the trials
+the self-check flags, where the onboard filter fails on data the model explains, and where the
+model is wrong.
+
+    python scripts/repair_study.py --seed 42 [--trials 100] [--j2j3-trials 40]
+        # writes docs/data/repair_study.json and re-renders docs/fault-study.md (its repair section)
+    python scripts/repair_study.py --render     # the markdown from the JSON alone
+
+Every cell runs its preset's default pipeline with ``estimator.repair`` "wider-fit". A trial the
+self-check calls ok is not touched by the repair (the hook returns before it), so its answer is
+the default's; a flagged trial gets the wider search (liaison/estimator/repair.py). Cells:
+
+- stress, data the model explains (a correct fit exists): ``P0 x20`` and ``P0 x40``, the initial
+  covariance's sigmas 20 and 40 times the preset's, for the truth's draw and the filter's prior
+  alike (vesta-j2, ceres-j2), and vesta-j2j3 (its harder hand-over) with ``P0 x10``;
+- faults, the model wrong (the repair must not adopt a fit): ``noise 3R`` (the data's
+  covariance 3 times the filter's R, vesta-j2), ``vesta-mismatch`` (unmodelled C22, S22), and
+  ``initial error x5`` (``truth.initial_error_scale`` 5: the truth 5 P0 sigmas from the filter's
+  estimate, so the prior itself is wrong).
+
+Reported per cell, over every trial: flagged (95 % Wilson), catastrophic (a coefficient beyond
+10 bound sigmas) and how many flagged; among flagged trials the repair's outcomes, how many it
+adopted (Wilson over the flagged), the adopted ones beyond 10 bound sigmas; the RMS of
+(J_final - J_true) / sigma_J_final over the trials the estimator stands by (ok + repaired) with
+its bootstrap interval, and the same over ok alone; and each flagged trial's record.
+The adoption rule is in docs/decisions.md (2026-12-22), fixed before the held-out run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "scripts"))
+
+from liaison import protocol  # noqa: E402
+from liaison.catalog import get_preset  # noqa: E402
+from liaison.montecarlo import run_trials  # noqa: E402
+from liaison.scenario import Scenario  # noqa: E402
+
+CATASTROPHIC_Z = 10.0
+DATA = ROOT / "docs" / "data" / "repair_study.json"
+
+
+def _scaled_p0(d: dict, scale: float) -> dict:
+    d["initial_covariance"] = {k: v * scale ** 2 for k, v in d["initial_covariance"].items()}
+    return d
+
+
+def cells(trials: int, j2j3_trials: int) -> dict[str, tuple[str, str, int, dict]]:
+    """{label: (preset, kind, trials, changes)}: kind "stress" (the model right) or "fault"."""
+    return {
+        "vesta-j2 P0 x20": ("vesta-j2", "stress", trials, {"p0": 20.0}),
+        "vesta-j2 P0 x40": ("vesta-j2", "stress", trials, {"p0": 40.0}),
+        "ceres-j2 P0 x20": ("ceres-j2", "stress", trials, {"p0": 20.0}),
+        "ceres-j2 P0 x40": ("ceres-j2", "stress", trials, {"p0": 40.0}),
+        "vesta-j2j3 P0 x10": ("vesta-j2j3", "stress", j2j3_trials, {"p0": 10.0}),
+        "vesta-j2 noise 3R": ("vesta-j2", "fault", trials, {"noise": 3.0}),
+        "vesta-j2 initial error x5": ("vesta-j2", "fault", trials, {"initial_error_scale": 5.0}),
+        "vesta-mismatch": ("vesta-mismatch", "fault", j2j3_trials, {}),
+    }
+
+
+def scenario(preset: str, changes: dict) -> Scenario:
+    d = get_preset(preset).model_dump(mode="json")
+    d["estimator"]["repair"] = "wider-fit"
+    if "p0" in changes:
+        _scaled_p0(d, changes["p0"])
+    if "noise" in changes:
+        mn = d["measurement_noise"]
+        d["truth"]["measurement_noise"] = {k: changes["noise"] * v for k, v in mn.items()}
+    if "initial_error_scale" in changes:
+        d["truth"]["initial_error_scale"] = changes["initial_error_scale"]
+    return Scenario.model_validate(d)
+
+
+def _rms_interval(z: np.ndarray, rng: np.random.Generator, n: int = 2000):
+    z = z[np.all(np.isfinite(z), axis=1)] if z.ndim == 2 else z[np.isfinite(z)]
+    if z.shape[0] == 0:
+        return None, None, None
+    rms = float(np.sqrt(np.mean(z ** 2)))
+    idx = rng.integers(0, z.shape[0], size=(n, z.shape[0]))
+    boot = np.sqrt(np.mean(z[idx] ** 2, axis=tuple(range(1, z.ndim + 1))))
+    return rms, float(np.quantile(boot, 0.025)), float(np.quantile(boot, 0.975))
+
+
+def _max_abs(v) -> float | None:
+    v = np.abs(np.asarray(v, float))
+    return float(np.max(v)) if np.all(np.isfinite(v)) else None
+
+
+def cell_figures(trials: list, rng: np.random.Generator) -> dict:
+    """Every figure of one cell (module docstring)."""
+    n = len(trials)
+    bound = np.array([t.crlb_sigma_J for t in trials], float)
+    z = np.array([t.crlb_z for t in trials], float)  # after the repair, in bound sigmas
+    reported = np.array([(t.J_final - t.J_true) / t.sigma_J_final for t in trials], float)
+    flagged = np.array([t.checked.flagged for t in trials])
+    adopted = np.array([bool(t.repair and t.repair.get("adopted")) for t in trials])
+    z_before = np.array([(np.asarray(t.repair["J_before"]) - t.J_true) / b if t.repair and t.repair.get("tried")
+                         else zi for t, b, zi in zip(trials, bound, z)], float)
+    cat_before = ~np.all(np.abs(np.nan_to_num(z_before, nan=np.inf)) <= CATASTROPHIC_Z, axis=1)
+    cat_after = ~np.all(np.abs(np.nan_to_num(z, nan=np.inf)) <= CATASTROPHIC_Z, axis=1)
+    trusted = ~flagged | adopted
+    nf = int(flagged.sum())
+    flo, fhi = protocol.wilson_interval(nf, n)
+    alo, ahi = protocol.wilson_interval(int(adopted.sum()), nf) if nf else (None, None)
+    rms_t, rms_ok, rms_rep = (_rms_interval(reported[m], rng) for m in (trusted, ~flagged, adopted))
+    records = []
+    for t, zb, za in zip(trials, z_before, z):
+        if not t.checked.flagged:
+            continue
+        r = t.repair or {}
+        records.append({"index": t.index, "first_verdict": t.checked.verdict.value, "outcome": r.get("outcome"),
+                        "repaired_by": r.get("repaired_by"), "adopted": bool(r.get("adopted")),
+                        "chi2": r.get("chi2"), "chi2_limit": r.get("chi2_limit"), "passing": r.get("passing"),
+                        "starts": len(r.get("starts", [])), "max_z_before": _max_abs(zb), "max_z_after": _max_abs(za)})
+    return {"trials": n, "flagged": nf, "flagged_interval": [flo, fhi],
+            "verdicts": dict(Counter(t.checked.verdict.value for t in trials)),
+            "catastrophic": int(cat_before.sum()), "catastrophic_flagged": int((cat_before & flagged).sum()),
+            "outcomes": dict(Counter((t.repair or {}).get("outcome") for t in trials if t.checked.flagged)),
+            "adopted": int(adopted.sum()), "adopted_interval": [alo, ahi],
+            "adopted_catastrophic_before": int((adopted & cat_before).sum()),
+            "adopted_beyond_10": int((adopted & cat_after).sum()),
+            "trusted": int(trusted.sum()), "trusted_beyond_10": int((trusted & cat_after).sum()),
+            "rms_reported_trusted": rms_t[0], "rms_reported_trusted_interval": list(rms_t[1:]),
+            "rms_reported_ok": rms_ok[0], "rms_reported_ok_interval": list(rms_ok[1:]),
+            "rms_reported_adopted": rms_rep[0], "rms_reported_adopted_interval": list(rms_rep[1:]),
+            "flagged_trials": records}
+
+
+def run(seed: int, trials: int, j2j3_trials: int, only=None) -> dict:
+    rng = np.random.default_rng(seed)
+    out = {"seed": seed, "cells": {}}
+    for label, (preset, kind, n, changes) in cells(trials, j2j3_trials).items():
+        if only and label not in only:
+            continue
+        t0 = time.perf_counter()
+        res = run_trials(scenario(preset, changes), range(n), seed=seed, workers=1)
+        c = out["cells"][label] = {"preset": preset, "kind": kind, "changes": changes, **cell_figures(res, rng),
+                                   "seconds": time.perf_counter() - t0}
+        print(f"{label:26s} flagged {c['flagged']:3d}/{n}  catastrophic {c['catastrophic']} "
+              f"(flagged {c['catastrophic_flagged']})  adopted {c['adopted']} (beyond 10: {c['adopted_beyond_10']})  "
+              f"outcomes {c['outcomes']}  RMS trusted {_f(c['rms_reported_trusted'])}  ({c['seconds']:.0f} s)",
+              file=sys.stderr, flush=True)
+    return out
+
+
+def _f(v, digits=3) -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "-"
+    return f"{v:.{digits}g}"
+
+
+def _pct(lo, hi) -> str:
+    return "-" if lo is None else f"[{100 * lo:.0f}, {100 * hi:.0f}]"
+
+
+def section(data: dict) -> str:
+    """The repair's section of docs/fault-study.md, from the study's JSON alone."""
+    lines = ["## The repair (`estimator.repair: \"wider-fit\"`)", "",
+             f"Written by `python scripts/repair_study.py --seed {data['seed']}` (a seed not used before it) from "
+             "`docs/data/repair_study.json`, every trial reported. Each cell runs the preset's default with the "
+             "repair on; a trial the self-check calls ok is not touched. *stress*: the initial covariance's sigmas "
+             "k times the preset's, for the truth's draw and the filter's prior alike (the model is right, a "
+             "correct fit exists); *fault*: the model is wrong (the repair must not adopt). *catastrophic*: a "
+             "coefficient beyond 10 bound sigmas before the repair; *adopted*: the repaired fit passed the "
+             "smoother's chi-square test and the re-check and became the answer; *trusted*: ok + adopted; RMS of "
+             "(J_final - J_true) / sigma_J_final with its 95 % bootstrap interval.", "",
+             "| cell | kind | trials | flagged [95 %] | catastrophic (flagged) | outcomes of the flagged | adopted "
+             "[95 % of flagged] | adopted beyond 10 | trusted beyond 10 | RMS reported, trusted [95 %] | "
+             "RMS reported, ok |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for label, c in data["cells"].items():
+        outcomes = ", ".join(f"{k} {v}" for k, v in sorted(c["outcomes"].items(), key=lambda kv: str(kv[0])))
+        lo, hi = c["rms_reported_trusted_interval"]
+        lines.append(f"| {label} | {c['kind']} | {c['trials']} | {c['flagged']} {_pct(*c['flagged_interval'])} | "
+                     f"{c['catastrophic']} ({c['catastrophic_flagged']}) | {outcomes or '-'} | {c['adopted']} "
+                     f"{_pct(*c['adopted_interval'])} | {c['adopted_beyond_10']} | {c['trusted_beyond_10']} | "
+                     f"{_f(c['rms_reported_trusted'])} [{_f(lo)}, {_f(hi)}] | {_f(c['rms_reported_ok'])} |")
+    lines += ["", "Every flagged trial (max |z| in bound sigmas before and after; *starts*: fits the repair tried):",
+              "", "| cell | trial | first verdict | outcome | repaired by | chi-square / limit | passing starts | "
+              "max abs z before | after |", "|---|---|---|---|---|---|---|---|---|"]
+    for label, c in data["cells"].items():
+        for r in c["flagged_trials"]:
+            lines.append(f"| {label} | {r['index']} | {r['first_verdict']} | {r['outcome']} | {r['repaired_by'] or '-'} "
+                         f"| {_f(r['chi2'], 5)} / {_f(r['chi2_limit'], 5)} | {r['passing']} of {r['starts']} | "
+                         f"{_f(r['max_z_before'])} | {_f(r['max_z_after'])} |")
+    if "rule" in data:
+        lines += ["", data["rule"]]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seed", type=int, default=42)
+    ap.add_argument("--trials", type=int, default=100)
+    ap.add_argument("--j2j3-trials", type=int, default=40)
+    ap.add_argument("--cells", default="", help="comma-separated cell labels (default: all)")
+    ap.add_argument("--data", default=str(DATA))
+    ap.add_argument("--render", action="store_true", help="re-render docs/fault-study.md from the JSONs alone")
+    args = ap.parse_args(argv)
+    if not args.render:
+        only = [c for c in args.cells.split(",") if c] or None
+        data = run(args.seed, args.trials, args.j2j3_trials, only)
+        Path(args.data).write_text(json.dumps(data, indent=1, default=float) + "\n")
+    import fault_study
+    return fault_study.main(["--render"])
+
+
+if __name__ == "__main__":
+    sys.exit(main())
