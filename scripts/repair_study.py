@@ -2,7 +2,7 @@
 the self-check flags, where the onboard filter fails on data the model explains, and where the
 model is wrong.
 
-    python scripts/repair_study.py --seed 42 [--trials 100] [--j2j3-trials 40]
+    python scripts/repair_study.py --seed 42 [--trials 60] [--j2j3-trials 16]
         # writes docs/data/repair_study.json and re-renders docs/fault-study.md (its repair section)
     python scripts/repair_study.py --render     # the markdown from the JSON alone
 
@@ -57,16 +57,19 @@ def _scaled_p0(d: dict, scale: float) -> dict:
 
 
 def cells(trials: int, j2j3_trials: int) -> dict[str, tuple[str, str, int, dict]]:
-    """{label: (preset, kind, trials, changes)}: kind "stress" (the model right) or "fault"."""
+    """{label: (preset, kind, trials, changes)}: kind "stress" (the model right) or "fault";
+    the vesta-j2 and ceres-j2 stress cells run ``trials``, the vesta-j2 fault cells a third of
+    it, vesta-j2j3 ``j2j3_trials`` and vesta-mismatch half of that (every repair there is
+    slow: no start passes)."""
     return {
         "vesta-j2 P0 x20": ("vesta-j2", "stress", trials, {"p0": 20.0}),
         "vesta-j2 P0 x40": ("vesta-j2", "stress", trials, {"p0": 40.0}),
         "ceres-j2 P0 x20": ("ceres-j2", "stress", trials, {"p0": 20.0}),
         "ceres-j2 P0 x40": ("ceres-j2", "stress", trials, {"p0": 40.0}),
         "vesta-j2j3 P0 x10": ("vesta-j2j3", "stress", j2j3_trials, {"p0": 10.0}),
-        "vesta-j2 noise 3R": ("vesta-j2", "fault", trials, {"noise": 3.0}),
-        "vesta-j2 initial error x5": ("vesta-j2", "fault", trials, {"initial_error_scale": 5.0}),
-        "vesta-mismatch": ("vesta-mismatch", "fault", j2j3_trials, {}),
+        "vesta-j2 noise 3R": ("vesta-j2", "fault", max(1, trials // 3), {"noise": 3.0}),
+        "vesta-j2 initial error x5": ("vesta-j2", "fault", max(1, trials // 3), {"initial_error_scale": 5.0}),
+        "vesta-mismatch": ("vesta-mismatch", "fault", max(1, j2j3_trials // 2), {}),
     }
 
 
@@ -138,7 +141,7 @@ def cell_figures(trials: list, rng: np.random.Generator) -> dict:
             "flagged_trials": records}
 
 
-def run(seed: int, trials: int, j2j3_trials: int, only=None) -> dict:
+def run(seed: int, trials: int, j2j3_trials: int, only=None, data_path=None) -> dict:
     rng = np.random.default_rng(seed)
     out = {"seed": seed, "cells": {}}
     for label, (preset, kind, n, changes) in cells(trials, j2j3_trials).items():
@@ -152,6 +155,8 @@ def run(seed: int, trials: int, j2j3_trials: int, only=None) -> dict:
               f"(flagged {c['catastrophic_flagged']})  adopted {c['adopted']} (beyond 10: {c['adopted_beyond_10']})  "
               f"outcomes {c['outcomes']}  RMS trusted {_f(c['rms_reported_trusted'])}  ({c['seconds']:.0f} s)",
               file=sys.stderr, flush=True)
+        if data_path is not None:  # after every cell, so a stopped run keeps what it finished
+            Path(data_path).write_text(json.dumps(out, indent=1, default=float) + "\n")
     return out
 
 
@@ -202,16 +207,15 @@ def section(data: dict) -> str:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seed", type=int, default=42)
-    ap.add_argument("--trials", type=int, default=100)
-    ap.add_argument("--j2j3-trials", type=int, default=40)
+    ap.add_argument("--trials", type=int, default=60)
+    ap.add_argument("--j2j3-trials", type=int, default=16)
     ap.add_argument("--cells", default="", help="comma-separated cell labels (default: all)")
     ap.add_argument("--data", default=str(DATA))
     ap.add_argument("--render", action="store_true", help="re-render docs/fault-study.md from the JSONs alone")
     args = ap.parse_args(argv)
     if not args.render:
         only = [c for c in args.cells.split(",") if c] or None
-        data = run(args.seed, args.trials, args.j2j3_trials, only)
-        Path(args.data).write_text(json.dumps(data, indent=1, default=float) + "\n")
+        run(args.seed, args.trials, args.j2j3_trials, only, args.data)
     import fault_study
     return fault_study.main(["--render"])
 

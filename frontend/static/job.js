@@ -418,6 +418,13 @@ function renderOrbitPicker(c) {
 
 // A trial's self-check (liaison.selfcheck); results stored before it existed have none.
 const NOT_CHECKED = "not checked";
+function repairNote(tr) {
+  // estimator.repair "wider-fit": what the repair did to a flagged trial (empty when not tried)
+  const r = tr.repair;
+  if (!r || !r.tried) return "";
+  return r.adopted ? ` → repaired (${r.repaired_by})` : ` → repair: ${r.outcome}`;
+}
+
 function selfCheck(tr) {
   return tr.self_check || { verdict: NOT_CHECKED, reasons: [], sigma_J_checked: [] };
 }
@@ -452,7 +459,8 @@ function renderConvergenceTable(c, { pick, orbitFig }) {
       el("td", { class: "num", text: tr.index }),
       el("td", { text: tr.converged ? "yes" : "no" }),
       el("td", { text: tr.outlier_reason || "" }),
-      el("td", { class: isFlagged ? "self-check flagged" : "self-check", text: isFlagged ? `⚠ ${sc.verdict}` : sc.verdict, title: (sc.reasons || []).join("; ") || sc.verdict }),
+      el("td", { class: isFlagged ? "self-check flagged" : "self-check", "data-repair": (tr.repair && tr.repair.tried) ? tr.repair.outcome : "",
+        text: (isFlagged ? `⚠ ${sc.verdict}` : sc.verdict) + repairNote(tr), title: (sc.reasons || []).join("; ") || sc.verdict }),
       ...names.flatMap((n, k) => [el("td", { class: "num", text: fmt((tr.J_final || [])[k]) }), el("td", { class: "num", text: fmt(3 * ((tr.sigma_J_final || [])[k] ?? NaN), 2) }),
         el("td", { class: "num", text: isFlagged ? fmt(3 * ((sc.sigma_J_checked || [])[k] ?? NaN), 2) : "" })]),
       el("td", { class: "num", text: tr.n_refinements ?? (tr.refine_steps || []).length }),
