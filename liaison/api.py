@@ -68,13 +68,6 @@ class Campaign:
     def seed(self) -> int:
         return self.results["seed"]
 
-    @property
-    def repair(self) -> dict | None:
-        """The repair's record (``estimator.repair`` "wider-fit"; :mod:`liaison.estimator.repair`):
-        ``tried``, and for a flagged estimate its ``outcome``, ``adopted``, ``repaired_by``, the
-        starts and the new ``verdict``; None with the repair off."""
-        return self.result.repair
-
     def to_xarray(self):
         """The campaign as an ``xarray.Dataset`` (see :mod:`liaison.dataset` for every variable)."""
         from liaison.dataset import campaign_dataset
@@ -160,6 +153,13 @@ class Fit:
         from liaison.selfcheck import self_check
 
         return self_check(self.result, self.scenario.convergence.window_fraction)
+
+    @property
+    def repair(self) -> dict | None:
+        """The repair's record (``estimator.repair`` "wider-fit"; :mod:`liaison.estimator.repair`):
+        ``tried``, and for a flagged estimate its ``outcome``, ``adopted``, ``repaired_by``, the
+        starts and the new ``verdict``; None with the repair off."""
+        return self.result.repair
 
     def to_xarray(self):
         """Dims ``step``, ``state``, ``state2``, ``coefficient``, ``measurement``; NIS and the

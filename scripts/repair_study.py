@@ -132,6 +132,8 @@ def cell_figures(trials: list, rng: np.random.Generator) -> dict:
             "catastrophic": int(cat_before.sum()), "catastrophic_flagged": int((cat_before & flagged).sum()),
             "outcomes": dict(Counter((t.repair or {}).get("outcome") for t in trials if t.checked.flagged)),
             "adopted": int(adopted.sum()), "adopted_interval": [alo, ahi],
+            "ok_largest_reported": sorted(([int(t.index), float(np.nanmax(np.abs(r)))] for t, r, f in
+                                           zip(trials, reported, flagged) if not f), key=lambda p: -p[1])[:3],
             "adopted_catastrophic_before": int((adopted & cat_before).sum()),
             "adopted_beyond_10": int((adopted & cat_after).sum()),
             "trusted": int(trusted.sum()), "trusted_beyond_10": int((trusted & cat_after).sum()),
@@ -199,9 +201,37 @@ def section(data: dict) -> str:
             lines.append(f"| {label} | {r['index']} | {r['first_verdict']} | {r['outcome']} | {r['repaired_by'] or '-'} "
                          f"| {_f(r['chi2'], 5)} / {_f(r['chi2_limit'], 5)} | {r['passing']} of {r['starts']} | "
                          f"{_f(r['max_z_before'])} | {_f(r['max_z_after'])} |")
-    if "rule" in data:
-        lines += ["", data["rule"]]
+    lines += ["", "Against the rule fixed before this run (docs/decisions.md, row 24; (a) holds by construction and is "
+              "tested, not measured here):", ""]
+    lines += [f"- ({k}) {text}: **{'met' if ok else 'not met'}**" for k, (ok, text) in rule(data).items()]
     return "\n".join(lines) + "\n"
+
+
+def rule(data: dict) -> dict[str, tuple[bool, str]]:
+    """Parts (b)-(e) of the adoption rule (docs/decisions.md, row 24), from the study's JSON:
+    {part: (met, the figures in words)}. Pooled RMS over the adopted trials: from each cell's
+    RMS and count (sum of squares over the pooled count)."""
+    cells = data["cells"].values()
+    stress = [c for c in cells if c["kind"] == "stress"]
+    fault = [c for c in cells if c["kind"] == "fault"]
+    n_adopted = sum(c["adopted"] for c in stress)
+    ss = sum(c["adopted"] * c["rms_reported_adopted"] ** 2 for c in stress if c["adopted"])
+    pooled = math.sqrt(ss / n_adopted) if n_adopted else float("nan")
+    beyond = sum(c["adopted_beyond_10"] for c in stress)
+    b = (beyond == 0 and 0.85 <= pooled <= 1.15,
+         f"stress cells pooled: {n_adopted} adopted, {beyond} beyond 10 bound sigmas, RMS reported z {_f(pooled)} "
+         "(target [0.85, 1.15], none beyond 10)")
+    per_cell = [(c, c["rms_reported_trusted"]) for c in stress]
+    c_ok = all(r is not None and 0.85 <= r <= 1.15 and c["trusted_beyond_10"] == 0 for c, r in per_cell)
+    c_ = (c_ok, "RMS reported z over ok + adopted per stress cell: " + ", ".join(
+        f"{label} {_f(c['rms_reported_trusted'])} ({c['trusted_beyond_10']} beyond 10)"
+        for label, c in data["cells"].items() if c["kind"] == "stress") + " (target [0.85, 1.15] in every cell)")
+    d = (n_adopted >= 10, f"{n_adopted} adopted over the stress cells (target at least 10)")
+    fl, ad = sum(c["flagged"] for c in fault), sum(c["adopted"] for c in fault)
+    fb = sum(c["adopted_beyond_10"] for c in fault)
+    e = (ad <= 0.1 * fl and fb == 0, f"fault cells: {ad} of {fl} flagged trials adopted, {fb} of them beyond 10 bound "
+         "sigmas (target at most 10 %, none beyond 10)")
+    return {"b": b, "c": c_, "d": d, "e": e}
 
 
 def main(argv=None) -> int:

@@ -194,3 +194,20 @@ def test_the_campaign_summary_dataset_and_cli_carry_the_repair():
     assert lines[0].startswith("repair          wider-fit: 1/2 flagged trials repaired") and "5" in lines[0]
     assert repair_lines(None) == []
 
+
+
+def test_the_api_fit_and_the_cli_estimate_report_carry_the_record():
+    from liaison.api import fit
+    from liaison.cli import _estimate_text, estimate_report
+
+    s = _with(small_scenario("vesta-j2", steps=40, count=12), estimator={"repair": "wider-fit"})
+    sim = simulate(s, trial_rng(41, 0))
+    f = fit(s, sim.t[1:], sim.z, sim.x0_est, sim.P0)
+    assert f.self_check.ok and f.repair == {"setting": "wider-fit", "tried": False}
+    report = estimate_report(f.result, None, s.convergence.window_fraction)
+    assert report["repair"] == f.repair and "repair:" not in _estimate_text(report)
+    tried = {**report, "repair": {"setting": "wider-fit", "tried": True, "outcome": "repaired", "adopted": True,
+                                  "repaired_by": "hypothesis 0"}}
+    assert "repair: repaired, by hypothesis 0" in _estimate_text(tried)
+    off = fit(small_scenario("vesta-j2", steps=40, count=12), sim.t[1:], sim.z, sim.x0_est, sim.P0)
+    assert off.repair is None and "repair" not in estimate_report(off.result, None)
