@@ -38,6 +38,13 @@ verdict is ok; otherwise, per coefficient, the largest of ``sigma_J_final`` and
 1-sigma interval lies inside it. A plain, conservative rule, not a calibrated one: it is
 measured on the flagged trials of held-out seeds (``scripts/calibrate_selfcheck.py``).
 It never replaces ``sigma_J_final``.
+
+The other branch of item 2 is the repair (``estimator.repair`` "wider-fit",
+:mod:`liaison.estimator.repair`): the pipeline runs :func:`self_check` on its answer and, when
+it is not ok, searches wider for the ground fit; an adopted repair replaces ``J_final`` and
+``sigma_J_final``, and its record (:func:`repair_summary` for a campaign) says so. This
+check is then still the check of the stages' own answers: its verdict does not change, and a
+repaired trial is one the estimator stands by again (``TrialResult.trusted``).
 """
 
 from __future__ import annotations
