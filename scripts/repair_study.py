@@ -169,13 +169,18 @@ def _f(v, digits=3) -> str:
 
 
 def _pct(lo, hi) -> str:
-    return "-" if lo is None else f"[{100 * lo:.0f}, {100 * hi:.0f}]"
+    return "-" if lo is None else f"[{100 * lo:.0f}, {100 * hi:.0f}] %"
+
+
+def _share(k: int, n: int) -> str:
+    return f"{k} of {n}" + (f" ({100 * k / n:.0f} %)" if n else "")
 
 
 def section(data: dict) -> str:
     """The repair's section of docs/fault-study.md, from the study's JSON alone."""
     lines = ["## The repair (`estimator.repair: \"wider-fit\"`)", "",
-             f"Written by `python scripts/repair_study.py --seed {data['seed']}` (a seed not used before it) from "
+             f"Written by `python scripts/repair_study.py --seed {data['seed']} --trials 60 --j2j3-trials 16` (a seed not "
+             "used before it; `--render` re-writes the page from the data) from "
              "`docs/data/repair_study.json`, every trial reported. Each cell runs the preset's default with the "
              "repair on; a trial the self-check calls ok is not touched. *stress*: the initial covariance's sigmas "
              "k times the preset's, for the truth's draw and the filter's prior alike (the model is right, a "
@@ -189,9 +194,9 @@ def section(data: dict) -> str:
     for label, c in data["cells"].items():
         outcomes = ", ".join(f"{k} {v}" for k, v in sorted(c["outcomes"].items(), key=lambda kv: str(kv[0])))
         lo, hi = c["rms_reported_trusted_interval"]
-        lines.append(f"| {label} | {c['kind']} | {c['trials']} | {c['flagged']} {_pct(*c['flagged_interval'])} | "
-                     f"{c['catastrophic']} ({c['catastrophic_flagged']}) | {outcomes or '-'} | {c['adopted']} "
-                     f"{_pct(*c['adopted_interval'])} | {c['adopted_beyond_10']} | {c['trusted_beyond_10']} | "
+        lines.append(f"| {label} | {c['kind']} | {c['trials']} | {_share(c['flagged'], c['trials'])} "
+                     f"{_pct(*c['flagged_interval'])} | {c['catastrophic']} ({c['catastrophic_flagged']}) | "
+                     f"{outcomes or '-'} | {_share(c['adopted'], c['flagged'])} {_pct(*c['adopted_interval'])} | {c['adopted_beyond_10']} | {c['trusted_beyond_10']} | "
                      f"{_f(c['rms_reported_trusted'])} [{_f(lo)}, {_f(hi)}] | {_f(c['rms_reported_ok'])} |")
     lines += ["", "Every flagged trial (max |z| in bound sigmas before and after; *starts*: fits the repair tried):",
               "", "| cell | trial | first verdict | outcome | repaired by | chi-square / limit | passing starts | "
