@@ -211,3 +211,25 @@ def test_the_api_fit_and_the_cli_estimate_report_carry_the_record():
     assert "repair: repaired, by hypothesis 0" in _estimate_text(tried)
     off = fit(small_scenario("vesta-j2", steps=40, count=12), sim.t[1:], sim.z, sim.x0_est, sim.P0)
     assert off.repair is None and "repair" not in estimate_report(off.result, None)
+
+
+def test_the_recorded_decision_is_the_rule_over_the_committed_data():
+    """docs/decisions.md row 24 records "not adopted: (b) and (c) fail"; the rule's parts over
+    docs/data/repair_study.json must say so (scripts/repair_study.py's ``rule``)."""
+    import json
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    sys.path.insert(0, str(root / "scripts"))
+    import repair_study
+
+    data = json.loads((root / "docs" / "data" / "repair_study.json").read_text())
+    assert data["seed"] == 42
+    parts = repair_study.rule(data)
+    assert {k: ok for k, (ok, _) in parts.items()} == {"b": False, "c": False, "d": True, "e": True}
+    assert "not adopted: (b) and (c) fail" in (root / "docs" / "decisions.md").read_text()
+    fault = [c for c in data["cells"].values() if c["kind"] == "fault"]
+    assert all(c["adopted"] == 0 and c["flagged"] == c["trials"] for c in fault)
+    stress = [c for c in data["cells"].values() if c["kind"] == "stress"]
+    assert all(c["catastrophic_flagged"] == c["catastrophic"] and c["trusted_beyond_10"] == 0 for c in stress)
