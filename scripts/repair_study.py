@@ -5,6 +5,7 @@ model is wrong.
     python scripts/repair_study.py --seed 42 [--trials 60] [--j2j3-trials 16]
         # writes docs/data/repair_study.json and re-renders docs/fault-study.md (its repair section)
     python scripts/repair_study.py --render     # the markdown from the JSON alone
+    python scripts/repair_study.py --seed 42 --forced 20   # the diagnostic: the search forced on ok trials too
 
 Every cell runs its preset's default pipeline with ``estimator.repair`` "wider-fit". A trial the
 self-check calls ok is not touched by the repair (the hook returns before it), so its answer is
@@ -162,6 +163,46 @@ def run(seed: int, trials: int, j2j3_trials: int, only=None, data_path=None) -> 
     return out
 
 
+def forced(seed: int, trials: int, cells_=("vesta-j2 P0 x20", "ceres-j2 P0 x20")) -> dict:
+    """A diagnostic, not a setting: the wider search forced on every trial of a stress cell
+    (trials 0..trials-1), ok ones too, by running the pipeline with a self-check that flags
+    everything (the real check's verdict is kept beside it). Does the search find, on the ok
+    trials, a lower minimum than the smoother's accepted fit, or two passing minima that
+    disagree ("ambiguous")? Per trial: the real verdict, the smoother's chi-square, the
+    search's outcome and best chi-square, and |z| in bound sigmas of the default's answer
+    and of the search's best fit."""
+    from liaison import selfcheck
+    from liaison.estimator import pipeline
+
+    real = selfcheck.self_check
+
+    def flag_all(result, window_fraction=selfcheck.WINDOW_FRACTION, thresholds=selfcheck.DEFAULT):
+        c = real(result, window_fraction, thresholds)
+        return selfcheck.SelfCheck(selfcheck.Verdict.diverged, ("forced",), c.sigma_J_checked, c.statistics)
+
+    out = {}
+    pipeline.selfcheck.self_check = flag_all
+    try:
+        table = cells(trials, trials)
+        for label in cells_:
+            preset, _, _, changes = table[label]
+            rows = []
+            for tr in run_trials(scenario(preset, changes), range(trials), seed=seed, workers=1):
+                r, sm = tr.repair, tr.stages.get("smoother", {})
+                verdict = real(tr, 0.2).verdict.value  # the real check, on the stages (J_final only widens its sigma)
+                before = (np.asarray(r["J_before"]) - tr.J_true) / tr.crlb_sigma_J
+                best = None if r["J"] is None else (np.asarray(r["J"], float) - tr.J_true) / tr.crlb_sigma_J
+                rows.append({"index": tr.index, "verdict": verdict, "smoother_chi2": sm.get("chi2"),
+                             "smoother_accepted": sm.get("accepted"), "outcome": r["outcome"], "best_chi2": r["chi2"],
+                             "limit": r["chi2_limit"], "passing": r["passing"], "starts": len(r["starts"]),
+                             "max_z_default": _max_abs(before), "max_z_best": None if best is None else _max_abs(best)})
+            out[label] = rows
+            print(f"forced {label}: {Counter((x['verdict'] == 'ok', x['outcome']) for x in rows)}", file=sys.stderr)
+    finally:
+        pipeline.selfcheck.self_check = real
+    return {"seed": seed, "trials": trials, "cells": out}
+
+
 def _f(v, digits=3) -> str:
     if v is None or (isinstance(v, float) and not math.isfinite(v)):
         return "-"
@@ -206,6 +247,20 @@ def section(data: dict) -> str:
             lines.append(f"| {label} | {r['index']} | {r['first_verdict']} | {r['outcome']} | {r['repaired_by'] or '-'} "
                          f"| {_f(r['chi2'], 5)} / {_f(r['chi2_limit'], 5)} | {r['passing']} of {r['starts']} | "
                          f"{_f(r['max_z_before'])} | {_f(r['max_z_after'])} |")
+    if "forced" in data:
+        fd = data["forced"]
+        lines += ["", f"A diagnostic after the decision (`--forced {fd['trials']}`, seed {fd['seed']}, trials 0-"
+                  f"{fd['trials'] - 1}): the same search forced on every trial of two stress cells, the ok ones too. "
+                  "*lower by*: the smoother's accepted chi-square less the search's best; max |z| in bound sigmas of "
+                  "the default's answer and of the search's best fit.", "",
+                  "| cell | trial | self-check | smoother chi-square (accepted) | search | lower by | passing starts | "
+                  "max abs z, default | search's best |", "|---|---|---|---|---|---|---|---|---|"]
+        for label, rows in fd["cells"].items():
+            for x in rows:
+                gain = (x["smoother_chi2"] - x["best_chi2"]) if None not in (x["smoother_chi2"], x["best_chi2"]) else None
+                lines.append(f"| {label} | {x['index']} | {x['verdict']} | {_f(x['smoother_chi2'], 5)} "
+                             f"({'yes' if x['smoother_accepted'] else 'no'}) | {x['outcome']} | {_f(gain)} | "
+                             f"{x['passing']} of {x['starts']} | {_f(x['max_z_default'])} | {_f(x['max_z_best'])} |")
     lines += ["", "Against the rule fixed before this run (docs/decisions.md, row 24; (a) holds by construction and is "
               "tested, not measured here):", ""]
     lines += [f"- ({k}) {text}: **{'met' if ok else 'not met'}**" for k, (ok, text) in rule(data).items()]
@@ -246,9 +301,15 @@ def main(argv=None) -> int:
     ap.add_argument("--j2j3-trials", type=int, default=16)
     ap.add_argument("--cells", default="", help="comma-separated cell labels (default: all)")
     ap.add_argument("--data", default=str(DATA))
+    ap.add_argument("--forced", type=int, default=0, help="the diagnostic: the search forced on trials 0..N-1 of "
+                    "two stress cells, added to the JSON (see forced())")
     ap.add_argument("--render", action="store_true", help="re-render docs/fault-study.md from the JSONs alone")
     args = ap.parse_args(argv)
-    if not args.render:
+    if args.forced:
+        data = json.loads(Path(args.data).read_text())
+        data["forced"] = forced(args.seed, args.forced)
+        Path(args.data).write_text(json.dumps(data, indent=1, default=float) + "\n")
+    elif not args.render:
         only = [c for c in args.cells.split(",") if c] or None
         run(args.seed, args.trials, args.j2j3_trials, only, args.data)
     import fault_study
