@@ -233,3 +233,18 @@ def test_the_recorded_decision_is_the_rule_over_the_committed_data():
     assert all(c["adopted"] == 0 and c["flagged"] == c["trials"] for c in fault)
     stress = [c for c in data["cells"].values() if c["kind"] == "stress"]
     assert all(c["catastrophic_flagged"] == c["catastrophic"] and c["trusted_beyond_10"] == 0 for c in stress)
+
+
+def test_a_campaigns_results_json_carries_the_repair_summary():
+    from liaison.cli import summary_table
+    from liaison.montecarlo import run_monte_carlo
+
+    s = small_scenario("vesta-j2", steps=40, count=12, trials=2)
+    on = run_monte_carlo(_with(s, estimator={"repair": "wider-fit"}), seed=41)
+    rep = on.results["summary"]["repair"]
+    assert rep["setting"] == "wider-fit" and rep["n_tried"] == on.results["summary"]["self_check"]["n_flagged"]
+    assert all(t["repair"]["setting"] == "wider-fit" for t in on.results["trials"])
+    assert "repair          wider-fit:" in summary_table(on.results)
+    off = run_monte_carlo(s, seed=41)
+    assert "repair" not in off.results["summary"] and all("repair" not in t for t in off.results["trials"])
+    assert "repair " not in summary_table(off.results)
