@@ -248,3 +248,34 @@ def test_a_campaigns_results_json_carries_the_repair_summary():
     off = run_monte_carlo(s, seed=41)
     assert "repair" not in off.results["summary"] and all("repair" not in t for t in off.results["trials"])
     assert "repair " not in summary_table(off.results)
+
+
+@pytest.fixture
+def client(tmp_path):
+    from fastapi.testclient import TestClient
+
+    from app.core.config import get_settings
+    from app.main import create_app
+    from app.migrate import upgrade
+
+    settings = get_settings(data_dir=tmp_path / "data")
+    upgrade(settings)
+    with TestClient(create_app(settings), headers={"X-Requested-With": "tests"}) as c:
+        yield c
+
+
+def test_over_http_a_bad_repair_setting_is_a_422_at_its_field_and_a_good_one_is_kept(client):
+    base = small_scenario(steps=10, count=12).model_dump(mode="json")
+    for change, field in (({"estimator": {"repair": "harder"}}, "estimator.repair"),
+                          ({"estimator": {"repair": "wider-fit", "smoother": False}}, "estimator.repair"),
+                          ({"truth": {"initial_error_scale": -1.0}}, "truth.initial_error_scale")):
+        sc = {**base, **{k: {**base[k], **v} for k, v in change.items()}}
+        r = client.post("/api/jobs", json={"scenario": sc, "trials": 1})
+        assert r.status_code == 422, r.text
+        assert [d["field"] for d in r.json()["detail"]] == [f"scenario.{field}"], r.json()["detail"]
+    good = {**base, "estimator": {**base["estimator"], "repair": "wider-fit"},
+            "truth": {**base["truth"], "initial_error_scale": 2.0}}
+    r = client.post("/api/jobs", json={"scenario": good, "trials": 1})
+    assert r.status_code == 201, r.text
+    kept = client.get(f"/api/jobs/{r.json()['id']}/scenario").json()
+    assert kept["estimator"]["repair"] == "wider-fit" and kept["truth"]["initial_error_scale"] == 2.0
