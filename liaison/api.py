@@ -154,6 +154,13 @@ class Fit:
 
         return self_check(self.result, self.scenario.convergence.window_fraction)
 
+    @property
+    def repair(self) -> dict | None:
+        """The repair's record (``estimator.repair`` "wider-fit"; :mod:`liaison.estimator.repair`):
+        ``tried``, and for a flagged estimate its ``outcome``, ``adopted``, ``repaired_by``, the
+        starts and the new ``verdict``; None with the repair off."""
+        return self.result.repair
+
     def to_xarray(self):
         """Dims ``step``, ``state``, ``state2``, ``coefficient``, ``measurement``; NIS and the
         innovation NaN at step 0 (as in the campaign Dataset)."""

@@ -38,6 +38,13 @@ verdict is ok; otherwise, per coefficient, the largest of ``sigma_J_final`` and
 1-sigma interval lies inside it. A plain, conservative rule, not a calibrated one: it is
 measured on the flagged trials of held-out seeds (``scripts/calibrate_selfcheck.py``).
 It never replaces ``sigma_J_final``.
+
+The other branch of item 2 is the repair (``estimator.repair`` "wider-fit",
+:mod:`liaison.estimator.repair`): the pipeline runs :func:`self_check` on its answer and, when
+it is not ok, searches wider for the ground fit; an adopted repair replaces ``J_final`` and
+``sigma_J_final``, and its record (:func:`repair_summary` for a campaign) says so. This
+check is then still the check of the stages' own answers: its verdict does not change, and a
+repaired trial is one the estimator stands by again (``TrialResult.trusted``).
 """
 
 from __future__ import annotations
@@ -283,3 +290,23 @@ def campaign_summary(checks, indices) -> dict:
     return {"n_checked": n - counts[Verdict.not_checked.value], "n_flagged": len(flagged),
             "flagged": [int(k) for k in flagged], "flagged_reasons": flagged,
             "verdicts": {k: v for k, v in counts.items() if v}}
+
+
+def repair_summary(records, indices) -> dict | None:
+    """``summary.repair`` of a campaign (``estimator.repair``, :mod:`liaison.estimator.repair`):
+    how many flagged trials the repair tried, how many it adopted (their indices, and what
+    each was repaired by), each outcome's count; None when no trial carries a repair record
+    (the repair off, or results stored before it).
+
+    records : per trial, its repair record (a dict) or None;  indices : the trials' indices"""
+    if not any(records):
+        return None
+    tried = [(int(i), r) for i, r in zip(indices, records) if r and r.get("tried")]
+    adopted = {str(i): r.get("repaired_by") for i, r in tried if r.get("adopted")}
+    outcomes: dict = {}
+    for _, r in tried:
+        outcomes[r.get("outcome")] = outcomes.get(r.get("outcome"), 0) + 1
+    setting = next(r.get("setting") for r in records if r)
+    return {"setting": setting, "n_tried": len(tried), "n_adopted": len(adopted),
+            "adopted": [int(k) for k in adopted], "repaired_by": adopted, "outcomes": outcomes,
+            "n_flagged_after": len(tried) - len(adopted)}
