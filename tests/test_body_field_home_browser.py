@@ -69,6 +69,9 @@ def test_truth_field_reaches_the_stored_scenario(page, service):
     job = _submit_job(page)
     scen = service.get(f"/api/jobs/{job}/scenario")
     assert scen["truth"]["field"] == {"degree": 6, "coefficients": "VESTA20H", "power_law": None}, scen["truth"]
+    # and the job page says so
+    page.wait_for_function("(document.getElementById('job-info') || {}).textContent?.includes('truth field')")
+    assert "truth field to degree 6 (VESTA20H)" in page.text_content("#job-info")
     # the queued job's scenario is the form's: a Kaula field with its K and degree
     _open(page, service)
     page.select_option("#f-truth-field", "kaula")
@@ -77,6 +80,8 @@ def test_truth_field_reaches_the_stored_scenario(page, service):
     job = _submit_job(page)
     field = service.get(f"/api/jobs/{job}/scenario")["truth"]["field"]
     assert field["degree"] == 10 and field["coefficients"] is None and field["power_law"]["K"] == 0.002, field
+    page.wait_for_function("(document.getElementById('job-info') || {}).textContent?.includes('truth field')")
+    assert "truth field to degree 10 (Kaula draws K = 0.002)" in page.text_content("#job-info")
     # none: no field in the stored scenario at all
     _open(page, service)
     page.select_option("#f-truth-field", "none")

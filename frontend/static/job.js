@@ -76,11 +76,22 @@ function renderHeader() {
     job.finished_at ? `finished ${when(job.finished_at)}` : null,
   ];
   if (scenario) bits.splice(1, 0, `${scenario.body.name}, estimating ${jNames().join(" + ")}, ${scenario.steps} steps over ${scenario.duration_periods} periods`);
+  const field = truthFieldText(scenario);
+  if (field) bits.splice(2, 0, field);
   info.textContent = bits.filter(Boolean).join(" · ");
   $("#cancel-job").classList.toggle("hidden", STATUS_DONE.has(job.status));
   if (job.storage_error) showError(pageError, `The job is waiting: ${job.storage_error} (see /api/health).`);
   else if (job.status === "failed") showError(pageError, `The job failed: ${job.error || "no message was kept"}.`);
   else if (job.status === "cancelled") showError(pageError, "The job was cancelled; no results were aggregated.");
+}
+
+// The truth's degree-N field (scenario.truth.field), in words: null when the truth has none.
+function truthFieldText(scenario) {
+  const f = scenario && scenario.truth && scenario.truth.field;
+  if (!f) return null;
+  const table = f.coefficients == null ? null : typeof f.coefficients === "string" ? f.coefficients : "an inline table";
+  const parts = [table, f.power_law ? `Kaula draws K = ${f.power_law.K}` : null].filter(Boolean);
+  return `truth field to degree ${f.degree}${parts.length ? ` (${parts.join(" + ")})` : ""}`;
 }
 
 $("#cancel-job").addEventListener("click", async (ev) => {
