@@ -12,7 +12,10 @@ transforms between the two coordinates.
 
 Every sigma point carries its own J2, J3, C22, S22 through the propagation
 (:func:`field_columns`), in the field that turns with the body (``AugmentedConfig.omega``,
-``W0``) from each step's start time ``t``.
+``W0``) from each step's start time ``t``. With a degree-N set (``AugmentedConfig.names``
+a :func:`liaison.shfield.degree_names` set, issue 29) each point carries its own Cbar_nm,
+Sbar_nm of degrees 2..N instead, propagated by :func:`liaison.shfield.propagate_points` on
+the NumPy path.
 
 Units: km, km/s, s; J dimensionless. Shapes: ``L = 12 + nJ``.
 """
@@ -43,6 +46,30 @@ class AugmentedConfig:
     omega: float = 0.0
     W0: float = 0.0
 
+    @property
+    def degree_n(self) -> bool:
+        """Whether ``names`` is a degree-N set (:func:`liaison.shfield.is_degree_set`, issue 29):
+        then the model is that set's field, propagated by :func:`liaison.shfield.propagate_points`."""
+        cached = self.__dict__.get("_degree_n")
+        if cached is None:
+            from liaison import shfield
+
+            cached = shfield.is_degree_set(self.names)
+            object.__setattr__(self, "_degree_n", cached)
+        return cached
+
+    def sh_layout(self):
+        """For the degree-N model: the basis tables (:func:`liaison.shfield.basis_tables`), and
+        for each name of the set its state column and its fixed value (unused: all estimated)."""
+        cached = self.__dict__.get("_sh_layout")
+        if cached is None:
+            from liaison import shfield
+
+            cols = [ukf.L_STATE + c for c in range(len(self.names))]
+            cached = (shfield.basis_tables(self.names), cols, [0.0] * len(self.names))
+            object.__setattr__(self, "_sh_layout", cached)
+        return cached
+
 
 def augmented_weights(n_coefficients: int, alpha: float, beta: float, kappa: float) -> ukf.Weights:
     """Unscented weights for the augmented dimension 12 + nJ."""
@@ -71,6 +98,12 @@ def propagate_points(chi: np.ndarray, dt: float, mu: float, radius: float, confi
     chi : (M, S, 12 + nJ) km, km/s, dimensionless -> the same shape after ``dt`` s;
     t : s, the absolute time of the step's start (the field turns when C22 or S22 is nonzero).
     """
+    if config.degree_n:  # the degree-N model (liaison.shfield)
+        from liaison import shfield
+
+        tables, cols, fixed = config.sh_layout()
+        return shfield.propagate_points(chi, dt, mu, radius, config.names, cols, fixed, tables, substeps, t,
+                                        config.omega, config.W0)
     M, S, L = chi.shape
     J2, J3, C22, S22 = field_columns(chi, config)  # (M, S) each
 
@@ -313,12 +346,12 @@ def augmented_step(a, P, dt, mu, radius, Q, Rm, z, config: AugmentedConfig, subs
     a_post, P_post, prediction (:class:`liaison.ukf.Prediction`), update
     (:class:`liaison.ukf.Update`), gated (bool), repairs (int)
 
-    The default settings (elements, ``iterations`` >= 1, the cubature rule, one part) run
-    as one compiled call (:func:`_compiled_element_step`) when Numba is there;
+    The default settings (elements, ``iterations`` >= 1, the cubature rule, one part) of the
+    J2/J3/C22/S22 model run as one compiled call (:func:`_compiled_element_step`) when Numba is there;
     :func:`augmented_step_numpy` is the reference.
     """
     if (_augmented_kernels.AVAILABLE and coordinates == "elements" and iterations > 0 and parts == 1
-            and rule == "cubature"):
+            and rule == "cubature" and not config.degree_n):
         return _compiled_element_step(a, P, dt, mu, radius, Q, Rm, z, config, substeps, gate, nis_gate, iterations, t)
     return augmented_step_numpy(a, P, dt, mu, radius, Q, Rm, z, config, substeps, gate, nis_gate, iterations, rule,
                                 parts, coordinates, t)

@@ -449,3 +449,81 @@ def crlb_over_anomalies(scenario, n: int = 8, seed: int = 0,
             out[f"{key}_{stat}"] = vals
     out["samples"] = samples
     return out
+
+
+# --- a degree-N estimated set (estimator.estimate_degree, issue 29) ---------------------------
+
+def degree_set_truth(scenario, field=None):
+    """The truth of a degree-N set: (names, J_true (nJ,), base (C, S)) at ``body.radius``.
+
+    field : the realised truth tables (C, S) at ``scenario.true_field_radius`` (a trial's
+    ``Simulation.field``), else the truth field's mean (:func:`liaison.simulate.true_field_tables`
+    without an RNG), else the named terms J2, J3, C22, S22 alone. J_true are the set's entries of
+    the field rescaled to ``body.radius``; base is the rest of the field (the central term and the
+    degrees above N), the part the bound's trajectory has but does not estimate."""
+    from liaison import shfield
+    from liaison.simulate import true_field_tables
+
+    model = scenario.estimated_set_model()
+    names, R_b = model.names, scenario.body.radius
+    if field is None and scenario.truth.field is not None:
+        field = true_field_tables(scenario)
+    if field is None:
+        C, S = shfield.central_field()
+        C, S = np.pad(C, (0, model.degree)), np.pad(S, (0, model.degree))
+        for name, value in shfield.unnormalised_values(names, scenario.true_field(), R_b, R_b).items():
+            which, n, m = shfield.parse(name)
+            (C if which == 0 else S)[n, m] = value
+    else:
+        C, S = shfield.rescaled_tables(*field, scenario.true_field_radius, R_b)
+    J_true = shfield.values_from_tables(names, C, S, R_b, R_b)
+    return names, J_true, shfield.base_without(names, C, S)
+
+
+def degree_set_prior(scenario) -> np.ndarray:
+    """blkdiag(P0^-1, I_J) (12 + nJ, 12 + nJ) of a degree-N set: I_J 0 for the grid's entries
+    (Cbar20, Cbar30: the grid has no prior, as :func:`prior_information`) and 1 / sigma_n^2 of the
+    power law for the others."""
+    model = scenario.estimated_set_model()
+    p0 = scenario.initial_covariance
+    per_sc = [1.0 / p0.position_variance] * 3 + [1.0 / p0.velocity_variance] * 3
+    sigma = dict(zip(model.off_grid, model.prior_sigma))
+    per_J = [1.0 / sigma[c] ** 2 if c in sigma else 0.0 for c in model.names]
+    return np.diag(per_sc * 2 + per_J)
+
+
+def degree_set_fisher(scenario, nu0_deg, field=None, with_prior: bool = True) -> np.ndarray:
+    """The Fisher information (12 + nJ, 12 + nJ) of [x0, the degree-N set] along the true trajectory.
+
+    The structure of :func:`fisher_information` (the truth's GM and measurement noise, the
+    filters' propagator step, the P0 prior and the coefficients' priors), with the
+    sensitivities H_k = dz_k / dtheta from the variational equations of the set's field
+    (:func:`liaison.shfield.trajectory_sensitivities`, exact for the discrete RKN8) instead of
+    finite differences: the field is the truth's (:func:`degree_set_truth`, turning with the
+    body), its degree-2..N entries the parameters. nu0_deg : (2,) deg;  field : a trial's
+    realised (C, S), else the field's mean."""
+    from liaison import shfield
+    from liaison.simulate import initial_true_state
+    from liaison.variational import measurement_jacobian
+
+    names, J_true, base = degree_set_truth(scenario, field)
+    x0 = initial_true_state(scenario, np.asarray(nu0_deg, float).reshape(2))
+    body = scenario.body
+    X, D = shfield.trajectory_sensitivities(x0, J_true, names, np.full(scenario.steps, scenario.dt), scenario.true_mu,
+                                            body.radius, scenario.propagator_substeps, t0=0.0, omega=body.omega,
+                                            W0=body.W0, base=base)
+    H = measurement_jacobian(X) @ D  # (K, 2, 12 + nJ)
+    mn = scenario.true_measurement_noise
+    r_inv = np.array([1.0 / mn.range_variance, 1.0 / mn.range_rate_variance])
+    F = np.einsum("kai,a,kaj->ij", H, r_inv, H)
+    if with_prior:
+        F = F + degree_set_prior(scenario)
+    return 0.5 * (F + F.T)
+
+
+def degree_set_bound(scenario, nu0_deg, field=None) -> np.ndarray:
+    """(nJ,) the Cramer-Rao sigma of each coefficient of the degree-N set along one trial's
+    geometry and field (:func:`degree_set_fisher`); NaN where F is numerically singular."""
+    cov, _ = bound_from_fisher(degree_set_fisher(scenario, nu0_deg, field))
+    n = len(scenario.estimated_set_model().names)
+    return np.full(n, np.nan) if cov is None else np.sqrt(np.clip(np.diag(cov)[12:], 0.0, None))

@@ -145,6 +145,7 @@ GM_OFFSET_MAX = 0.5  # relative: far beyond the GM uncertainty of any visited bo
 
 
 FIELD_SETS = ("VESTA20H",)  # published tables a truth field can name (liaison.gravity_data)
+ESTIMATE_DEGREE_LIMIT = 8  # estimator.estimate_degree's highest degree (liaison.shfield.DEGREE_LIMIT)
 POWER_LAW_K_MAX = 1.0  # sigma_n = K / n^2 of normalised coefficients: Vesta's degree 2 is 0.03, so 1 is far beyond
 NAMED_ENTRIES = {"J2": ("C", 2, 0), "J3": ("C", 3, 0), "C22": ("C", 2, 2), "S22": ("S", 2, 2)}  # table entries
 
@@ -586,6 +587,16 @@ class EstimatorSpec(_Strict):
         "hand-over on")
     priors: dict[Literal["J2", "J3", "C22", "S22"], PriorSpec] = Field(
         {}, description="prior mean and sigma of each estimated coefficient that is not on the grid")
+    estimate_degree: WholeNumber | None = Field(
+        None, ge=2, le=ESTIMATE_DEGREE_LIMIT, description="estimate the degree-N set (issue 29): every fully normalised "
+        f"Cbar_nm, Sbar_nm of 2 <= n <= N (N <= {ESTIMATE_DEGREE_LIMIT}; N = 4: 21 coefficients C20, C21, S21, ..., "
+        "S44), in the hand-over state; the bank runs its (J2, J3) grid with the zonal model, J_n becomes "
+        "Cbar_n0 = -J_n / N_n0, the others start from the power-law prior sigma_n = K / n^2 (prior_K). null: "
+        "estimate is the set (J2, J3, C22, S22 names); the two cannot be combined")
+    prior_K: float | None = Field(
+        None, gt=0, le=POWER_LAW_K_MAX, description="K of the degree-N set's prior sigma_n = K / n^2; null: "
+        "truth.field.power_law.K when the truth has one, else the body's default (Vesta: fitted to VESTA20H's "
+        "degrees 3-8, Konopliv et al. 2014; liaison.shfield.kaula_K_of_table)")
 
     filter: Literal["ukf", "ekf"] = Field(
         "ukf", description="the filter of the bank and of the augmented stage: the unscented filter (the paper), "
@@ -601,6 +612,17 @@ class EstimatorSpec(_Strict):
         "degrees of freedom, nP the off-grid priors): a fit that fails it is re-started from a leading part of the "
         "pass, and when no start passes "
         "the filter's answer stands. 0 turns the test off: one start, always accepted (the smoother before the test)")
+
+    @model_serializer(mode="wrap")
+    def _without_null_degree(self, handler):
+        """``estimate_degree`` and ``prior_K`` are left out of a dump while null, so every scenario
+        without them dumps (and hashes) exactly as before they existed."""
+        out = handler(self)
+        if isinstance(out, dict):
+            for key in ("estimate_degree", "prior_K"):
+                if out.get(key, 0) is None:
+                    out.pop(key)
+        return out
 
     @model_validator(mode="after")
     def _split_spread(self) -> "EstimatorSpec":
@@ -754,6 +776,12 @@ class Scenario(_Strict):
         the body and the pipeline; each error names the field to change."""
         est, grid = self.estimator.estimate, list(self.mmae.grids)
         priors = self.estimator.priors
+        if self.estimator.estimate_degree is not None:
+            self._check_degree_set()
+            return
+        if self.estimator.prior_K is not None:
+            raise _located("Scenario", ("estimator", "prior_K"), "is the prior of the degree-N set: set "
+                           "estimator.estimate_degree, or remove it", self.estimator.prior_K)
         if est is None:
             if priors:
                 name = sorted(priors)[0]
@@ -799,6 +827,51 @@ class Scenario(_Strict):
             raise _located("Scenario", ("estimator", "filter"),
                            f"estimating {', '.join(tesseral)} needs filter 'ukf': the EKF's transition matrix "
                            "models a zonal field", "ekf")
+
+    def _check_degree_set(self) -> None:
+        """``estimator.estimate_degree`` against the rest; each error names the field to change."""
+        e, N = self.estimator, self.estimator.estimate_degree
+        if e.estimate is not None:
+            raise _located("Scenario", ("estimator", "estimate"), f"estimator.estimate_degree {N} names the whole "
+                           "set of degrees 2..N (normalised C20, C21, S21, ...): the J2, J3, C22, S22 names of "
+                           "estimator.estimate cannot be added to it; remove estimator.estimate", e.estimate)
+        if e.priors:
+            name = sorted(e.priors)[0]
+            raise _located("Scenario", ("estimator", "priors", name), "the degree-N set's priors are the power "
+                           "law's (estimator.prior_K): remove estimator.priors", e.priors[name].model_dump())
+        if e.handover == "none":
+            raise _located("Scenario", ("estimator", "handover"), f"the degree-{N} set is estimated in the "
+                           "hand-over filter's state: estimator.handover cannot be 'none'", "none")
+        if e.filter == "ekf":
+            raise _located("Scenario", ("estimator", "filter"), "the degree-N set needs filter 'ukf': the EKF's "
+                           "transition matrix models the J2/J3/C22/S22 field", "ekf")
+        if self.experimental.bank_check:
+            raise _located("Scenario", ("experimental", "bank_check"), "the bank check's fit is over the grid's "
+                           "coefficients; it is not available with estimator.estimate_degree", True)
+        if e.prior_K is None and (self.truth.field is None or self.truth.field.power_law is None) \
+                and self.body.name != "Vesta":
+            raise _located("Scenario", ("estimator", "prior_K"), f"no default power law for body {self.body.name!r} "
+                           "(only Vesta's, from VESTA20H) and the truth has no truth.field.power_law: give "
+                           "estimator.prior_K", None)
+
+    def estimated_set_model(self):
+        """The degree-N set's :class:`liaison.shfield.SHModel` (``estimator.estimate_degree``), else None."""
+        N = self.estimator.estimate_degree
+        if N is None:
+            return None
+        from liaison import gravity_data, shfield
+
+        e, field = self.estimator, self.truth.field
+        if e.prior_K is not None:
+            K, source = float(e.prior_K), "estimator.prior_K"
+        elif field is not None and field.power_law is not None:
+            K, source = float(field.power_law.K), "truth.field.power_law.K"
+        else:
+            V = gravity_data.VESTA20H
+            K = shfield.kaula_K_of_table(V.C, V.S, V.radius, self.body.radius)
+            source = "Vesta's default: fitted to VESTA20H degrees 3-8 (Konopliv et al. 2014)"
+        return shfield.SHModel(names=shfield.degree_names(N), radius=self.body.radius, grid=tuple(self.mmae.grids),
+                               K=K, K_source=source)
 
     # --- derived quantities -----------------------------------------------------
     @property

@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from liaison import _kernels
+from liaison import _kernels, shfield
 from liaison.dynamics import RKN_A, RKN_B, RKN_BBAR, RKN_C
 
 
@@ -321,12 +321,18 @@ def trajectory_sensitivities(x0, J, names, fixed, dts, mu, R, substeps, *, t0=0.
     fixed : non-estimated coefficients' values;  dts : (K,) s, the steps;  substeps : RKN8 per step
     t0 : s, absolute time of x0;  omega : rad/s, W0 : rad, the body's rotation. When C22 or
       S22 is in the field or among ``names`` the rotating kernel runs, each step from its
-      absolute time; otherwise the zonal one (time and rotation cannot matter)
+      absolute time; otherwise the zonal one (time and rotation cannot matter). When ``names``
+      is a degree-N set (:func:`liaison.shfield.is_degree_set`) the set's own field and
+      variational equations run (:func:`liaison.shfield.trajectory_sensitivities`; ``fixed``
+      is not used: every term of degree 2..N is estimated, the others are 0)
 
     Returns
     -------
     X : (K, 12) states;  D : (K, 12, 12 + nJ) dX_k / d[x0, J] (block-diagonal in x0)
     """
+    if shfield.is_degree_set(names):  # a degree-N set (issue 29): its own variational equations
+        return shfield.trajectory_sensitivities(np.asarray(x0, float), J, tuple(names), dts, mu, R, substeps, t0=t0,
+                                                omega=omega, W0=W0)
     values = {**fixed, **dict(zip(names, J))}
     J2, J3 = float(values.get("J2", 0.0)), float(values.get("J3", 0.0))
     C22, S22 = float(values.get("C22", 0.0)), float(values.get("S22", 0.0))

@@ -22,7 +22,9 @@ construction. The spread of J is floored at the grid's local spacing at the winn
 node (the bank cannot resolve J below its spacing, and its weighted spread goes to 0
 when the weights collapse), then multiplied by ``inflation``. Coefficients that are not
 on the grid join the state after the grid's with their prior mean and sigma,
-uncorrelated (:func:`with_off_grid_priors`).
+uncorrelated (:func:`with_off_grid_priors`). A degree-N set (``estimator.estimate_degree``)
+is then put in its canonical order, the grid's J_n becoming Cbar_n0
+(:meth:`liaison.shfield.SHModel.to_state`).
 """
 
 from __future__ import annotations
@@ -187,6 +189,8 @@ def start(request: Request, series: Series, filter_x, config: FilterConfig, last
                      last_fit=last_fit)
     a, P, _ = initial_augmented(request.w, request.x, request.P, request.J_bank, request.grid, rule.inflation)
     a, P = with_off_grid_priors(a, P, config.prior_mean, config.prior_sigma)
+    if config.sh is not None:  # a degree-N set: [J2, J3, the others] -> the set's order, J_n as Cbar_n0
+        a, P = config.sh.to_state(a, P)
     diagnostics, fits = {}, ()
     if checks.batch_arc_ready(series, k, config):
         found = checks.batch_fit(series, k, a[12:], filter_x, config, should_stop=should_stop)
@@ -238,8 +242,11 @@ def replay_from_t0(series: Series, k, a, P, config: FilterConfig):
                                                     W0=config.W0)
         H = variational.measurement_jacobian(X) @ D  # (k, 2, n): the first k measurements against [x0, J]
         nG = len(config.grid.names)
-        Pa[12:, 12:] = considered_prior(H, 1.0 / np.diag(config.R), series.P0, P[12:12 + nG, 12:12 + nG],
-                                        P[12 + nG:, 12 + nG:])
+        order = grid_first(config)  # state columns of J with the grid's first (a degree-N set's are not)
+        cols = np.concatenate([np.arange(12), 12 + order])
+        Pj = P[12:, 12:][np.ix_(order, order)]
+        prior = considered_prior(H[..., cols], 1.0 / np.diag(config.R), series.P0, Pj[:nG, :nG], Pj[nG:, nG:])
+        Pa[np.ix_(12 + order, 12 + order)] = prior
     handed = gaussian.as_handed(a0, Pa, gaussian.aug_config(config, config.handover), config)
     noise, repairs = ProcessNoise(config.sigma_a2), 0
     for j in range(1, k + 1):
@@ -248,6 +255,18 @@ def replay_from_t0(series: Series, k, a, P, config: FilterConfig):
         handed, _, _, r = gaussian.advance(handed, j, t_start, dt, noise(dt), z[j - 1], config)
         repairs += r
     return handed, repairs
+
+
+def grid_first(config: FilterConfig) -> np.ndarray:
+    """(nJ,) the state's J columns in the order [the grid's, the off-grid ones]: the identity,
+    except for a degree-N set, whose state is in its canonical order with the grid's J2, J3 at
+    Cbar20, Cbar30 (:meth:`liaison.shfield.SHModel.source_map`)."""
+    if config.sh is None:
+        return np.arange(len(config.names))
+    index, _ = config.sh.source_map()  # state i <- source index[i]
+    order = np.empty_like(index)
+    order[index] = np.arange(index.size)  # source k -> its state column
+    return order
 
 
 def restart_distance(handed, a, P, config: FilterConfig) -> float:

@@ -32,6 +32,10 @@ class FilterConfig:
     prior_mean, prior_sigma : their priors (the bank's model holds them at the mean, the
       augmented filter starts from both; docs/method.md, "Estimating C22 and S22")
     omega : rad/s, W0 : rad, the body's rotation: it turns the model's C22/S22 when nonzero
+    sh : None, or the degree-N set's :class:`liaison.shfield.SHModel` (``estimator.estimate_degree``,
+      issue 29): the bank runs its (J2, J3) grid with the zonal model, ``off_grid`` are the set's
+      other names with their power-law priors, and ``names`` is the whole set in canonical order
+      (the grid's J_n as Cbar_n0; docs/method.md, "A degree-N estimated set")
     """
 
     mu: float
@@ -57,9 +61,18 @@ class FilterConfig:
     omega: float = 0.0
     W0: float = 0.0
     experimental: ExperimentalSpec = field(default_factory=ExperimentalSpec)
+    sh: object = None
 
     @classmethod
     def from_scenario(cls, s: Scenario) -> "FilterConfig":
+        sh = s.estimated_set_model()
+        if sh is not None:
+            off = dict(off_grid=sh.off_grid, prior_mean=(0.0,) * len(sh.off_grid),
+                       prior_sigma=tuple(float(v) for v in sh.prior_sigma))
+        else:
+            off = dict(off_grid=tuple(s.estimated_off_grid),
+                       prior_mean=tuple(s.prior_of(n)[0] for n in s.estimated_off_grid),
+                       prior_sigma=tuple(s.prior_of(n)[1] for n in s.estimated_off_grid))
         return cls(
             mu=s.body.mu, radius=s.body.radius, fixed=s.filter_fixed_coefficients(),
             grid=mmae.grid_from_specs(s.mmae.grids),
@@ -71,13 +84,15 @@ class FilterConfig:
             handover=None if s.estimator.handover == "none" else s.estimator.handover,
             stop_rule=None if s.experimental.stop_rule == "none" else s.experimental.stop_rule, experimental=s.experimental,
             smoother=s.estimator.smoother, smoother_alpha=s.estimator.smoother_test_alpha, filter=s.estimator.filter, update_iterations=s.ukf.update_iterations,
-            off_grid=tuple(s.estimated_off_grid), prior_mean=tuple(s.prior_of(n)[0] for n in s.estimated_off_grid),
-            prior_sigma=tuple(s.prior_of(n)[1] for n in s.estimated_off_grid), omega=s.body.omega, W0=s.body.W0,
+            omega=s.body.omega, W0=s.body.W0, sh=sh, **off,
         )
 
     @property
     def names(self) -> tuple[str, ...]:
-        """Every estimated coefficient in state order: the grid's, then the off-grid ones."""
+        """Every estimated coefficient in state order: the grid's, then the off-grid ones (a
+        degree-N set: the set, canonical order)."""
+        if self.sh is not None:
+            return self.sh.names
         return self.grid.names + self.off_grid
 
     def dynamics_coefficients(self, J: np.ndarray):
@@ -88,12 +103,16 @@ class FilterConfig:
 
     def field_coefficients(self, J: np.ndarray):
         """(N, nG) grid values -> the bank's model (J2, J3, C22, S22), four (N,) arrays: the
-        grid's columns, the off-grid coefficients at their prior mean, the fixed ones, else 0."""
-        values = {**self.fixed, **dict(zip(self.off_grid, self.prior_mean))}
+        grid's columns, the off-grid coefficients at their prior mean, the fixed ones, else 0
+        (a degree-N set's off-grid terms are normalised, at prior mean 0: the bank's model is zonal)."""
+        values = {**self.fixed, **({} if self.sh is not None else dict(zip(self.off_grid, self.prior_mean)))}
         cols = {name: J[:, c] for c, name in enumerate(self.grid.names)}
         n = J.shape[0]
         return tuple(cols.get(name, np.full(n, values.get(name, 0.0))) for name in TRUTH_COEFFICIENTS)
 
     def with_priors(self, J: np.ndarray, sigma_J: np.ndarray):
-        """The bank's fused (nG,) J and sigma_J, extended by the off-grid priors: (nJ,) each."""
+        """The bank's fused (nG,) J and sigma_J, extended by the off-grid priors: (nJ,) each (a
+        degree-N set: in its order, the grid's J_n as Cbar_n0, :meth:`liaison.shfield.SHModel.state_vector`)."""
+        if self.sh is not None:
+            return self.sh.state_vector(J, sigma_J)
         return (np.concatenate([J, self.prior_mean]), np.concatenate([sigma_J, self.prior_sigma]))

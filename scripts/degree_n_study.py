@@ -1,0 +1,188 @@
+"""Efficiency of a degree-N estimated set against its Cramer-Rao bound (issue 29, item 4).
+
+The scenario (:func:`scenario`): vesta-mismatch's rotating Vesta and orbits (periapsis 277.8
+km, 1.06 body radii, where degree 4 matters: the bias study's |bias| > sigma is below about
+2,100 km), with a degree-4 truth field: the named J2, J3, C22, S22 of the preset and the
+power law's draws sigma_n = K / n^2 for every other entry of degrees 2-4 (K fitted to
+VESTA20H's degrees 3-8, :func:`liaison.shfield.kaula_K_of_table`), and the filter estimating
+the whole degree-4 set (``estimator.estimate_degree: 4``, 21 coefficients) from the same power
+law's prior. Every trial on the held-out seed 41 (never used before) is recorded: each stage's
+(bank, hand-over filter, smoother) J and sigma_J, the truth, the trial's own bound
+(:func:`liaison.crlb.degree_set_bound`, along the trial's geometry and realised field), the
+fused state NEES.
+
+    python scripts/degree_n_study.py run --trials 40 --out /tmp/degree_n.jsonl     # appends, resumes
+    python scripts/degree_n_study.py report /tmp/degree_n.jsonl docs/data/degree_n_study.json
+
+The criterion, fixed before the run (the issue's target): the RMS over trials of each
+coefficient's error divided by the RMS of its trial bounds, within 1.2 for the estimated set;
+with a percentile bootstrap interval (2000 resamples of the trials).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+SEED = 41
+CRITERION = 1.2
+STAGES = ("bank", "handover", "smoother")
+
+
+def scenario(degree: int = 4, truth_degree: int = 4):
+    from liaison import gravity_data, shfield
+    from liaison.catalog import _preset_vesta_mismatch
+    from liaison.scenario import Scenario
+
+    d = _preset_vesta_mismatch().model_dump()
+    V = gravity_data.VESTA20H
+    K = shfield.kaula_K_of_table(V.C, V.S, V.radius, d["body"]["radius"])
+    d["name"] = f"vesta-degree{degree}"
+    d["description"] = (f"vesta-mismatch with a degree-{truth_degree} truth field (the named terms plus power-law draws "
+                        f"K = {K:.5g}) and the degree-{degree} set estimated (issue 29)")
+    d["truth"]["field"] = {"degree": truth_degree, "power_law": {"K": K, "from_degree": 2}}
+    d["estimator"]["estimate_degree"] = degree
+    d["seed"] = SEED
+    return Scenario.model_validate(d)
+
+
+def run_trial(s, index: int) -> dict:
+    from liaison import crlb, shfield
+    from liaison.estimator import estimate
+    from liaison.estimator.settings import FilterConfig
+    from liaison.montecarlo import fused_nees
+    from liaison.simulate import simulate, trial_rng
+
+    t0 = time.time()
+    sim = simulate(s, trial_rng(s.seed, index))
+    config = FilterConfig.from_scenario(s)
+    est = estimate(sim.t[1:], sim.z, sim.x0_est, sim.P0, config)
+    names = config.names
+    truth = shfield.values_from_tables(names, *sim.field, s.true_field_radius, s.body.radius)
+    bound = crlb.degree_set_bound(s, sim.nu0_deg, sim.field)
+    nees = fused_nees(est.x, est.P, sim.x_true)
+    window = slice(int(0.8 * s.steps), None)
+    stages = {name: {"J": np.asarray(st["J"]).tolist(), "sigma_J": np.asarray(st["sigma_J"]).tolist(),
+                     **{k: (float(v) if isinstance(v, (float, np.floating)) else v) for k, v in st.items()
+                        if k in ("step", "accepted", "chi2", "chi2_limit", "starts", "resets")}}
+              for name, st in est.stages.items()}
+    return {"trial": index, "seed": s.seed, "names": list(names), "nu0_deg": sim.nu0_deg.tolist(),
+            "J_true": truth.tolist(), "bound": bound.tolist(), "stages": stages,
+            "J_final": np.asarray(est.J_final).tolist(), "sigma_J_final": np.asarray(est.sigma_J_final).tolist(),
+            "handover_step": est.handover_step, "nees_window_mean": float(np.mean(nees[window])),
+            "nees_final": float(nees[-1]), "resets": len(est.resets), "seconds": time.time() - t0}
+
+
+def run(args) -> None:
+    s = scenario(args.degree, args.truth_degree)
+    out = Path(args.out)
+    done = set()
+    if out.exists():
+        done = {json.loads(line)["trial"] for line in out.read_text().splitlines() if line.strip()}
+    for index in range(args.trials):
+        if index in done:
+            continue
+        rec = run_trial(s, index)
+        with out.open("a") as fh:
+            fh.write(json.dumps(rec) + "\n")
+        print(f"trial {index}: {rec['seconds']:.0f} s", file=sys.stderr, flush=True)
+
+
+def bootstrap_ratio(err, bound, rng, n_boot: int = 2000):
+    """RMS(err) / RMS(bound) over trials and its 95 % percentile bootstrap interval. err, bound (n,)."""
+    ratio = float(np.sqrt(np.mean(err ** 2) / np.mean(bound ** 2)))
+    idx = rng.integers(0, err.size, size=(n_boot, err.size))
+    boots = np.sqrt(np.mean(err[idx] ** 2, axis=1) / np.mean(bound[idx] ** 2, axis=1))
+    lo, hi = np.percentile(boots, [2.5, 97.5])
+    return ratio, float(lo), float(hi)
+
+
+def report(args) -> None:
+    recs = [json.loads(line) for line in Path(args.jsonl).read_text().splitlines() if line.strip()]
+    recs.sort(key=lambda r: r["trial"])
+    names = recs[0]["names"]
+    truth = np.array([r["J_true"] for r in recs])
+    bound = np.array([r["bound"] for r in recs])
+    rng = np.random.default_rng(0)
+    s = scenario()
+    model = s.estimated_set_model()
+    prior = dict(zip(model.off_grid, model.prior_sigma))
+    out = {"scenario": s.name, "seed": recs[0]["seed"], "trials": len(recs), "criterion": CRITERION,
+           "names": names, "K": model.K, "K_source": model.K_source,
+           "command": "python scripts/degree_n_study.py run --trials N --out F; ... report F OUT", "stages": {}}
+    for stage in ("handover", "smoother", "final"):
+        J = np.array([r["J_final"] if stage == "final" else r["stages"][stage]["J"] for r in recs])
+        sJ = np.array([r["sigma_J_final"] if stage == "final" else r["stages"][stage]["sigma_J"] for r in recs])
+        err = J - truth
+        z_crlb = err / bound
+        z_own = err / sJ
+        per = {}
+        for c, name in enumerate(names):
+            ratio, lo, hi = bootstrap_ratio(err[:, c], bound[:, c], rng)
+            per[name] = {"ratio": ratio, "ci95": [lo, hi], "rms_error": float(np.sqrt(np.mean(err[:, c] ** 2))),
+                         "rms_bound": float(np.sqrt(np.mean(bound[:, c] ** 2))),
+                         "prior_sigma": float(prior[name]) if name in prior else None,
+                         "bound_over_prior": (float(np.sqrt(np.mean(bound[:, c] ** 2)) / prior[name])
+                                              if name in prior else None),
+                         "rms_z_own_sigma": float(np.sqrt(np.mean(z_own[:, c] ** 2))),
+                         "rms_sigma_over_bound": float(np.sqrt(np.mean((sJ[:, c] / bound[:, c]) ** 2)))}
+        per_degree = {}
+        for n in sorted({int(name[1]) for name in names}):
+            cols = [c for c, name in enumerate(names) if int(name[1]) == n]
+            e, b = err[:, cols].reshape(-1), bound[:, cols].reshape(-1)
+            # the per-degree ratio pools the degree's coefficients; the bootstrap resamples trials
+            base = float(np.sqrt(np.mean(e ** 2) / np.mean(b ** 2)))
+            idx = rng.integers(0, len(recs), size=(2000, len(recs)))
+            boots = np.sqrt(np.mean(err[:, cols][idx] ** 2, axis=(1, 2)) / np.mean(bound[:, cols][idx] ** 2, axis=(1, 2)))
+            per_degree[str(n)] = {"ratio": base, "ci95": [float(np.percentile(boots, 2.5)),
+                                                          float(np.percentile(boots, 97.5))]}
+        ratios = np.array([per[n]["ratio"] for n in names])
+        converged = np.all(np.abs(z_crlb) <= 5.0, axis=1)
+        out["stages"][stage] = {
+            "per_coefficient": per, "per_degree": per_degree, "max_ratio": float(ratios.max()),
+            "worst": names[int(np.argmax(ratios))], "within_criterion": int(np.sum(ratios <= CRITERION)),
+            "converged_crlb5": int(converged.sum()), "converged_trials_of": len(recs),
+            "mean_coefficient_nees": float(np.mean(np.sum(z_own ** 2, axis=1))),
+            "coefficient_nees_note": "mean over trials of sum_j ((J_j - J_true_j) / sigma_J_j)^2, the diagonal "
+            "NEES of the set (expected nJ = %d when the sigmas are right and the correlations small)" % len(names)}
+    out["per_trial"] = [{"trial": r["trial"], "nu0_deg": r["nu0_deg"], "handover_step": r["handover_step"],
+                         "smoother_accepted": r["stages"].get("smoother", {}).get("accepted"),
+                         "resets": r["resets"], "nees_window_mean": r["nees_window_mean"],
+                         "max_abs_z_crlb_final": float(np.max(np.abs((np.array(r["J_final"]) - np.array(r["J_true"]))
+                                                                     / np.array(r["bound"])))),
+                         "max_abs_z_crlb_handover": float(np.max(np.abs(
+                             (np.array(r["stages"]["handover"]["J"]) - np.array(r["J_true"])) / np.array(r["bound"])))),
+                         "seconds": r["seconds"]} for r in recs]
+    out["state_nees_window_mean"] = float(np.mean([r["nees_window_mean"] for r in recs]))
+    Path(args.out).write_text(json.dumps(out, indent=1) + "\n")
+    for stage, st in out["stages"].items():
+        print(stage, "max ratio", round(st["max_ratio"], 3), st["worst"], "within", st["within_criterion"], "of",
+              len(names), "crlb5", st["converged_crlb5"], "/", len(recs), "NEES_J", round(st["mean_coefficient_nees"], 1))
+        print("  per degree", {k: (round(v["ratio"], 3), [round(x, 3) for x in v["ci95"]])
+                               for k, v in st["per_degree"].items()})
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="cmd", required=True)
+    r = sub.add_parser("run")
+    r.add_argument("--trials", type=int, default=30)
+    r.add_argument("--out", required=True)
+    r.add_argument("--degree", type=int, default=4)
+    r.add_argument("--truth-degree", type=int, default=4)
+    r.set_defaults(fn=run)
+    q = sub.add_parser("report")
+    q.add_argument("jsonl")
+    q.add_argument("out")
+    q.set_defaults(fn=report)
+    args = p.parse_args(argv)
+    args.fn(args)
+
+
+if __name__ == "__main__":
+    main()
