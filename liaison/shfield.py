@@ -421,3 +421,206 @@ def trajectory_sensitivities(x0, J, names, dts, mu, radius, substeps, *, t0=0.0,
             D[k, 6 * sc:6 * sc + 3, 12:] = Sr[sc, :, 6:]
             D[k, 6 * sc + 3:6 * sc + 6, 12:] = Sv[sc, :, 6:]
     return X, D
+
+
+# --- the compiled variational equations ---------------------------------------------------------
+# The NumPy loop above costs about 0.3 ms a stage in Python overhead (2 points, 12 stages, 2
+# substeps a step), which the batch fits' Levenberg-Marquardt iterations pay hundreds of times
+# a trial; this kernel is the same arithmetic in loops (tests/test_degree_n.py holds the two to
+# each other), compiled when Numba imports, with the compiled field sums of liaison.gravity.
+
+_field_sums_compiled = gravity._field_sums_points
+
+
+def _trajectory_kernel(r, v, Sr, Sv, dts, t0, mu, radius, T, f, a, b, omega, W0, substeps, nJ, A2, C, B, BBAR, X, D):
+    """The step loop of :func:`trajectory_sensitivities`: r, v (3, n) inertial; Sr, Sv (n, 3, p);
+    T the stacked tables of :func:`_variational_tables`; fills X (K, 12), D (K, 12, 12 + nJ)."""
+    n_stages = C.shape[0]
+    n = r.shape[1]
+    p = Sr.shape[2]
+    acc = np.empty((n_stages, 3, n))
+    K = np.empty((n_stages, n, 3, p))
+    rs = np.empty((3, n))
+    rb = np.empty((3, n))
+    Ss = np.empty((n, 3, p))
+    Gb = np.empty((3, 3))
+    G = np.empty((3, 3))
+    Rot = np.zeros((3, 3))
+    Rot[2, 2] = 1.0
+    mu2 = mu / (radius * radius)
+    mu3 = mu2 / radius
+    t = t0
+    for k in range(dts.size):
+        h = dts[k] / substeps
+        for i in range(substeps):
+            for s in range(n_stages):
+                th = W0 + omega * (t + (i + C[s]) * h)
+                ct, st = np.cos(th), np.sin(th)
+                Rot[0, 0], Rot[0, 1], Rot[1, 0], Rot[1, 1] = ct, -st, st, ct
+                for m in range(n):
+                    for c in range(3):
+                        rs[c, m] = r[c, m] + h * C[s] * v[c, m]
+                        for j in range(p):
+                            Ss[m, c, j] = Sr[m, c, j] + h * C[s] * Sv[m, c, j]
+                    for q in range(s):
+                        w = h * h * A2[s, q]
+                        for c in range(3):
+                            rs[c, m] += w * acc[q, c, m]
+                            for j in range(p):
+                                Ss[m, c, j] += w * K[q, m, c, j]
+                    rb[0, m] = ct * rs[0, m] + st * rs[1, m]
+                    rb[1, m] = ct * rs[1, m] - st * rs[0, m]
+                    rb[2, m] = rs[2, m]
+                sums = _field_sums_compiled(rb, radius, T, f, a, b)
+                for m in range(n):
+                    a0, a1, a2 = sums[0, m] * mu2, sums[1, m] * mu2, sums[2, m] * mu2
+                    acc[s, 0, m] = ct * a0 - st * a1
+                    acc[s, 1, m] = st * a0 + ct * a1
+                    acc[s, 2, m] = a2
+                    Gb[0, 0], Gb[0, 1], Gb[0, 2] = sums[3, m] * mu3, sums[4, m] * mu3, sums[5, m] * mu3
+                    Gb[1, 1], Gb[1, 2], Gb[2, 2] = sums[6, m] * mu3, sums[7, m] * mu3, sums[8, m] * mu3
+                    Gb[1, 0], Gb[2, 0], Gb[2, 1] = Gb[0, 1], Gb[0, 2], Gb[1, 2]
+                    for c in range(3):
+                        for l in range(3):
+                            g = 0.0
+                            for u in range(3):
+                                for w3 in range(3):
+                                    g += Rot[c, u] * Gb[u, w3] * Rot[l, w3]
+                            G[c, l] = g
+                    for c in range(3):
+                        for j in range(p):
+                            K[s, m, c, j] = G[c, 0] * Ss[m, 0, j] + G[c, 1] * Ss[m, 1, j] + G[c, 2] * Ss[m, 2, j]
+                    for jj in range(nJ):
+                        d0, d1, d2 = sums[9 + 3 * jj, m] * mu2, sums[10 + 3 * jj, m] * mu2, sums[11 + 3 * jj, m] * mu2
+                        K[s, m, 0, 6 + jj] += ct * d0 - st * d1
+                        K[s, m, 1, 6 + jj] += st * d0 + ct * d1
+                        K[s, m, 2, 6 + jj] += d2
+            for m in range(n):
+                for c in range(3):
+                    r[c, m] += h * v[c, m]
+                    for j in range(p):
+                        Sr[m, c, j] += h * Sv[m, c, j]
+                for s in range(n_stages):
+                    bb = h * h * BBAR[s]
+                    bv = h * B[s]
+                    for c in range(3):
+                        r[c, m] += bb * acc[s, c, m]
+                        v[c, m] += bv * acc[s, c, m]
+                        for j in range(p):
+                            Sr[m, c, j] += bb * K[s, m, c, j]
+                            Sv[m, c, j] += bv * K[s, m, c, j]
+        t += dts[k]
+        for sc in range(2):
+            for c in range(3):
+                X[k, 6 * sc + c] = r[c, sc]
+                X[k, 6 * sc + 3 + c] = v[c, sc]
+                for j in range(6):
+                    D[k, 6 * sc + c, 6 * sc + j] = Sr[sc, c, j]
+                    D[k, 6 * sc + 3 + c, 6 * sc + j] = Sv[sc, c, j]
+                for j in range(6, p):
+                    D[k, 6 * sc + c, 6 + j] = Sr[sc, c, j]
+                    D[k, 6 * sc + 3 + c, 6 + j] = Sv[sc, c, j]
+
+
+def _propagate_kernel(r, v, coeffs, dt, t, mu, radius, T, f, a, b, omega, W0, substeps, A2, C, B, BBAR):
+    """:func:`propagate_numpy` in loops: r, v (3, P) inertial, coeffs (P, nJ), T the tables of
+    :func:`basis_tables`; returns the new (r, v)."""
+    n_stages = C.shape[0]
+    P = r.shape[1]
+    nJ = coeffs.shape[1]
+    r = r.copy()
+    v = v.copy()
+    acc = np.empty((n_stages, 3, P))
+    rb = np.empty((3, P))
+    mu2 = mu / (radius * radius)
+    h = dt / substeps
+    for i in range(substeps):
+        for s in range(n_stages):
+            th = W0 + omega * (t + (i + C[s]) * h)
+            ct, st = np.cos(th), np.sin(th)
+            for m in range(P):
+                x0 = r[0, m] + h * C[s] * v[0, m]
+                x1 = r[1, m] + h * C[s] * v[1, m]
+                x2 = r[2, m] + h * C[s] * v[2, m]
+                for q in range(s):
+                    w = h * h * A2[s, q]
+                    x0 += w * acc[q, 0, m]
+                    x1 += w * acc[q, 1, m]
+                    x2 += w * acc[q, 2, m]
+                rb[0, m] = ct * x0 + st * x1
+                rb[1, m] = ct * x1 - st * x0
+                rb[2, m] = x2
+            sums = _field_sums_compiled(rb, radius, T, f, a, b)
+            for m in range(P):
+                a0, a1, a2 = sums[0, m], sums[1, m], sums[2, m]
+                for j in range(nJ):
+                    cj = coeffs[m, j]
+                    a0 += cj * sums[3 + 3 * j, m]
+                    a1 += cj * sums[4 + 3 * j, m]
+                    a2 += cj * sums[5 + 3 * j, m]
+                acc[s, 0, m] = (ct * a0 - st * a1) * mu2
+                acc[s, 1, m] = (st * a0 + ct * a1) * mu2
+                acc[s, 2, m] = a2 * mu2
+        for m in range(P):
+            for c in range(3):
+                dr = h * v[c, m]
+                dv = 0.0
+                for s in range(n_stages):
+                    dr += h * h * BBAR[s] * acc[s, c, m]
+                    dv += h * B[s] * acc[s, c, m]
+                r[c, m] += dr
+                v[c, m] += dv
+    return r, v
+
+
+COMPILED = gravity.AVAILABLE
+if COMPILED:
+    _trajectory_kernel = gravity.numba.njit(cache=True, error_model="numpy")(_trajectory_kernel)
+    _propagate_kernel = gravity.numba.njit(cache=True, error_model="numpy")(_propagate_kernel)
+
+
+def trajectory_sensitivities_compiled(x0, J, names, dts, mu, radius, substeps, *, t0=0.0, omega=0.0, W0=0.0,
+                                      base=None):
+    """:func:`trajectory_sensitivities_numpy` in one compiled call (same arguments and returns)."""
+    J = np.asarray(J, float)
+    nJ = len(names)
+    tables = _variational_tables(names, J, base)
+    p = 6 + nJ
+    x0 = np.asarray(x0, float)
+    r = np.ascontiguousarray(np.array([x0[0:3], x0[6:9]]).T)
+    v = np.ascontiguousarray(np.array([x0[3:6], x0[9:12]]).T)
+    Sr = np.zeros((2, 3, p))
+    Sv = np.zeros((2, 3, p))
+    Sr[:, :, 0:3] = np.eye(3)
+    Sv[:, :, 3:6] = np.eye(3)
+    dts = np.ascontiguousarray(dts, dtype=float)
+    X = np.empty((dts.size, 12))
+    D = np.zeros((dts.size, 12, 12 + nJ))
+    _trajectory_kernel(r, v, Sr, Sv, dts, float(t0), float(mu), float(radius), tables.T, tables.f, tables.a,
+                       tables.b, float(omega), float(W0), int(substeps), nJ, RKN_A, RKN_C, RKN_B, RKN_BBAR, X, D)
+    return X, D
+
+
+trajectory_sensitivities_numpy = trajectory_sensitivities
+propagate_numpy = propagate
+
+
+def propagate(r, v, coeffs, dt, mu, radius, tables: Tables, substeps: int, t: float = 0.0, omega: float = 0.0,
+              W0: float = 0.0):
+    """RKN8 over dt of points r, v (3, P) inertial km, km/s at absolute time t s, each with its
+    coefficients coeffs (P, nJ) (constant) -> (r, v): compiled (:func:`_propagate_kernel`) when
+    Numba imports, else :func:`propagate_numpy`, the NumPy reference."""
+    if not COMPILED:
+        return propagate_numpy(r, v, coeffs, dt, mu, radius, tables, substeps, t, omega, W0)
+    return _propagate_kernel(np.ascontiguousarray(r, dtype=float), np.ascontiguousarray(v, dtype=float),
+                             np.ascontiguousarray(coeffs, dtype=float), float(dt), float(t), float(mu), float(radius),
+                             tables.T, tables.f, tables.a, tables.b, float(omega), float(W0), int(substeps), RKN_A,
+                             RKN_C, RKN_B, RKN_BBAR)
+
+
+def trajectory_sensitivities(x0, J, names, dts, mu, radius, substeps, *, t0=0.0, omega=0.0, W0=0.0, base=None):
+    """States and sensitivities of both spacecraft at steps 1..K in the degree-N model: compiled
+    (:func:`trajectory_sensitivities_compiled`) when Numba imports, else the NumPy reference
+    :func:`trajectory_sensitivities_numpy` (its docstring has the arguments)."""
+    fn = trajectory_sensitivities_compiled if COMPILED else trajectory_sensitivities_numpy
+    return fn(x0, J, names, dts, mu, radius, substeps, t0=t0, omega=omega, W0=W0, base=base)

@@ -299,3 +299,22 @@ def test_a_short_degree_2_run_estimates_the_set():
     assert np.all(np.abs(z) < 5), z
     bound = crlb.degree_set_bound(s, sim.nu0_deg, sim.field)
     assert np.all(est.sigma_J_final > 0.5 * bound) and np.all(np.isfinite(bound))
+
+
+def test_the_compiled_model_agrees_with_the_numpy_reference():
+    s, b, x0 = _vesta()
+    names, J = _named_set(b, 4)
+    J = J + 1e-3 * np.random.default_rng(2).standard_normal(J.size)
+    dts = np.full(12, s.dt)
+    kw = dict(t0=7.0, omega=b.omega, W0=0.4)
+    X, D = shfield.trajectory_sensitivities_compiled(x0, J, names, dts, b.mu, b.radius, 2, **kw)
+    X2, D2 = shfield.trajectory_sensitivities_numpy(x0, J, names, dts, b.mu, b.radius, 2, **kw)
+    assert np.abs(X - X2).max() < 1e-11 and np.abs(D - D2).max() < 1e-12 * np.abs(D2).max()
+    rng = np.random.default_rng(5)
+    r = np.array([x0[0:3]]).T + rng.normal(0, 0.3, (3, 9))
+    v = np.array([x0[3:6]]).T + rng.normal(0, 1e-5, (3, 9))
+    co = J + 1e-3 * rng.standard_normal((9, J.size))
+    tables = shfield.basis_tables(names)
+    r1, v1 = shfield.propagate(r, v, co, s.dt, b.mu, b.radius, tables, 2, t=3.0, omega=b.omega, W0=0.1)
+    r2, v2 = shfield.propagate_numpy(r, v, co, s.dt, b.mu, b.radius, tables, 2, t=3.0, omega=b.omega, W0=0.1)
+    assert np.abs(r1 - r2).max() < 1e-11 and np.abs(v1 - v2).max() < 1e-14
