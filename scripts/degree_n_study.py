@@ -13,6 +13,7 @@ fused state NEES.
 
     python scripts/degree_n_study.py run --trials 40 --out /tmp/degree_n.jsonl     # appends, resumes
     python scripts/degree_n_study.py report /tmp/degree_n.jsonl docs/data/degree_n_study.json
+    python scripts/degree_n_study.py gap --trial 1 docs/data/degree_n_gap.json          # the filter's loss
 
 The criterion, fixed before the run (the issue's target): the RMS over trials of each
 coefficient's error divided by the RMS of its trial bounds, within 1.2 for the estimated set;
@@ -167,6 +168,73 @@ def report(args) -> None:
                                for k, v in st["per_degree"].items()})
 
 
+def gap(args) -> None:
+    """Where the hand-over filter leaves the bound: on one trial, each recorded step's sigma_J
+    against the bound of the data up to that step (the cumulative Fisher sum of
+    :func:`liaison.crlb.degree_set_fisher`'s terms), and its errors against its own sigma_J;
+    then the same trial with one setting of the filter changed at a time (``VARIANTS``)."""
+    from liaison import crlb, shfield
+    from liaison.estimator import estimate
+    from liaison.estimator.settings import FilterConfig
+    from liaison.scenario import Scenario
+    from liaison.simulate import initial_true_state, simulate, trial_rng
+    from liaison.variational import measurement_jacobian
+
+    base = scenario()
+    out = {"trial": args.trial, "seed": base.seed, "steps": {}, "variants": {}}
+    sim = simulate(base, trial_rng(base.seed, args.trial))
+    est = estimate(sim.t[1:], sim.z, sim.x0_est, sim.P0, FilterConfig.from_scenario(base))
+    names, J_true, field_base = crlb.degree_set_truth(base, sim.field)
+    x0 = initial_true_state(base, sim.nu0_deg)
+    X, D = shfield.trajectory_sensitivities(x0, J_true, names, np.full(base.steps, base.dt), base.true_mu,
+                                            base.body.radius, base.propagator_substeps, omega=base.body.omega,
+                                            W0=base.body.W0, base=field_base)
+    H = measurement_jacobian(X) @ D
+    mn = base.true_measurement_noise
+    r_inv = np.array([1.0 / mn.range_variance, 1.0 / mn.range_rate_variance])
+    F = np.cumsum(np.einsum("kai,a,kaj->kij", H, r_inv, H), axis=0) + crlb.degree_set_prior(base)
+    out["handover_step"], out["repairs"] = est.handover_step, est.repairs
+    for k in (25, 40, 60, 80, 100, 150, 200):
+        cov, _ = crlb.bound_from_fisher(F[k - 1])
+        ratio = est.sigma_J[k] / np.sqrt(np.diag(cov)[12:])
+        z = (est.J[k] - J_true) / est.sigma_J[k]
+        out["steps"][str(k)] = {"sigma_over_bound_median": float(np.median(ratio)), "min": float(ratio.min()),
+                                "max": float(ratio.max()), "rms_z_own_sigma": float(np.sqrt(np.mean(z ** 2)))}
+        print(k, out["steps"][str(k)], flush=True)
+    for name, edit in VARIANTS:
+        d = base.model_dump()
+        edit(d)
+        r = run_trial(Scenario.model_validate(d), args.trial)
+        b, tr, h = np.array(r["bound"]), np.array(r["J_true"]), r["stages"]["handover"]
+        e = np.array(h["J"]) - tr
+        out["variants"][name] = {"sigma_over_bound_median": float(np.median(np.array(h["sigma_J"]) / b)),
+                                 "rms_error_over_bound": float(np.sqrt(np.mean((e / b) ** 2))),
+                                 "rms_z_own_sigma": float(np.sqrt(np.mean((e / np.array(h["sigma_J"])) ** 2)))}
+        print(name, out["variants"][name], flush=True)
+    Path(args.out).write_text(json.dumps(out, indent=1) + "\n")
+
+
+def _set(path, value):
+    def edit(d):
+        node = d
+        for key in path[:-1]:
+            node = node[key]
+        node[path[-1]] = value(node[path[-1]]) if callable(value) else value
+    return edit
+
+
+VARIANTS = (
+    ("default", lambda d: None),
+    ("process noise x 1e-6", _set(("process_noise", "spectral_density"), lambda v: v * 1e-6)),
+    ("passes single", _set(("estimator", "handover", "passes"), {"kind": "single"})),
+    ("inflation 1", _set(("estimator", "handover", "inflation"), 1.0)),
+    ("update_iterations 10", _set(("estimator", "handover", "update_iterations"), 10)),
+    ("coordinates cartesian", _set(("estimator", "handover", "coordinates"), "cartesian")),
+    ("alpha 0.5", _set(("estimator", "handover", "alpha"), 0.5)),
+    ("alpha 0.2", _set(("estimator", "handover", "alpha"), 0.2)),
+)
+
+
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="cmd", required=True)
@@ -180,6 +248,10 @@ def main(argv=None) -> None:
     q.add_argument("jsonl")
     q.add_argument("out")
     q.set_defaults(fn=report)
+    g = sub.add_parser("gap")
+    g.add_argument("--trial", type=int, default=1)
+    g.add_argument("out")
+    g.set_defaults(fn=gap)
     args = p.parse_args(argv)
     args.fn(args)
 
