@@ -624,3 +624,20 @@ def trajectory_sensitivities(x0, J, names, dts, mu, radius, substeps, *, t0=0.0,
     :func:`trajectory_sensitivities_numpy` (its docstring has the arguments)."""
     fn = trajectory_sensitivities_compiled if COMPILED else trajectory_sensitivities_numpy
     return fn(x0, J, names, dts, mu, radius, substeps, t0=t0, omega=omega, W0=W0, base=base)
+
+
+def back_propagate(x_final, J, names, dts, mu, radius, substeps, rotation=None) -> np.ndarray:
+    """(12,) the two-spacecraft state at t0 from the state after the steps ``dts`` (K,) s, in
+    the set's field of values J (nJ,): :func:`liaison.smoother.back_propagate` for a degree-N set
+    (that one builds the J2/J3/C22/S22 field from the names, and a degree set has none of its
+    J2, J3, so it would go back in a two-body field). rotation : None or (t0 s, omega, W0)."""
+    t0, omega, W0 = (0.0, 0.0, 0.0) if rotation is None else rotation
+    x = np.asarray(x_final, float).reshape(2, 6).T
+    r, v = np.ascontiguousarray(x[:3]), np.ascontiguousarray(x[3:])
+    dts = np.asarray(dts, float)
+    ends = t0 + np.cumsum(dts)
+    coeffs = np.tile(np.asarray(J, float), (2, 1))
+    tables = basis_tables(tuple(names))
+    for k in range(dts.size - 1, -1, -1):
+        r, v = propagate(r, v, coeffs, -dts[k], mu, radius, tables, substeps, t=ends[k], omega=omega, W0=W0)
+    return np.concatenate([r, v]).T.reshape(12)

@@ -14,6 +14,7 @@ fused state NEES.
     python scripts/degree_n_study.py run --trials 40 --out /tmp/degree_n.jsonl     # appends, resumes
     python scripts/degree_n_study.py report /tmp/degree_n.jsonl docs/data/degree_n_study.json
     python scripts/degree_n_study.py gap --trial 1 docs/data/degree_n_gap.json          # the filter's loss
+    python scripts/degree_n_study.py smoother-start --trials 13 16 docs/data/degree_n_smoother_start.json
 
 The criterion, fixed before the run (the issue's target): the RMS over trials of each
 coefficient's error divided by the RMS of its trial bounds, within 1.2 for the estimated set;
@@ -116,10 +117,15 @@ def report(args) -> None:
     out = {"scenario": s.name, "seed": recs[0]["seed"], "trials": len(recs), "criterion": CRITERION,
            "names": names, "K": model.K, "K_source": model.K_source,
            "command": "python scripts/degree_n_study.py run --trials N --out F; ... report F OUT", "stages": {}}
-    for stage in ("handover", "smoother", "final"):
-        J = np.array([r["J_final"] if stage == "final" else r["stages"][stage]["J"] for r in recs])
-        sJ = np.array([r["sigma_J_final"] if stage == "final" else r["stages"][stage]["sigma_J"] for r in recs])
-        err = J - truth
+    accepted = np.array([bool(r["stages"]["smoother"].get("accepted")) for r in recs])
+    out["smoother_refused_trials"] = [r["trial"] for r, a in zip(recs, accepted) if not a]
+    for stage in ("handover", "smoother", "final", "final, smoother accepted"):
+        key = "final" if stage.startswith("final") else stage
+        keep = accepted if stage == "final, smoother accepted" else np.ones(len(recs), bool)
+        J = np.array([r["J_final"] if key == "final" else r["stages"][key]["J"] for r in recs])[keep]
+        sJ = np.array([r["sigma_J_final"] if key == "final" else r["stages"][key]["sigma_J"] for r in recs])[keep]
+        err = J - truth[keep]
+        bound_all, bound = bound, bound[keep]
         z_crlb = err / bound
         z_own = err / sJ
         per = {}
@@ -138,16 +144,17 @@ def report(args) -> None:
             e, b = err[:, cols].reshape(-1), bound[:, cols].reshape(-1)
             # the per-degree ratio pools the degree's coefficients; the bootstrap resamples trials
             base = float(np.sqrt(np.mean(e ** 2) / np.mean(b ** 2)))
-            idx = rng.integers(0, len(recs), size=(2000, len(recs)))
+            idx = rng.integers(0, err.shape[0], size=(2000, err.shape[0]))
             boots = np.sqrt(np.mean(err[:, cols][idx] ** 2, axis=(1, 2)) / np.mean(bound[:, cols][idx] ** 2, axis=(1, 2)))
             per_degree[str(n)] = {"ratio": base, "ci95": [float(np.percentile(boots, 2.5)),
                                                           float(np.percentile(boots, 97.5))]}
         ratios = np.array([per[n]["ratio"] for n in names])
         converged = np.all(np.abs(z_crlb) <= 5.0, axis=1)
+        bound = bound_all
         out["stages"][stage] = {
             "per_coefficient": per, "per_degree": per_degree, "max_ratio": float(ratios.max()),
             "worst": names[int(np.argmax(ratios))], "within_criterion": int(np.sum(ratios <= CRITERION)),
-            "converged_crlb5": int(converged.sum()), "converged_trials_of": len(recs),
+            "trials": int(keep.sum()), "converged_crlb5": int(converged.sum()),
             "mean_coefficient_nees": float(np.mean(np.sum(z_own ** 2, axis=1))),
             "coefficient_nees_note": "mean over trials of sum_j ((J_j - J_true_j) / sigma_J_j)^2, the diagonal "
             "NEES of the set (expected nJ = %d when the sigmas are right and the correlations small)" % len(names)}
@@ -163,7 +170,7 @@ def report(args) -> None:
     Path(args.out).write_text(json.dumps(out, indent=1) + "\n")
     for stage, st in out["stages"].items():
         print(stage, "max ratio", round(st["max_ratio"], 3), st["worst"], "within", st["within_criterion"], "of",
-              len(names), "crlb5", st["converged_crlb5"], "/", len(recs), "NEES_J", round(st["mean_coefficient_nees"], 1))
+              len(names), "crlb5", st["converged_crlb5"], "/", st["trials"], "NEES_J", round(st["mean_coefficient_nees"], 1))
         print("  per degree", {k: (round(v["ratio"], 3), [round(x, 3) for x in v["ci95"]])
                                for k, v in st["per_degree"].items()})
 
@@ -214,6 +221,51 @@ def gap(args) -> None:
     Path(args.out).write_text(json.dumps(out, indent=1) + "\n")
 
 
+def smoother_start(args) -> None:
+    """Why the smoother refuses some trials: on each trial given, the smoother stage as it runs
+    (its start back-propagated by :func:`liaison.smoother.back_propagate`, which reads J2/J3/C22/
+    S22 from the names, so a degree set goes back in a two-body field) and with that start
+    back-propagated in the set's own field (:func:`liaison.shfield.back_propagate`, patched in for
+    this diagnostic only): accepted, chi-square, and the largest |error| / bound."""
+    from liaison import crlb, shfield
+    from liaison import smoother as ground
+    from liaison.estimator import estimate
+    from liaison.estimator import smoother as stage
+    from liaison.estimator.results import Series
+    from liaison.estimator.settings import FilterConfig
+    from liaison.simulate import simulate, trial_rng
+
+    s = scenario()
+    config = FilterConfig.from_scenario(s)
+    original = ground.back_propagate
+
+    def in_the_set(x_final, J, names, fixed, dts, mu, R, substeps, rotation=None):
+        if not shfield.is_degree_set(names):
+            return original(x_final, J, names, fixed, dts, mu, R, substeps, rotation)
+        return shfield.back_propagate(x_final, J, names, dts, mu, R, substeps, rotation)
+
+    out = {"seed": s.seed, "trials": {}}
+    for i in args.trials:
+        sim = simulate(s, trial_rng(s.seed, i))
+        est = estimate(sim.t[1:], sim.z, sim.x0_est, sim.P0, config)
+        truth = shfield.values_from_tables(config.names, *sim.field, s.true_field_radius, s.body.radius)
+        bound = crlb.degree_set_bound(s, sim.nu0_deg, sim.field)
+        series = Series(sim.t[1:], sim.z, sim.x0_est, sim.P0, 0.0)
+        row = {}
+        for name, fn in (("as it runs", original), ("start back-propagated in the set", in_the_set)):
+            ground.back_propagate = fn
+            try:
+                res, adopted = stage.run(series, est.x, est.J[-1], config.names, config)
+            finally:
+                ground.back_propagate = original
+            rec = res.as_record()
+            row[name] = {"accepted": bool(adopted), "chi2": float(rec["chi2"]), "chi2_limit": float(rec["chi2_limit"]),
+                         "max_abs_error_over_bound": float(np.max(np.abs((res.J - truth) / bound)))}
+        out["trials"][str(i)] = row
+        print(i, row, flush=True)
+    Path(args.out).write_text(json.dumps(out, indent=1) + "\n")
+
+
 def _set(path, value):
     def edit(d):
         node = d
@@ -252,6 +304,10 @@ def main(argv=None) -> None:
     g.add_argument("--trial", type=int, default=1)
     g.add_argument("out")
     g.set_defaults(fn=gap)
+    m = sub.add_parser("smoother-start")
+    m.add_argument("--trials", type=int, nargs="+", required=True)
+    m.add_argument("out")
+    m.set_defaults(fn=smoother_start)
     args = p.parse_args(argv)
     args.fn(args)
 

@@ -318,3 +318,12 @@ def test_the_compiled_model_agrees_with_the_numpy_reference():
     r1, v1 = shfield.propagate(r, v, co, s.dt, b.mu, b.radius, tables, 2, t=3.0, omega=b.omega, W0=0.1)
     r2, v2 = shfield.propagate_numpy(r, v, co, s.dt, b.mu, b.radius, tables, 2, t=3.0, omega=b.omega, W0=0.1)
     assert np.abs(r1 - r2).max() < 1e-11 and np.abs(v1 - v2).max() < 1e-14
+
+
+def test_back_propagation_in_the_set_returns_to_the_start():
+    s, b, x0 = _vesta()
+    names, J = _named_set(b, 4)
+    dts = np.full(8, s.dt)
+    X, _ = shfield.trajectory_sensitivities(x0, J, names, dts, b.mu, b.radius, 2, t0=40.0, omega=b.omega, W0=0.2)
+    back = shfield.back_propagate(X[-1], J, names, dts, b.mu, b.radius, 2, rotation=(40.0, b.omega, 0.2))
+    assert np.abs(back[[0, 1, 2, 6, 7, 8]] - x0[[0, 1, 2, 6, 7, 8]]).max() < 1e-9
