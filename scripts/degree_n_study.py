@@ -14,7 +14,7 @@ fused state NEES.
     python scripts/degree_n_study.py run --trials 40 --out /tmp/degree_n.jsonl     # appends, resumes
     python scripts/degree_n_study.py report /tmp/degree_n.jsonl docs/data/degree_n_study.json
     python scripts/degree_n_study.py gap --trial 1 docs/data/degree_n_gap.json          # the filter's loss
-    python scripts/degree_n_study.py smoother-start --trials 13 16 docs/data/degree_n_smoother_start.json
+    python scripts/degree_n_study.py smoother-start docs/data/degree_n_smoother_start.json --trials 13 16
 
 The criterion, fixed before the run (the issue's target): the RMS over trials of each
 coefficient's error divided by the RMS of its trial bounds, within 1.2 for the estimated set;
