@@ -27,6 +27,7 @@ import numpy as np
 
 from scipy.stats import chi2
 
+from liaison import shfield
 from liaison.crlb import bound_from_fisher
 from liaison.dynamics import propagate_components
 from liaison.errors import Cancelled
@@ -58,7 +59,10 @@ def back_propagate(x_final, J, names, fixed, dts, mu, R, substeps, rotation=None
     """(12,) state at t0 from the state after the steps ``dts`` (K,) s (same propagator).
 
     rotation : None (a zonal field), or (t0 s, omega rad/s, W0 rad): the absolute time of
-    the first step's start and the body's spin, for a field with C22/S22."""
+    the first step's start and the body's spin, for a field with C22/S22. A degree-N set
+    (:func:`liaison.shfield.is_degree_set`) goes back in its own field."""
+    if shfield.is_degree_set(names):
+        return shfield.back_propagate(x_final, J, names, dts, mu, R, substeps, rotation)
     values = {**fixed, **dict(zip(names, J))}
     flat = np.asarray(x_final, float).reshape(2, 6).T  # component-major for the whole run (as propagate does)
     r, v = np.ascontiguousarray(flat[:3]), np.ascontiguousarray(flat[3:])

@@ -36,7 +36,7 @@ CRITERION = 1.2
 STAGES = ("bank", "handover", "smoother")
 
 
-def scenario(degree: int = 4, truth_degree: int = 4):
+def scenario(degree: int = 4, truth_degree: int = 4, seed: int = SEED):
     from liaison import gravity_data, shfield
     from liaison.catalog import _preset_vesta_mismatch
     from liaison.scenario import Scenario
@@ -49,7 +49,7 @@ def scenario(degree: int = 4, truth_degree: int = 4):
                         f"K = {K:.5g}) and the degree-{degree} set estimated (issue 29)")
     d["truth"]["field"] = {"degree": truth_degree, "power_law": {"K": K, "from_degree": 2}}
     d["estimator"]["estimate_degree"] = degree
-    d["seed"] = SEED
+    d["seed"] = seed
     return Scenario.model_validate(d)
 
 
@@ -81,7 +81,7 @@ def run_trial(s, index: int) -> dict:
 
 
 def run(args) -> None:
-    s = scenario(args.degree, args.truth_degree)
+    s = scenario(args.degree, args.truth_degree, args.seed)
     out = Path(args.out)
     done = set()
     if out.exists():
@@ -295,6 +295,7 @@ def main(argv=None) -> None:
     r.add_argument("--out", required=True)
     r.add_argument("--degree", type=int, default=4)
     r.add_argument("--truth-degree", type=int, default=4)
+    r.add_argument("--seed", type=int, default=SEED, help=f"campaign seed (default {SEED}, the held-out run's)")
     r.set_defaults(fn=run)
     q = sub.add_parser("report")
     q.add_argument("jsonl")

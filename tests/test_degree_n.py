@@ -327,3 +327,18 @@ def test_back_propagation_in_the_set_returns_to_the_start():
     X, _ = shfield.trajectory_sensitivities(x0, J, names, dts, b.mu, b.radius, 2, t0=40.0, omega=b.omega, W0=0.2)
     back = shfield.back_propagate(X[-1], J, names, dts, b.mu, b.radius, 2, rotation=(40.0, b.omega, 0.2))
     assert np.abs(back[[0, 1, 2, 6, 7, 8]] - x0[[0, 1, 2, 6, 7, 8]]).max() < 1e-9
+
+
+def test_the_smoother_starts_a_degree_set_in_its_own_field():
+    """smoother.back_propagate (the smoother's start) goes back in the set's field: built from the
+    J2/J3/C22/S22 names, a degree set (which has none) went back in a two-body field, and its fit
+    started thousands of chi-square units away (3 of 41 trials of seed 41 refused)."""
+    from liaison import smoother
+    s, b, x0 = _vesta()
+    names, J = _named_set(b, 4)
+    dts = np.full(8, s.dt)
+    X, _ = shfield.trajectory_sensitivities(x0, J, names, dts, b.mu, b.radius, 2, t0=40.0, omega=b.omega, W0=0.2)
+    back = smoother.back_propagate(X[-1], J, names, {}, dts, b.mu, b.radius, 2, rotation=(40.0, b.omega, 0.2))
+    assert np.abs(back[[0, 1, 2, 6, 7, 8]] - x0[[0, 1, 2, 6, 7, 8]]).max() < 1e-9
+    two_body = smoother.back_propagate(X[-1], np.zeros(2), ("J2", "J3"), {}, dts, b.mu, b.radius, 2)
+    assert np.abs(two_body[[0, 1, 2, 6, 7, 8]] - x0[[0, 1, 2, 6, 7, 8]]).max() > 1e-6  # the check can fail
