@@ -13,7 +13,7 @@ from dataclasses import dataclass, field, fields
 
 import numpy as np
 
-from liaison import protocol, selfcheck
+from liaison import crlb, protocol, selfcheck, shfield
 from liaison.crlb import trial_bound
 from liaison.estimator import Cancelled, FilterConfig, estimate
 from liaison.scenario import Scenario
@@ -214,16 +214,22 @@ def run_trial(scenario: Scenario, trial_index: int, seed: int | None = None,
     seed = scenario.seed if seed is None else seed
     sim = simulate(scenario, trial_rng(seed, trial_index), should_stop=should_stop)
     callback = None if on_step is None else (lambda ev: on_step({"trial": trial_index, **ev}))
-    est = estimate(sim.t[1:], sim.z, sim.x0_est, sim.P0, FilterConfig.from_scenario(scenario),
-                   on_step=callback, should_stop=should_stop)
-    truth = scenario.true_coefficients()
+    config = FilterConfig.from_scenario(scenario)
+    est = estimate(sim.t[1:], sim.z, sim.x0_est, sim.P0, config, on_step=callback, should_stop=should_stop)
+    if config.sh is None:
+        truth = scenario.true_coefficients()
+        J_true = np.array([truth[n] for n in est.J_names])
+        bound = trial_bound(scenario, sim.nu0_deg, should_stop=should_stop)
+    else:  # a degree-N set (estimator.estimate_degree): the trial's realised field, and its bound along it
+        J_true = shfield.values_from_tables(config.names, *sim.field, scenario.true_field_radius, scenario.body.radius)
+        bound = crlb.degree_set_bound(scenario, sim.nu0_deg, sim.field)
     result = TrialResult(
         index=trial_index, t=est.t, x_true=sim.x_true, x_est=est.x,
         P_diag=np.diagonal(est.P, axis1=1, axis2=2).copy(), J_names=list(est.J_names),
-        J_true=np.array([truth[n] for n in est.J_names]), J_est=est.J, sigma_J=est.sigma_J, psi=est.psi,
+        J_true=J_true, J_est=est.J, sigma_J=est.sigma_J, psi=est.psi,
         nees=fused_nees(est.x, est.P, sim.x_true), nis=est.nis, z=sim.z, nu0_deg=sim.nu0_deg,
         refine_steps=list(est.refine_steps), gated_steps=list(est.gated_steps), repairs=est.repairs,
-        crlb_sigma_J=trial_bound(scenario, sim.nu0_deg, should_stop=should_stop),
+        crlb_sigma_J=bound,
         handover_step=-1 if est.handover_step is None else int(est.handover_step), stages=est.stages,
         stop_step=-1 if est.stop_step is None else int(est.stop_step),
         J_final=est.J_final, sigma_J_final=est.sigma_J_final, psi_threshold=float(scenario.mmae.psi_threshold),

@@ -342,3 +342,23 @@ def test_the_smoother_starts_a_degree_set_in_its_own_field():
     assert np.abs(back[[0, 1, 2, 6, 7, 8]] - x0[[0, 1, 2, 6, 7, 8]]).max() < 1e-9
     two_body = smoother.back_propagate(X[-1], np.zeros(2), ("J2", "J3"), {}, dts, b.mu, b.radius, 2)
     assert np.abs(two_body[[0, 1, 2, 6, 7, 8]] - x0[[0, 1, 2, 6, 7, 8]]).max() > 1e-6  # the check can fail
+
+
+def test_a_monte_carlo_trial_of_a_degree_set_is_judged_against_its_realised_field():
+    """montecarlo.run_trial (the CLI's, the service's and the studies' path) takes the set's truth
+    from the trial's realised field and its bound along it: before, it looked the set's names up
+    among J2/J3/C22/S22 and failed on a scenario that had validated."""
+    from liaison.montecarlo import run_trial
+    from liaison.simulate import simulate, trial_rng
+    d = _payload()
+    d["truth"]["field"] = {"degree": 4, "power_law": {"K": 0.0154, "from_degree": 2}}
+    d.update(steps=12, seed=47)
+    s = Scenario.model_validate(d)
+    tr = run_trial(s, 0)
+    sim = simulate(s, trial_rng(47, 0))
+    names = shfield.degree_names(4)
+    assert tr.J_names == list(names) and tr.J_final.shape == (21,)
+    np.testing.assert_array_equal(tr.J_true, shfield.values_from_tables(names, *sim.field, s.true_field_radius,
+                                                                        s.body.radius))
+    np.testing.assert_allclose(tr.crlb_sigma_J, crlb.degree_set_bound(s, sim.nu0_deg, sim.field), rtol=1e-12)
+    assert np.all(np.isfinite(tr.crlb_sigma_J)) and tr.criteria and tr.self_check is not None
