@@ -68,7 +68,7 @@ class Service:
         self.log_path = log_path or (self.data_dir.parent / f"serve-{self.port}.log")
         self.proc: subprocess.Popen | None = None
 
-    def start(self, timeout: float = 60.0) -> "Service":
+    def start(self, timeout: float = 180.0) -> "Service":
         env = {**os.environ, "LIAISON_LEASE_S": "6", "PYTHONUNBUFFERED": "1"}
         env.pop("LIAISON_API_TOKEN", None)
         self._log = open(self.log_path, "ab")
@@ -125,6 +125,55 @@ class Service:
                 deadline, seen = time.monotonic() + timeout, progress
             time.sleep(0.3)
         raise TimeoutError(f"job {job_id} made no progress in {timeout} s (last: {seen})")
+
+    def job_progress(self, job_id) -> tuple:
+        """What moves while a job works: its status, trials done and step events stored."""
+        job = self.get(f"/api/jobs/{job_id}")
+        return job["status"], (job.get("progress") or {}).get("trials_done"), self.step_events(job_id)
+
+    def step_events(self, job_id) -> int:
+        import sqlite3
+
+        con = sqlite3.connect(f"file:{self.data_dir / 'liaison.sqlite'}?mode=ro", uri=True, timeout=30)
+        try:
+            return con.execute("SELECT COUNT(*) FROM event WHERE job_id = ? AND type = 'step'", (job_id,)).fetchone()[0]
+        finally:
+            con.close()
+
+
+DONE_STATES = ("succeeded", "failed", "cancelled")
+
+
+def wait_page_following_job(page, expression: str, service: Service, job_id, *, what: str, arg=None,
+                            stall: float = 120.0, while_running: bool = True, render: float = 120.0):
+    """``page.wait_for_function(expression)`` for as long as the job works: it fails when the job
+    makes no progress (no status change, no trial done, no step event) for ``stall`` s, not at a
+    fixed time, so a loaded machine that runs the trials slowly cannot fail it.
+
+    ``while_running``: the condition is about the running job (a live plot), so the job ending
+    first is a failure (the test's job was too short for its claim), said as such. Otherwise,
+    once the job has ended the page gets ``render`` s more to show it.
+    """
+    from playwright.sync_api import TimeoutError as PlaywrightTimeout
+
+    seen, deadline, ended_at = None, time.monotonic() + stall, None
+    while True:
+        try:
+            return page.wait_for_function(expression, arg=arg, timeout=2_000)
+        except PlaywrightTimeout:
+            pass
+        progress = service.job_progress(job_id)
+        now = time.monotonic()
+        if progress[0] in DONE_STATES:
+            if while_running:
+                raise AssertionError(f"job {job_id} ended ({progress[0]}) before the page showed {what}")
+            ended_at = ended_at or now
+            if now - ended_at > render:
+                raise AssertionError(f"the page did not show {what} {render} s after job {job_id} ended")
+        elif progress != seen:
+            seen, deadline = progress, now + stall
+        elif now > deadline:
+            raise AssertionError(f"job {job_id} made no progress in {stall} s (last: {seen}) while waiting for {what}")
 
 
 class Guard:

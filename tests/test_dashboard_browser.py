@@ -23,7 +23,8 @@ from pathlib import Path
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from dashboard_utils import chromium, Guard, Service, plot_report, require_browser, shot  # noqa: E402
+from dashboard_utils import (chromium, Guard, Service, plot_report, require_browser, shot,  # noqa: E402
+                             wait_page_following_job)
 
 pytestmark = [pytest.mark.browser, pytest.mark.timeout(400)]
 
@@ -147,17 +148,18 @@ def test_job_from_form_live_then_done(page, service):
     assert job["dashboard_url"] == f"/jobs/{job_id}"
     assert page.url == service.base + job["dashboard_url"]
 
-    # live: SSE step events extend the Psi(t) and J plots in place
-    page.wait_for_function("(() => { const g = document.getElementById('plot-live-psi');"
-                           " return g && g.data && g.data[0].x.length >= 3; })()", timeout=60_000)
+    # live: SSE step events extend the Psi(t) and J plots in place (the waits follow the job)
+    wait_page_following_job(page, "(() => { const g = document.getElementById('plot-live-psi');"
+                            " return g && g.data && g.data[0].x.length >= 3; })()", service, job_id,
+                            what="3 live Psi points")
     gd_handle = page.query_selector("#plot-live-psi")
     n1 = page.evaluate("document.getElementById('plot-live-psi').data[0].x.length")
     # the trace grows; if n1 was a trial's last step, the next trial's trace grows in the same element
     title1 = page.text_content("#live-title")
-    page.wait_for_function(
-        "([n1, title1]) => { const n = document.getElementById('plot-live-psi').data[0].x.length;"
-        " return n > n1 || (document.getElementById('live-title').textContent !== title1 && n > 0); }",
-        arg=[n1, title1], timeout=30_000)
+    wait_page_following_job(
+        page, "([n1, title1]) => { const n = document.getElementById('plot-live-psi')?.data?.[0].x.length;"
+        " return n > n1 || (document.getElementById('live-title')?.textContent !== title1 && n > 0); }",
+        service, job_id, arg=[n1, title1], what="the live Psi trace growing")
     assert page.evaluate("(g) => g === document.getElementById('plot-live-psi')", gd_handle), "plot was replaced"
     j_points = page.evaluate("document.getElementById('plot-live-J2').data[2].x.length")
     assert j_points > 0
@@ -168,11 +170,12 @@ def test_job_from_form_live_then_done(page, service):
     shot(page, "job-live", full_page=False)
 
     # done: every figure of the paper
-    page.wait_for_selector("#convergence-table", timeout=120_000)
-    page.wait_for_function("document.getElementById('plot-orbits-3d').data !== undefined", timeout=30_000)
+    wait_page_following_job(page, "!!document.getElementById('convergence-table')", service, job_id,
+                            while_running=False, what="the convergence table")
+    page.wait_for_function("document.getElementById('plot-orbits-3d').data !== undefined", timeout=120_000)
     # the static figures come from the server (liaison.figures), each in its own request
     page.wait_for_function("(ids) => ids.every(id => { const g = document.getElementById('plot-' + id);"
-                           " return g && g.data; })", arg=DONE_FIGURES, timeout=60_000)
+                           " return g && g.data; })", arg=DONE_FIGURES, timeout=120_000)
     report = plot_report(page)
     ids = {p["id"] for p in report}
     for fig in DONE_FIGURES:
@@ -228,13 +231,18 @@ def test_page_opened_mid_trial_backfills_from_t0(page, service):
         finally:
             con.close()
 
-    deadline = time.monotonic() + 60
-    while steps_so_far() < 40 and time.monotonic() < deadline:
+    seen, deadline = None, time.monotonic() + 120  # follows the job: fails only if it stalls for 120 s
+    while steps_so_far() < 40:
+        progress = service.job_progress(job["id"])
+        assert progress[0] not in ("succeeded", "failed", "cancelled"), f"the job ended first: {progress}"
+        if progress != seen:
+            seen, deadline = progress, time.monotonic() + 120
+        assert time.monotonic() < deadline, f"trial 0 never got going (last: {seen})"
         time.sleep(0.1)
-    assert steps_so_far() >= 40, "trial 0 never got going"
     page.goto(service.base + job["dashboard_url"])
-    page.wait_for_function("(() => { const g = document.getElementById('plot-live-psi');"
-                           " return g && g.data && g.data[0].x.length >= 40; })()", timeout=60_000)
+    wait_page_following_job(page, "(() => { const g = document.getElementById('plot-live-psi');"
+                            " return g && g.data && g.data[0].x.length >= 40; })()", service, job["id"],
+                            what="trial 0's first 40 steps")
     xs = page.evaluate("document.getElementById('plot-live-psi').data[0].x.slice(0, 3)")
     scenario = service.get(f"/api/jobs/{job['id']}/scenario")
     from liaison.scenario import Scenario
@@ -249,22 +257,46 @@ def test_reconnects_after_server_restart(page, service):
                                                                    bank_only=True),
                                                  "trials": TRIALS_LIVE, "seed": 11})
     page.goto(service.base + job["dashboard_url"])
-    page.wait_for_function("(() => { const g = document.getElementById('plot-live-psi');"
-                           " return g && g.data && g.data[0].x.length >= 2; })()", timeout=60_000)
+    # every wait follows the work (the job's progress, the page's state), with generous limits for
+    # what only the browser does, so that a loaded machine cannot fail it
+    wait_page_following_job(page, "(() => { const g = document.getElementById('plot-live-psi');"
+                            " return g && g.data && g.data[0].x.length >= 2; })()", service, job["id"],
+                            what="2 live Psi points")
     # the outage makes the browser log refused connections; those are expected now only
     page.guard.allowed += ["ERR_CONNECTION_REFUSED", "ERR_EMPTY_RESPONSE", "ERR_CONNECTION_RESET",
                            "ERR_INCOMPLETE_CHUNKED_ENCODING", "status of 503", "status of 502"]
     service.stop()
-    page.wait_for_selector("#conn-banner:not(.hidden)", timeout=20_000)
+    # the restart is meaningful only if it cut the job short: the database says so
+    status, done = service_db_job(service, job["id"])
+    assert status not in ("succeeded", "failed", "cancelled") and done < TRIALS_LIVE, (status, done)
+    page.wait_for_selector("#conn-banner:not(.hidden)", timeout=60_000)  # the page's own SSE error
     assert "reconnecting" in page.text_content("#conn-banner")
     shot(page, "job-reconnecting", full_page=False)
     service.start()
-    page.wait_for_selector("#conn-banner.hidden", state="attached", timeout=30_000)
+    # EventSource retries after at most 10 s (frontend/static/common.js); then the stream opens
+    page.wait_for_selector("#conn-banner.hidden", state="attached", timeout=120_000)
     assert service.wait_job(job["id"])["status"] == "succeeded"  # the trials, however slow the machine
-    page.wait_for_selector("#convergence-table", timeout=60_000)
+    # the page learns the end by its stream; then it fetches the results and draws them
+    page.wait_for_function("document.getElementById('job-badge')?.textContent.includes('succeeded')",
+                           timeout=120_000)
+    page.wait_for_selector("#convergence-table", timeout=180_000)
     page.guard.allowed.clear()
     assert "succeeded" in page.text_content("#job-badge")
     shot(page, "job-after-restart", full_page=False)
+
+
+def service_db_job(service, job_id) -> tuple[str, int]:
+    """(status, trials done) of a job read from the database itself (the server may be down)."""
+    import sqlite3
+
+    con = sqlite3.connect(f"file:{service.data_dir / 'liaison.sqlite'}?mode=ro", uri=True, timeout=30)
+    try:
+        status = con.execute("SELECT status FROM job WHERE id = ?", (job_id,)).fetchone()[0]
+        done = con.execute("SELECT COUNT(*) FROM task WHERE job_id = ? AND kind = 'trial' AND status = 'succeeded'",
+                           (job_id,)).fetchone()[0]
+        return status, done
+    finally:
+        con.close()
 
 
 def _small(preset, service, *, steps, count, bank_only=False):
