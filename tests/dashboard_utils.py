@@ -143,37 +143,43 @@ class Service:
 
 DONE_STATES = ("succeeded", "failed", "cancelled")
 
+# What moves on a job page while it works through the stream: the step events it has handled,
+# the trials it has marked done, the table it draws at the end.
+PAGE_PROGRESS = """() => [document.getElementById('live-counters')?.textContent || '',
+    document.querySelectorAll('#chips .chip.converged, #chips .chip.outlier').length,
+    !!document.getElementById('convergence-table')]"""
+PAGE_FINISHED = ("!!document.getElementById('convergence-table') ||"
+                 " /succeeded|failed|cancelled/.test(document.getElementById('job-badge')?.textContent || '')")
+
 
 def wait_page_following_job(page, expression: str, service: Service, job_id, *, what: str, arg=None,
-                            stall: float = 120.0, while_running: bool = True, render: float = 120.0):
-    """``page.wait_for_function(expression)`` for as long as the job works: it fails when the job
-    makes no progress (no status change, no trial done, no step event) for ``stall`` s, not at a
-    fixed time, so a loaded machine that runs the trials slowly cannot fail it.
+                            stall: float = 120.0, live: bool = True):
+    """``page.wait_for_function(expression)`` for as long as the work goes on: it fails when
+    neither the job (status, trials done, step events stored) nor the page (step events handled,
+    trials marked, the final table) has moved for ``stall`` s, not at a fixed time. On a loaded
+    machine the page may handle the stream well behind the job (measured: 14 s behind, the
+    renderer busy with 200 step events a second), so the job's end is not the page's.
 
-    ``while_running``: the condition is about the running job (a live plot), so the job ending
-    first is a failure (the test's job was too short for its claim), said as such. Otherwise,
-    once the job has ended the page gets ``render`` s more to show it.
+    ``live``: the condition is about the live phase, so the page reaching the finished job first
+    (its badge says so, or its final table is drawn) is a failure, said as such.
     """
     from playwright.sync_api import TimeoutError as PlaywrightTimeout
 
-    seen, deadline, ended_at = None, time.monotonic() + stall, None
+    seen, deadline = None, time.monotonic() + stall
     while True:
         try:
-            return page.wait_for_function(expression, arg=arg, timeout=2_000)
+            return page.wait_for_function(expression, arg=arg, timeout=2_000, polling=50)
         except PlaywrightTimeout:
             pass
-        progress = service.job_progress(job_id)
+        if live and page.evaluate(PAGE_FINISHED):
+            raise AssertionError(f"the page showed job {job_id} finished before it showed {what}")
+        progress = (service.job_progress(job_id), page.evaluate(PAGE_PROGRESS))
         now = time.monotonic()
-        if progress[0] in DONE_STATES:
-            if while_running:
-                raise AssertionError(f"job {job_id} ended ({progress[0]}) before the page showed {what}")
-            ended_at = ended_at or now
-            if now - ended_at > render:
-                raise AssertionError(f"the page did not show {what} {render} s after job {job_id} ended")
-        elif progress != seen:
+        if progress != seen:
             seen, deadline = progress, now + stall
         elif now > deadline:
-            raise AssertionError(f"job {job_id} made no progress in {stall} s (last: {seen}) while waiting for {what}")
+            raise AssertionError(f"neither job {job_id} nor its page moved in {stall} s (last: {seen}) "
+                                 f"while waiting for {what}")
 
 
 class Guard:

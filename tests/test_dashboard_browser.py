@@ -132,6 +132,22 @@ def test_mismatch_preset_keeps_its_rotating_truth(page, service):
     assert scen["name"] == "vesta-mismatch" and scen["steps"] == 4
 
 
+# The live phase, read in the page: false until the Psi trace has >= 3 points (that reading is kept),
+# then false until it has grown from there, or a new trial's trace has started in the same element,
+# and the J plot has points; then what the checks need, read at that moment.
+LIVE_GROWTH = """() => {
+  const g = document.getElementById('plot-live-psi'), n = g?.data?.[0]?.x?.length || 0;
+  const title = document.getElementById('live-title')?.textContent;
+  const w = window.__liveCheck || (window.__liveCheck = {});
+  if (!w.first) { if (n >= 3) w.first = {n, title, g}; return false; }
+  if (!(n > w.first.n || (title !== w.first.title && n > 0))) return false;
+  const j = document.getElementById('plot-live-J2'), jPoints = j?.data?.[2]?.x?.length || 0;
+  if (!jPoints) return false;
+  return {n1: w.first.n, n, same_element: g === w.first.g, j_points: jPoints, j_true_name: j.data[3].name,
+          threshold: g.data[2].y[0], chips: document.querySelectorAll('#chips .chip').length,
+          step_title: document.getElementById('step-title').textContent};
+}"""
+
 # long enough (30 x 40 000 hypothesis-steps, about 20 s on one worker) to be still running while the
 # live checks read it, however fast the engine gets
 TRIALS_LIVE = 30
@@ -148,30 +164,24 @@ def test_job_from_form_live_then_done(page, service):
     assert job["dashboard_url"] == f"/jobs/{job_id}"
     assert page.url == service.base + job["dashboard_url"]
 
-    # live: SSE step events extend the Psi(t) and J plots in place (the waits follow the job)
-    wait_page_following_job(page, "(() => { const g = document.getElementById('plot-live-psi');"
-                            " return g && g.data && g.data[0].x.length >= 3; })()", service, job_id,
-                            what="3 live Psi points")
-    gd_handle = page.query_selector("#plot-live-psi")
-    n1 = page.evaluate("document.getElementById('plot-live-psi').data[0].x.length")
-    # the trace grows; if n1 was a trial's last step, the next trial's trace grows in the same element
-    title1 = page.text_content("#live-title")
-    wait_page_following_job(
-        page, "([n1, title1]) => { const n = document.getElementById('plot-live-psi')?.data?.[0].x.length;"
-        " return n > n1 || (document.getElementById('live-title')?.textContent !== title1 && n > 0); }",
-        service, job_id, arg=[n1, title1], what="the live Psi trace growing")
-    assert page.evaluate("(g) => g === document.getElementById('plot-live-psi')", gd_handle), "plot was replaced"
-    j_points = page.evaluate("document.getElementById('plot-live-J2').data[2].x.length")
-    assert j_points > 0
-    assert page.evaluate("document.getElementById('plot-live-J2').data[3].name") == "true value"
-    assert page.evaluate("document.getElementById('plot-live-psi').data[2].y[0]") == 10  # threshold line
-    assert page.locator("#chips .chip").count() == TRIALS_LIVE
-    assert "Running trial" in page.text_content("#step-title")
+    # live: SSE step events extend the Psi(t) and J plots in place. The page may handle the stream
+    # well behind the job on a loaded machine, so what the live phase shows is read by the page
+    # itself as it goes (one predicate, polled in the page), not by round trips that would meet it
+    # later: the first reading with >= 3 points, then the first reading where the trace has grown
+    # (or the next trial's trace has started in the same element) with the J plot's points.
+    live = wait_page_following_job(page, LIVE_GROWTH, service, job_id, what="the live Psi trace growing").json_value()
+    assert live["n1"] >= 3, live
+    assert live["same_element"], f"plot was replaced: {live}"
+    assert live["j_points"] > 0, live
+    assert live["j_true_name"] == "true value", live
+    assert live["threshold"] == 10, live  # threshold line
+    assert live["chips"] == TRIALS_LIVE, live
+    assert "Running trial" in live["step_title"], live
     shot(page, "job-live", full_page=False)
 
     # done: every figure of the paper
     wait_page_following_job(page, "!!document.getElementById('convergence-table')", service, job_id,
-                            while_running=False, what="the convergence table")
+                            live=False, what="the convergence table")
     page.wait_for_function("document.getElementById('plot-orbits-3d').data !== undefined", timeout=120_000)
     # the static figures come from the server (liaison.figures), each in its own request
     page.wait_for_function("(ids) => ids.every(id => { const g = document.getElementById('plot-' + id);"
