@@ -132,21 +132,47 @@ def test_mismatch_preset_keeps_its_rotating_truth(page, service):
     assert scen["name"] == "vesta-mismatch" and scen["steps"] == 4
 
 
-# The live phase, read in the page: false until the Psi trace has >= 3 points (that reading is kept),
-# then false until it has grown from there, or a new trial's trace has started in the same element,
-# and the J plot has points; then what the checks need, read at that moment.
-LIVE_GROWTH = """() => {
-  const g = document.getElementById('plot-live-psi'), n = g?.data?.[0]?.x?.length || 0;
-  const title = document.getElementById('live-title')?.textContent;
-  const w = window.__liveCheck || (window.__liveCheck = {});
-  if (!w.first) { if (n >= 3) w.first = {n, title, g}; return false; }
-  if (!(n > w.first.n || (title !== w.first.title && n > 0))) return false;
-  const j = document.getElementById('plot-live-J2'), jPoints = j?.data?.[2]?.x?.length || 0;
-  if (!jPoints) return false;
-  return {n1: w.first.n, n, same_element: g === w.first.g, j_points: jPoints, j_true_name: j.data[3].name,
-          threshold: g.data[2].y[0], chips: document.querySelectorAll('#chips .chip').length,
-          step_title: document.getElementById('step-title').textContent};
-}"""
+# The live phase, recorded by the page itself: Plotly.extendTraces is wrapped (as Plotly is
+# defined, before the page's scripts use it) so that every extension of the live Psi plot logs, once
+# done, its points, the live title, the plot element, the J plot's points and what the checks read.
+# A loaded machine can leave the page's timers starved while it works through the stream (measured:
+# 8 ticks of a 50 ms timer in 19 s) and its end comes before any poll; the log is written in the
+# page's own work, so the checks read what the page showed, whenever they read it.
+LIVE_RECORDER = """(() => {
+  window.__liveLog = [];
+  let plotly;
+  const record = (gd) => {
+    if (!gd || gd.id !== 'plot-live-psi') return;
+    gd.__liveId = gd.__liveId || Math.random();
+    const j = document.getElementById('plot-live-J2');
+    window.__liveLog.push({n: gd.data[0].x.length, title: document.getElementById('live-title')?.textContent,
+      element: gd.__liveId, j_points: j?.data?.[2]?.x?.length || 0, j_true_name: j?.data?.[3]?.name,
+      threshold: gd.data[2]?.y?.[0], chips: document.querySelectorAll('#chips .chip').length,
+      step_title: document.getElementById('step-title')?.textContent});
+  };
+  Object.defineProperty(window, 'Plotly', {configurable: true, get: () => plotly, set: (p) => {
+    const extend = p.extendTraces;
+    p.extendTraces = function (gd, ...rest) {
+      const out = extend.call(this, gd, ...rest);
+      Promise.resolve(out).then(() => record(typeof gd === 'string' ? document.getElementById(gd) : gd));
+      return out;
+    };
+    plotly = p;
+  }});
+})();"""
+
+
+def live_growth(log: list[dict]) -> dict:
+    """The first reading with >= 3 Psi points, and the first reading after it where the trace has
+    grown, or a new trial's trace has started in the same element, with points in the J plot."""
+    first = next((r for r in log if r["n"] >= 3), None)
+    assert first is not None, f"the live Psi plot never had 3 points: {log[:5]}"
+    later = log[log.index(first) + 1:]
+    grown = next((r for r in later if (r["n"] > first["n"] or (r["title"] != first["title"] and r["n"] > 0))
+                  and r["j_points"] > 0), None)
+    assert grown is not None, f"the live Psi trace never grew after {first}: {later[:5]}"
+    return {**grown, "n1": first["n"], "same_element": grown["element"] == first["element"]}
+
 
 # long enough (30 x 40 000 hypothesis-steps, about 20 s on one worker) to be still running while the
 # live checks read it, however fast the engine gets
@@ -154,6 +180,7 @@ TRIALS_LIVE = 30
 
 
 def test_job_from_form_live_then_done(page, service):
+    page.add_init_script(LIVE_RECORDER)
     open_form(page, service)
     # a few seconds per trial: long enough for step events to stream, short for CI
     fill_small_job(page, steps=200, count=200, trials=TRIALS_LIVE)
@@ -164,19 +191,9 @@ def test_job_from_form_live_then_done(page, service):
     assert job["dashboard_url"] == f"/jobs/{job_id}"
     assert page.url == service.base + job["dashboard_url"]
 
-    # live: SSE step events extend the Psi(t) and J plots in place. The page may handle the stream
-    # well behind the job on a loaded machine, so what the live phase shows is read by the page
-    # itself as it goes (one predicate, polled in the page), not by round trips that would meet it
-    # later: the first reading with >= 3 points, then the first reading where the trace has grown
-    # (or the next trial's trace has started in the same element) with the J plot's points.
-    live = wait_page_following_job(page, LIVE_GROWTH, service, job_id, what="the live Psi trace growing").json_value()
-    assert live["n1"] >= 3, live
-    assert live["same_element"], f"plot was replaced: {live}"
-    assert live["j_points"] > 0, live
-    assert live["j_true_name"] == "true value", live
-    assert live["threshold"] == 10, live  # threshold line
-    assert live["chips"] == TRIALS_LIVE, live
-    assert "Running trial" in live["step_title"], live
+    # live: SSE step events extend the Psi(t) and J plots in place (the page's own log, above)
+    wait_page_following_job(page, "window.__liveLog?.some(r => r.n >= 3) || !!document.getElementById('convergence-table')",
+                            service, job_id, live=False, what="3 live Psi points")
     shot(page, "job-live", full_page=False)
 
     # done: every figure of the paper
@@ -186,6 +203,13 @@ def test_job_from_form_live_then_done(page, service):
     # the static figures come from the server (liaison.figures), each in its own request
     page.wait_for_function("(ids) => ids.every(id => { const g = document.getElementById('plot-' + id);"
                            " return g && g.data; })", arg=DONE_FIGURES, timeout=120_000)
+    live = live_growth(page.evaluate("window.__liveLog"))
+    assert live["same_element"], f"plot was replaced: {live}"
+    assert live["j_points"] > 0, live
+    assert live["j_true_name"] == "true value", live
+    assert live["threshold"] == 10, live  # threshold line
+    assert live["chips"] == TRIALS_LIVE, live
+    assert "Running trial" in live["step_title"], live
     report = plot_report(page)
     ids = {p["id"] for p in report}
     for fig in DONE_FIGURES:
