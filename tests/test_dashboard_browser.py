@@ -192,7 +192,8 @@ def test_job_from_form_live_then_done(page, service):
     assert page.url == service.base + job["dashboard_url"]
 
     # live: SSE step events extend the Psi(t) and J plots in place (the page's own log, above)
-    wait_page_following_job(page, "window.__liveLog?.some(r => r.n >= 3) || !!document.getElementById('convergence-table')",
+    wait_page_following_job(page, "window.__liveLog?.some(r => r.n >= 3) ||"
+                            " !!document.getElementById('convergence-table')",
                             service, job_id, live=False, what="3 live Psi points")
     shot(page, "job-live", full_page=False)
 
