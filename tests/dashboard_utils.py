@@ -68,7 +68,7 @@ class Service:
         self.log_path = log_path or (self.data_dir.parent / f"serve-{self.port}.log")
         self.proc: subprocess.Popen | None = None
 
-    def start(self, timeout: float = 60.0) -> "Service":
+    def start(self, timeout: float = 180.0) -> "Service":
         env = {**os.environ, "LIAISON_LEASE_S": "6", "PYTHONUNBUFFERED": "1"}
         env.pop("LIAISON_API_TOKEN", None)
         self._log = open(self.log_path, "ab")
@@ -125,6 +125,61 @@ class Service:
                 deadline, seen = time.monotonic() + timeout, progress
             time.sleep(0.3)
         raise TimeoutError(f"job {job_id} made no progress in {timeout} s (last: {seen})")
+
+    def job_progress(self, job_id) -> tuple:
+        """What moves while a job works: its status, trials done and step events stored."""
+        job = self.get(f"/api/jobs/{job_id}")
+        return job["status"], (job.get("progress") or {}).get("trials_done"), self.step_events(job_id)
+
+    def step_events(self, job_id) -> int:
+        import sqlite3
+
+        con = sqlite3.connect(f"file:{self.data_dir / 'liaison.sqlite'}?mode=ro", uri=True, timeout=30)
+        try:
+            return con.execute("SELECT COUNT(*) FROM event WHERE job_id = ? AND type = 'step'", (job_id,)).fetchone()[0]
+        finally:
+            con.close()
+
+
+DONE_STATES = ("succeeded", "failed", "cancelled")
+
+# What moves on a job page while it works through the stream: the step events it has handled,
+# the trials it has marked done, the table it draws at the end.
+PAGE_PROGRESS = """() => [document.getElementById('live-counters')?.textContent || '',
+    document.querySelectorAll('#chips .chip.converged, #chips .chip.outlier').length,
+    !!document.getElementById('convergence-table')]"""
+PAGE_FINISHED = ("!!document.getElementById('convergence-table') ||"
+                 " /succeeded|failed|cancelled/.test(document.getElementById('job-badge')?.textContent || '')")
+
+
+def wait_page_following_job(page, expression: str, service: Service, job_id, *, what: str, arg=None,
+                            stall: float = 120.0, live: bool = True):
+    """``page.wait_for_function(expression)`` for as long as the work goes on: it fails when
+    neither the job (status, trials done, step events stored) nor the page (step events handled,
+    trials marked, the final table) has moved for ``stall`` s, not at a fixed time. On a loaded
+    machine the page may handle the stream well behind the job (measured: 14 s behind, the
+    renderer busy with 200 step events a second), so the job's end is not the page's.
+
+    ``live``: the condition is about the live phase, so the page reaching the finished job first
+    (its badge says so, or its final table is drawn) is a failure, said as such.
+    """
+    from playwright.sync_api import TimeoutError as PlaywrightTimeout
+
+    seen, deadline = None, time.monotonic() + stall
+    while True:
+        try:
+            return page.wait_for_function(expression, arg=arg, timeout=2_000, polling=50)
+        except PlaywrightTimeout:
+            pass
+        if live and page.evaluate(PAGE_FINISHED):
+            raise AssertionError(f"the page showed job {job_id} finished before it showed {what}")
+        progress = (service.job_progress(job_id), page.evaluate(PAGE_PROGRESS))
+        now = time.monotonic()
+        if progress != seen:
+            seen, deadline = progress, now + stall
+        elif now > deadline:
+            raise AssertionError(f"neither job {job_id} nor its page moved in {stall} s (last: {seen}) "
+                                 f"while waiting for {what}")
 
 
 class Guard:

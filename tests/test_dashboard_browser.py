@@ -23,7 +23,8 @@ from pathlib import Path
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from dashboard_utils import chromium, Guard, Service, plot_report, require_browser, shot  # noqa: E402
+from dashboard_utils import (chromium, Guard, Service, plot_report, require_browser, shot,  # noqa: E402
+                             wait_page_following_job)
 
 pytestmark = [pytest.mark.browser, pytest.mark.timeout(400)]
 
@@ -131,12 +132,55 @@ def test_mismatch_preset_keeps_its_rotating_truth(page, service):
     assert scen["name"] == "vesta-mismatch" and scen["steps"] == 4
 
 
+# The live phase, recorded by the page itself: Plotly.extendTraces is wrapped (as Plotly is
+# defined, before the page's scripts use it) so that every extension of the live Psi plot logs, once
+# done, its points, the live title, the plot element, the J plot's points and what the checks read.
+# A loaded machine can leave the page's timers starved while it works through the stream (measured:
+# 8 ticks of a 50 ms timer in 19 s) and its end comes before any poll; the log is written in the
+# page's own work, so the checks read what the page showed, whenever they read it.
+LIVE_RECORDER = """(() => {
+  window.__liveLog = [];
+  let plotly;
+  const record = (gd) => {
+    if (!gd || gd.id !== 'plot-live-psi') return;
+    gd.__liveId = gd.__liveId || Math.random();
+    const j = document.getElementById('plot-live-J2');
+    window.__liveLog.push({n: gd.data[0].x.length, title: document.getElementById('live-title')?.textContent,
+      element: gd.__liveId, j_points: j?.data?.[2]?.x?.length || 0, j_true_name: j?.data?.[3]?.name,
+      threshold: gd.data[2]?.y?.[0], chips: document.querySelectorAll('#chips .chip').length,
+      step_title: document.getElementById('step-title')?.textContent});
+  };
+  Object.defineProperty(window, 'Plotly', {configurable: true, get: () => plotly, set: (p) => {
+    const extend = p.extendTraces;
+    p.extendTraces = function (gd, ...rest) {
+      const out = extend.call(this, gd, ...rest);
+      Promise.resolve(out).then(() => record(typeof gd === 'string' ? document.getElementById(gd) : gd));
+      return out;
+    };
+    plotly = p;
+  }});
+})();"""
+
+
+def live_growth(log: list[dict]) -> dict:
+    """The first reading with >= 3 Psi points, and the first reading after it where the trace has
+    grown, or a new trial's trace has started in the same element, with points in the J plot."""
+    first = next((r for r in log if r["n"] >= 3), None)
+    assert first is not None, f"the live Psi plot never had 3 points: {log[:5]}"
+    later = log[log.index(first) + 1:]
+    grown = next((r for r in later if (r["n"] > first["n"] or (r["title"] != first["title"] and r["n"] > 0))
+                  and r["j_points"] > 0), None)
+    assert grown is not None, f"the live Psi trace never grew after {first}: {later[:5]}"
+    return {**grown, "n1": first["n"], "same_element": grown["element"] == first["element"]}
+
+
 # long enough (30 x 40 000 hypothesis-steps, about 20 s on one worker) to be still running while the
 # live checks read it, however fast the engine gets
 TRIALS_LIVE = 30
 
 
 def test_job_from_form_live_then_done(page, service):
+    page.add_init_script(LIVE_RECORDER)
     open_form(page, service)
     # a few seconds per trial: long enough for step events to stream, short for CI
     fill_small_job(page, steps=200, count=200, trials=TRIALS_LIVE)
@@ -147,32 +191,26 @@ def test_job_from_form_live_then_done(page, service):
     assert job["dashboard_url"] == f"/jobs/{job_id}"
     assert page.url == service.base + job["dashboard_url"]
 
-    # live: SSE step events extend the Psi(t) and J plots in place
-    page.wait_for_function("(() => { const g = document.getElementById('plot-live-psi');"
-                           " return g && g.data && g.data[0].x.length >= 3; })()", timeout=60_000)
-    gd_handle = page.query_selector("#plot-live-psi")
-    n1 = page.evaluate("document.getElementById('plot-live-psi').data[0].x.length")
-    # the trace grows; if n1 was a trial's last step, the next trial's trace grows in the same element
-    title1 = page.text_content("#live-title")
-    page.wait_for_function(
-        "([n1, title1]) => { const n = document.getElementById('plot-live-psi').data[0].x.length;"
-        " return n > n1 || (document.getElementById('live-title').textContent !== title1 && n > 0); }",
-        arg=[n1, title1], timeout=30_000)
-    assert page.evaluate("(g) => g === document.getElementById('plot-live-psi')", gd_handle), "plot was replaced"
-    j_points = page.evaluate("document.getElementById('plot-live-J2').data[2].x.length")
-    assert j_points > 0
-    assert page.evaluate("document.getElementById('plot-live-J2').data[3].name") == "true value"
-    assert page.evaluate("document.getElementById('plot-live-psi').data[2].y[0]") == 10  # threshold line
-    assert page.locator("#chips .chip").count() == TRIALS_LIVE
-    assert "Running trial" in page.text_content("#step-title")
+    # live: SSE step events extend the Psi(t) and J plots in place (the page's own log, above)
+    wait_page_following_job(page, "window.__liveLog?.some(r => r.n >= 3) ||"
+                            " !!document.getElementById('convergence-table')",
+                            service, job_id, live=False, what="3 live Psi points")
     shot(page, "job-live", full_page=False)
 
     # done: every figure of the paper
-    page.wait_for_selector("#convergence-table", timeout=120_000)
-    page.wait_for_function("document.getElementById('plot-orbits-3d').data !== undefined", timeout=30_000)
+    wait_page_following_job(page, "!!document.getElementById('convergence-table')", service, job_id,
+                            live=False, what="the convergence table")
+    page.wait_for_function("document.getElementById('plot-orbits-3d').data !== undefined", timeout=120_000)
     # the static figures come from the server (liaison.figures), each in its own request
     page.wait_for_function("(ids) => ids.every(id => { const g = document.getElementById('plot-' + id);"
-                           " return g && g.data; })", arg=DONE_FIGURES, timeout=60_000)
+                           " return g && g.data; })", arg=DONE_FIGURES, timeout=120_000)
+    live = live_growth(page.evaluate("window.__liveLog"))
+    assert live["same_element"], f"plot was replaced: {live}"
+    assert live["j_points"] > 0, live
+    assert live["j_true_name"] == "true value", live
+    assert live["threshold"] == 10, live  # threshold line
+    assert live["chips"] == TRIALS_LIVE, live
+    assert "Running trial" in live["step_title"], live
     report = plot_report(page)
     ids = {p["id"] for p in report}
     for fig in DONE_FIGURES:
@@ -228,13 +266,18 @@ def test_page_opened_mid_trial_backfills_from_t0(page, service):
         finally:
             con.close()
 
-    deadline = time.monotonic() + 60
-    while steps_so_far() < 40 and time.monotonic() < deadline:
+    seen, deadline = None, time.monotonic() + 120  # follows the job: fails only if it stalls for 120 s
+    while steps_so_far() < 40:
+        progress = service.job_progress(job["id"])
+        assert progress[0] not in ("succeeded", "failed", "cancelled"), f"the job ended first: {progress}"
+        if progress != seen:
+            seen, deadline = progress, time.monotonic() + 120
+        assert time.monotonic() < deadline, f"trial 0 never got going (last: {seen})"
         time.sleep(0.1)
-    assert steps_so_far() >= 40, "trial 0 never got going"
     page.goto(service.base + job["dashboard_url"])
-    page.wait_for_function("(() => { const g = document.getElementById('plot-live-psi');"
-                           " return g && g.data && g.data[0].x.length >= 40; })()", timeout=60_000)
+    wait_page_following_job(page, "(() => { const g = document.getElementById('plot-live-psi');"
+                            " return g && g.data && g.data[0].x.length >= 40; })()", service, job["id"],
+                            what="trial 0's first 40 steps")
     xs = page.evaluate("document.getElementById('plot-live-psi').data[0].x.slice(0, 3)")
     scenario = service.get(f"/api/jobs/{job['id']}/scenario")
     from liaison.scenario import Scenario
@@ -249,22 +292,46 @@ def test_reconnects_after_server_restart(page, service):
                                                                    bank_only=True),
                                                  "trials": TRIALS_LIVE, "seed": 11})
     page.goto(service.base + job["dashboard_url"])
-    page.wait_for_function("(() => { const g = document.getElementById('plot-live-psi');"
-                           " return g && g.data && g.data[0].x.length >= 2; })()", timeout=60_000)
+    # every wait follows the work (the job's progress, the page's state), with generous limits for
+    # what only the browser does, so that a loaded machine cannot fail it
+    wait_page_following_job(page, "(() => { const g = document.getElementById('plot-live-psi');"
+                            " return g && g.data && g.data[0].x.length >= 2; })()", service, job["id"],
+                            what="2 live Psi points")
     # the outage makes the browser log refused connections; those are expected now only
     page.guard.allowed += ["ERR_CONNECTION_REFUSED", "ERR_EMPTY_RESPONSE", "ERR_CONNECTION_RESET",
                            "ERR_INCOMPLETE_CHUNKED_ENCODING", "status of 503", "status of 502"]
     service.stop()
-    page.wait_for_selector("#conn-banner:not(.hidden)", timeout=20_000)
+    # the restart is meaningful only if it cut the job short: the database says so
+    status, done = service_db_job(service, job["id"])
+    assert status not in ("succeeded", "failed", "cancelled") and done < TRIALS_LIVE, (status, done)
+    page.wait_for_selector("#conn-banner:not(.hidden)", timeout=60_000)  # the page's own SSE error
     assert "reconnecting" in page.text_content("#conn-banner")
     shot(page, "job-reconnecting", full_page=False)
     service.start()
-    page.wait_for_selector("#conn-banner.hidden", state="attached", timeout=30_000)
+    # EventSource retries after at most 10 s (frontend/static/common.js); then the stream opens
+    page.wait_for_selector("#conn-banner.hidden", state="attached", timeout=120_000)
     assert service.wait_job(job["id"])["status"] == "succeeded"  # the trials, however slow the machine
-    page.wait_for_selector("#convergence-table", timeout=60_000)
+    # the page learns the end by its stream; then it fetches the results and draws them
+    page.wait_for_function("document.getElementById('job-badge')?.textContent.includes('succeeded')",
+                           timeout=120_000)
+    page.wait_for_selector("#convergence-table", timeout=180_000)
     page.guard.allowed.clear()
     assert "succeeded" in page.text_content("#job-badge")
     shot(page, "job-after-restart", full_page=False)
+
+
+def service_db_job(service, job_id) -> tuple[str, int]:
+    """(status, trials done) of a job read from the database itself (the server may be down)."""
+    import sqlite3
+
+    con = sqlite3.connect(f"file:{service.data_dir / 'liaison.sqlite'}?mode=ro", uri=True, timeout=30)
+    try:
+        status = con.execute("SELECT status FROM job WHERE id = ?", (job_id,)).fetchone()[0]
+        done = con.execute("SELECT COUNT(*) FROM task WHERE job_id = ? AND kind = 'trial' AND status = 'succeeded'",
+                           (job_id,)).fetchone()[0]
+        return status, done
+    finally:
+        con.close()
 
 
 def _small(preset, service, *, steps, count, bank_only=False):
