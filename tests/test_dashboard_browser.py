@@ -134,15 +134,19 @@ def test_mismatch_preset_keeps_its_rotating_truth(page, service):
 
 # The live phase, recorded by the page itself: Plotly.extendTraces is wrapped (as Plotly is
 # defined, before the page's scripts use it) so that every extension of the live Psi plot logs, once
-# done, its points, the live title, the plot element, the J plot's points and what the checks read.
+# done, its points, the live title, the plot element, the J plot's points and what the checks read;
+# an extension of the J2 plot logs the same (the page extends Psi, then J: on an idle machine a
+# whole trial can arrive in one batch, and a log written only after the Psi extension never saw J).
 # A loaded machine can leave the page's timers starved while it works through the stream (measured:
 # 8 ticks of a 50 ms timer in 19 s) and its end comes before any poll; the log is written in the
 # page's own work, so the checks read what the page showed, whenever they read it.
 LIVE_RECORDER = """(() => {
   window.__liveLog = [];
   let plotly;
-  const record = (gd) => {
-    if (!gd || gd.id !== 'plot-live-psi') return;
+  const record = (target) => {  // after an extension of the live Psi or J2 plot: both plots' state
+    if (!target || (target.id !== 'plot-live-psi' && target.id !== 'plot-live-J2')) return;
+    const gd = document.getElementById('plot-live-psi');
+    if (!gd || !gd.data) return;
     gd.__liveId = gd.__liveId || Math.random();
     const j = document.getElementById('plot-live-J2');
     window.__liveLog.push({n: gd.data[0].x.length, title: document.getElementById('live-title')?.textContent,
