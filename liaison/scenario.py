@@ -628,14 +628,16 @@ class EstimatorSpec(_Strict):
         "re-check (docs/pipeline.md, \"Repair\")")
 
     @model_serializer(mode="wrap")
-    def _without_null_degree(self, handler):
-        """``estimate_degree`` and ``prior_K`` are left out of a dump while null, so every scenario
-        without them dumps (and hashes) exactly as before they existed."""
+    def _without_defaults_added_later(self, handler):
+        """``estimate_degree`` and ``prior_K`` while null, and ``repair`` while "off", are left out
+        of a dump, so every scenario without them dumps (and hashes) exactly as before they existed."""
         out = handler(self)
         if isinstance(out, dict):
             for key in ("estimate_degree", "prior_K"):
                 if out.get(key, 0) is None:
                     out.pop(key)
+            if out.get("repair") == "off":
+                out.pop("repair")
         return out
 
     @model_validator(mode="after")

@@ -58,8 +58,11 @@ def test_a_bad_setting_is_refused_naming_the_field(change, field, words):
 def test_without_the_new_fields_the_scenario_dumps_and_simulates_as_before():
     s = small_scenario(steps=12, count=12)
     d = s.model_dump(mode="json")
-    assert "initial_error_scale" not in d["truth"] and d["estimator"]["repair"] == "off"
-    assert FilterConfig.from_scenario(s).repair == "off"
+    assert "initial_error_scale" not in d["truth"] and "repair" not in d["estimator"]  # dumps, and hashes, as before
+    assert Scenario.model_validate(d).estimator.repair == "off" and FilterConfig.from_scenario(s).repair == "off"
+    chosen = _with(s, estimator={"repair": "wider-fit"}).model_dump(mode="json")
+    assert chosen["estimator"]["repair"] == "wider-fit"  # a repair that is asked for is kept
+    assert Scenario.model_validate(chosen).estimator.repair == "wider-fit"
     one = _with(s, truth={"initial_error_scale": 1.0})
     ref, same = simulate(s, trial_rng(41, 2)), simulate(one, trial_rng(41, 2))
     for name in ("x_true", "z", "x0_est", "P0"):
