@@ -157,14 +157,41 @@ def write_outputs(rows, altitudes, degrees, steps, periods, out: Path) -> None:
     out.with_suffix(".csv").write_text("\n".join(lines) + "\n")
 
 
-def monte_carlo(trials: int, seed: int, out: Path) -> dict:
+def parse_cells(text: str) -> tuple:
+    """``"SET:N:H,..."`` (e.g. ``"J2+J3:8:2000,J2+J3:3:4000"``) as ((set, degree, altitude km), ...)."""
+    cells = []
+    for item in text.split(","):
+        try:
+            set_name, degree, h = item.split(":")
+            cells.append((set_name, int(degree), float(h)))
+        except ValueError:
+            raise SystemExit(f"--cells: {item!r} is not SET:DEGREE:ALTITUDE_KM (e.g. J2+J3:8:2000)")
+        if set_name not in SETS:
+            raise SystemExit(f"--cells: set {set_name!r} is not one of {', '.join(SETS)}")
+    return tuple(cells)
+
+
+def _estimator_summary(F: np.ndarray, J_star: np.ndarray, J: np.ndarray) -> dict:
+    """Mean, SEM, spread and t against J* and the truth of (trials, nJ) answers."""
+    n = F.shape[0]
+    mean, sd = F.mean(axis=0), F.std(axis=0, ddof=1)
+    sem = sd / math.sqrt(n)
+    return {"mean": mean.tolist(), "sem": sem.tolist(), "spread": sd.tolist(),
+            "t_vs_J_star": ((mean - J_star) / sem).tolist(), "t_vs_J_true": ((mean - J) / sem).tolist()}
+
+
+def monte_carlo(trials: int, seed: int, out: Path, cells=MC_CELLS) -> dict:
     """The estimator's answers in a few cells against the pseudo-true value: ``trials`` trials of
     the default pipeline (a 10 x 10 bank; anomalies fixed at :data:`MC_NU0`, so every trial has the
-    same J* and the trials differ by their noise, initial error and process noise), one worker."""
+    same J* and the trials differ by their noise, initial error and process noise), one worker.
+
+    Two estimators per trial: the pipeline's answer (``J_final``) and the ground fit J* describes,
+    the smoother's batch fit of the whole arc whether or not its chi-square test accepts it
+    (``stages["smoother"]``; ``docs/decisions.md`` row 26)."""
     from liaison.montecarlo import run_trial
 
-    cells = []
-    for set_name, degree, h in MC_CELLS:
+    records = []
+    for set_name, degree, h in cells:
         d = scenario(set_name, degree, h, 200, 4.0).model_dump(mode="json")
         for o, nu in zip(d["orbits"], MC_NU0):
             o["true_anomaly"] = nu
@@ -173,24 +200,32 @@ def monte_carlo(trials: int, seed: int, out: Path) -> dict:
         s = Scenario.model_validate(d)
         pt = pseudo_true(s, np.array(MC_NU0))
         J = np.array([s.true_coefficients()[n] for n in s.estimated])
-        finals = []
+        finals, fits, accepted, chi2 = [], [], [], []
         for i in range(trials):
             t0 = time.perf_counter()
-            finals.append(run_trial(s, i, seed=seed).J_final)
-            print(f"MC {set_name} N={degree} h={h:.0f} trial {i}: {finals[-1]} {time.perf_counter() - t0:.1f}s",
+            r = run_trial(s, i, seed=seed)
+            fit = r.stages["smoother"]
+            finals.append(r.J_final)
+            fits.append(np.asarray(fit["J"], float))
+            accepted.append(bool(fit["accepted"]))
+            chi2.append(float(fit["chi2"]))
+            print(f"MC {set_name} N={degree} h={h:.0f} trial {i}: final {finals[-1]} fit {fits[-1]} "
+                  f"accepted {accepted[-1]} chi2 {chi2[-1]:.0f} {time.perf_counter() - t0:.1f}s",
                   file=sys.stderr, flush=True)
-        F = np.array(finals)
-        mean, sem = F.mean(axis=0), F.std(axis=0, ddof=1) / math.sqrt(trials)
-        cells.append({"set": set_name, "degree": degree, "altitude_km": h, "nu0_deg": list(MC_NU0),
-                      "names": s.estimated, "trials": trials, "seed": seed, "J_true": J.tolist(),
-                      "J_star": pt.J_star.tolist(), "sigma_star": pt.sigma_star.tolist(), "chi2": float(pt.cost),
-                      "mc_mean": mean.tolist(), "mc_sem": sem.tolist(),
-                      "mc_spread": F.std(axis=0, ddof=1).tolist(),
-                      "mean_minus_J_star_over_sem": ((mean - pt.J_star) / sem).tolist(),
-                      "mean_minus_J_true_over_sem": ((mean - J) / sem).tolist(), "J_final": F.tolist()})
-        out.write_text(json.dumps({"generated_by": "scripts/bias_study.py --monte-carlo", "cells": cells},
+        F, G = np.array(finals), np.array(fits)
+        final = _estimator_summary(F, pt.J_star, J)
+        records.append({"set": set_name, "degree": degree, "altitude_km": h, "nu0_deg": list(MC_NU0),
+                        "names": s.estimated, "trials": trials, "seed": seed, "J_true": J.tolist(),
+                        "J_star": pt.J_star.tolist(), "sigma_star": pt.sigma_star.tolist(), "chi2": float(pt.cost),
+                        "chi2_limit": float(r.stages["smoother"]["chi2_limit"]),
+                        "mc_mean": final["mean"], "mc_sem": final["sem"], "mc_spread": final["spread"],
+                        "mean_minus_J_star_over_sem": final["t_vs_J_star"],
+                        "mean_minus_J_true_over_sem": final["t_vs_J_true"], "J_final": F.tolist(),
+                        "ground_fit": {**_estimator_summary(G, pt.J_star, J), "J": G.tolist(),
+                                       "accepted": accepted, "chi2": chi2}})
+        out.write_text(json.dumps({"generated_by": "scripts/bias_study.py --monte-carlo", "cells": records},
                                   indent=1) + "\n")
-    return {"cells": cells}
+    return {"cells": records}
 
 
 def main(argv=None) -> int:
@@ -199,9 +234,12 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, default=OUT)
     ap.add_argument("--monte-carlo", type=int, default=0, metavar="TRIALS",
                     help="instead: TRIALS trials in each of MC_CELLS against the pseudo-true value (docs/data/bias_mc.json)")
+    ap.add_argument("--seed", type=int, default=1, help="the Monte Carlo's seed (default 1, the first cells')")
+    ap.add_argument("--cells", type=parse_cells, default=MC_CELLS, metavar="SET:N:H,...",
+                    help="the Monte Carlo's cells, e.g. J2+J3:8:2000,J2+J3:3:4000 (default: MC_CELLS)")
     args = ap.parse_args(argv)
     if args.monte_carlo:
-        monte_carlo(args.monte_carlo, 1, MC_OUT)
+        monte_carlo(args.monte_carlo, args.seed, args.out if args.out != OUT else MC_OUT, args.cells)
         return 0
     steps, periods = 200, 4.0
     altitudes = [250.0, 1000.0, 3000.0] if args.quick else [125.0, 250.0, 500.0, 1000.0, 1500.0, 2000.0, 3000.0,
