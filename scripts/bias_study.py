@@ -228,6 +228,16 @@ def monte_carlo(trials: int, seed: int, out: Path, cells=MC_CELLS) -> dict:
     return {"cells": records}
 
 
+def mc_report(path: Path) -> str:
+    """The Monte Carlo cells of ``path`` against J*, as the report renders them (``report.bias_mc_lines``),
+    with row 26's verdict per estimator."""
+    from report import bias_mc_lines
+
+    lines, worst = bias_mc_lines(json.loads(Path(path).read_text())["cells"])
+    return "\n".join(lines + [""] + [f"{k}: largest |t| {v:.2f} against {lim:.2f}: {'met' if v < lim else 'not met'}"
+                                      for k, (v, lim) in worst.items()]) + "\n"
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="one anomaly pair, three altitudes (a smoke run)")
@@ -237,7 +247,11 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=1, help="the Monte Carlo's seed (default 1, the first cells')")
     ap.add_argument("--cells", type=parse_cells, default=MC_CELLS, metavar="SET:N:H,...",
                     help="the Monte Carlo's cells, e.g. J2+J3:8:2000,J2+J3:3:4000 (default: MC_CELLS)")
+    ap.add_argument("--report-mc", type=Path, metavar="FILE", help="instead: the Monte Carlo cells of FILE against J*")
     args = ap.parse_args(argv)
+    if args.report_mc:
+        print(mc_report(args.report_mc), end="")
+        return 0
     if args.monte_carlo:
         monte_carlo(args.monte_carlo, args.seed, args.out if args.out != OUT else MC_OUT, args.cells)
         return 0

@@ -277,6 +277,8 @@ def render(arms, data: Path, out: Path, readme: Path | None) -> None:
           f"{sum(c['flagged'] for c in healthy)} of {sum(c['trials'] for c in healthy)} healthy trials, data 3x "
           f"noisier than the model on {nine}, and {caught} of the {bad} catastrophic trials of all the cells.\n")
 
+    L += bias_section(Path(__file__).resolve().parent.parent / "docs" / "data")
+
     # 6. every seed
     w("## The default on every seed\n")
     w("Every seed the default has run on; converged trials of all, with the onboard ANEES/12 (target [0.85, 1.15]). "
@@ -386,6 +388,93 @@ def render(arms, data: Path, out: Path, readme: Path | None) -> None:
     out.write_text("\n".join(L).rstrip() + "\n")
     if readme is not None:
         update_readme(readme, readme_block(C))
+
+
+BIAS_MC_FAMILY_ALPHA = 0.05  # docs/decisions.md row 26: the family-wise error of "J* matches in every cell"
+
+
+def bias_map_lines(study: dict) -> list[str]:
+    """The altitude-degree map of ``docs/data/bias_study.json``: per estimated set and truth degree, the
+    largest over the set's coefficients of the median |J* - J| / sigma* at each altitude ("fit" where the
+    median pair's fit did not converge), and the altitude below which it exceeds 1."""
+    alts = [float(h) for h in study["altitudes_km"]]
+    L = ["| set | truth degree | " + " | ".join(f"{h:g}" for h in alts) + " km | bias > sigma below |",
+         "|---|---|" + "---|" * (len(alts) + 1)]
+    for entry in study["summary"]:
+        coeffs = entry["coefficients"].values()
+        cells = []
+        for h in alts:
+            q = [e["median_abs_bias_over_sigma"][str(h)] for e in coeffs]
+            cells.append("fit" if any(v is None for v in q) else g(max(q), 2))
+        cross = [e["crossing_km"] if e["crossing_km"] is not None else e["below_km"] for e in coeffs]
+        below = "never" if all(c is None for c in cross) else f"{max(c for c in cross if c is not None):.0f} km"
+        L.append(f"| {entry['set']} | {entry['degree']} | " + " | ".join(cells) + f" | {below} |")
+    return L
+
+
+def bias_mc_lines(cells: list[dict]) -> tuple[list[str], dict[str, tuple[float, float]]]:
+    """The Monte Carlo cells against J* (``scripts/bias_study.py --monte-carlo``), and per estimator
+    (the ground fit, the pipeline's answer) its largest |t| of the mean against J* with row 26's limit:
+    Student's t quantile, Bonferroni-adjusted over the estimator's comparisons."""
+    from scipy.stats import t as student_t
+
+    comparisons = sum(len(c["names"]) for c in cells)
+    limit = float(student_t.ppf(1 - BIAS_MC_FAMILY_ALPHA / 2 / comparisons, cells[0]["trials"] - 1))
+    L = ["| set, truth degree, h | coefficient | J* - J (sigma*) | ground fit: t vs J* | fits accepted | "
+         "pipeline: t vs J* | pipeline: t vs truth |", "|---|---|---|---|---|---|---|"]
+    worst = {"ground fit": 0.0, "pipeline": 0.0}
+    for c in cells:
+        fit = c["ground_fit"]
+        for i, name in enumerate(c["names"]):
+            tg, tp = fit["t_vs_J_star"][i], c["mean_minus_J_star_over_sem"][i]
+            worst["ground fit"], worst["pipeline"] = max(worst["ground fit"], abs(tg)), max(worst["pipeline"], abs(tp))
+            L.append(f"| {c['set']}, {c['degree']}, {c['altitude_km']:.0f} km | {name} | "
+                     f"{(c['J_star'][i] - c['J_true'][i]) / c['sigma_star'][i]:.2f} | {tg:.2f} | "
+                     f"{sum(fit['accepted'])} / {c['trials']} | {tp:.2f} | {c['mean_minus_J_true_over_sem'][i]:.2f} |")
+    return L, {k: (v, limit) for k, v in worst.items()}
+
+
+def bias_section(data: Path) -> list[str]:
+    """"A real field": the bias study's altitude-degree map and its Monte Carlo check, from
+    ``bias_study.json`` and ``bias_mc_s51.json`` in ``data`` (empty when they are absent)."""
+    study_file, mc_file = data / "bias_study.json", data / "bias_mc_s51.json"
+    if not (study_file.exists() and mc_file.exists()):
+        return []
+    study, mc = json.loads(study_file.read_text()), json.loads(mc_file.read_text())
+    lines, worst = bias_mc_lines(mc["cells"])
+    body = study["body"]
+    L = ["## A real field: where the unmodelled terms bias J2 and J3\n",
+         f"The bias study (`scripts/bias_study.py`, `docs/method.md`, \"The bias study\"): the pseudo-true J* and the "
+         f"sandwich sigma* of each estimated set about {body['name']} to degree N (R = {body['radius']:g} km), "
+         f"against the periapsis altitude h (e = {study['eccentricity']:g}, {study['steps']} steps over "
+         f"{study['duration_periods']:g} periods). Each entry is the largest over the set's coefficients of the "
+         "median over 5 pairs of initial anomalies of |J* - J| / sigma*; \"fit\": the model cannot fit the "
+         "noise-free measurements there.\n", *bias_map_lines(study), "",
+         f"**Against the estimator** (`docs/decisions.md` row 26, fixed before its run; seed {mc['cells'][0]['seed']},"
+         f" {mc['cells'][0]['trials']} trials a cell, the anomalies fixed so every trial of a cell has the same J*, "
+         "every trial in `docs/data/bias_mc_s51.json`; the cells share their trials' noise draws). t is the mean's "
+         "distance from J* in standard errors. The ground fit is the smoother's batch fit of the whole arc, the "
+         "estimator J* describes, whether or not its chi-square test accepts it; the pipeline's answer is that fit "
+         "where the test accepts it, else the onboard filter's.\n", *lines, ""]
+    verdicts = [f"the {k}'s largest |t| is {v:.2f} against {lim:.2f} ({'met' if v < lim else 'not met'})"
+                for k, (v, lim) in worst.items()]
+    limit = worst["pipeline"][1]
+    off = [f"{c['degree']}, {c['altitude_km']:.0f} km ({sum(c['ground_fit']['accepted'])} of {c['trials']} fits "
+           "accepted)" for c in mc["cells"] if max(abs(t) for t in c["mean_minus_J_star_over_sem"]) >= limit]
+    refused_cells = [c for c in mc["cells"] if not any(c["ground_fit"]["accepted"])]
+    refused = sorted({c["altitude_km"] for c in refused_cells})
+    biased = all(max(abs(a - b) / s for a, b, s in zip(c["J_star"], c["J_true"], c["sigma_star"])) > 1
+                 for c in refused_cells)
+    L.append("In words: J* matching the Monte Carlo mean in every cell (|t| below the Bonferroni-adjusted 95 % "
+             "quantile): " + "; ".join(verdicts) + "." +
+             (f" The pipeline departs from J* at N, h = {'; '.join(off)}: where the smoother's chi-square test "
+              "refuses the fit (the model cannot represent the data), the answer is the onboard filter's, which J* "
+              "does not describe." if off else "") +
+             (f" The test refused every fit of the cells at h = {', '.join(f'{h:.0f}' for h in refused)} km"
+              + (", where |J* - J| exceeds sigma*: there the pipeline says that its model does not fit." if biased
+                 else ".") if refused else "")
+             + "\n")
+    return L
 
 
 def figures(c: Campaign, preset: str) -> dict[str, str]:

@@ -51,3 +51,32 @@ def test_the_generated_table_is_there():
     assert {s["set"] for s in data["summary"]} == {"J2", "J2+J3", "J2+C22+S22", "J2+J3+C22+S22"}
     csv = (ROOT / "docs" / "data" / "bias_study.csv").read_text().splitlines()
     assert csv[0].startswith("set,degree,coefficient,") and csv[0].endswith(",below_km,crossing_km")
+
+
+def test_the_monte_carlo_cells_hold_every_trial_and_their_summaries_follow_from_them():
+    """docs/data/bias_mc_s51.json (decisions row 26): 6 cells of 20 trials, both estimators per
+    trial; each cell's mean, standard error and t against J* recomputed from the stored answers."""
+    cells = json.loads((ROOT / "docs" / "data" / "bias_mc_s51.json").read_text())["cells"]
+    assert [(c["degree"], c["altitude_km"]) for c in cells] == [(N, h) for N in (3, 8) for h in (2000.0, 3000.0, 4000.0)]
+    for c in cells:
+        F, G = np.array(c["J_final"]), np.array(c["ground_fit"]["J"])
+        assert c["seed"] == 51 and F.shape == G.shape == (20, 2) and len(c["ground_fit"]["accepted"]) == 20
+        for answers, mean, t in ((F, c["mc_mean"], c["mean_minus_J_star_over_sem"]),
+                                 (G, c["ground_fit"]["mean"], c["ground_fit"]["t_vs_J_star"])):
+            sem = answers.std(axis=0, ddof=1) / math.sqrt(20)
+            np.testing.assert_allclose(mean, answers.mean(axis=0), rtol=1e-12)
+            np.testing.assert_allclose(t, (answers.mean(axis=0) - np.array(c["J_star"])) / sem, rtol=1e-9)
+        accepted = np.array(c["ground_fit"]["accepted"])
+        np.testing.assert_array_equal(F[accepted], G[accepted])  # an accepted fit is the pipeline's answer
+
+
+def test_the_report_judges_the_cells_by_the_rule_fixed_before_the_run():
+    import sys
+    sys.path.insert(0, str(ROOT / "scripts"))
+    import report
+
+    cells = json.loads((ROOT / "docs" / "data" / "bias_mc_s51.json").read_text())["cells"]
+    lines, worst = report.bias_mc_lines(cells)
+    assert len(lines) == 2 + 12 and worst["ground fit"][1] == pytest.approx(3.255, abs=1e-3)  # t_{1-0.025/12, 19}
+    moved = [dict(c, mean_minus_J_star_over_sem=[0.0, 9.0]) if i == 0 else c for i, c in enumerate(cells)]
+    assert report.bias_mc_lines(moved)[1]["pipeline"][0] == 9.0  # the verdict follows the data
