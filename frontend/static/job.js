@@ -136,9 +136,34 @@ function trialTitle(t) {
 }
 
 // ------------------------------------------------------------------ live plots
-let live = null;          // {trial, psi, J: [fig], tEndH}
-let pending = null, flushTimer = null, queue = Promise.resolve();
-let stepsSeen = 0, lastStepAt = 0;
+// Step events come hundreds a second, in bursts (the service sends what each poll of the
+// database found as one chunk). An event only records its data (onStep); the page draws at
+// most once per animation frame (render): the latest counters and the chips of the trials
+// that moved, and then the live plots' pending points, in order, with one Plotly.extendTraces
+// per plot. A hidden tab gets no animation frames, so a fallback timer renders there.
+//
+// Plotly redraws a whole plot on every extension (tens of ms, hundreds on a loaded machine,
+// however few the new points), so the plots get at most PLOT_SHARE of the main thread: after
+// Plotly work that took c ms the next waits c * (1 / PLOT_SHARE - 1) ms, the points waiting
+// in order, and each plot is drawn in a task of its own. The plots follow one trial
+// (live.trial; the next one that sends a step once it ends). The trial on the plots
+// (live.shown) gets all its points before the plots change trial; when the page is behind, a
+// followed trial that ended before its turn came is passed over for the newest one.
+let live = null;          // {trial: followed, shown: on the plots, psi, J: [fig], tEndH}
+let queue = Promise.resolve();             // Plotly work on the live plots, in order
+let stepsSeen = 0;
+const RENDER_FALLBACK_MS = 250;            // ms: render by timer when no animation frame comes
+const PLOT_SHARE = 0.25;                   // at most this share of the main thread draws the plots
+const draw = {
+  frame: 0, timer: 0,                      // the render scheduled (animation frame, fallback)
+  plotTimer: 0, nextPlotAt: 0, busy: false, // the plots wait until nextPlotAt (performance.now(), ms)
+  segments: [],                            // [{trial, points}] followed trials' points not yet plotted, oldest first
+  chips: new Map(),                        // trial -> {step, steps} of its latest step event
+  step: null,                              // the followed trial's latest step event: {d, steps}
+};
+// what the page has done, for a reader of the page (tests): step events received, renders,
+// Plotly rounds on the live plots, the trial they show, followed trials passed over
+const liveStats = window.liaisonLive = { stepEvents: 0, renders: 0, plotRounds: 0, shown: null, passedOver: 0 };
 
 function liveLayoutPsi(trial, tEndH) {
   const thr = scenario ? scenario.mmae.psi_threshold : null;
@@ -154,74 +179,152 @@ function liveLayoutJ(trial, name, tEndH) {
   });
 }
 
-function startLive(trial) {
+function newPoints(nJ) {
+  return { t: [], psi: [], refT: [], refPsi: [], J: Array.from({ length: nJ }, () => []), S: Array.from({ length: nJ }, () => []) };
+}
+function bandOf(p, k) {   // the J plot's +3 sigma, -3 sigma and estimate of points p
+  return [p.J[k].map((v, n) => v + 3 * p.S[k][n]), p.J[k].map((v, n) => v - 3 * p.S[k][n]), p.J[k]];
+}
+
+// The live plots of `trial` with its points so far (`p`, or none): a new plot per trial.
+function startLive(trial, p = null) {
   const figs = $("#live-figs");
   const tEndH = scenario ? durationSeconds(scenario) / HOUR : null;
   const thr = scenario ? scenario.mmae.psi_threshold : null;
   if (!live) {
     figs.replaceChildren();
-    live = { psi: figure(figs, { id: "live-psi", title: "Psi live" }), J: jNames().map((n) => figure(figs, { id: `live-${n}`, title: `${n} live` })) };
+    live = { trial, psi: figure(figs, { id: "live-psi", title: "Psi live" }), J: jNames().map((n) => figure(figs, { id: `live-${n}`, title: `${n} live` })) };
   }
-  live.trial = trial; live.tEndH = tEndH;
+  live.shown = trial; live.tEndH = tEndH; liveStats.shown = trial;
   $("#live-title").textContent = trial === null ? "Live: waiting for the first filter step…" : `Live: trial ${trial}`;
   const psiData = [
-    { name: "Ψ(t)", x: [], y: [], mode: "lines+markers", line: { color: BLUE, width: 2 }, marker: { size: 4 } },
-    { name: "refinement", x: [], y: [], mode: "markers", marker: { symbol: "triangle-down", size: 11, color: RED } },
+    { name: "Ψ(t)", x: p ? p.t : [], y: p ? p.psi : [], mode: "lines+markers", line: { color: BLUE, width: 2 }, marker: { size: 4 } },
+    { name: "refinement", x: p ? p.refT : [], y: p ? p.refPsi : [], mode: "markers", marker: { symbol: "triangle-down", size: 11, color: RED } },
     { name: thr !== null ? `threshold ${thr} %` : "threshold", x: tEndH ? [0, tEndH] : [], y: thr !== null ? [thr, thr] : [], mode: "lines", line: { color: RED, dash: "dash", width: 1.5 } },
   ];
-  queue = queue.then(() => live.psi.plot(psiData, liveLayoutPsi(trial, tEndH)));
+  const calls = [() => live.psi.plot(psiData, liveLayoutPsi(trial, tEndH))];
   jNames().forEach((name, k) => {
     const truth = scenario ? jTrue(scenario, name) : null;
+    const [up, lo, est] = p && p.J[k] ? bandOf(p, k) : [[], [], []];
+    const x = p && p.J[k] ? p.t : [];
     const data = [
-      { name: "+3σ", x: [], y: [], mode: "lines", line: { width: 0, color: "rgba(31,119,180,0.3)" }, showlegend: false, hoverinfo: "skip" },
-      { name: "±3σ band", x: [], y: [], mode: "lines", fill: "tonexty", fillcolor: "rgba(31,119,180,0.18)", line: { width: 0, color: "rgba(31,119,180,0.3)" } },
-      { name: `${JLABEL[name] || name} estimate (MMSE)`, x: [], y: [], mode: "lines", line: { color: BLUE, width: 2 } },
+      { name: "+3σ", x, y: up, mode: "lines", line: { width: 0, color: "rgba(31,119,180,0.3)" }, showlegend: false, hoverinfo: "skip" },
+      { name: "±3σ band", x, y: lo, mode: "lines", fill: "tonexty", fillcolor: "rgba(31,119,180,0.18)", line: { width: 0, color: "rgba(31,119,180,0.3)" } },
+      { name: `${JLABEL[name] || name} estimate (MMSE)`, x, y: est, mode: "lines", line: { color: BLUE, width: 2 } },
       { name: "true value", x: tEndH && truth !== null ? [0, tEndH] : [], y: truth !== null ? [truth, truth] : [], mode: "lines", line: { color: INK, dash: "dash", width: 1.5 } },
     ];
-    queue = queue.then(() => live.J[k].plot(data, liveLayoutJ(trial, name, tEndH)));
+    calls.push(() => live.J[k].plot(data, liveLayoutJ(trial, name, tEndH)));
+  });
+  plotWork(calls);
+}
+
+// `p`'s points appended to the live plots: one extendTraces per plot.
+function extendLive(p) {
+  const fig = live;
+  plotWork([
+    () => Plotly.extendTraces(fig.psi.gd, { x: [p.t, p.refT], y: [p.psi, p.refPsi] }, [0, 1]),
+    ...fig.J.map((f, k) => () => (p.J[k] ? Plotly.extendTraces(f.gd, { x: [p.t, p.t, p.t], y: bandOf(p, k) }, [0, 1, 2]) : null)),
+  ]);
+}
+
+const nextTask = () => new Promise((resolve) => setTimeout(resolve, 0));
+
+// Plotly calls on the live plots, each in its own task (the browser draws frames and handles
+// input between them), after the work queued before; their time sets nextPlotAt (PLOT_SHARE).
+function plotWork(calls) {
+  liveStats.plotRounds++;
+  draw.busy = true;
+  queue = queue.then(async () => {
+    let cost = 0;
+    for (const call of calls) {
+      const t0 = performance.now();
+      try { await call(); } catch { /* a plot removed mid-flight (the job finished) */ }
+      cost += performance.now() - t0;
+      await nextTask();
+    }
+    draw.nextPlotAt = performance.now() + cost * (1 / PLOT_SHARE - 1);
+    draw.busy = false;
+    if (draw.segments.length) schedulePlot();
   });
 }
 
-function flush() {
-  flushTimer = null;
-  const p = pending; pending = null;
-  if (!p || !live) return;
-  queue = queue.then(async () => {
-    await Plotly.extendTraces(live.psi.gd, { x: [p.t], y: [p.psi] }, [0]);
-    if (p.refT.length) await Plotly.extendTraces(live.psi.gd, { x: [p.refT], y: [p.refPsi] }, [1]);
-    for (let k = 0; k < live.J.length && k < p.J.length; k++) {
-      const up = p.J[k].map((v, n) => v + 3 * p.S[k][n]), lo = p.J[k].map((v, n) => v - 3 * p.S[k][n]);
-      await Plotly.extendTraces(live.J[k].gd, { x: [p.t, p.t, p.t], y: [up, lo, p.J[k]] }, [0, 1, 2]);
-    }
-  }).catch(() => { /* a plot that was replaced mid-flight */ });
+function schedulePlot() {
+  if (draw.plotTimer || draw.busy) return;   // a busy queue schedules when it is done
+  draw.plotTimer = setTimeout(() => { draw.plotTimer = 0; scheduleRender(); }, Math.max(0, draw.nextPlotAt - performance.now()));
+}
+
+// The pending points onto the plots: the shown trial's first (its plot is then complete when
+// its trial ended); a change of trial in the next round, unless `all` (before the final view).
+function plotPending(all) {
+  clearTimeout(draw.plotTimer); draw.plotTimer = 0;
+  const segs = draw.segments;
+  if (!segs.length || !live) return;
+  if (segs[0].trial === live.shown) {
+    const p = segs.shift().points;
+    if (p.t.length) extendLive(p);
+    if (!all && p.t.length) return;
+  }
+  if (!segs.length) return;
+  const last = segs[segs.length - 1];
+  liveStats.passedOver += segs.length - 1;    // followed trials that ended before their turn
+  draw.segments = [];
+  startLive(last.trial, last.points);
+}
+
+function scheduleRender() {
+  if (draw.frame || draw.timer) return;
+  draw.frame = requestAnimationFrame(() => render());
+  draw.timer = setTimeout(() => render(), RENDER_FALLBACK_MS);
+}
+
+// Draw what the step events since the last render recorded; the plots once their share of
+// the main thread allows (`force`: every point now, as before the final view).
+function render(force = false) {
+  cancelAnimationFrame(draw.frame); clearTimeout(draw.timer);
+  draw.frame = draw.timer = 0;
+  liveStats.renders++;
+  for (const [i, c] of draw.chips) setChip(i, "running", c.steps ? c.step / c.steps : null, `trial ${i}: step ${c.step} / ${c.steps}`);
+  draw.chips.clear();
+  if (draw.step) {
+    const { d, steps } = draw.step; draw.step = null;
+    $("#step-title").textContent = `Running trial ${d.trial}`;
+    $("#step-bar").replaceChildren(progressBar(d.step, steps, "running"));
+    $("#live-counters").textContent = `${stepsSeen} step events received · Ψ = ${fmt(d.psi, 3)} %`;
+  }
+  if (force || (!draw.busy && performance.now() >= draw.nextPlotAt)) plotPending(force);
+  else if (draw.segments.length) schedulePlot();
+}
+
+// Record one step of the followed trial (nothing is drawn here).
+function addPoint(d) {
+  const J = d.J || [];
+  let seg = draw.segments[draw.segments.length - 1];
+  if (!seg || seg.trial !== d.trial) draw.segments.push(seg = { trial: d.trial, points: newPoints(J.length) });
+  const p = seg.points, th = d.t / HOUR;
+  p.t.push(th); p.psi.push(d.psi);
+  if (d.refined) { p.refT.push(th); p.refPsi.push(d.psi); }
+  J.forEach((v, k) => { if (p.J[k]) { p.J[k].push(v); p.S[k].push((d.sigma_J || [])[k] || 0); } });
 }
 
 function onStep(d) {
   if (!d || d.trial === undefined) return;
-  stepsSeen++; lastStepAt = Date.now();
+  stepsSeen++; liveStats.stepEvents++;
   const steps = d.steps || (scenario && scenario.steps) || 0;
-  setChip(d.trial, "running", steps ? d.step / steps : null, `trial ${d.trial}: step ${d.step} / ${steps}`);
-  if (!live || live.trial === null || live.trial === undefined) { if (pending) flush(); startLive(d.trial); }
-  if (d.trial !== live.trial) return;       // another worker's trial: only its chip is updated
-  $("#step-title").textContent = `Running trial ${d.trial}`;
-  $("#step-bar").replaceChildren(progressBar(d.step, steps, "running"));
-  $("#live-counters").textContent = `${stepsSeen} step events received · Ψ = ${fmt(d.psi, 3)} %`;
-  if (!pending) pending = { t: [], psi: [], refT: [], refPsi: [], J: (d.J || []).map(() => []), S: (d.J || []).map(() => []) };
-  const th = d.t / HOUR;
-  pending.t.push(th); pending.psi.push(d.psi);
-  if (d.refined) { pending.refT.push(th); pending.refPsi.push(d.psi); }
-  (d.J || []).forEach((v, k) => { if (pending.J[k]) { pending.J[k].push(v); pending.S[k].push((d.sigma_J || [])[k] || 0); } });
-  if (!flushTimer) flushTimer = setTimeout(flush, 150);
+  draw.chips.set(d.trial, { step: d.step, steps });
+  if (live && (live.trial === null || live.trial === undefined)) live.trial = d.trial;
+  if (live && d.trial === live.trial) {     // the followed trial (another worker's only moves its chip)
+    draw.step = { d, steps };
+    addPoint(d);
+  }
+  scheduleRender();
 }
 
 function onTrial(d) {
   const t = d && d.index !== undefined ? d : (d && d.trial && typeof d.trial === "object" ? d.trial : d);
   if (!t || t.index === undefined) return;
+  draw.chips.delete(t.index);               // its last "running" state would be ignored anyway
   setChip(t.index, t.converged ? "converged" : "outlier", null, trialTitle(t));
-  if (live && t.index === live.trial) {
-    if (pending) flush();
-    live.trial = null;                       // follow the next trial that sends a step
-  }
+  if (live && t.index === live.trial) live.trial = null;   // follow the next trial that sends a step
 }
 
 function onProgress(d) {
@@ -289,6 +392,8 @@ async function finish() {
   finished = true;
   clearTimeout(pollTimer);
   if (stream) { stream.close(); stream = null; }
+  render(true);                              // every step received, before the final view
+  await queue;
   setConn("");
   connBanner.classList.add("hidden");
   try { job = await api(`/api/jobs/${encodeURIComponent(jobId)}`); } catch { /* keep what we have */ }
