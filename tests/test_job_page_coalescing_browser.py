@@ -177,7 +177,7 @@ def run_and_watch(page, service, *, trials: int, steps: int, count: int, seed: i
 
 
 def test_every_step_point_reaches_the_live_plots_and_renders_are_few(page, service):
-    trials, steps = 3, 600   # trials of seconds each: the plots change trial while the page keeps up
+    trials, steps = 3, 1000   # trials of seconds each: the plots change trial while the page keeps up
     m, job = run_and_watch(page, service, trials=trials, steps=steps, count=200, seed=21)
     print("\ncoalescing:", json.dumps({k: v for k, v in m.items() if k != "steps"}))
     stored = stored_steps(service, job["id"])
@@ -197,7 +197,7 @@ def test_every_step_point_reaches_the_live_plots_and_renders_are_few(page, servi
         assert s["jy"] == pytest.approx([e["J"][0] for e in events], rel=1e-15, abs=0), trial
     # (b) far fewer renders than events: the progress bar is replaced once per render
     events = m["step_events"]
-    assert events == trials * steps, m
+    assert events == trials * steps == sum(m["steps"].values()), m
     assert m["step_bar_writes"] * 10 <= events, m
     assert m["extends"].get("plot-live-psi", 0) * 10 <= events, m
     # (c) responsive while the steps stream: animation frames kept coming (10 a second at

@@ -198,7 +198,8 @@ function startLive(trial, p = null) {
   live.shown = trial; live.tEndH = tEndH; liveStats.shown = trial;
   $("#live-title").textContent = trial === null ? "Live: waiting for the first filter step…" : `Live: trial ${trial}`;
   const psiData = [
-    { name: "Ψ(t)", x: p ? p.t : [], y: p ? p.psi : [], mode: "lines+markers", line: { color: BLUE, width: 2 }, marker: { size: 4 } },
+    // a line without a marker per step: markers double the cost of each redraw (measured, 300 points)
+    { name: "Ψ(t)", x: p ? p.t : [], y: p ? p.psi : [], mode: "lines", line: { color: BLUE, width: 2 } },
     { name: "refinement", x: p ? p.refT : [], y: p ? p.refPsi : [], mode: "markers", marker: { symbol: "triangle-down", size: 11, color: RED } },
     { name: thr !== null ? `threshold ${thr} %` : "threshold", x: tEndH ? [0, tEndH] : [], y: thr !== null ? [thr, thr] : [], mode: "lines", line: { color: RED, dash: "dash", width: 1.5 } },
   ];
