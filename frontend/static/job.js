@@ -156,7 +156,7 @@ const RENDER_FALLBACK_MS = 250;            // ms: render by timer when no animat
 const PLOT_SHARE = 0.25;                   // at most this share of the main thread draws the plots
 const draw = {
   frame: 0, timer: 0,                      // the render scheduled (animation frame, fallback)
-  plotTimer: 0, nextPlotAt: 0, busy: false, // the plots wait until nextPlotAt (performance.now(), ms)
+  plotTimer: 0, nextPlotAt: 0, busy: 0,   // the plots wait until nextPlotAt (performance.now(), ms); rounds queued
   segments: [],                            // [{trial, points}] followed trials' points not yet plotted, oldest first
   chips: new Map(),                        // trial -> {step, steps} of its latest step event
   step: null,                              // the followed trial's latest step event: {d, steps}
@@ -207,7 +207,7 @@ function startLive(trial, p = null) {
   jNames().forEach((name, k) => {
     const truth = scenario ? jTrue(scenario, name) : null;
     const [up, lo, est] = p && p.J[k] ? bandOf(p, k) : [[], [], []];
-    const x = p && p.J[k] ? p.t : [];
+    const x = p && p.J[k] ? p.t.slice() : [];   // an array of each trace's own
     const data = [
       { name: "+3σ", x, y: up, mode: "lines", line: { width: 0, color: "rgba(31,119,180,0.3)" }, showlegend: false, hoverinfo: "skip" },
       { name: "±3σ band", x, y: lo, mode: "lines", fill: "tonexty", fillcolor: "rgba(31,119,180,0.18)", line: { width: 0, color: "rgba(31,119,180,0.3)" } },
@@ -234,7 +234,7 @@ const nextTask = () => new Promise((resolve) => setTimeout(resolve, 0));
 // input between them), after the work queued before; their time sets nextPlotAt (PLOT_SHARE).
 function plotWork(calls) {
   liveStats.plotRounds++;
-  draw.busy = true;
+  draw.busy++;
   queue = queue.then(async () => {
     let cost = 0;
     for (const call of calls) {
@@ -244,7 +244,7 @@ function plotWork(calls) {
       await nextTask();
     }
     draw.nextPlotAt = performance.now() + cost * (1 / PLOT_SHARE - 1);
-    draw.busy = false;
+    draw.busy--;
     if (draw.segments.length) schedulePlot();
   });
 }

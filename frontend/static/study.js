@@ -90,6 +90,8 @@ const METRICS = [
   { id: "rmse", title: "Final RMSE (all trials)", key: (J) => `J_rmse_${J}`, fmt: (v) => fmt(v, 3), unit: "1", log: true },
 ];
 
+const PLOT_SHARE = 0.25;   // at most this share of the main thread redraws a study's figures
+
 function label(v) { return typeof v === "number" ? fmt(v, 3) : String(v); }
 function isLog(values) {
   return values.length > 2 && values.every((v) => typeof v === "number" && v > 0) && Math.max(...values) / Math.min(...values) > 100;
@@ -143,15 +145,22 @@ async function showStudy(id) {
     $("#cancel-study").disabled = STATUS_DONE.has(study.status);
   }
 
-  let pending = false;
+  // Cells change in bursts (a poll's worth at a time, every cell on the first): the figures are
+  // drawn at most once per animation frame, and, as Plotly redraws each whole figure (tens of
+  // ms, hundreds on a loaded machine), at most PLOT_SHARE of the time: after a draw that took
+  // c ms the next waits c * (1 / PLOT_SHARE - 1) ms. Every draw shows the latest cells.
+  let pending = false, nextDrawAt = 0;
   function draw() {
     if (pending) return;
     pending = true;
-    requestAnimationFrame(() => {
+    setTimeout(() => requestAnimationFrame(() => {
       pending = false;
+      const t0 = performance.now();
       const Jn = $("#coef").value || J[0];
       for (const { m, fig } of figs) plotMetric(fig, m, Jn, study, cells);
-    });
+      const t1 = performance.now();
+      nextDrawAt = t1 + (t1 - t0) * (1 / PLOT_SHARE - 1);
+    }), Math.max(0, nextDrawAt - performance.now()));
   }
 
   head();
