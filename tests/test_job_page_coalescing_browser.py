@@ -4,24 +4,28 @@ A running job sends its job page one SSE ``step`` event per filter step, hundred
 and in bursts (the service polls the database every ``sse_poll_s`` and sends what it found as
 one chunk). The page records each event's data and draws at most once per animation frame,
 with one ``Plotly.extendTraces`` per live plot carrying every pending point
-(``frontend/static/job.js``). These tests check, on a real job, what the page itself cannot
-vouch for:
+(``frontend/static/job.js``), and gives the plots at most a quarter of the main thread.
+These tests check, on a real job, from outside the page's code:
 
-* no point is dropped or reordered: the live Psi(t) and J plots of every trial end with
-  exactly the points of that trial's step events, as the database holds them, and as many as
-  the step events the page received (counted outside the page, on ``EventSource``);
+* no point is dropped or reordered: the live Psi(t) and J plots of every trial they showed
+  end with exactly the points of that trial's step events, as the database holds them, and
+  as many as the step events the page received (counted on ``EventSource``); a page behind
+  the stream passes over a trial that ended before its turn (it says how many), never the last;
 * the page draws far fewer times than it receives events: the live progress bar is replaced
-  (a mutation of ``#step-bar``, seen by a ``MutationObserver``) a few times per burst at most,
-  not once per event;
-* the main thread stays responsive while the events stream: the longest stretch without an
-  animation frame (a ``requestAnimationFrame`` heartbeat), and the long tasks the browser
-  reports (``PerformanceObserver``, ``longtask``).
+  (a mutation of ``#step-bar``, seen by a ``MutationObserver``) once per render, not once per
+  event;
+* the main thread stays responsive while the events stream: animation frames keep coming
+  (a ``requestAnimationFrame`` heartbeat) and long tasks (``PerformanceObserver``,
+  ``longtask``) take under half of the time;
+* without animation frames (a hidden tab) the fallback timer renders, and no point is lost.
+
+Each check on renders and responsiveness fails with the page as it was before (one render per
+event): measured in the comments below.
 """
 
 from __future__ import annotations
 
 import json
-import re
 import sqlite3
 import sys
 from pathlib import Path
@@ -142,7 +146,7 @@ def page(browser):
 
 def bank_only(service, *, steps: int, count: int) -> dict:
     """vesta-j2 with ``steps`` steps and ``count`` hypotheses, the bank run to the end (no
-    hand-over, no smoother), so every step streams a Psi value: about 300 steps a second here."""
+    hand-over, no smoother), so every step streams a Psi value, hundreds of steps a second."""
     s = service.get("/api/presets/vesta-j2")
     s["steps"] = steps
     s["mmae"]["grids"]["J2"]["count"] = count
@@ -197,7 +201,8 @@ def test_every_step_point_reaches_the_live_plots_and_renders_are_few(page, servi
         assert s["jy"] == pytest.approx([e["J"][0] for e in events], rel=1e-15, abs=0), trial
     # (b) far fewer renders than events: the progress bar is replaced once per render
     events = m["step_events"]
-    assert events == trials * steps == sum(m["steps"].values()), m
+    assert events == trials * steps == sum(m["steps"].values()) == m["page"]["stepEvents"], m
+    assert m["page"]["renders"] * 10 <= events, m
     assert m["step_bar_writes"] * 10 <= events, m
     assert m["extends"].get("plot-live-psi", 0) * 10 <= events, m
     # (c) responsive while the steps stream: animation frames kept coming (10 a second at
