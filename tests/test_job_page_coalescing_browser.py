@@ -205,13 +205,15 @@ def test_every_step_point_reaches_the_live_plots_and_renders_are_few(page, servi
     assert m["page"]["renders"] * 10 <= events, m
     assert m["step_bar_writes"] * 10 <= events, m
     assert m["extends"].get("plot-live-psi", 0) * 10 <= events, m
-    # (c) responsive while the steps stream: animation frames kept coming (10 a second at
+    # (c) responsive while the steps stream: animation frames kept coming (20 a second at
     # least, of 60), and under half of the time went to long tasks (shares of the stream's own
-    # length, which a slower machine stretches as it stretches the page's work). This machine,
-    # loaded, before the coalescing: 32 frames in 10.1 s, 97 % of it in long tasks (the longest
-    # 4.5 s); after: 394 frames in 8.7 s, 24 % (the longest 0.5 s, one Plotly redraw).
+    # length, which a slower machine stretches as it stretches the page's work). This job on
+    # this machine (2 cores, loaded), the page as it was (one render per event): 257 frames in
+    # 27.0 s (9.5 a second), 80 % of it in long tasks, the longest 2.5 s, and 3,000 progress-bar
+    # replacements; coalesced, in 3 runs: 43-45 frames a second, 24-26 % in long tasks, the
+    # longest 0.26-0.48 s (one Plotly redraw), 78-102 replacements.
     seconds = m["stream_ms"] / 1000
-    assert seconds > 1 and m["frames"] >= 10 * seconds, m
+    assert seconds > 1 and m["frames"] >= 20 * seconds, m
     assert m["long_task_ms"] <= 0.5 * m["stream_ms"], m
 
 
