@@ -9,7 +9,9 @@ fusing it removes NumPy's temporaries, about 4x faster on the bank's arrays.
 
 :func:`bank_step` is :func:`liaison.estimator.bank.zonal_bank_step`'s fast path: sigma points, RKN8
 propagation, deviation-form moments and the Joseph-like update of every hypothesis in
-one call, with the same sums as ``liaison.ukf`` (``tests/test_ukf_kernel.py``).
+one call, with the same sums as ``liaison.ukf`` (``tests/test_ukf_kernel.py``), computed
+with the hypotheses in the vector lanes (blocks of :data:`LANES`); :func:`bank_step_by_hypothesis`
+is the same step one hypothesis at a time, which it equals to the bit.
 """
 
 from __future__ import annotations
@@ -372,6 +374,343 @@ def _bank_step_rotating(x, P, J2, J3, C22, S22, z, t0, dt, mu, R, omega, W0, Q, 
     return _bank_posterior(mr, mv, ok, z, Q, Rm, w, extra)
 
 
+# The same bank step with the hypotheses in the vector lanes. The per-hypothesis kernel
+# above sums over the 24 sigma points in a scalar chain per hypothesis (LLVM may not
+# reorder a floating-point sum, so it cannot vectorise it); here the hypotheses go in blocks
+# of LANES, every array of a block has the lane (hypothesis) index last, and each loop over
+# the lanes is innermost with its sum over the sigma points inside it, so that the lane loop
+# is vectorised (four hypotheses per AVX2 instruction) while each hypothesis' sum is still
+# taken in sigma order: every hypothesis' operations are the ones of the per-hypothesis
+# kernel, in the same order, and its results the same to the bit
+# (tests/test_ukf_kernel.py holds the two together). M is padded up to whole blocks with
+# copies of the last hypothesis, whose results are dropped. LANES = 16: LLVM vectorises a
+# lane loop of 16 or more (with 4 or 8 it unrolls it and leaves it scalar); the block's
+# deviations, 12 x 24 x 16 doubles, are 36 kB.
+
+LANES = 16  # hypotheses per block
+
+
+def _lane_point(k, q):
+    """The first of block k's LANES points for sigma state q (0..N_POINTS-1): the points
+    of a block are its hypotheses' q = 0 states, lane by lane, then q = 1, and so on."""
+    return (k * N_POINTS + q) * LANES
+
+
+def _cholesky_lower_lanes(C, L, s, okl):
+    """:func:`_cholesky_lower` of LANES matrices at once, C, L : (n, n, LANES), s : (LANES,)
+    scratch; okl (LANES,) False where a pivot is not positive (that lane's L is then not a
+    factor; the caller replaces it, as the per-hypothesis kernel does)."""
+    n = C.shape[0]
+    for l in range(LANES):
+        okl[l] = True
+    for j in range(n):
+        for l in range(LANES):
+            s[l] = C[j, j, l]
+        for k in range(j):
+            for l in range(LANES):
+                s[l] -= L[j, k, l] * L[j, k, l]
+        for l in range(LANES):
+            okl[l] = okl[l] & (s[l] > 0.0)
+            L[j, j, l] = np.sqrt(s[l])
+        for i in range(j + 1, n):
+            for l in range(LANES):
+                s[l] = C[i, j, l]
+            for k in range(j):
+                for l in range(LANES):
+                    s[l] -= L[i, k, l] * L[j, k, l]
+            for l in range(LANES):
+                L[i, j, l] = s[l] / L[j, j, l]
+        for i in range(j):
+            for l in range(LANES):
+                L[i, j, l] = 0.0
+
+
+def _correlation_cholesky_lanes(Pl, d, Cm, Lc, s, okl):
+    """:func:`_correlation_cholesky` of LANES covariances Pl (12, 12, LANES): d (12, LANES),
+    Lc (12, 12, LANES), Cm (12, 12, LANES) and s (LANES,) scratch; okl (LANES,) the flags,
+    Lc = identity where False."""
+    for i in range(L_STATE):
+        for l in range(LANES):
+            d[i, l] = np.sqrt(max(Pl[i, i, l], 1e-300))
+    for i in range(L_STATE):
+        for j in range(L_STATE):
+            for l in range(LANES):
+                Cm[i, j, l] = 0.5 * (Pl[i, j, l] + Pl[j, i, l]) / (d[i, l] * d[j, l])
+    _cholesky_lower_lanes(Cm, Lc, s, okl)
+    for l in range(LANES):
+        if not okl[l]:
+            for i in range(L_STATE):
+                for j in range(L_STATE):
+                    Lc[i, j, l] = 1.0 if i == j else 0.0
+
+
+def _spacecraft_sigma_states_lanes(xl, d, Lc, r0, v0, n_cols, spread, pr, pv, k, q0):
+    """:func:`_spacecraft_sigma_states` of a block's LANES hypotheses: xl (12, LANES), d, Lc as
+    :func:`_correlation_cholesky_lanes`; the states go to sigma states q0.. of block k."""
+    p0 = _lane_point(k, q0)
+    for c in range(3):
+        for l in range(LANES):
+            pr[c, p0 + l] = xl[r0 + c, l]
+            pv[c, p0 + l] = xl[v0 + c, l]
+    for j in range(n_cols):
+        pp = _lane_point(k, q0 + 1 + j)
+        pm = _lane_point(k, q0 + 1 + n_cols + j)
+        for c in range(3):
+            for l in range(LANES):
+                off_r = spread * d[r0 + c, l] * Lc[r0 + c, j, l]
+                off_v = spread * d[v0 + c, l] * Lc[v0 + c, j, l]
+                pr[c, pp + l] = xl[r0 + c, l] + off_r
+                pv[c, pp + l] = xl[v0 + c, l] + off_v
+                pr[c, pm + l] = xl[r0 + c, l] - off_r
+                pv[c, pm + l] = xl[v0 + c, l] - off_v
+
+
+def _lane_hypothesis(k, l, M):
+    """The hypothesis in lane l of block k; past the last one (padding), the last one."""
+    return min(k * LANES + l, M - 1)
+
+
+def _sigma_inputs_lanes(x, P, J2, J3, spread):
+    """:func:`_sigma_inputs` in the lane layout: the same returns, except that hypothesis m
+    = k LANES + l owns points ``_lane_point(k, q) + l``, q = 0..37 (the same 38 states in the
+    same order), and the points run to whole blocks (the padding's are the last
+    hypothesis' again)."""
+    M = x.shape[0]
+    nblk = (M + LANES - 1) // LANES
+    n = nblk * LANES * N_POINTS
+    pr = np.empty((3, n))
+    pv = np.empty((3, n))
+    pj2 = np.empty(n)
+    pj3 = np.empty(n)
+    ok = np.ones(M, dtype=np.bool_)
+    xl = np.empty((L_STATE, LANES))
+    Pl = np.empty((L_STATE, L_STATE, LANES))
+    d = np.empty((L_STATE, LANES))
+    Cm = np.empty((L_STATE, L_STATE, LANES))
+    Lc = np.empty((L_STATE, L_STATE, LANES))
+    s = np.empty(LANES)
+    okl = np.empty(LANES, dtype=np.bool_)
+    for k in range(nblk):
+        for l in range(LANES):
+            m = _lane_hypothesis(k, l, M)
+            for i in range(L_STATE):
+                xl[i, l] = x[m, i]
+                for j in range(L_STATE):
+                    Pl[i, j, l] = P[m, i, j]
+        _correlation_cholesky_lanes(Pl, d, Cm, Lc, s, okl)
+        _spacecraft_sigma_states_lanes(xl, d, Lc, R1, V1, N_SC1_COLUMNS, spread, pr, pv, k, 0)
+        _spacecraft_sigma_states_lanes(xl, d, Lc, R2, V2, L_STATE, spread, pr, pv, k, N_SC1_POINTS)
+        for l in range(LANES):
+            m = _lane_hypothesis(k, l, M)
+            ok[m] = okl[l] if k * LANES + l < M else ok[m]
+            for q in range(N_POINTS):
+                pj2[_lane_point(k, q) + l] = J2[m]
+                pj3[_lane_point(k, q) + l] = J3[m]
+    return pr, pv, pj2, pj3, ok
+
+
+def _propagated_deviations_lanes(mr, mv, k, chi0, Dt):
+    """:func:`_propagated_deviations` of block k: chi0 (12, LANES), Dt (12, 24, LANES)."""
+    c1 = _lane_point(k, 0)
+    c2 = _lane_point(k, N_SC1_POINTS)
+    for c in range(3):
+        for l in range(LANES):
+            chi0[R1 + c, l] = mr[c, c1 + l]
+            chi0[V1 + c, l] = mv[c, c1 + l]
+            chi0[R2 + c, l] = mr[c, c2 + l]
+            chi0[V2 + c, l] = mv[c, c2 + l]
+    for i in range(N_SIGMA):
+        col = i % L_STATE
+        sign = i // L_STATE  # 0: +column, 1: -column
+        sc1 = _lane_point(k, 1 + sign * N_SC1_COLUMNS + col)
+        sc2 = _lane_point(k, N_SC1_POINTS + 1 + sign * L_STATE + col)
+        for c in range(3):
+            for l in range(LANES):
+                if col < N_SC1_COLUMNS:
+                    Dt[R1 + c, i, l] = mr[c, sc1 + l] - chi0[R1 + c, l]
+                    Dt[V1 + c, i, l] = mv[c, sc1 + l] - chi0[V1 + c, l]
+                else:
+                    Dt[R1 + c, i, l] = 0.0
+                    Dt[V1 + c, i, l] = 0.0
+                Dt[R2 + c, i, l] = mr[c, sc2 + l] - chi0[R2 + c, l]
+                Dt[V2 + c, i, l] = mv[c, sc2 + l] - chi0[V2 + c, l]
+
+
+def _predicted_moments_lanes(chi0, Dt, w, extra, Q, dbar, xp, Pp):
+    """:func:`_predicted_moments` of a block: dbar, xp (12, LANES), Pp (12, 12, LANES)."""
+    for a in range(L_STATE):
+        for l in range(LANES):
+            s = 0.0
+            for i in range(N_SIGMA):
+                s += Dt[a, i, l]
+            dbar[a, l] = w * s
+            xp[a, l] = chi0[a, l] + dbar[a, l]
+    for a in range(L_STATE):
+        for b in range(a, L_STATE):
+            for l in range(LANES):
+                s = 0.0
+                for i in range(N_SIGMA):
+                    s += Dt[a, i, l] * Dt[b, i, l]
+                Pp[a, b, l] = w * s + extra * dbar[a, l] * dbar[b, l] + Q[a, b]
+
+
+
+def _measurement_deviations_lanes(chi0, Dt, g0, Et):
+    """:func:`_measurement_deviations` of a block: g0 (2, LANES), Et (2, 24, LANES)."""
+    for l in range(LANES):
+        dx = chi0[R1, l] - chi0[R2, l]
+        dy = chi0[R1 + 1, l] - chi0[R2 + 1, l]
+        dz = chi0[R1 + 2, l] - chi0[R2 + 2, l]
+        du = chi0[V1, l] - chi0[V2, l]
+        dv = chi0[V1 + 1, l] - chi0[V2 + 1, l]
+        dw = chi0[V1 + 2, l] - chi0[V2 + 2, l]
+        rho = np.sqrt(dx * dx + dy * dy + dz * dz)
+        g0[0, l] = rho
+        g0[1, l] = (dx * du + dy * dv + dz * dw) / rho
+    for i in range(N_SIGMA):
+        for l in range(LANES):
+            dx = (chi0[R1, l] + Dt[R1, i, l]) - (chi0[R2, l] + Dt[R2, i, l])
+            dy = (chi0[R1 + 1, l] + Dt[R1 + 1, i, l]) - (chi0[R2 + 1, l] + Dt[R2 + 1, i, l])
+            dz = (chi0[R1 + 2, l] + Dt[R1 + 2, i, l]) - (chi0[R2 + 2, l] + Dt[R2 + 2, i, l])
+            du = (chi0[V1, l] + Dt[V1, i, l]) - (chi0[V2, l] + Dt[V2, i, l])
+            dv = (chi0[V1 + 1, l] + Dt[V1 + 1, i, l]) - (chi0[V2 + 1, l] + Dt[V2 + 1, i, l])
+            dw = (chi0[V1 + 2, l] + Dt[V1 + 2, i, l]) - (chi0[V2 + 2, l] + Dt[V2 + 2, i, l])
+            rho = np.sqrt(dx * dx + dy * dy + dz * dz)
+            Et[0, i, l] = rho - g0[0, l]
+            Et[1, i, l] = (dx * du + dy * dv + dz * dw) / rho - g0[1, l]
+
+
+def _innovation_moments_lanes(Et, w, extra, Rm, ebar, Sl):
+    """:func:`_innovation_moments` of a block: ebar (2, LANES), Sl (2, 2, LANES)."""
+    for l in range(LANES):
+        ebar0 = ebar1 = s00 = s01 = s11 = 0.0
+        for i in range(N_SIGMA):
+            ebar0 += Et[0, i, l]
+            ebar1 += Et[1, i, l]
+            s00 += Et[0, i, l] * Et[0, i, l]
+            s01 += Et[0, i, l] * Et[1, i, l]
+            s11 += Et[1, i, l] * Et[1, i, l]
+        ebar0 *= w
+        ebar1 *= w
+        ebar[0, l] = ebar0
+        ebar[1, l] = ebar1
+        Sl[0, 0, l] = w * s00 + extra * ebar0 * ebar0 + Rm[0, 0]
+        Sl[0, 1, l] = w * s01 + extra * ebar0 * ebar1 + Rm[0, 1]
+        Sl[1, 0, l] = w * s01 + extra * ebar1 * ebar0 + Rm[1, 0]
+        Sl[1, 1, l] = w * s11 + extra * ebar1 * ebar1 + Rm[1, 1]
+
+
+def _kalman_gain_lanes(Dt, Et, dbar, ebar, Sl, w, extra, K):
+    """:func:`_kalman_gain` of a block: K (12, 2, LANES)."""
+    for a in range(L_STATE):
+        for l in range(LANES):
+            det = Sl[0, 0, l] * Sl[1, 1, l] - Sl[0, 1, l] * Sl[1, 0, l]
+            i00, i01, i10, i11 = Sl[1, 1, l] / det, -Sl[0, 1, l] / det, -Sl[1, 0, l] / det, Sl[0, 0, l] / det
+            t0 = 0.0
+            t1 = 0.0
+            for i in range(N_SIGMA):
+                t0 += Dt[a, i, l] * Et[0, i, l]
+                t1 += Dt[a, i, l] * Et[1, i, l]
+            T0 = w * t0 + extra * dbar[a, l] * ebar[0, l]
+            T1 = w * t1 + extra * dbar[a, l] * ebar[1, l]
+            K[a, 0, l] = T0 * i00 + T1 * i10
+            K[a, 1, l] = T0 * i01 + T1 * i11
+
+
+def _joseph_update_lanes(xp, Dt, Et, dbar, ebar, K, e, w, extra, Q, Rm, g, xq, Pq):
+    """:func:`_joseph_update` of a block: xq (12, LANES), Pq (12, 12, LANES); e (2, LANES).
+    Dt is overwritten by G (the deviations are not needed after it)."""
+    for a in range(L_STATE):
+        for l in range(LANES):
+            xq[a, l] = xp[a, l] + K[a, 0, l] * e[0, l] + K[a, 1, l] * e[1, l]
+            for i in range(N_SIGMA):
+                Dt[a, i, l] = Dt[a, i, l] - (K[a, 0, l] * Et[0, i, l] + K[a, 1, l] * Et[1, i, l])
+            g[a, l] = dbar[a, l] - (K[a, 0, l] * ebar[0, l] + K[a, 1, l] * ebar[1, l])
+    for a in range(L_STATE):
+        for b in range(a, L_STATE):
+            for l in range(LANES):
+                s = 0.0
+                for i in range(N_SIGMA):
+                    s += Dt[a, i, l] * Dt[b, i, l]
+                krk = (K[a, 0, l] * (Rm[0, 0] * K[b, 0, l] + Rm[0, 1] * K[b, 1, l])
+                       + K[a, 1, l] * (Rm[1, 0] * K[b, 0, l] + Rm[1, 1] * K[b, 1, l]))
+                Pq[a, b, l] = w * s + extra * g[a, l] * g[b, l] + Q[a, b] + krk
+
+
+def _bank_posterior_lanes(mr, mv, ok, z, Q, Rm, w, extra):
+    """:func:`_bank_posterior` from points in the lane layout of :func:`_sigma_inputs_lanes`
+    (M = ok.size hypotheses). The same returns."""
+    M = ok.shape[0]
+    nblk = (M + LANES - 1) // LANES
+    x_pred = np.empty((M, L_STATE))
+    P_pred = np.empty((M, L_STATE, L_STATE))
+    x_post = np.empty((M, L_STATE))
+    P_post = np.empty((M, L_STATE, L_STATE))
+    z_pred = np.empty((M, 2))
+    S = np.empty((M, 2, 2))
+    innov = np.empty((M, 2))
+    loglik = np.empty(M)
+    chi0, dbar, xp = np.empty((L_STATE, LANES)), np.empty((L_STATE, LANES)), np.empty((L_STATE, LANES))
+    g, xq = np.empty((L_STATE, LANES)), np.empty((L_STATE, LANES))
+    Dt = np.empty((L_STATE, N_SIGMA, LANES))
+    Pp, Pq = np.empty((L_STATE, L_STATE, LANES)), np.empty((L_STATE, L_STATE, LANES))
+    Et, K = np.empty((2, N_SIGMA, LANES)), np.empty((L_STATE, 2, LANES))
+    g0, ebar, e = np.empty((2, LANES)), np.empty((2, LANES)), np.empty((2, LANES))
+    Sl = np.empty((2, 2, LANES))
+    for k in range(nblk):
+        _propagated_deviations_lanes(mr, mv, k, chi0, Dt)
+        _predicted_moments_lanes(chi0, Dt, w, extra, Q, dbar, xp, Pp)
+        _measurement_deviations_lanes(chi0, Dt, g0, Et)
+        _innovation_moments_lanes(Et, w, extra, Rm, ebar, Sl)
+        for c in range(2):
+            for l in range(LANES):
+                e[c, l] = z[c] - (g0[c, l] + ebar[c, l])
+        _kalman_gain_lanes(Dt, Et, dbar, ebar, Sl, w, extra, K)
+        _joseph_update_lanes(xp, Dt, Et, dbar, ebar, K, e, w, extra, Q, Rm, g, xq, Pq)
+        for l in range(min(LANES, M - k * LANES)):
+            m = k * LANES + l
+            for a in range(L_STATE):
+                x_pred[m, a] = xp[a, l]
+                x_post[m, a] = xq[a, l]
+                for b in range(a, L_STATE):
+                    P_pred[m, a, b] = P_pred[m, b, a] = Pp[a, b, l]
+                    P_post[m, a, b] = P_post[m, b, a] = Pq[a, b, l]
+            for c in range(2):
+                z_pred[m, c] = g0[c, l] + ebar[c, l]
+                innov[m, c] = e[c, l]
+                for c2 in range(2):
+                    S[m, c, c2] = Sl[c, c2, l]
+            loglik[m] = _gaussian_loglik2(innov[m], S[m])
+    return x_pred, P_pred, x_post, P_post, z_pred, S, innov, loglik, ok
+
+
+def _bank_step_lanes(x, P, J2, J3, z, dt, mu, R, Q, Rm, spread, w, extra, substeps, A2, C, B, BBAR):
+    """:func:`_bank_step` with the hypotheses in the vector lanes (same arguments and returns,
+    the same to the bit)."""
+    pr, pv, pj2, pj3, ok = _sigma_inputs_lanes(x, P, J2, J3, spread)
+    mr, mv = _rkn8(pr, pv, dt, mu, R, pj2, pj3, substeps, A2, C, B, BBAR)
+    return _bank_posterior_lanes(mr, mv, ok, z, Q, Rm, w, extra)
+
+
+def _bank_step_rotating_lanes(x, P, J2, J3, C22, S22, z, t0, dt, mu, R, omega, W0, Q, Rm, spread, w, extra, substeps,
+                              A2, C, B, BBAR):
+    """:func:`_bank_step_rotating` with the hypotheses in the vector lanes (same arguments and
+    returns, the same to the bit)."""
+    pr, pv, pj2, pj3, ok = _sigma_inputs_lanes(x, P, J2, J3, spread)
+    M = x.shape[0]
+    n = pr.shape[1]
+    pc = np.empty(n)
+    ps = np.empty(n)
+    for k in range(n // (N_POINTS * LANES)):
+        for q in range(N_POINTS):
+            for l in range(LANES):
+                m = _lane_hypothesis(k, l, M)
+                pc[_lane_point(k, q) + l] = C22[m]
+                ps[_lane_point(k, q) + l] = S22[m]
+    mr, mv = _rkn8_rotating(pr, pv, t0, dt, mu, R, pj2, pj3, pc, ps, omega, W0, substeps, A2, C, B, BBAR)
+    return _bank_posterior_lanes(mr, mv, ok, z, Q, Rm, w, extra)
+
+
 if AVAILABLE:  # compile the pieces and rebind their names before bank_step is compiled
     _jit = numba.njit(cache=True, error_model="numpy")
     _inl = numba.njit(cache=True, error_model="numpy", inline="always")  # inlined into the caller
@@ -391,10 +730,25 @@ if AVAILABLE:  # compile the pieces and rebind their names before bank_step is c
     _joseph_update = _inl(_joseph_update)
     _gaussian_loglik2 = _inl(_gaussian_loglik2)
     _bank_posterior = _inl(_bank_posterior)
-    bank_step = _jit(_bank_step)
-    bank_step_rotating = _jit(_bank_step_rotating)
+    _lane_point = _inl(_lane_point)
+    _lane_hypothesis = _inl(_lane_hypothesis)
+    _cholesky_lower_lanes = _inl(_cholesky_lower_lanes)
+    _correlation_cholesky_lanes = _inl(_correlation_cholesky_lanes)
+    _spacecraft_sigma_states_lanes = _inl(_spacecraft_sigma_states_lanes)
+    _sigma_inputs_lanes = _jit(_sigma_inputs_lanes)
+    _propagated_deviations_lanes = _inl(_propagated_deviations_lanes)
+    _predicted_moments_lanes = _inl(_predicted_moments_lanes)
+    _measurement_deviations_lanes = _inl(_measurement_deviations_lanes)
+    _innovation_moments_lanes = _inl(_innovation_moments_lanes)
+    _kalman_gain_lanes = _inl(_kalman_gain_lanes)
+    _joseph_update_lanes = _inl(_joseph_update_lanes)
+    _bank_posterior_lanes = _inl(_bank_posterior_lanes)
+    bank_step_by_hypothesis = _jit(_bank_step)
+    bank_step_rotating_by_hypothesis = _jit(_bank_step_rotating)
+    bank_step = _jit(_bank_step_lanes)
+    bank_step_rotating = _jit(_bank_step_rotating_lanes)
 else:  # pragma: no cover
-    bank_step = bank_step_rotating = None
+    bank_step = bank_step_rotating = bank_step_by_hypothesis = bank_step_rotating_by_hypothesis = None
 
 
 # The bank's iterated measurement update (liaison.ukf.iterated_bank_update), per hypothesis:

@@ -78,3 +78,28 @@ def test_iterated_bank_update_kernel_equals_numpy_reference(iterations):
     assert np.max(np.abs(fast[0] - ref[0]) / sigma) < 1e-6
     np.testing.assert_allclose(fast[1], ref[1], rtol=1e-8, atol=1e-12 * np.abs(ref[1]).max())
     np.testing.assert_allclose(fast[0], ref[0], rtol=1e-10, atol=1e-13)
+
+
+def _kernel_args(s, sim, x, P, J2, J3, W, Q, Rm, k):
+    from liaison.dynamics import RKN_A, RKN_B, RKN_BBAR, RKN_C
+    return (x, P, J2, J3, np.asarray(sim.z[k], float), float(s.dt), float(s.body.mu), float(s.body.radius), Q, Rm,
+            W.spread, W.w, W.extra, 2, RKN_A, RKN_C, RKN_B, RKN_BBAR)
+
+
+@pytest.mark.parametrize("M", [30, 32, 7])
+def test_lane_kernel_equals_per_hypothesis_kernel_to_the_bit(M):
+    """bank_step (hypotheses in the vector lanes, padded to whole blocks) gives every output
+    of bank_step_by_hypothesis exactly, with one failed Cholesky factor among them; so does
+    the rotating pair."""
+    s, sim, x, P, J2, J3, W, Q, Rm, k = _bank(M=M, steps=2)
+    P = P.copy()
+    P[2] -= 2 * np.outer(np.eye(12)[4], np.eye(12)[4]) * P[2, 4, 4]  # one indefinite covariance
+    a = _kernel_args(s, sim, x, P, J2, J3, W, Q, Rm, k)
+    lanes, ref = _kernels.bank_step(*a), _kernels.bank_step_by_hypothesis(*a)
+    assert not lanes[-1][2] and lanes[-1].sum() == M - 1
+    for got, want in zip(lanes, ref):
+        assert got.shape == want.shape and np.array_equal(got, want)
+    C22, S22 = np.linspace(1e-3, 4e-3, M), np.linspace(-2e-3, 1e-3, M)
+    r = a[:4] + (C22, S22, a[4], 3 * s.dt) + a[5:8] + (3.3e-4, 0.2) + a[8:]
+    for got, want in zip(_kernels.bank_step_rotating(*r), _kernels.bank_step_rotating_by_hypothesis(*r)):
+        assert got.shape == want.shape and np.array_equal(got, want)
