@@ -20,7 +20,7 @@ N_STAGES = 12
 
 def rkn8(r, v, dt, mu, R, J2, J3, substeps, A2, C, B, BBAR):
     """RKN8 over dt, zonal field (module docstring). The points are independent: each
-    substep runs over every point, its stages written out."""
+    substep runs over every point, two at a time, its stages written out."""
     n = r.shape[1]
     h = dt / substeps
     hh = h * h
@@ -132,7 +132,479 @@ def rkn8(r, v, dt, mu, R, J2, J3, substeps, A2, C, B, BBAR):
     ro = r.copy()
     vo = v.copy()
     for _ in range(substeps):
-        for p in range(n):
+        half = n // 2
+        for q in range(half):
+            p_a = q
+            p_b = q + half
+            rx_a, ry_a, rz_a = ro[0, p_a], ro[1, p_a], ro[2, p_a]
+            rx_b, ry_b, rz_b = ro[0, p_b], ro[1, p_b], ro[2, p_b]
+            vx_a, vy_a, vz_a = vo[0, p_a], vo[1, p_a], vo[2, p_a]
+            vx_b, vy_b, vz_b = vo[0, p_b], vo[1, p_b], vo[2, p_b]
+            j2_a = J2[p_a]
+            j2_b = J2[p_b]
+            j3_a = J3[p_a]
+            j3_b = J3[p_b]
+            # stage 0
+            xp_a = rx_a + cs0 * vx_a
+            xp_b = rx_b + cs0 * vx_b
+            yp_a = ry_a + cs0 * vy_a
+            yp_b = ry_b + cs0 * vy_b
+            zp_a = rz_a + cs0 * vz_a
+            zp_b = rz_b + cs0 * vz_b
+            ir2_a = 1.0 / (xp_a * xp_a + yp_a * yp_a + zp_a * zp_a)
+            ir2_b = 1.0 / (xp_b * xp_b + yp_b * yp_b + zp_b * zp_b)
+            ir_a = np.sqrt(ir2_a)
+            ir_b = np.sqrt(ir2_b)
+            ir3_a = ir_a * ir2_a
+            ir3_b = ir_b * ir2_b
+            ir5_a = ir3_a * ir2_a
+            ir5_b = ir3_b * ir2_b
+            sz_a = zp_a * ir_a
+            sz_b = zp_b * ir_b
+            s2_a = sz_a * sz_a
+            s2_b = sz_b * sz_b
+            two_body_a = -mu * ir3_a
+            two_body_b = -mu * ir3_b
+            j2_term_a = k2 * j2_a * ir5_a
+            j2_term_b = k2 * j2_b * ir5_b
+            f_xy_a = two_body_a + j2_term_a * (5.0 * s2_a - 1.0) + k3 * j3_a * ir5_a * ir2_a * zp_a * (7.0 * s2_a - 3.0)
+            f_xy_b = two_body_b + j2_term_b * (5.0 * s2_b - 1.0) + k3 * j3_b * ir5_b * ir2_b * zp_b * (7.0 * s2_b - 3.0)
+            f_z_a = two_body_a + j2_term_a * (5.0 * s2_a - 3.0)
+            f_z_b = two_body_b + j2_term_b * (5.0 * s2_b - 3.0)
+            ax0_a = f_xy_a * xp_a
+            ax0_b = f_xy_b * xp_b
+            ay0_a = f_xy_a * yp_a
+            ay0_b = f_xy_b * yp_b
+            az0_a = f_z_a * zp_a + k3z * j3_a * ir5_a * ((35.0 * s2_a - 30.0) * s2_a + 3.0)
+            az0_b = f_z_b * zp_b + k3z * j3_b * ir5_b * ((35.0 * s2_b - 30.0) * s2_b + 3.0)
+            # stage 1
+            xp_a = rx_a + cs1 * vx_a + a1_0 * ax0_a
+            xp_b = rx_b + cs1 * vx_b + a1_0 * ax0_b
+            yp_a = ry_a + cs1 * vy_a + a1_0 * ay0_a
+            yp_b = ry_b + cs1 * vy_b + a1_0 * ay0_b
+            zp_a = rz_a + cs1 * vz_a + a1_0 * az0_a
+            zp_b = rz_b + cs1 * vz_b + a1_0 * az0_b
+            ir2_a = 1.0 / (xp_a * xp_a + yp_a * yp_a + zp_a * zp_a)
+            ir2_b = 1.0 / (xp_b * xp_b + yp_b * yp_b + zp_b * zp_b)
+            ir_a = np.sqrt(ir2_a)
+            ir_b = np.sqrt(ir2_b)
+            ir3_a = ir_a * ir2_a
+            ir3_b = ir_b * ir2_b
+            ir5_a = ir3_a * ir2_a
+            ir5_b = ir3_b * ir2_b
+            sz_a = zp_a * ir_a
+            sz_b = zp_b * ir_b
+            s2_a = sz_a * sz_a
+            s2_b = sz_b * sz_b
+            two_body_a = -mu * ir3_a
+            two_body_b = -mu * ir3_b
+            j2_term_a = k2 * j2_a * ir5_a
+            j2_term_b = k2 * j2_b * ir5_b
+            f_xy_a = two_body_a + j2_term_a * (5.0 * s2_a - 1.0) + k3 * j3_a * ir5_a * ir2_a * zp_a * (7.0 * s2_a - 3.0)
+            f_xy_b = two_body_b + j2_term_b * (5.0 * s2_b - 1.0) + k3 * j3_b * ir5_b * ir2_b * zp_b * (7.0 * s2_b - 3.0)
+            f_z_a = two_body_a + j2_term_a * (5.0 * s2_a - 3.0)
+            f_z_b = two_body_b + j2_term_b * (5.0 * s2_b - 3.0)
+            ax1_a = f_xy_a * xp_a
+            ax1_b = f_xy_b * xp_b
+            ay1_a = f_xy_a * yp_a
+            ay1_b = f_xy_b * yp_b
+            az1_a = f_z_a * zp_a + k3z * j3_a * ir5_a * ((35.0 * s2_a - 30.0) * s2_a + 3.0)
+            az1_b = f_z_b * zp_b + k3z * j3_b * ir5_b * ((35.0 * s2_b - 30.0) * s2_b + 3.0)
+            # stage 2
+            xp_a = rx_a + cs2 * vx_a + a2_0 * ax0_a + a2_1 * ax1_a
+            xp_b = rx_b + cs2 * vx_b + a2_0 * ax0_b + a2_1 * ax1_b
+            yp_a = ry_a + cs2 * vy_a + a2_0 * ay0_a + a2_1 * ay1_a
+            yp_b = ry_b + cs2 * vy_b + a2_0 * ay0_b + a2_1 * ay1_b
+            zp_a = rz_a + cs2 * vz_a + a2_0 * az0_a + a2_1 * az1_a
+            zp_b = rz_b + cs2 * vz_b + a2_0 * az0_b + a2_1 * az1_b
+            ir2_a = 1.0 / (xp_a * xp_a + yp_a * yp_a + zp_a * zp_a)
+            ir2_b = 1.0 / (xp_b * xp_b + yp_b * yp_b + zp_b * zp_b)
+            ir_a = np.sqrt(ir2_a)
+            ir_b = np.sqrt(ir2_b)
+            ir3_a = ir_a * ir2_a
+            ir3_b = ir_b * ir2_b
+            ir5_a = ir3_a * ir2_a
+            ir5_b = ir3_b * ir2_b
+            sz_a = zp_a * ir_a
+            sz_b = zp_b * ir_b
+            s2_a = sz_a * sz_a
+            s2_b = sz_b * sz_b
+            two_body_a = -mu * ir3_a
+            two_body_b = -mu * ir3_b
+            j2_term_a = k2 * j2_a * ir5_a
+            j2_term_b = k2 * j2_b * ir5_b
+            f_xy_a = two_body_a + j2_term_a * (5.0 * s2_a - 1.0) + k3 * j3_a * ir5_a * ir2_a * zp_a * (7.0 * s2_a - 3.0)
+            f_xy_b = two_body_b + j2_term_b * (5.0 * s2_b - 1.0) + k3 * j3_b * ir5_b * ir2_b * zp_b * (7.0 * s2_b - 3.0)
+            f_z_a = two_body_a + j2_term_a * (5.0 * s2_a - 3.0)
+            f_z_b = two_body_b + j2_term_b * (5.0 * s2_b - 3.0)
+            ax2_a = f_xy_a * xp_a
+            ax2_b = f_xy_b * xp_b
+            ay2_a = f_xy_a * yp_a
+            ay2_b = f_xy_b * yp_b
+            az2_a = f_z_a * zp_a + k3z * j3_a * ir5_a * ((35.0 * s2_a - 30.0) * s2_a + 3.0)
+            az2_b = f_z_b * zp_b + k3z * j3_b * ir5_b * ((35.0 * s2_b - 30.0) * s2_b + 3.0)
+            # stage 3
+            xp_a = rx_a + cs3 * vx_a + a3_0 * ax0_a + a3_1 * ax1_a + a3_2 * ax2_a
+            xp_b = rx_b + cs3 * vx_b + a3_0 * ax0_b + a3_1 * ax1_b + a3_2 * ax2_b
+            yp_a = ry_a + cs3 * vy_a + a3_0 * ay0_a + a3_1 * ay1_a + a3_2 * ay2_a
+            yp_b = ry_b + cs3 * vy_b + a3_0 * ay0_b + a3_1 * ay1_b + a3_2 * ay2_b
+            zp_a = rz_a + cs3 * vz_a + a3_0 * az0_a + a3_1 * az1_a + a3_2 * az2_a
+            zp_b = rz_b + cs3 * vz_b + a3_0 * az0_b + a3_1 * az1_b + a3_2 * az2_b
+            ir2_a = 1.0 / (xp_a * xp_a + yp_a * yp_a + zp_a * zp_a)
+            ir2_b = 1.0 / (xp_b * xp_b + yp_b * yp_b + zp_b * zp_b)
+            ir_a = np.sqrt(ir2_a)
+            ir_b = np.sqrt(ir2_b)
+            ir3_a = ir_a * ir2_a
+            ir3_b = ir_b * ir2_b
+            ir5_a = ir3_a * ir2_a
+            ir5_b = ir3_b * ir2_b
+            sz_a = zp_a * ir_a
+            sz_b = zp_b * ir_b
+            s2_a = sz_a * sz_a
+            s2_b = sz_b * sz_b
+            two_body_a = -mu * ir3_a
+            two_body_b = -mu * ir3_b
+            j2_term_a = k2 * j2_a * ir5_a
+            j2_term_b = k2 * j2_b * ir5_b
+            f_xy_a = two_body_a + j2_term_a * (5.0 * s2_a - 1.0) + k3 * j3_a * ir5_a * ir2_a * zp_a * (7.0 * s2_a - 3.0)
+            f_xy_b = two_body_b + j2_term_b * (5.0 * s2_b - 1.0) + k3 * j3_b * ir5_b * ir2_b * zp_b * (7.0 * s2_b - 3.0)
+            f_z_a = two_body_a + j2_term_a * (5.0 * s2_a - 3.0)
+            f_z_b = two_body_b + j2_term_b * (5.0 * s2_b - 3.0)
+            ax3_a = f_xy_a * xp_a
+            ax3_b = f_xy_b * xp_b
+            ay3_a = f_xy_a * yp_a
+            ay3_b = f_xy_b * yp_b
+            az3_a = f_z_a * zp_a + k3z * j3_a * ir5_a * ((35.0 * s2_a - 30.0) * s2_a + 3.0)
+            az3_b = f_z_b * zp_b + k3z * j3_b * ir5_b * ((35.0 * s2_b - 30.0) * s2_b + 3.0)
+            # stage 4
+            xp_a = rx_a + cs4 * vx_a + a4_0 * ax0_a + a4_1 * ax1_a + a4_2 * ax2_a + a4_3 * ax3_a
+            xp_b = rx_b + cs4 * vx_b + a4_0 * ax0_b + a4_1 * ax1_b + a4_2 * ax2_b + a4_3 * ax3_b
+            yp_a = ry_a + cs4 * vy_a + a4_0 * ay0_a + a4_1 * ay1_a + a4_2 * ay2_a + a4_3 * ay3_a
+            yp_b = ry_b + cs4 * vy_b + a4_0 * ay0_b + a4_1 * ay1_b + a4_2 * ay2_b + a4_3 * ay3_b
+            zp_a = rz_a + cs4 * vz_a + a4_0 * az0_a + a4_1 * az1_a + a4_2 * az2_a + a4_3 * az3_a
+            zp_b = rz_b + cs4 * vz_b + a4_0 * az0_b + a4_1 * az1_b + a4_2 * az2_b + a4_3 * az3_b
+            ir2_a = 1.0 / (xp_a * xp_a + yp_a * yp_a + zp_a * zp_a)
+            ir2_b = 1.0 / (xp_b * xp_b + yp_b * yp_b + zp_b * zp_b)
+            ir_a = np.sqrt(ir2_a)
+            ir_b = np.sqrt(ir2_b)
+            ir3_a = ir_a * ir2_a
+            ir3_b = ir_b * ir2_b
+            ir5_a = ir3_a * ir2_a
+            ir5_b = ir3_b * ir2_b
+            sz_a = zp_a * ir_a
+            sz_b = zp_b * ir_b
+            s2_a = sz_a * sz_a
+            s2_b = sz_b * sz_b
+            two_body_a = -mu * ir3_a
+            two_body_b = -mu * ir3_b
+            j2_term_a = k2 * j2_a * ir5_a
+            j2_term_b = k2 * j2_b * ir5_b
+            f_xy_a = two_body_a + j2_term_a * (5.0 * s2_a - 1.0) + k3 * j3_a * ir5_a * ir2_a * zp_a * (7.0 * s2_a - 3.0)
+            f_xy_b = two_body_b + j2_term_b * (5.0 * s2_b - 1.0) + k3 * j3_b * ir5_b * ir2_b * zp_b * (7.0 * s2_b - 3.0)
+            f_z_a = two_body_a + j2_term_a * (5.0 * s2_a - 3.0)
+            f_z_b = two_body_b + j2_term_b * (5.0 * s2_b - 3.0)
+            ax4_a = f_xy_a * xp_a
+            ax4_b = f_xy_b * xp_b
+            ay4_a = f_xy_a * yp_a
+            ay4_b = f_xy_b * yp_b
+            az4_a = f_z_a * zp_a + k3z * j3_a * ir5_a * ((35.0 * s2_a - 30.0) * s2_a + 3.0)
+            az4_b = f_z_b * zp_b + k3z * j3_b * ir5_b * ((35.0 * s2_b - 30.0) * s2_b + 3.0)
+            # stage 5
+            xp_a = (rx_a + cs5 * vx_a + a5_0 * ax0_a + a5_1 * ax1_a + a5_2 * ax2_a + a5_3 * ax3_a + a5_4 * ax4_a)
+            xp_b = (rx_b + cs5 * vx_b + a5_0 * ax0_b + a5_1 * ax1_b + a5_2 * ax2_b + a5_3 * ax3_b + a5_4 * ax4_b)
+            yp_a = (ry_a + cs5 * vy_a + a5_0 * ay0_a + a5_1 * ay1_a + a5_2 * ay2_a + a5_3 * ay3_a + a5_4 * ay4_a)
+            yp_b = (ry_b + cs5 * vy_b + a5_0 * ay0_b + a5_1 * ay1_b + a5_2 * ay2_b + a5_3 * ay3_b + a5_4 * ay4_b)
+            zp_a = (rz_a + cs5 * vz_a + a5_0 * az0_a + a5_1 * az1_a + a5_2 * az2_a + a5_3 * az3_a + a5_4 * az4_a)
+            zp_b = (rz_b + cs5 * vz_b + a5_0 * az0_b + a5_1 * az1_b + a5_2 * az2_b + a5_3 * az3_b + a5_4 * az4_b)
+            ir2_a = 1.0 / (xp_a * xp_a + yp_a * yp_a + zp_a * zp_a)
+            ir2_b = 1.0 / (xp_b * xp_b + yp_b * yp_b + zp_b * zp_b)
+            ir_a = np.sqrt(ir2_a)
+            ir_b = np.sqrt(ir2_b)
+            ir3_a = ir_a * ir2_a
+            ir3_b = ir_b * ir2_b
+            ir5_a = ir3_a * ir2_a
+            ir5_b = ir3_b * ir2_b
+            sz_a = zp_a * ir_a
+            sz_b = zp_b * ir_b
+            s2_a = sz_a * sz_a
+            s2_b = sz_b * sz_b
+            two_body_a = -mu * ir3_a
+            two_body_b = -mu * ir3_b
+            j2_term_a = k2 * j2_a * ir5_a
+            j2_term_b = k2 * j2_b * ir5_b
+            f_xy_a = two_body_a + j2_term_a * (5.0 * s2_a - 1.0) + k3 * j3_a * ir5_a * ir2_a * zp_a * (7.0 * s2_a - 3.0)
+            f_xy_b = two_body_b + j2_term_b * (5.0 * s2_b - 1.0) + k3 * j3_b * ir5_b * ir2_b * zp_b * (7.0 * s2_b - 3.0)
+            f_z_a = two_body_a + j2_term_a * (5.0 * s2_a - 3.0)
+            f_z_b = two_body_b + j2_term_b * (5.0 * s2_b - 3.0)
+            ax5_a = f_xy_a * xp_a
+            ax5_b = f_xy_b * xp_b
+            ay5_a = f_xy_a * yp_a
+            ay5_b = f_xy_b * yp_b
+            az5_a = f_z_a * zp_a + k3z * j3_a * ir5_a * ((35.0 * s2_a - 30.0) * s2_a + 3.0)
+            az5_b = f_z_b * zp_b + k3z * j3_b * ir5_b * ((35.0 * s2_b - 30.0) * s2_b + 3.0)
+            # stage 6
+            xp_a = (rx_a + cs6 * vx_a + a6_0 * ax0_a + a6_1 * ax1_a + a6_2 * ax2_a + a6_3 * ax3_a + a6_4 * ax4_a + a6_5 * ax5_a)
+            xp_b = (rx_b + cs6 * vx_b + a6_0 * ax0_b + a6_1 * ax1_b + a6_2 * ax2_b + a6_3 * ax3_b + a6_4 * ax4_b + a6_5 * ax5_b)
+            yp_a = (ry_a + cs6 * vy_a + a6_0 * ay0_a + a6_1 * ay1_a + a6_2 * ay2_a + a6_3 * ay3_a + a6_4 * ay4_a + a6_5 * ay5_a)
+            yp_b = (ry_b + cs6 * vy_b + a6_0 * ay0_b + a6_1 * ay1_b + a6_2 * ay2_b + a6_3 * ay3_b + a6_4 * ay4_b + a6_5 * ay5_b)
+            zp_a = (rz_a + cs6 * vz_a + a6_0 * az0_a + a6_1 * az1_a + a6_2 * az2_a + a6_3 * az3_a + a6_4 * az4_a + a6_5 * az5_a)
+            zp_b = (rz_b + cs6 * vz_b + a6_0 * az0_b + a6_1 * az1_b + a6_2 * az2_b + a6_3 * az3_b + a6_4 * az4_b + a6_5 * az5_b)
+            ir2_a = 1.0 / (xp_a * xp_a + yp_a * yp_a + zp_a * zp_a)
+            ir2_b = 1.0 / (xp_b * xp_b + yp_b * yp_b + zp_b * zp_b)
+            ir_a = np.sqrt(ir2_a)
+            ir_b = np.sqrt(ir2_b)
+            ir3_a = ir_a * ir2_a
+            ir3_b = ir_b * ir2_b
+            ir5_a = ir3_a * ir2_a
+            ir5_b = ir3_b * ir2_b
+            sz_a = zp_a * ir_a
+            sz_b = zp_b * ir_b
+            s2_a = sz_a * sz_a
+            s2_b = sz_b * sz_b
+            two_body_a = -mu * ir3_a
+            two_body_b = -mu * ir3_b
+            j2_term_a = k2 * j2_a * ir5_a
+            j2_term_b = k2 * j2_b * ir5_b
+            f_xy_a = two_body_a + j2_term_a * (5.0 * s2_a - 1.0) + k3 * j3_a * ir5_a * ir2_a * zp_a * (7.0 * s2_a - 3.0)
+            f_xy_b = two_body_b + j2_term_b * (5.0 * s2_b - 1.0) + k3 * j3_b * ir5_b * ir2_b * zp_b * (7.0 * s2_b - 3.0)
+            f_z_a = two_body_a + j2_term_a * (5.0 * s2_a - 3.0)
+            f_z_b = two_body_b + j2_term_b * (5.0 * s2_b - 3.0)
+            ax6_a = f_xy_a * xp_a
+            ax6_b = f_xy_b * xp_b
+            ay6_a = f_xy_a * yp_a
+            ay6_b = f_xy_b * yp_b
+            az6_a = f_z_a * zp_a + k3z * j3_a * ir5_a * ((35.0 * s2_a - 30.0) * s2_a + 3.0)
+            az6_b = f_z_b * zp_b + k3z * j3_b * ir5_b * ((35.0 * s2_b - 30.0) * s2_b + 3.0)
+            # stage 7
+            xp_a = (rx_a + cs7 * vx_a + a7_0 * ax0_a + a7_1 * ax1_a + a7_2 * ax2_a + a7_3 * ax3_a + a7_4 * ax4_a + a7_5 * ax5_a
+                  + a7_6 * ax6_a)
+            xp_b = (rx_b + cs7 * vx_b + a7_0 * ax0_b + a7_1 * ax1_b + a7_2 * ax2_b + a7_3 * ax3_b + a7_4 * ax4_b + a7_5 * ax5_b
+                  + a7_6 * ax6_b)
+            yp_a = (ry_a + cs7 * vy_a + a7_0 * ay0_a + a7_1 * ay1_a + a7_2 * ay2_a + a7_3 * ay3_a + a7_4 * ay4_a + a7_5 * ay5_a
+                  + a7_6 * ay6_a)
+            yp_b = (ry_b + cs7 * vy_b + a7_0 * ay0_b + a7_1 * ay1_b + a7_2 * ay2_b + a7_3 * ay3_b + a7_4 * ay4_b + a7_5 * ay5_b
+                  + a7_6 * ay6_b)
+            zp_a = (rz_a + cs7 * vz_a + a7_0 * az0_a + a7_1 * az1_a + a7_2 * az2_a + a7_3 * az3_a + a7_4 * az4_a + a7_5 * az5_a
+                  + a7_6 * az6_a)
+            zp_b = (rz_b + cs7 * vz_b + a7_0 * az0_b + a7_1 * az1_b + a7_2 * az2_b + a7_3 * az3_b + a7_4 * az4_b + a7_5 * az5_b
+                  + a7_6 * az6_b)
+            ir2_a = 1.0 / (xp_a * xp_a + yp_a * yp_a + zp_a * zp_a)
+            ir2_b = 1.0 / (xp_b * xp_b + yp_b * yp_b + zp_b * zp_b)
+            ir_a = np.sqrt(ir2_a)
+            ir_b = np.sqrt(ir2_b)
+            ir3_a = ir_a * ir2_a
+            ir3_b = ir_b * ir2_b
+            ir5_a = ir3_a * ir2_a
+            ir5_b = ir3_b * ir2_b
+            sz_a = zp_a * ir_a
+            sz_b = zp_b * ir_b
+            s2_a = sz_a * sz_a
+            s2_b = sz_b * sz_b
+            two_body_a = -mu * ir3_a
+            two_body_b = -mu * ir3_b
+            j2_term_a = k2 * j2_a * ir5_a
+            j2_term_b = k2 * j2_b * ir5_b
+            f_xy_a = two_body_a + j2_term_a * (5.0 * s2_a - 1.0) + k3 * j3_a * ir5_a * ir2_a * zp_a * (7.0 * s2_a - 3.0)
+            f_xy_b = two_body_b + j2_term_b * (5.0 * s2_b - 1.0) + k3 * j3_b * ir5_b * ir2_b * zp_b * (7.0 * s2_b - 3.0)
+            f_z_a = two_body_a + j2_term_a * (5.0 * s2_a - 3.0)
+            f_z_b = two_body_b + j2_term_b * (5.0 * s2_b - 3.0)
+            ax7_a = f_xy_a * xp_a
+            ax7_b = f_xy_b * xp_b
+            ay7_a = f_xy_a * yp_a
+            ay7_b = f_xy_b * yp_b
+            az7_a = f_z_a * zp_a + k3z * j3_a * ir5_a * ((35.0 * s2_a - 30.0) * s2_a + 3.0)
+            az7_b = f_z_b * zp_b + k3z * j3_b * ir5_b * ((35.0 * s2_b - 30.0) * s2_b + 3.0)
+            # stage 8
+            xp_a = (rx_a + cs8 * vx_a + a8_0 * ax0_a + a8_1 * ax1_a + a8_2 * ax2_a + a8_3 * ax3_a + a8_4 * ax4_a + a8_5 * ax5_a
+                  + a8_6 * ax6_a + a8_7 * ax7_a)
+            xp_b = (rx_b + cs8 * vx_b + a8_0 * ax0_b + a8_1 * ax1_b + a8_2 * ax2_b + a8_3 * ax3_b + a8_4 * ax4_b + a8_5 * ax5_b
+                  + a8_6 * ax6_b + a8_7 * ax7_b)
+            yp_a = (ry_a + cs8 * vy_a + a8_0 * ay0_a + a8_1 * ay1_a + a8_2 * ay2_a + a8_3 * ay3_a + a8_4 * ay4_a + a8_5 * ay5_a
+                  + a8_6 * ay6_a + a8_7 * ay7_a)
+            yp_b = (ry_b + cs8 * vy_b + a8_0 * ay0_b + a8_1 * ay1_b + a8_2 * ay2_b + a8_3 * ay3_b + a8_4 * ay4_b + a8_5 * ay5_b
+                  + a8_6 * ay6_b + a8_7 * ay7_b)
+            zp_a = (rz_a + cs8 * vz_a + a8_0 * az0_a + a8_1 * az1_a + a8_2 * az2_a + a8_3 * az3_a + a8_4 * az4_a + a8_5 * az5_a
+                  + a8_6 * az6_a + a8_7 * az7_a)
+            zp_b = (rz_b + cs8 * vz_b + a8_0 * az0_b + a8_1 * az1_b + a8_2 * az2_b + a8_3 * az3_b + a8_4 * az4_b + a8_5 * az5_b
+                  + a8_6 * az6_b + a8_7 * az7_b)
+            ir2_a = 1.0 / (xp_a * xp_a + yp_a * yp_a + zp_a * zp_a)
+            ir2_b = 1.0 / (xp_b * xp_b + yp_b * yp_b + zp_b * zp_b)
+            ir_a = np.sqrt(ir2_a)
+            ir_b = np.sqrt(ir2_b)
+            ir3_a = ir_a * ir2_a
+            ir3_b = ir_b * ir2_b
+            ir5_a = ir3_a * ir2_a
+            ir5_b = ir3_b * ir2_b
+            sz_a = zp_a * ir_a
+            sz_b = zp_b * ir_b
+            s2_a = sz_a * sz_a
+            s2_b = sz_b * sz_b
+            two_body_a = -mu * ir3_a
+            two_body_b = -mu * ir3_b
+            j2_term_a = k2 * j2_a * ir5_a
+            j2_term_b = k2 * j2_b * ir5_b
+            f_xy_a = two_body_a + j2_term_a * (5.0 * s2_a - 1.0) + k3 * j3_a * ir5_a * ir2_a * zp_a * (7.0 * s2_a - 3.0)
+            f_xy_b = two_body_b + j2_term_b * (5.0 * s2_b - 1.0) + k3 * j3_b * ir5_b * ir2_b * zp_b * (7.0 * s2_b - 3.0)
+            f_z_a = two_body_a + j2_term_a * (5.0 * s2_a - 3.0)
+            f_z_b = two_body_b + j2_term_b * (5.0 * s2_b - 3.0)
+            ax8_a = f_xy_a * xp_a
+            ax8_b = f_xy_b * xp_b
+            ay8_a = f_xy_a * yp_a
+            ay8_b = f_xy_b * yp_b
+            az8_a = f_z_a * zp_a + k3z * j3_a * ir5_a * ((35.0 * s2_a - 30.0) * s2_a + 3.0)
+            az8_b = f_z_b * zp_b + k3z * j3_b * ir5_b * ((35.0 * s2_b - 30.0) * s2_b + 3.0)
+            # stage 9
+            xp_a = (rx_a + cs9 * vx_a + a9_0 * ax0_a + a9_1 * ax1_a + a9_2 * ax2_a + a9_3 * ax3_a + a9_4 * ax4_a + a9_5 * ax5_a
+                  + a9_6 * ax6_a + a9_7 * ax7_a + a9_8 * ax8_a)
+            xp_b = (rx_b + cs9 * vx_b + a9_0 * ax0_b + a9_1 * ax1_b + a9_2 * ax2_b + a9_3 * ax3_b + a9_4 * ax4_b + a9_5 * ax5_b
+                  + a9_6 * ax6_b + a9_7 * ax7_b + a9_8 * ax8_b)
+            yp_a = (ry_a + cs9 * vy_a + a9_0 * ay0_a + a9_1 * ay1_a + a9_2 * ay2_a + a9_3 * ay3_a + a9_4 * ay4_a + a9_5 * ay5_a
+                  + a9_6 * ay6_a + a9_7 * ay7_a + a9_8 * ay8_a)
+            yp_b = (ry_b + cs9 * vy_b + a9_0 * ay0_b + a9_1 * ay1_b + a9_2 * ay2_b + a9_3 * ay3_b + a9_4 * ay4_b + a9_5 * ay5_b
+                  + a9_6 * ay6_b + a9_7 * ay7_b + a9_8 * ay8_b)
+            zp_a = (rz_a + cs9 * vz_a + a9_0 * az0_a + a9_1 * az1_a + a9_2 * az2_a + a9_3 * az3_a + a9_4 * az4_a + a9_5 * az5_a
+                  + a9_6 * az6_a + a9_7 * az7_a + a9_8 * az8_a)
+            zp_b = (rz_b + cs9 * vz_b + a9_0 * az0_b + a9_1 * az1_b + a9_2 * az2_b + a9_3 * az3_b + a9_4 * az4_b + a9_5 * az5_b
+                  + a9_6 * az6_b + a9_7 * az7_b + a9_8 * az8_b)
+            ir2_a = 1.0 / (xp_a * xp_a + yp_a * yp_a + zp_a * zp_a)
+            ir2_b = 1.0 / (xp_b * xp_b + yp_b * yp_b + zp_b * zp_b)
+            ir_a = np.sqrt(ir2_a)
+            ir_b = np.sqrt(ir2_b)
+            ir3_a = ir_a * ir2_a
+            ir3_b = ir_b * ir2_b
+            ir5_a = ir3_a * ir2_a
+            ir5_b = ir3_b * ir2_b
+            sz_a = zp_a * ir_a
+            sz_b = zp_b * ir_b
+            s2_a = sz_a * sz_a
+            s2_b = sz_b * sz_b
+            two_body_a = -mu * ir3_a
+            two_body_b = -mu * ir3_b
+            j2_term_a = k2 * j2_a * ir5_a
+            j2_term_b = k2 * j2_b * ir5_b
+            f_xy_a = two_body_a + j2_term_a * (5.0 * s2_a - 1.0) + k3 * j3_a * ir5_a * ir2_a * zp_a * (7.0 * s2_a - 3.0)
+            f_xy_b = two_body_b + j2_term_b * (5.0 * s2_b - 1.0) + k3 * j3_b * ir5_b * ir2_b * zp_b * (7.0 * s2_b - 3.0)
+            f_z_a = two_body_a + j2_term_a * (5.0 * s2_a - 3.0)
+            f_z_b = two_body_b + j2_term_b * (5.0 * s2_b - 3.0)
+            ax9_a = f_xy_a * xp_a
+            ax9_b = f_xy_b * xp_b
+            ay9_a = f_xy_a * yp_a
+            ay9_b = f_xy_b * yp_b
+            az9_a = f_z_a * zp_a + k3z * j3_a * ir5_a * ((35.0 * s2_a - 30.0) * s2_a + 3.0)
+            az9_b = f_z_b * zp_b + k3z * j3_b * ir5_b * ((35.0 * s2_b - 30.0) * s2_b + 3.0)
+            # stage 10
+            xp_a = (rx_a + cs10 * vx_a + a10_0 * ax0_a + a10_1 * ax1_a + a10_2 * ax2_a + a10_3 * ax3_a + a10_4 * ax4_a + a10_5 * ax5_a
+                  + a10_6 * ax6_a + a10_7 * ax7_a + a10_8 * ax8_a + a10_9 * ax9_a)
+            xp_b = (rx_b + cs10 * vx_b + a10_0 * ax0_b + a10_1 * ax1_b + a10_2 * ax2_b + a10_3 * ax3_b + a10_4 * ax4_b + a10_5 * ax5_b
+                  + a10_6 * ax6_b + a10_7 * ax7_b + a10_8 * ax8_b + a10_9 * ax9_b)
+            yp_a = (ry_a + cs10 * vy_a + a10_0 * ay0_a + a10_1 * ay1_a + a10_2 * ay2_a + a10_3 * ay3_a + a10_4 * ay4_a + a10_5 * ay5_a
+                  + a10_6 * ay6_a + a10_7 * ay7_a + a10_8 * ay8_a + a10_9 * ay9_a)
+            yp_b = (ry_b + cs10 * vy_b + a10_0 * ay0_b + a10_1 * ay1_b + a10_2 * ay2_b + a10_3 * ay3_b + a10_4 * ay4_b + a10_5 * ay5_b
+                  + a10_6 * ay6_b + a10_7 * ay7_b + a10_8 * ay8_b + a10_9 * ay9_b)
+            zp_a = (rz_a + cs10 * vz_a + a10_0 * az0_a + a10_1 * az1_a + a10_2 * az2_a + a10_3 * az3_a + a10_4 * az4_a + a10_5 * az5_a
+                  + a10_6 * az6_a + a10_7 * az7_a + a10_8 * az8_a + a10_9 * az9_a)
+            zp_b = (rz_b + cs10 * vz_b + a10_0 * az0_b + a10_1 * az1_b + a10_2 * az2_b + a10_3 * az3_b + a10_4 * az4_b + a10_5 * az5_b
+                  + a10_6 * az6_b + a10_7 * az7_b + a10_8 * az8_b + a10_9 * az9_b)
+            ir2_a = 1.0 / (xp_a * xp_a + yp_a * yp_a + zp_a * zp_a)
+            ir2_b = 1.0 / (xp_b * xp_b + yp_b * yp_b + zp_b * zp_b)
+            ir_a = np.sqrt(ir2_a)
+            ir_b = np.sqrt(ir2_b)
+            ir3_a = ir_a * ir2_a
+            ir3_b = ir_b * ir2_b
+            ir5_a = ir3_a * ir2_a
+            ir5_b = ir3_b * ir2_b
+            sz_a = zp_a * ir_a
+            sz_b = zp_b * ir_b
+            s2_a = sz_a * sz_a
+            s2_b = sz_b * sz_b
+            two_body_a = -mu * ir3_a
+            two_body_b = -mu * ir3_b
+            j2_term_a = k2 * j2_a * ir5_a
+            j2_term_b = k2 * j2_b * ir5_b
+            f_xy_a = two_body_a + j2_term_a * (5.0 * s2_a - 1.0) + k3 * j3_a * ir5_a * ir2_a * zp_a * (7.0 * s2_a - 3.0)
+            f_xy_b = two_body_b + j2_term_b * (5.0 * s2_b - 1.0) + k3 * j3_b * ir5_b * ir2_b * zp_b * (7.0 * s2_b - 3.0)
+            f_z_a = two_body_a + j2_term_a * (5.0 * s2_a - 3.0)
+            f_z_b = two_body_b + j2_term_b * (5.0 * s2_b - 3.0)
+            ax10_a = f_xy_a * xp_a
+            ax10_b = f_xy_b * xp_b
+            ay10_a = f_xy_a * yp_a
+            ay10_b = f_xy_b * yp_b
+            az10_a = f_z_a * zp_a + k3z * j3_a * ir5_a * ((35.0 * s2_a - 30.0) * s2_a + 3.0)
+            az10_b = f_z_b * zp_b + k3z * j3_b * ir5_b * ((35.0 * s2_b - 30.0) * s2_b + 3.0)
+            # stage 11
+            xp_a = (rx_a + cs11 * vx_a + a11_0 * ax0_a + a11_1 * ax1_a + a11_2 * ax2_a + a11_3 * ax3_a + a11_4 * ax4_a + a11_5 * ax5_a
+                  + a11_6 * ax6_a + a11_7 * ax7_a + a11_8 * ax8_a + a11_9 * ax9_a + a11_10 * ax10_a)
+            xp_b = (rx_b + cs11 * vx_b + a11_0 * ax0_b + a11_1 * ax1_b + a11_2 * ax2_b + a11_3 * ax3_b + a11_4 * ax4_b + a11_5 * ax5_b
+                  + a11_6 * ax6_b + a11_7 * ax7_b + a11_8 * ax8_b + a11_9 * ax9_b + a11_10 * ax10_b)
+            yp_a = (ry_a + cs11 * vy_a + a11_0 * ay0_a + a11_1 * ay1_a + a11_2 * ay2_a + a11_3 * ay3_a + a11_4 * ay4_a + a11_5 * ay5_a
+                  + a11_6 * ay6_a + a11_7 * ay7_a + a11_8 * ay8_a + a11_9 * ay9_a + a11_10 * ay10_a)
+            yp_b = (ry_b + cs11 * vy_b + a11_0 * ay0_b + a11_1 * ay1_b + a11_2 * ay2_b + a11_3 * ay3_b + a11_4 * ay4_b + a11_5 * ay5_b
+                  + a11_6 * ay6_b + a11_7 * ay7_b + a11_8 * ay8_b + a11_9 * ay9_b + a11_10 * ay10_b)
+            zp_a = (rz_a + cs11 * vz_a + a11_0 * az0_a + a11_1 * az1_a + a11_2 * az2_a + a11_3 * az3_a + a11_4 * az4_a + a11_5 * az5_a
+                  + a11_6 * az6_a + a11_7 * az7_a + a11_8 * az8_a + a11_9 * az9_a + a11_10 * az10_a)
+            zp_b = (rz_b + cs11 * vz_b + a11_0 * az0_b + a11_1 * az1_b + a11_2 * az2_b + a11_3 * az3_b + a11_4 * az4_b + a11_5 * az5_b
+                  + a11_6 * az6_b + a11_7 * az7_b + a11_8 * az8_b + a11_9 * az9_b + a11_10 * az10_b)
+            ir2_a = 1.0 / (xp_a * xp_a + yp_a * yp_a + zp_a * zp_a)
+            ir2_b = 1.0 / (xp_b * xp_b + yp_b * yp_b + zp_b * zp_b)
+            ir_a = np.sqrt(ir2_a)
+            ir_b = np.sqrt(ir2_b)
+            ir3_a = ir_a * ir2_a
+            ir3_b = ir_b * ir2_b
+            ir5_a = ir3_a * ir2_a
+            ir5_b = ir3_b * ir2_b
+            sz_a = zp_a * ir_a
+            sz_b = zp_b * ir_b
+            s2_a = sz_a * sz_a
+            s2_b = sz_b * sz_b
+            two_body_a = -mu * ir3_a
+            two_body_b = -mu * ir3_b
+            j2_term_a = k2 * j2_a * ir5_a
+            j2_term_b = k2 * j2_b * ir5_b
+            f_xy_a = two_body_a + j2_term_a * (5.0 * s2_a - 1.0) + k3 * j3_a * ir5_a * ir2_a * zp_a * (7.0 * s2_a - 3.0)
+            f_xy_b = two_body_b + j2_term_b * (5.0 * s2_b - 1.0) + k3 * j3_b * ir5_b * ir2_b * zp_b * (7.0 * s2_b - 3.0)
+            f_z_a = two_body_a + j2_term_a * (5.0 * s2_a - 3.0)
+            f_z_b = two_body_b + j2_term_b * (5.0 * s2_b - 3.0)
+            ax11_a = f_xy_a * xp_a
+            ax11_b = f_xy_b * xp_b
+            ay11_a = f_xy_a * yp_a
+            ay11_b = f_xy_b * yp_b
+            az11_a = f_z_a * zp_a + k3z * j3_a * ir5_a * ((35.0 * s2_a - 30.0) * s2_a + 3.0)
+            az11_b = f_z_b * zp_b + k3z * j3_b * ir5_b * ((35.0 * s2_b - 30.0) * s2_b + 3.0)
+            rx_a += h * vx_a
+            rx_b += h * vx_b
+            ry_a += h * vy_a
+            ry_b += h * vy_b
+            rz_a += h * vz_a
+            rz_b += h * vz_b
+            rx_a = (rx_a + bb0 * ax0_a + bb1 * ax1_a + bb2 * ax2_a + bb3 * ax3_a + bb4 * ax4_a + bb5 * ax5_a
+                  + bb6 * ax6_a + bb7 * ax7_a + bb8 * ax8_a + bb9 * ax9_a + bb10 * ax10_a + bb11 * ax11_a)
+            rx_b = (rx_b + bb0 * ax0_b + bb1 * ax1_b + bb2 * ax2_b + bb3 * ax3_b + bb4 * ax4_b + bb5 * ax5_b
+                  + bb6 * ax6_b + bb7 * ax7_b + bb8 * ax8_b + bb9 * ax9_b + bb10 * ax10_b + bb11 * ax11_b)
+            vx_a = (vx_a + b0 * ax0_a + b1 * ax1_a + b2 * ax2_a + b3 * ax3_a + b4 * ax4_a + b5 * ax5_a
+                  + b6 * ax6_a + b7 * ax7_a + b8 * ax8_a + b9 * ax9_a + b10 * ax10_a + b11 * ax11_a)
+            vx_b = (vx_b + b0 * ax0_b + b1 * ax1_b + b2 * ax2_b + b3 * ax3_b + b4 * ax4_b + b5 * ax5_b
+                  + b6 * ax6_b + b7 * ax7_b + b8 * ax8_b + b9 * ax9_b + b10 * ax10_b + b11 * ax11_b)
+            ry_a = (ry_a + bb0 * ay0_a + bb1 * ay1_a + bb2 * ay2_a + bb3 * ay3_a + bb4 * ay4_a + bb5 * ay5_a
+                  + bb6 * ay6_a + bb7 * ay7_a + bb8 * ay8_a + bb9 * ay9_a + bb10 * ay10_a + bb11 * ay11_a)
+            ry_b = (ry_b + bb0 * ay0_b + bb1 * ay1_b + bb2 * ay2_b + bb3 * ay3_b + bb4 * ay4_b + bb5 * ay5_b
+                  + bb6 * ay6_b + bb7 * ay7_b + bb8 * ay8_b + bb9 * ay9_b + bb10 * ay10_b + bb11 * ay11_b)
+            vy_a = (vy_a + b0 * ay0_a + b1 * ay1_a + b2 * ay2_a + b3 * ay3_a + b4 * ay4_a + b5 * ay5_a
+                  + b6 * ay6_a + b7 * ay7_a + b8 * ay8_a + b9 * ay9_a + b10 * ay10_a + b11 * ay11_a)
+            vy_b = (vy_b + b0 * ay0_b + b1 * ay1_b + b2 * ay2_b + b3 * ay3_b + b4 * ay4_b + b5 * ay5_b
+                  + b6 * ay6_b + b7 * ay7_b + b8 * ay8_b + b9 * ay9_b + b10 * ay10_b + b11 * ay11_b)
+            rz_a = (rz_a + bb0 * az0_a + bb1 * az1_a + bb2 * az2_a + bb3 * az3_a + bb4 * az4_a + bb5 * az5_a
+                  + bb6 * az6_a + bb7 * az7_a + bb8 * az8_a + bb9 * az9_a + bb10 * az10_a + bb11 * az11_a)
+            rz_b = (rz_b + bb0 * az0_b + bb1 * az1_b + bb2 * az2_b + bb3 * az3_b + bb4 * az4_b + bb5 * az5_b
+                  + bb6 * az6_b + bb7 * az7_b + bb8 * az8_b + bb9 * az9_b + bb10 * az10_b + bb11 * az11_b)
+            vz_a = (vz_a + b0 * az0_a + b1 * az1_a + b2 * az2_a + b3 * az3_a + b4 * az4_a + b5 * az5_a
+                  + b6 * az6_a + b7 * az7_a + b8 * az8_a + b9 * az9_a + b10 * az10_a + b11 * az11_a)
+            vz_b = (vz_b + b0 * az0_b + b1 * az1_b + b2 * az2_b + b3 * az3_b + b4 * az4_b + b5 * az5_b
+                  + b6 * az6_b + b7 * az7_b + b8 * az8_b + b9 * az9_b + b10 * az10_b + b11 * az11_b)
+            ro[0, p_a], ro[1, p_a], ro[2, p_a] = rx_a, ry_a, rz_a
+            ro[0, p_b], ro[1, p_b], ro[2, p_b] = rx_b, ry_b, rz_b
+            vo[0, p_a], vo[1, p_a], vo[2, p_a] = vx_a, vy_a, vz_a
+            vo[0, p_b], vo[1, p_b], vo[2, p_b] = vx_b, vy_b, vz_b
+        for p in range(2 * half, n):
             rx, ry, rz = ro[0, p], ro[1, p], ro[2, p]
             vx, vy, vz = vo[0, p], vo[1, p], vo[2, p]
             j2 = J2[p]
@@ -528,7 +1000,651 @@ def rkn8_rotating(r, v, t0, dt, mu, R, J2, J3, C22, S22, omega, W0, substeps, A2
         th = W0 + omega * (t0 + (i + C[11]) * h)
         ct11 = np.cos(th)
         st11 = np.sin(th)
-        for p in range(n):
+        half = n // 2
+        for q in range(half):
+            p_a = q
+            p_b = q + half
+            rx_a, ry_a, rz_a = ro[0, p_a], ro[1, p_a], ro[2, p_a]
+            rx_b, ry_b, rz_b = ro[0, p_b], ro[1, p_b], ro[2, p_b]
+            vx_a, vy_a, vz_a = vo[0, p_a], vo[1, p_a], vo[2, p_a]
+            vx_b, vy_b, vz_b = vo[0, p_b], vo[1, p_b], vo[2, p_b]
+            j2_a = J2[p_a]
+            j2_b = J2[p_b]
+            j3_a = J3[p_a]
+            j3_b = J3[p_b]
+            c22_a = C22[p_a]
+            c22_b = C22[p_b]
+            s22_a = S22[p_a]
+            s22_b = S22[p_b]
+            # stage 0
+            xp_a = rx_a + cs0 * vx_a
+            xp_b = rx_b + cs0 * vx_b
+            yp_a = ry_a + cs0 * vy_a
+            yp_b = ry_b + cs0 * vy_b
+            zp_a = rz_a + cs0 * vz_a
+            zp_b = rz_b + cs0 * vz_b
+            xb_a = ct0 * xp_a + st0 * yp_a
+            xb_b = ct0 * xp_b + st0 * yp_b
+            yb_a = ct0 * yp_a - st0 * xp_a
+            yb_b = ct0 * yp_b - st0 * xp_b
+            ir2_a = 1.0 / (xb_a * xb_a + yb_a * yb_a + zp_a * zp_a)
+            ir2_b = 1.0 / (xb_b * xb_b + yb_b * yb_b + zp_b * zp_b)
+            ir_a = np.sqrt(ir2_a)
+            ir_b = np.sqrt(ir2_b)
+            ir3_a = ir_a * ir2_a
+            ir3_b = ir_b * ir2_b
+            ir5_a = ir3_a * ir2_a
+            ir5_b = ir3_b * ir2_b
+            sz_a = zp_a * ir_a
+            sz_b = zp_b * ir_b
+            s2_a = sz_a * sz_a
+            s2_b = sz_b * sz_b
+            two_body_a = -mu * ir3_a
+            two_body_b = -mu * ir3_b
+            j2_term_a = k2 * j2_a * ir5_a
+            j2_term_b = k2 * j2_b * ir5_b
+            f_xy_a = two_body_a + j2_term_a * (5.0 * s2_a - 1.0) + k3 * j3_a * ir5_a * ir2_a * zp_a * (7.0 * s2_a - 3.0)
+            f_xy_b = two_body_b + j2_term_b * (5.0 * s2_b - 1.0) + k3 * j3_b * ir5_b * ir2_b * zp_b * (7.0 * s2_b - 3.0)
+            f_z_a = two_body_a + j2_term_a * (5.0 * s2_a - 3.0)
+            f_z_b = two_body_b + j2_term_b * (5.0 * s2_b - 3.0)
+            g_a = c22_a * (xb_a * xb_a - yb_a * yb_a) + 2.0 * s22_a * xb_a * yb_a
+            g_b = c22_b * (xb_b * xb_b - yb_b * yb_b) + 2.0 * s22_b * xb_b * yb_b
+            k5_a = k22 * ir5_a
+            k5_b = k22 * ir5_b
+            f22_a = -5.0 * g_a * ir2_a
+            f22_b = -5.0 * g_b * ir2_b
+            bx_a = f_xy_a * xb_a + k5_a * (2.0 * (c22_a * xb_a + s22_a * yb_a) + f22_a * xb_a)
+            bx_b = f_xy_b * xb_b + k5_b * (2.0 * (c22_b * xb_b + s22_b * yb_b) + f22_b * xb_b)
+            by_a = f_xy_a * yb_a + k5_a * (2.0 * (s22_a * xb_a - c22_a * yb_a) + f22_a * yb_a)
+            by_b = f_xy_b * yb_b + k5_b * (2.0 * (s22_b * xb_b - c22_b * yb_b) + f22_b * yb_b)
+            ax0_a = ct0 * bx_a - st0 * by_a
+            ax0_b = ct0 * bx_b - st0 * by_b
+            ay0_a = st0 * bx_a + ct0 * by_a
+            ay0_b = st0 * bx_b + ct0 * by_b
+            az0_a = f_z_a * zp_a + k3z * j3_a * ir5_a * ((35.0 * s2_a - 30.0) * s2_a + 3.0) + k5_a * f22_a * zp_a
+            az0_b = f_z_b * zp_b + k3z * j3_b * ir5_b * ((35.0 * s2_b - 30.0) * s2_b + 3.0) + k5_b * f22_b * zp_b
+            # stage 1
+            xp_a = rx_a + cs1 * vx_a + a1_0 * ax0_a
+            xp_b = rx_b + cs1 * vx_b + a1_0 * ax0_b
+            yp_a = ry_a + cs1 * vy_a + a1_0 * ay0_a
+            yp_b = ry_b + cs1 * vy_b + a1_0 * ay0_b
+            zp_a = rz_a + cs1 * vz_a + a1_0 * az0_a
+            zp_b = rz_b + cs1 * vz_b + a1_0 * az0_b
+            xb_a = ct1 * xp_a + st1 * yp_a
+            xb_b = ct1 * xp_b + st1 * yp_b
+            yb_a = ct1 * yp_a - st1 * xp_a
+            yb_b = ct1 * yp_b - st1 * xp_b
+            ir2_a = 1.0 / (xb_a * xb_a + yb_a * yb_a + zp_a * zp_a)
+            ir2_b = 1.0 / (xb_b * xb_b + yb_b * yb_b + zp_b * zp_b)
+            ir_a = np.sqrt(ir2_a)
+            ir_b = np.sqrt(ir2_b)
+            ir3_a = ir_a * ir2_a
+            ir3_b = ir_b * ir2_b
+            ir5_a = ir3_a * ir2_a
+            ir5_b = ir3_b * ir2_b
+            sz_a = zp_a * ir_a
+            sz_b = zp_b * ir_b
+            s2_a = sz_a * sz_a
+            s2_b = sz_b * sz_b
+            two_body_a = -mu * ir3_a
+            two_body_b = -mu * ir3_b
+            j2_term_a = k2 * j2_a * ir5_a
+            j2_term_b = k2 * j2_b * ir5_b
+            f_xy_a = two_body_a + j2_term_a * (5.0 * s2_a - 1.0) + k3 * j3_a * ir5_a * ir2_a * zp_a * (7.0 * s2_a - 3.0)
+            f_xy_b = two_body_b + j2_term_b * (5.0 * s2_b - 1.0) + k3 * j3_b * ir5_b * ir2_b * zp_b * (7.0 * s2_b - 3.0)
+            f_z_a = two_body_a + j2_term_a * (5.0 * s2_a - 3.0)
+            f_z_b = two_body_b + j2_term_b * (5.0 * s2_b - 3.0)
+            g_a = c22_a * (xb_a * xb_a - yb_a * yb_a) + 2.0 * s22_a * xb_a * yb_a
+            g_b = c22_b * (xb_b * xb_b - yb_b * yb_b) + 2.0 * s22_b * xb_b * yb_b
+            k5_a = k22 * ir5_a
+            k5_b = k22 * ir5_b
+            f22_a = -5.0 * g_a * ir2_a
+            f22_b = -5.0 * g_b * ir2_b
+            bx_a = f_xy_a * xb_a + k5_a * (2.0 * (c22_a * xb_a + s22_a * yb_a) + f22_a * xb_a)
+            bx_b = f_xy_b * xb_b + k5_b * (2.0 * (c22_b * xb_b + s22_b * yb_b) + f22_b * xb_b)
+            by_a = f_xy_a * yb_a + k5_a * (2.0 * (s22_a * xb_a - c22_a * yb_a) + f22_a * yb_a)
+            by_b = f_xy_b * yb_b + k5_b * (2.0 * (s22_b * xb_b - c22_b * yb_b) + f22_b * yb_b)
+            ax1_a = ct1 * bx_a - st1 * by_a
+            ax1_b = ct1 * bx_b - st1 * by_b
+            ay1_a = st1 * bx_a + ct1 * by_a
+            ay1_b = st1 * bx_b + ct1 * by_b
+            az1_a = f_z_a * zp_a + k3z * j3_a * ir5_a * ((35.0 * s2_a - 30.0) * s2_a + 3.0) + k5_a * f22_a * zp_a
+            az1_b = f_z_b * zp_b + k3z * j3_b * ir5_b * ((35.0 * s2_b - 30.0) * s2_b + 3.0) + k5_b * f22_b * zp_b
+            # stage 2
+            xp_a = rx_a + cs2 * vx_a + a2_0 * ax0_a + a2_1 * ax1_a
+            xp_b = rx_b + cs2 * vx_b + a2_0 * ax0_b + a2_1 * ax1_b
+            yp_a = ry_a + cs2 * vy_a + a2_0 * ay0_a + a2_1 * ay1_a
+            yp_b = ry_b + cs2 * vy_b + a2_0 * ay0_b + a2_1 * ay1_b
+            zp_a = rz_a + cs2 * vz_a + a2_0 * az0_a + a2_1 * az1_a
+            zp_b = rz_b + cs2 * vz_b + a2_0 * az0_b + a2_1 * az1_b
+            xb_a = ct2 * xp_a + st2 * yp_a
+            xb_b = ct2 * xp_b + st2 * yp_b
+            yb_a = ct2 * yp_a - st2 * xp_a
+            yb_b = ct2 * yp_b - st2 * xp_b
+            ir2_a = 1.0 / (xb_a * xb_a + yb_a * yb_a + zp_a * zp_a)
+            ir2_b = 1.0 / (xb_b * xb_b + yb_b * yb_b + zp_b * zp_b)
+            ir_a = np.sqrt(ir2_a)
+            ir_b = np.sqrt(ir2_b)
+            ir3_a = ir_a * ir2_a
+            ir3_b = ir_b * ir2_b
+            ir5_a = ir3_a * ir2_a
+            ir5_b = ir3_b * ir2_b
+            sz_a = zp_a * ir_a
+            sz_b = zp_b * ir_b
+            s2_a = sz_a * sz_a
+            s2_b = sz_b * sz_b
+            two_body_a = -mu * ir3_a
+            two_body_b = -mu * ir3_b
+            j2_term_a = k2 * j2_a * ir5_a
+            j2_term_b = k2 * j2_b * ir5_b
+            f_xy_a = two_body_a + j2_term_a * (5.0 * s2_a - 1.0) + k3 * j3_a * ir5_a * ir2_a * zp_a * (7.0 * s2_a - 3.0)
+            f_xy_b = two_body_b + j2_term_b * (5.0 * s2_b - 1.0) + k3 * j3_b * ir5_b * ir2_b * zp_b * (7.0 * s2_b - 3.0)
+            f_z_a = two_body_a + j2_term_a * (5.0 * s2_a - 3.0)
+            f_z_b = two_body_b + j2_term_b * (5.0 * s2_b - 3.0)
+            g_a = c22_a * (xb_a * xb_a - yb_a * yb_a) + 2.0 * s22_a * xb_a * yb_a
+            g_b = c22_b * (xb_b * xb_b - yb_b * yb_b) + 2.0 * s22_b * xb_b * yb_b
+            k5_a = k22 * ir5_a
+            k5_b = k22 * ir5_b
+            f22_a = -5.0 * g_a * ir2_a
+            f22_b = -5.0 * g_b * ir2_b
+            bx_a = f_xy_a * xb_a + k5_a * (2.0 * (c22_a * xb_a + s22_a * yb_a) + f22_a * xb_a)
+            bx_b = f_xy_b * xb_b + k5_b * (2.0 * (c22_b * xb_b + s22_b * yb_b) + f22_b * xb_b)
+            by_a = f_xy_a * yb_a + k5_a * (2.0 * (s22_a * xb_a - c22_a * yb_a) + f22_a * yb_a)
+            by_b = f_xy_b * yb_b + k5_b * (2.0 * (s22_b * xb_b - c22_b * yb_b) + f22_b * yb_b)
+            ax2_a = ct2 * bx_a - st2 * by_a
+            ax2_b = ct2 * bx_b - st2 * by_b
+            ay2_a = st2 * bx_a + ct2 * by_a
+            ay2_b = st2 * bx_b + ct2 * by_b
+            az2_a = f_z_a * zp_a + k3z * j3_a * ir5_a * ((35.0 * s2_a - 30.0) * s2_a + 3.0) + k5_a * f22_a * zp_a
+            az2_b = f_z_b * zp_b + k3z * j3_b * ir5_b * ((35.0 * s2_b - 30.0) * s2_b + 3.0) + k5_b * f22_b * zp_b
+            # stage 3
+            xp_a = rx_a + cs3 * vx_a + a3_0 * ax0_a + a3_1 * ax1_a + a3_2 * ax2_a
+            xp_b = rx_b + cs3 * vx_b + a3_0 * ax0_b + a3_1 * ax1_b + a3_2 * ax2_b
+            yp_a = ry_a + cs3 * vy_a + a3_0 * ay0_a + a3_1 * ay1_a + a3_2 * ay2_a
+            yp_b = ry_b + cs3 * vy_b + a3_0 * ay0_b + a3_1 * ay1_b + a3_2 * ay2_b
+            zp_a = rz_a + cs3 * vz_a + a3_0 * az0_a + a3_1 * az1_a + a3_2 * az2_a
+            zp_b = rz_b + cs3 * vz_b + a3_0 * az0_b + a3_1 * az1_b + a3_2 * az2_b
+            xb_a = ct3 * xp_a + st3 * yp_a
+            xb_b = ct3 * xp_b + st3 * yp_b
+            yb_a = ct3 * yp_a - st3 * xp_a
+            yb_b = ct3 * yp_b - st3 * xp_b
+            ir2_a = 1.0 / (xb_a * xb_a + yb_a * yb_a + zp_a * zp_a)
+            ir2_b = 1.0 / (xb_b * xb_b + yb_b * yb_b + zp_b * zp_b)
+            ir_a = np.sqrt(ir2_a)
+            ir_b = np.sqrt(ir2_b)
+            ir3_a = ir_a * ir2_a
+            ir3_b = ir_b * ir2_b
+            ir5_a = ir3_a * ir2_a
+            ir5_b = ir3_b * ir2_b
+            sz_a = zp_a * ir_a
+            sz_b = zp_b * ir_b
+            s2_a = sz_a * sz_a
+            s2_b = sz_b * sz_b
+            two_body_a = -mu * ir3_a
+            two_body_b = -mu * ir3_b
+            j2_term_a = k2 * j2_a * ir5_a
+            j2_term_b = k2 * j2_b * ir5_b
+            f_xy_a = two_body_a + j2_term_a * (5.0 * s2_a - 1.0) + k3 * j3_a * ir5_a * ir2_a * zp_a * (7.0 * s2_a - 3.0)
+            f_xy_b = two_body_b + j2_term_b * (5.0 * s2_b - 1.0) + k3 * j3_b * ir5_b * ir2_b * zp_b * (7.0 * s2_b - 3.0)
+            f_z_a = two_body_a + j2_term_a * (5.0 * s2_a - 3.0)
+            f_z_b = two_body_b + j2_term_b * (5.0 * s2_b - 3.0)
+            g_a = c22_a * (xb_a * xb_a - yb_a * yb_a) + 2.0 * s22_a * xb_a * yb_a
+            g_b = c22_b * (xb_b * xb_b - yb_b * yb_b) + 2.0 * s22_b * xb_b * yb_b
+            k5_a = k22 * ir5_a
+            k5_b = k22 * ir5_b
+            f22_a = -5.0 * g_a * ir2_a
+            f22_b = -5.0 * g_b * ir2_b
+            bx_a = f_xy_a * xb_a + k5_a * (2.0 * (c22_a * xb_a + s22_a * yb_a) + f22_a * xb_a)
+            bx_b = f_xy_b * xb_b + k5_b * (2.0 * (c22_b * xb_b + s22_b * yb_b) + f22_b * xb_b)
+            by_a = f_xy_a * yb_a + k5_a * (2.0 * (s22_a * xb_a - c22_a * yb_a) + f22_a * yb_a)
+            by_b = f_xy_b * yb_b + k5_b * (2.0 * (s22_b * xb_b - c22_b * yb_b) + f22_b * yb_b)
+            ax3_a = ct3 * bx_a - st3 * by_a
+            ax3_b = ct3 * bx_b - st3 * by_b
+            ay3_a = st3 * bx_a + ct3 * by_a
+            ay3_b = st3 * bx_b + ct3 * by_b
+            az3_a = f_z_a * zp_a + k3z * j3_a * ir5_a * ((35.0 * s2_a - 30.0) * s2_a + 3.0) + k5_a * f22_a * zp_a
+            az3_b = f_z_b * zp_b + k3z * j3_b * ir5_b * ((35.0 * s2_b - 30.0) * s2_b + 3.0) + k5_b * f22_b * zp_b
+            # stage 4
+            xp_a = rx_a + cs4 * vx_a + a4_0 * ax0_a + a4_1 * ax1_a + a4_2 * ax2_a + a4_3 * ax3_a
+            xp_b = rx_b + cs4 * vx_b + a4_0 * ax0_b + a4_1 * ax1_b + a4_2 * ax2_b + a4_3 * ax3_b
+            yp_a = ry_a + cs4 * vy_a + a4_0 * ay0_a + a4_1 * ay1_a + a4_2 * ay2_a + a4_3 * ay3_a
+            yp_b = ry_b + cs4 * vy_b + a4_0 * ay0_b + a4_1 * ay1_b + a4_2 * ay2_b + a4_3 * ay3_b
+            zp_a = rz_a + cs4 * vz_a + a4_0 * az0_a + a4_1 * az1_a + a4_2 * az2_a + a4_3 * az3_a
+            zp_b = rz_b + cs4 * vz_b + a4_0 * az0_b + a4_1 * az1_b + a4_2 * az2_b + a4_3 * az3_b
+            xb_a = ct4 * xp_a + st4 * yp_a
+            xb_b = ct4 * xp_b + st4 * yp_b
+            yb_a = ct4 * yp_a - st4 * xp_a
+            yb_b = ct4 * yp_b - st4 * xp_b
+            ir2_a = 1.0 / (xb_a * xb_a + yb_a * yb_a + zp_a * zp_a)
+            ir2_b = 1.0 / (xb_b * xb_b + yb_b * yb_b + zp_b * zp_b)
+            ir_a = np.sqrt(ir2_a)
+            ir_b = np.sqrt(ir2_b)
+            ir3_a = ir_a * ir2_a
+            ir3_b = ir_b * ir2_b
+            ir5_a = ir3_a * ir2_a
+            ir5_b = ir3_b * ir2_b
+            sz_a = zp_a * ir_a
+            sz_b = zp_b * ir_b
+            s2_a = sz_a * sz_a
+            s2_b = sz_b * sz_b
+            two_body_a = -mu * ir3_a
+            two_body_b = -mu * ir3_b
+            j2_term_a = k2 * j2_a * ir5_a
+            j2_term_b = k2 * j2_b * ir5_b
+            f_xy_a = two_body_a + j2_term_a * (5.0 * s2_a - 1.0) + k3 * j3_a * ir5_a * ir2_a * zp_a * (7.0 * s2_a - 3.0)
+            f_xy_b = two_body_b + j2_term_b * (5.0 * s2_b - 1.0) + k3 * j3_b * ir5_b * ir2_b * zp_b * (7.0 * s2_b - 3.0)
+            f_z_a = two_body_a + j2_term_a * (5.0 * s2_a - 3.0)
+            f_z_b = two_body_b + j2_term_b * (5.0 * s2_b - 3.0)
+            g_a = c22_a * (xb_a * xb_a - yb_a * yb_a) + 2.0 * s22_a * xb_a * yb_a
+            g_b = c22_b * (xb_b * xb_b - yb_b * yb_b) + 2.0 * s22_b * xb_b * yb_b
+            k5_a = k22 * ir5_a
+            k5_b = k22 * ir5_b
+            f22_a = -5.0 * g_a * ir2_a
+            f22_b = -5.0 * g_b * ir2_b
+            bx_a = f_xy_a * xb_a + k5_a * (2.0 * (c22_a * xb_a + s22_a * yb_a) + f22_a * xb_a)
+            bx_b = f_xy_b * xb_b + k5_b * (2.0 * (c22_b * xb_b + s22_b * yb_b) + f22_b * xb_b)
+            by_a = f_xy_a * yb_a + k5_a * (2.0 * (s22_a * xb_a - c22_a * yb_a) + f22_a * yb_a)
+            by_b = f_xy_b * yb_b + k5_b * (2.0 * (s22_b * xb_b - c22_b * yb_b) + f22_b * yb_b)
+            ax4_a = ct4 * bx_a - st4 * by_a
+            ax4_b = ct4 * bx_b - st4 * by_b
+            ay4_a = st4 * bx_a + ct4 * by_a
+            ay4_b = st4 * bx_b + ct4 * by_b
+            az4_a = f_z_a * zp_a + k3z * j3_a * ir5_a * ((35.0 * s2_a - 30.0) * s2_a + 3.0) + k5_a * f22_a * zp_a
+            az4_b = f_z_b * zp_b + k3z * j3_b * ir5_b * ((35.0 * s2_b - 30.0) * s2_b + 3.0) + k5_b * f22_b * zp_b
+            # stage 5
+            xp_a = (rx_a + cs5 * vx_a + a5_0 * ax0_a + a5_1 * ax1_a + a5_2 * ax2_a + a5_3 * ax3_a + a5_4 * ax4_a)
+            xp_b = (rx_b + cs5 * vx_b + a5_0 * ax0_b + a5_1 * ax1_b + a5_2 * ax2_b + a5_3 * ax3_b + a5_4 * ax4_b)
+            yp_a = (ry_a + cs5 * vy_a + a5_0 * ay0_a + a5_1 * ay1_a + a5_2 * ay2_a + a5_3 * ay3_a + a5_4 * ay4_a)
+            yp_b = (ry_b + cs5 * vy_b + a5_0 * ay0_b + a5_1 * ay1_b + a5_2 * ay2_b + a5_3 * ay3_b + a5_4 * ay4_b)
+            zp_a = (rz_a + cs5 * vz_a + a5_0 * az0_a + a5_1 * az1_a + a5_2 * az2_a + a5_3 * az3_a + a5_4 * az4_a)
+            zp_b = (rz_b + cs5 * vz_b + a5_0 * az0_b + a5_1 * az1_b + a5_2 * az2_b + a5_3 * az3_b + a5_4 * az4_b)
+            xb_a = ct5 * xp_a + st5 * yp_a
+            xb_b = ct5 * xp_b + st5 * yp_b
+            yb_a = ct5 * yp_a - st5 * xp_a
+            yb_b = ct5 * yp_b - st5 * xp_b
+            ir2_a = 1.0 / (xb_a * xb_a + yb_a * yb_a + zp_a * zp_a)
+            ir2_b = 1.0 / (xb_b * xb_b + yb_b * yb_b + zp_b * zp_b)
+            ir_a = np.sqrt(ir2_a)
+            ir_b = np.sqrt(ir2_b)
+            ir3_a = ir_a * ir2_a
+            ir3_b = ir_b * ir2_b
+            ir5_a = ir3_a * ir2_a
+            ir5_b = ir3_b * ir2_b
+            sz_a = zp_a * ir_a
+            sz_b = zp_b * ir_b
+            s2_a = sz_a * sz_a
+            s2_b = sz_b * sz_b
+            two_body_a = -mu * ir3_a
+            two_body_b = -mu * ir3_b
+            j2_term_a = k2 * j2_a * ir5_a
+            j2_term_b = k2 * j2_b * ir5_b
+            f_xy_a = two_body_a + j2_term_a * (5.0 * s2_a - 1.0) + k3 * j3_a * ir5_a * ir2_a * zp_a * (7.0 * s2_a - 3.0)
+            f_xy_b = two_body_b + j2_term_b * (5.0 * s2_b - 1.0) + k3 * j3_b * ir5_b * ir2_b * zp_b * (7.0 * s2_b - 3.0)
+            f_z_a = two_body_a + j2_term_a * (5.0 * s2_a - 3.0)
+            f_z_b = two_body_b + j2_term_b * (5.0 * s2_b - 3.0)
+            g_a = c22_a * (xb_a * xb_a - yb_a * yb_a) + 2.0 * s22_a * xb_a * yb_a
+            g_b = c22_b * (xb_b * xb_b - yb_b * yb_b) + 2.0 * s22_b * xb_b * yb_b
+            k5_a = k22 * ir5_a
+            k5_b = k22 * ir5_b
+            f22_a = -5.0 * g_a * ir2_a
+            f22_b = -5.0 * g_b * ir2_b
+            bx_a = f_xy_a * xb_a + k5_a * (2.0 * (c22_a * xb_a + s22_a * yb_a) + f22_a * xb_a)
+            bx_b = f_xy_b * xb_b + k5_b * (2.0 * (c22_b * xb_b + s22_b * yb_b) + f22_b * xb_b)
+            by_a = f_xy_a * yb_a + k5_a * (2.0 * (s22_a * xb_a - c22_a * yb_a) + f22_a * yb_a)
+            by_b = f_xy_b * yb_b + k5_b * (2.0 * (s22_b * xb_b - c22_b * yb_b) + f22_b * yb_b)
+            ax5_a = ct5 * bx_a - st5 * by_a
+            ax5_b = ct5 * bx_b - st5 * by_b
+            ay5_a = st5 * bx_a + ct5 * by_a
+            ay5_b = st5 * bx_b + ct5 * by_b
+            az5_a = f_z_a * zp_a + k3z * j3_a * ir5_a * ((35.0 * s2_a - 30.0) * s2_a + 3.0) + k5_a * f22_a * zp_a
+            az5_b = f_z_b * zp_b + k3z * j3_b * ir5_b * ((35.0 * s2_b - 30.0) * s2_b + 3.0) + k5_b * f22_b * zp_b
+            # stage 6
+            xp_a = (rx_a + cs6 * vx_a + a6_0 * ax0_a + a6_1 * ax1_a + a6_2 * ax2_a + a6_3 * ax3_a + a6_4 * ax4_a + a6_5 * ax5_a)
+            xp_b = (rx_b + cs6 * vx_b + a6_0 * ax0_b + a6_1 * ax1_b + a6_2 * ax2_b + a6_3 * ax3_b + a6_4 * ax4_b + a6_5 * ax5_b)
+            yp_a = (ry_a + cs6 * vy_a + a6_0 * ay0_a + a6_1 * ay1_a + a6_2 * ay2_a + a6_3 * ay3_a + a6_4 * ay4_a + a6_5 * ay5_a)
+            yp_b = (ry_b + cs6 * vy_b + a6_0 * ay0_b + a6_1 * ay1_b + a6_2 * ay2_b + a6_3 * ay3_b + a6_4 * ay4_b + a6_5 * ay5_b)
+            zp_a = (rz_a + cs6 * vz_a + a6_0 * az0_a + a6_1 * az1_a + a6_2 * az2_a + a6_3 * az3_a + a6_4 * az4_a + a6_5 * az5_a)
+            zp_b = (rz_b + cs6 * vz_b + a6_0 * az0_b + a6_1 * az1_b + a6_2 * az2_b + a6_3 * az3_b + a6_4 * az4_b + a6_5 * az5_b)
+            xb_a = ct6 * xp_a + st6 * yp_a
+            xb_b = ct6 * xp_b + st6 * yp_b
+            yb_a = ct6 * yp_a - st6 * xp_a
+            yb_b = ct6 * yp_b - st6 * xp_b
+            ir2_a = 1.0 / (xb_a * xb_a + yb_a * yb_a + zp_a * zp_a)
+            ir2_b = 1.0 / (xb_b * xb_b + yb_b * yb_b + zp_b * zp_b)
+            ir_a = np.sqrt(ir2_a)
+            ir_b = np.sqrt(ir2_b)
+            ir3_a = ir_a * ir2_a
+            ir3_b = ir_b * ir2_b
+            ir5_a = ir3_a * ir2_a
+            ir5_b = ir3_b * ir2_b
+            sz_a = zp_a * ir_a
+            sz_b = zp_b * ir_b
+            s2_a = sz_a * sz_a
+            s2_b = sz_b * sz_b
+            two_body_a = -mu * ir3_a
+            two_body_b = -mu * ir3_b
+            j2_term_a = k2 * j2_a * ir5_a
+            j2_term_b = k2 * j2_b * ir5_b
+            f_xy_a = two_body_a + j2_term_a * (5.0 * s2_a - 1.0) + k3 * j3_a * ir5_a * ir2_a * zp_a * (7.0 * s2_a - 3.0)
+            f_xy_b = two_body_b + j2_term_b * (5.0 * s2_b - 1.0) + k3 * j3_b * ir5_b * ir2_b * zp_b * (7.0 * s2_b - 3.0)
+            f_z_a = two_body_a + j2_term_a * (5.0 * s2_a - 3.0)
+            f_z_b = two_body_b + j2_term_b * (5.0 * s2_b - 3.0)
+            g_a = c22_a * (xb_a * xb_a - yb_a * yb_a) + 2.0 * s22_a * xb_a * yb_a
+            g_b = c22_b * (xb_b * xb_b - yb_b * yb_b) + 2.0 * s22_b * xb_b * yb_b
+            k5_a = k22 * ir5_a
+            k5_b = k22 * ir5_b
+            f22_a = -5.0 * g_a * ir2_a
+            f22_b = -5.0 * g_b * ir2_b
+            bx_a = f_xy_a * xb_a + k5_a * (2.0 * (c22_a * xb_a + s22_a * yb_a) + f22_a * xb_a)
+            bx_b = f_xy_b * xb_b + k5_b * (2.0 * (c22_b * xb_b + s22_b * yb_b) + f22_b * xb_b)
+            by_a = f_xy_a * yb_a + k5_a * (2.0 * (s22_a * xb_a - c22_a * yb_a) + f22_a * yb_a)
+            by_b = f_xy_b * yb_b + k5_b * (2.0 * (s22_b * xb_b - c22_b * yb_b) + f22_b * yb_b)
+            ax6_a = ct6 * bx_a - st6 * by_a
+            ax6_b = ct6 * bx_b - st6 * by_b
+            ay6_a = st6 * bx_a + ct6 * by_a
+            ay6_b = st6 * bx_b + ct6 * by_b
+            az6_a = f_z_a * zp_a + k3z * j3_a * ir5_a * ((35.0 * s2_a - 30.0) * s2_a + 3.0) + k5_a * f22_a * zp_a
+            az6_b = f_z_b * zp_b + k3z * j3_b * ir5_b * ((35.0 * s2_b - 30.0) * s2_b + 3.0) + k5_b * f22_b * zp_b
+            # stage 7
+            xp_a = (rx_a + cs7 * vx_a + a7_0 * ax0_a + a7_1 * ax1_a + a7_2 * ax2_a + a7_3 * ax3_a + a7_4 * ax4_a + a7_5 * ax5_a
+                  + a7_6 * ax6_a)
+            xp_b = (rx_b + cs7 * vx_b + a7_0 * ax0_b + a7_1 * ax1_b + a7_2 * ax2_b + a7_3 * ax3_b + a7_4 * ax4_b + a7_5 * ax5_b
+                  + a7_6 * ax6_b)
+            yp_a = (ry_a + cs7 * vy_a + a7_0 * ay0_a + a7_1 * ay1_a + a7_2 * ay2_a + a7_3 * ay3_a + a7_4 * ay4_a + a7_5 * ay5_a
+                  + a7_6 * ay6_a)
+            yp_b = (ry_b + cs7 * vy_b + a7_0 * ay0_b + a7_1 * ay1_b + a7_2 * ay2_b + a7_3 * ay3_b + a7_4 * ay4_b + a7_5 * ay5_b
+                  + a7_6 * ay6_b)
+            zp_a = (rz_a + cs7 * vz_a + a7_0 * az0_a + a7_1 * az1_a + a7_2 * az2_a + a7_3 * az3_a + a7_4 * az4_a + a7_5 * az5_a
+                  + a7_6 * az6_a)
+            zp_b = (rz_b + cs7 * vz_b + a7_0 * az0_b + a7_1 * az1_b + a7_2 * az2_b + a7_3 * az3_b + a7_4 * az4_b + a7_5 * az5_b
+                  + a7_6 * az6_b)
+            xb_a = ct7 * xp_a + st7 * yp_a
+            xb_b = ct7 * xp_b + st7 * yp_b
+            yb_a = ct7 * yp_a - st7 * xp_a
+            yb_b = ct7 * yp_b - st7 * xp_b
+            ir2_a = 1.0 / (xb_a * xb_a + yb_a * yb_a + zp_a * zp_a)
+            ir2_b = 1.0 / (xb_b * xb_b + yb_b * yb_b + zp_b * zp_b)
+            ir_a = np.sqrt(ir2_a)
+            ir_b = np.sqrt(ir2_b)
+            ir3_a = ir_a * ir2_a
+            ir3_b = ir_b * ir2_b
+            ir5_a = ir3_a * ir2_a
+            ir5_b = ir3_b * ir2_b
+            sz_a = zp_a * ir_a
+            sz_b = zp_b * ir_b
+            s2_a = sz_a * sz_a
+            s2_b = sz_b * sz_b
+            two_body_a = -mu * ir3_a
+            two_body_b = -mu * ir3_b
+            j2_term_a = k2 * j2_a * ir5_a
+            j2_term_b = k2 * j2_b * ir5_b
+            f_xy_a = two_body_a + j2_term_a * (5.0 * s2_a - 1.0) + k3 * j3_a * ir5_a * ir2_a * zp_a * (7.0 * s2_a - 3.0)
+            f_xy_b = two_body_b + j2_term_b * (5.0 * s2_b - 1.0) + k3 * j3_b * ir5_b * ir2_b * zp_b * (7.0 * s2_b - 3.0)
+            f_z_a = two_body_a + j2_term_a * (5.0 * s2_a - 3.0)
+            f_z_b = two_body_b + j2_term_b * (5.0 * s2_b - 3.0)
+            g_a = c22_a * (xb_a * xb_a - yb_a * yb_a) + 2.0 * s22_a * xb_a * yb_a
+            g_b = c22_b * (xb_b * xb_b - yb_b * yb_b) + 2.0 * s22_b * xb_b * yb_b
+            k5_a = k22 * ir5_a
+            k5_b = k22 * ir5_b
+            f22_a = -5.0 * g_a * ir2_a
+            f22_b = -5.0 * g_b * ir2_b
+            bx_a = f_xy_a * xb_a + k5_a * (2.0 * (c22_a * xb_a + s22_a * yb_a) + f22_a * xb_a)
+            bx_b = f_xy_b * xb_b + k5_b * (2.0 * (c22_b * xb_b + s22_b * yb_b) + f22_b * xb_b)
+            by_a = f_xy_a * yb_a + k5_a * (2.0 * (s22_a * xb_a - c22_a * yb_a) + f22_a * yb_a)
+            by_b = f_xy_b * yb_b + k5_b * (2.0 * (s22_b * xb_b - c22_b * yb_b) + f22_b * yb_b)
+            ax7_a = ct7 * bx_a - st7 * by_a
+            ax7_b = ct7 * bx_b - st7 * by_b
+            ay7_a = st7 * bx_a + ct7 * by_a
+            ay7_b = st7 * bx_b + ct7 * by_b
+            az7_a = f_z_a * zp_a + k3z * j3_a * ir5_a * ((35.0 * s2_a - 30.0) * s2_a + 3.0) + k5_a * f22_a * zp_a
+            az7_b = f_z_b * zp_b + k3z * j3_b * ir5_b * ((35.0 * s2_b - 30.0) * s2_b + 3.0) + k5_b * f22_b * zp_b
+            # stage 8
+            xp_a = (rx_a + cs8 * vx_a + a8_0 * ax0_a + a8_1 * ax1_a + a8_2 * ax2_a + a8_3 * ax3_a + a8_4 * ax4_a + a8_5 * ax5_a
+                  + a8_6 * ax6_a + a8_7 * ax7_a)
+            xp_b = (rx_b + cs8 * vx_b + a8_0 * ax0_b + a8_1 * ax1_b + a8_2 * ax2_b + a8_3 * ax3_b + a8_4 * ax4_b + a8_5 * ax5_b
+                  + a8_6 * ax6_b + a8_7 * ax7_b)
+            yp_a = (ry_a + cs8 * vy_a + a8_0 * ay0_a + a8_1 * ay1_a + a8_2 * ay2_a + a8_3 * ay3_a + a8_4 * ay4_a + a8_5 * ay5_a
+                  + a8_6 * ay6_a + a8_7 * ay7_a)
+            yp_b = (ry_b + cs8 * vy_b + a8_0 * ay0_b + a8_1 * ay1_b + a8_2 * ay2_b + a8_3 * ay3_b + a8_4 * ay4_b + a8_5 * ay5_b
+                  + a8_6 * ay6_b + a8_7 * ay7_b)
+            zp_a = (rz_a + cs8 * vz_a + a8_0 * az0_a + a8_1 * az1_a + a8_2 * az2_a + a8_3 * az3_a + a8_4 * az4_a + a8_5 * az5_a
+                  + a8_6 * az6_a + a8_7 * az7_a)
+            zp_b = (rz_b + cs8 * vz_b + a8_0 * az0_b + a8_1 * az1_b + a8_2 * az2_b + a8_3 * az3_b + a8_4 * az4_b + a8_5 * az5_b
+                  + a8_6 * az6_b + a8_7 * az7_b)
+            xb_a = ct8 * xp_a + st8 * yp_a
+            xb_b = ct8 * xp_b + st8 * yp_b
+            yb_a = ct8 * yp_a - st8 * xp_a
+            yb_b = ct8 * yp_b - st8 * xp_b
+            ir2_a = 1.0 / (xb_a * xb_a + yb_a * yb_a + zp_a * zp_a)
+            ir2_b = 1.0 / (xb_b * xb_b + yb_b * yb_b + zp_b * zp_b)
+            ir_a = np.sqrt(ir2_a)
+            ir_b = np.sqrt(ir2_b)
+            ir3_a = ir_a * ir2_a
+            ir3_b = ir_b * ir2_b
+            ir5_a = ir3_a * ir2_a
+            ir5_b = ir3_b * ir2_b
+            sz_a = zp_a * ir_a
+            sz_b = zp_b * ir_b
+            s2_a = sz_a * sz_a
+            s2_b = sz_b * sz_b
+            two_body_a = -mu * ir3_a
+            two_body_b = -mu * ir3_b
+            j2_term_a = k2 * j2_a * ir5_a
+            j2_term_b = k2 * j2_b * ir5_b
+            f_xy_a = two_body_a + j2_term_a * (5.0 * s2_a - 1.0) + k3 * j3_a * ir5_a * ir2_a * zp_a * (7.0 * s2_a - 3.0)
+            f_xy_b = two_body_b + j2_term_b * (5.0 * s2_b - 1.0) + k3 * j3_b * ir5_b * ir2_b * zp_b * (7.0 * s2_b - 3.0)
+            f_z_a = two_body_a + j2_term_a * (5.0 * s2_a - 3.0)
+            f_z_b = two_body_b + j2_term_b * (5.0 * s2_b - 3.0)
+            g_a = c22_a * (xb_a * xb_a - yb_a * yb_a) + 2.0 * s22_a * xb_a * yb_a
+            g_b = c22_b * (xb_b * xb_b - yb_b * yb_b) + 2.0 * s22_b * xb_b * yb_b
+            k5_a = k22 * ir5_a
+            k5_b = k22 * ir5_b
+            f22_a = -5.0 * g_a * ir2_a
+            f22_b = -5.0 * g_b * ir2_b
+            bx_a = f_xy_a * xb_a + k5_a * (2.0 * (c22_a * xb_a + s22_a * yb_a) + f22_a * xb_a)
+            bx_b = f_xy_b * xb_b + k5_b * (2.0 * (c22_b * xb_b + s22_b * yb_b) + f22_b * xb_b)
+            by_a = f_xy_a * yb_a + k5_a * (2.0 * (s22_a * xb_a - c22_a * yb_a) + f22_a * yb_a)
+            by_b = f_xy_b * yb_b + k5_b * (2.0 * (s22_b * xb_b - c22_b * yb_b) + f22_b * yb_b)
+            ax8_a = ct8 * bx_a - st8 * by_a
+            ax8_b = ct8 * bx_b - st8 * by_b
+            ay8_a = st8 * bx_a + ct8 * by_a
+            ay8_b = st8 * bx_b + ct8 * by_b
+            az8_a = f_z_a * zp_a + k3z * j3_a * ir5_a * ((35.0 * s2_a - 30.0) * s2_a + 3.0) + k5_a * f22_a * zp_a
+            az8_b = f_z_b * zp_b + k3z * j3_b * ir5_b * ((35.0 * s2_b - 30.0) * s2_b + 3.0) + k5_b * f22_b * zp_b
+            # stage 9
+            xp_a = (rx_a + cs9 * vx_a + a9_0 * ax0_a + a9_1 * ax1_a + a9_2 * ax2_a + a9_3 * ax3_a + a9_4 * ax4_a + a9_5 * ax5_a
+                  + a9_6 * ax6_a + a9_7 * ax7_a + a9_8 * ax8_a)
+            xp_b = (rx_b + cs9 * vx_b + a9_0 * ax0_b + a9_1 * ax1_b + a9_2 * ax2_b + a9_3 * ax3_b + a9_4 * ax4_b + a9_5 * ax5_b
+                  + a9_6 * ax6_b + a9_7 * ax7_b + a9_8 * ax8_b)
+            yp_a = (ry_a + cs9 * vy_a + a9_0 * ay0_a + a9_1 * ay1_a + a9_2 * ay2_a + a9_3 * ay3_a + a9_4 * ay4_a + a9_5 * ay5_a
+                  + a9_6 * ay6_a + a9_7 * ay7_a + a9_8 * ay8_a)
+            yp_b = (ry_b + cs9 * vy_b + a9_0 * ay0_b + a9_1 * ay1_b + a9_2 * ay2_b + a9_3 * ay3_b + a9_4 * ay4_b + a9_5 * ay5_b
+                  + a9_6 * ay6_b + a9_7 * ay7_b + a9_8 * ay8_b)
+            zp_a = (rz_a + cs9 * vz_a + a9_0 * az0_a + a9_1 * az1_a + a9_2 * az2_a + a9_3 * az3_a + a9_4 * az4_a + a9_5 * az5_a
+                  + a9_6 * az6_a + a9_7 * az7_a + a9_8 * az8_a)
+            zp_b = (rz_b + cs9 * vz_b + a9_0 * az0_b + a9_1 * az1_b + a9_2 * az2_b + a9_3 * az3_b + a9_4 * az4_b + a9_5 * az5_b
+                  + a9_6 * az6_b + a9_7 * az7_b + a9_8 * az8_b)
+            xb_a = ct9 * xp_a + st9 * yp_a
+            xb_b = ct9 * xp_b + st9 * yp_b
+            yb_a = ct9 * yp_a - st9 * xp_a
+            yb_b = ct9 * yp_b - st9 * xp_b
+            ir2_a = 1.0 / (xb_a * xb_a + yb_a * yb_a + zp_a * zp_a)
+            ir2_b = 1.0 / (xb_b * xb_b + yb_b * yb_b + zp_b * zp_b)
+            ir_a = np.sqrt(ir2_a)
+            ir_b = np.sqrt(ir2_b)
+            ir3_a = ir_a * ir2_a
+            ir3_b = ir_b * ir2_b
+            ir5_a = ir3_a * ir2_a
+            ir5_b = ir3_b * ir2_b
+            sz_a = zp_a * ir_a
+            sz_b = zp_b * ir_b
+            s2_a = sz_a * sz_a
+            s2_b = sz_b * sz_b
+            two_body_a = -mu * ir3_a
+            two_body_b = -mu * ir3_b
+            j2_term_a = k2 * j2_a * ir5_a
+            j2_term_b = k2 * j2_b * ir5_b
+            f_xy_a = two_body_a + j2_term_a * (5.0 * s2_a - 1.0) + k3 * j3_a * ir5_a * ir2_a * zp_a * (7.0 * s2_a - 3.0)
+            f_xy_b = two_body_b + j2_term_b * (5.0 * s2_b - 1.0) + k3 * j3_b * ir5_b * ir2_b * zp_b * (7.0 * s2_b - 3.0)
+            f_z_a = two_body_a + j2_term_a * (5.0 * s2_a - 3.0)
+            f_z_b = two_body_b + j2_term_b * (5.0 * s2_b - 3.0)
+            g_a = c22_a * (xb_a * xb_a - yb_a * yb_a) + 2.0 * s22_a * xb_a * yb_a
+            g_b = c22_b * (xb_b * xb_b - yb_b * yb_b) + 2.0 * s22_b * xb_b * yb_b
+            k5_a = k22 * ir5_a
+            k5_b = k22 * ir5_b
+            f22_a = -5.0 * g_a * ir2_a
+            f22_b = -5.0 * g_b * ir2_b
+            bx_a = f_xy_a * xb_a + k5_a * (2.0 * (c22_a * xb_a + s22_a * yb_a) + f22_a * xb_a)
+            bx_b = f_xy_b * xb_b + k5_b * (2.0 * (c22_b * xb_b + s22_b * yb_b) + f22_b * xb_b)
+            by_a = f_xy_a * yb_a + k5_a * (2.0 * (s22_a * xb_a - c22_a * yb_a) + f22_a * yb_a)
+            by_b = f_xy_b * yb_b + k5_b * (2.0 * (s22_b * xb_b - c22_b * yb_b) + f22_b * yb_b)
+            ax9_a = ct9 * bx_a - st9 * by_a
+            ax9_b = ct9 * bx_b - st9 * by_b
+            ay9_a = st9 * bx_a + ct9 * by_a
+            ay9_b = st9 * bx_b + ct9 * by_b
+            az9_a = f_z_a * zp_a + k3z * j3_a * ir5_a * ((35.0 * s2_a - 30.0) * s2_a + 3.0) + k5_a * f22_a * zp_a
+            az9_b = f_z_b * zp_b + k3z * j3_b * ir5_b * ((35.0 * s2_b - 30.0) * s2_b + 3.0) + k5_b * f22_b * zp_b
+            # stage 10
+            xp_a = (rx_a + cs10 * vx_a + a10_0 * ax0_a + a10_1 * ax1_a + a10_2 * ax2_a + a10_3 * ax3_a + a10_4 * ax4_a + a10_5 * ax5_a
+                  + a10_6 * ax6_a + a10_7 * ax7_a + a10_8 * ax8_a + a10_9 * ax9_a)
+            xp_b = (rx_b + cs10 * vx_b + a10_0 * ax0_b + a10_1 * ax1_b + a10_2 * ax2_b + a10_3 * ax3_b + a10_4 * ax4_b + a10_5 * ax5_b
+                  + a10_6 * ax6_b + a10_7 * ax7_b + a10_8 * ax8_b + a10_9 * ax9_b)
+            yp_a = (ry_a + cs10 * vy_a + a10_0 * ay0_a + a10_1 * ay1_a + a10_2 * ay2_a + a10_3 * ay3_a + a10_4 * ay4_a + a10_5 * ay5_a
+                  + a10_6 * ay6_a + a10_7 * ay7_a + a10_8 * ay8_a + a10_9 * ay9_a)
+            yp_b = (ry_b + cs10 * vy_b + a10_0 * ay0_b + a10_1 * ay1_b + a10_2 * ay2_b + a10_3 * ay3_b + a10_4 * ay4_b + a10_5 * ay5_b
+                  + a10_6 * ay6_b + a10_7 * ay7_b + a10_8 * ay8_b + a10_9 * ay9_b)
+            zp_a = (rz_a + cs10 * vz_a + a10_0 * az0_a + a10_1 * az1_a + a10_2 * az2_a + a10_3 * az3_a + a10_4 * az4_a + a10_5 * az5_a
+                  + a10_6 * az6_a + a10_7 * az7_a + a10_8 * az8_a + a10_9 * az9_a)
+            zp_b = (rz_b + cs10 * vz_b + a10_0 * az0_b + a10_1 * az1_b + a10_2 * az2_b + a10_3 * az3_b + a10_4 * az4_b + a10_5 * az5_b
+                  + a10_6 * az6_b + a10_7 * az7_b + a10_8 * az8_b + a10_9 * az9_b)
+            xb_a = ct10 * xp_a + st10 * yp_a
+            xb_b = ct10 * xp_b + st10 * yp_b
+            yb_a = ct10 * yp_a - st10 * xp_a
+            yb_b = ct10 * yp_b - st10 * xp_b
+            ir2_a = 1.0 / (xb_a * xb_a + yb_a * yb_a + zp_a * zp_a)
+            ir2_b = 1.0 / (xb_b * xb_b + yb_b * yb_b + zp_b * zp_b)
+            ir_a = np.sqrt(ir2_a)
+            ir_b = np.sqrt(ir2_b)
+            ir3_a = ir_a * ir2_a
+            ir3_b = ir_b * ir2_b
+            ir5_a = ir3_a * ir2_a
+            ir5_b = ir3_b * ir2_b
+            sz_a = zp_a * ir_a
+            sz_b = zp_b * ir_b
+            s2_a = sz_a * sz_a
+            s2_b = sz_b * sz_b
+            two_body_a = -mu * ir3_a
+            two_body_b = -mu * ir3_b
+            j2_term_a = k2 * j2_a * ir5_a
+            j2_term_b = k2 * j2_b * ir5_b
+            f_xy_a = two_body_a + j2_term_a * (5.0 * s2_a - 1.0) + k3 * j3_a * ir5_a * ir2_a * zp_a * (7.0 * s2_a - 3.0)
+            f_xy_b = two_body_b + j2_term_b * (5.0 * s2_b - 1.0) + k3 * j3_b * ir5_b * ir2_b * zp_b * (7.0 * s2_b - 3.0)
+            f_z_a = two_body_a + j2_term_a * (5.0 * s2_a - 3.0)
+            f_z_b = two_body_b + j2_term_b * (5.0 * s2_b - 3.0)
+            g_a = c22_a * (xb_a * xb_a - yb_a * yb_a) + 2.0 * s22_a * xb_a * yb_a
+            g_b = c22_b * (xb_b * xb_b - yb_b * yb_b) + 2.0 * s22_b * xb_b * yb_b
+            k5_a = k22 * ir5_a
+            k5_b = k22 * ir5_b
+            f22_a = -5.0 * g_a * ir2_a
+            f22_b = -5.0 * g_b * ir2_b
+            bx_a = f_xy_a * xb_a + k5_a * (2.0 * (c22_a * xb_a + s22_a * yb_a) + f22_a * xb_a)
+            bx_b = f_xy_b * xb_b + k5_b * (2.0 * (c22_b * xb_b + s22_b * yb_b) + f22_b * xb_b)
+            by_a = f_xy_a * yb_a + k5_a * (2.0 * (s22_a * xb_a - c22_a * yb_a) + f22_a * yb_a)
+            by_b = f_xy_b * yb_b + k5_b * (2.0 * (s22_b * xb_b - c22_b * yb_b) + f22_b * yb_b)
+            ax10_a = ct10 * bx_a - st10 * by_a
+            ax10_b = ct10 * bx_b - st10 * by_b
+            ay10_a = st10 * bx_a + ct10 * by_a
+            ay10_b = st10 * bx_b + ct10 * by_b
+            az10_a = f_z_a * zp_a + k3z * j3_a * ir5_a * ((35.0 * s2_a - 30.0) * s2_a + 3.0) + k5_a * f22_a * zp_a
+            az10_b = f_z_b * zp_b + k3z * j3_b * ir5_b * ((35.0 * s2_b - 30.0) * s2_b + 3.0) + k5_b * f22_b * zp_b
+            # stage 11
+            xp_a = (rx_a + cs11 * vx_a + a11_0 * ax0_a + a11_1 * ax1_a + a11_2 * ax2_a + a11_3 * ax3_a + a11_4 * ax4_a + a11_5 * ax5_a
+                  + a11_6 * ax6_a + a11_7 * ax7_a + a11_8 * ax8_a + a11_9 * ax9_a + a11_10 * ax10_a)
+            xp_b = (rx_b + cs11 * vx_b + a11_0 * ax0_b + a11_1 * ax1_b + a11_2 * ax2_b + a11_3 * ax3_b + a11_4 * ax4_b + a11_5 * ax5_b
+                  + a11_6 * ax6_b + a11_7 * ax7_b + a11_8 * ax8_b + a11_9 * ax9_b + a11_10 * ax10_b)
+            yp_a = (ry_a + cs11 * vy_a + a11_0 * ay0_a + a11_1 * ay1_a + a11_2 * ay2_a + a11_3 * ay3_a + a11_4 * ay4_a + a11_5 * ay5_a
+                  + a11_6 * ay6_a + a11_7 * ay7_a + a11_8 * ay8_a + a11_9 * ay9_a + a11_10 * ay10_a)
+            yp_b = (ry_b + cs11 * vy_b + a11_0 * ay0_b + a11_1 * ay1_b + a11_2 * ay2_b + a11_3 * ay3_b + a11_4 * ay4_b + a11_5 * ay5_b
+                  + a11_6 * ay6_b + a11_7 * ay7_b + a11_8 * ay8_b + a11_9 * ay9_b + a11_10 * ay10_b)
+            zp_a = (rz_a + cs11 * vz_a + a11_0 * az0_a + a11_1 * az1_a + a11_2 * az2_a + a11_3 * az3_a + a11_4 * az4_a + a11_5 * az5_a
+                  + a11_6 * az6_a + a11_7 * az7_a + a11_8 * az8_a + a11_9 * az9_a + a11_10 * az10_a)
+            zp_b = (rz_b + cs11 * vz_b + a11_0 * az0_b + a11_1 * az1_b + a11_2 * az2_b + a11_3 * az3_b + a11_4 * az4_b + a11_5 * az5_b
+                  + a11_6 * az6_b + a11_7 * az7_b + a11_8 * az8_b + a11_9 * az9_b + a11_10 * az10_b)
+            xb_a = ct11 * xp_a + st11 * yp_a
+            xb_b = ct11 * xp_b + st11 * yp_b
+            yb_a = ct11 * yp_a - st11 * xp_a
+            yb_b = ct11 * yp_b - st11 * xp_b
+            ir2_a = 1.0 / (xb_a * xb_a + yb_a * yb_a + zp_a * zp_a)
+            ir2_b = 1.0 / (xb_b * xb_b + yb_b * yb_b + zp_b * zp_b)
+            ir_a = np.sqrt(ir2_a)
+            ir_b = np.sqrt(ir2_b)
+            ir3_a = ir_a * ir2_a
+            ir3_b = ir_b * ir2_b
+            ir5_a = ir3_a * ir2_a
+            ir5_b = ir3_b * ir2_b
+            sz_a = zp_a * ir_a
+            sz_b = zp_b * ir_b
+            s2_a = sz_a * sz_a
+            s2_b = sz_b * sz_b
+            two_body_a = -mu * ir3_a
+            two_body_b = -mu * ir3_b
+            j2_term_a = k2 * j2_a * ir5_a
+            j2_term_b = k2 * j2_b * ir5_b
+            f_xy_a = two_body_a + j2_term_a * (5.0 * s2_a - 1.0) + k3 * j3_a * ir5_a * ir2_a * zp_a * (7.0 * s2_a - 3.0)
+            f_xy_b = two_body_b + j2_term_b * (5.0 * s2_b - 1.0) + k3 * j3_b * ir5_b * ir2_b * zp_b * (7.0 * s2_b - 3.0)
+            f_z_a = two_body_a + j2_term_a * (5.0 * s2_a - 3.0)
+            f_z_b = two_body_b + j2_term_b * (5.0 * s2_b - 3.0)
+            g_a = c22_a * (xb_a * xb_a - yb_a * yb_a) + 2.0 * s22_a * xb_a * yb_a
+            g_b = c22_b * (xb_b * xb_b - yb_b * yb_b) + 2.0 * s22_b * xb_b * yb_b
+            k5_a = k22 * ir5_a
+            k5_b = k22 * ir5_b
+            f22_a = -5.0 * g_a * ir2_a
+            f22_b = -5.0 * g_b * ir2_b
+            bx_a = f_xy_a * xb_a + k5_a * (2.0 * (c22_a * xb_a + s22_a * yb_a) + f22_a * xb_a)
+            bx_b = f_xy_b * xb_b + k5_b * (2.0 * (c22_b * xb_b + s22_b * yb_b) + f22_b * xb_b)
+            by_a = f_xy_a * yb_a + k5_a * (2.0 * (s22_a * xb_a - c22_a * yb_a) + f22_a * yb_a)
+            by_b = f_xy_b * yb_b + k5_b * (2.0 * (s22_b * xb_b - c22_b * yb_b) + f22_b * yb_b)
+            ax11_a = ct11 * bx_a - st11 * by_a
+            ax11_b = ct11 * bx_b - st11 * by_b
+            ay11_a = st11 * bx_a + ct11 * by_a
+            ay11_b = st11 * bx_b + ct11 * by_b
+            az11_a = f_z_a * zp_a + k3z * j3_a * ir5_a * ((35.0 * s2_a - 30.0) * s2_a + 3.0) + k5_a * f22_a * zp_a
+            az11_b = f_z_b * zp_b + k3z * j3_b * ir5_b * ((35.0 * s2_b - 30.0) * s2_b + 3.0) + k5_b * f22_b * zp_b
+            rx_a += h * vx_a
+            rx_b += h * vx_b
+            ry_a += h * vy_a
+            ry_b += h * vy_b
+            rz_a += h * vz_a
+            rz_b += h * vz_b
+            rx_a = (rx_a + bb0 * ax0_a + bb1 * ax1_a + bb2 * ax2_a + bb3 * ax3_a + bb4 * ax4_a + bb5 * ax5_a
+                  + bb6 * ax6_a + bb7 * ax7_a + bb8 * ax8_a + bb9 * ax9_a + bb10 * ax10_a + bb11 * ax11_a)
+            rx_b = (rx_b + bb0 * ax0_b + bb1 * ax1_b + bb2 * ax2_b + bb3 * ax3_b + bb4 * ax4_b + bb5 * ax5_b
+                  + bb6 * ax6_b + bb7 * ax7_b + bb8 * ax8_b + bb9 * ax9_b + bb10 * ax10_b + bb11 * ax11_b)
+            vx_a = (vx_a + b0 * ax0_a + b1 * ax1_a + b2 * ax2_a + b3 * ax3_a + b4 * ax4_a + b5 * ax5_a
+                  + b6 * ax6_a + b7 * ax7_a + b8 * ax8_a + b9 * ax9_a + b10 * ax10_a + b11 * ax11_a)
+            vx_b = (vx_b + b0 * ax0_b + b1 * ax1_b + b2 * ax2_b + b3 * ax3_b + b4 * ax4_b + b5 * ax5_b
+                  + b6 * ax6_b + b7 * ax7_b + b8 * ax8_b + b9 * ax9_b + b10 * ax10_b + b11 * ax11_b)
+            ry_a = (ry_a + bb0 * ay0_a + bb1 * ay1_a + bb2 * ay2_a + bb3 * ay3_a + bb4 * ay4_a + bb5 * ay5_a
+                  + bb6 * ay6_a + bb7 * ay7_a + bb8 * ay8_a + bb9 * ay9_a + bb10 * ay10_a + bb11 * ay11_a)
+            ry_b = (ry_b + bb0 * ay0_b + bb1 * ay1_b + bb2 * ay2_b + bb3 * ay3_b + bb4 * ay4_b + bb5 * ay5_b
+                  + bb6 * ay6_b + bb7 * ay7_b + bb8 * ay8_b + bb9 * ay9_b + bb10 * ay10_b + bb11 * ay11_b)
+            vy_a = (vy_a + b0 * ay0_a + b1 * ay1_a + b2 * ay2_a + b3 * ay3_a + b4 * ay4_a + b5 * ay5_a
+                  + b6 * ay6_a + b7 * ay7_a + b8 * ay8_a + b9 * ay9_a + b10 * ay10_a + b11 * ay11_a)
+            vy_b = (vy_b + b0 * ay0_b + b1 * ay1_b + b2 * ay2_b + b3 * ay3_b + b4 * ay4_b + b5 * ay5_b
+                  + b6 * ay6_b + b7 * ay7_b + b8 * ay8_b + b9 * ay9_b + b10 * ay10_b + b11 * ay11_b)
+            rz_a = (rz_a + bb0 * az0_a + bb1 * az1_a + bb2 * az2_a + bb3 * az3_a + bb4 * az4_a + bb5 * az5_a
+                  + bb6 * az6_a + bb7 * az7_a + bb8 * az8_a + bb9 * az9_a + bb10 * az10_a + bb11 * az11_a)
+            rz_b = (rz_b + bb0 * az0_b + bb1 * az1_b + bb2 * az2_b + bb3 * az3_b + bb4 * az4_b + bb5 * az5_b
+                  + bb6 * az6_b + bb7 * az7_b + bb8 * az8_b + bb9 * az9_b + bb10 * az10_b + bb11 * az11_b)
+            vz_a = (vz_a + b0 * az0_a + b1 * az1_a + b2 * az2_a + b3 * az3_a + b4 * az4_a + b5 * az5_a
+                  + b6 * az6_a + b7 * az7_a + b8 * az8_a + b9 * az9_a + b10 * az10_a + b11 * az11_a)
+            vz_b = (vz_b + b0 * az0_b + b1 * az1_b + b2 * az2_b + b3 * az3_b + b4 * az4_b + b5 * az5_b
+                  + b6 * az6_b + b7 * az7_b + b8 * az8_b + b9 * az9_b + b10 * az10_b + b11 * az11_b)
+            ro[0, p_a], ro[1, p_a], ro[2, p_a] = rx_a, ry_a, rz_a
+            ro[0, p_b], ro[1, p_b], ro[2, p_b] = rx_b, ry_b, rz_b
+            vo[0, p_a], vo[1, p_a], vo[2, p_a] = vx_a, vy_a, vz_a
+            vo[0, p_b], vo[1, p_b], vo[2, p_b] = vx_b, vy_b, vz_b
+        for p in range(2 * half, n):
             rx, ry, rz = ro[0, p], ro[1, p], ro[2, p]
             vx, vy, vz = vo[0, p], vo[1, p], vo[2, p]
             j2 = J2[p]

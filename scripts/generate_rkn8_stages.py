@@ -20,12 +20,24 @@ stage order, the step's sums in the same order), so the results are the same to 
 (checked in ``tests/test_dynamics_kernels.py`` against a copy of the blocked loop kept there).
 The coefficient tables are still arguments (the module hard-codes their shape, 12 stages,
 not their values).
+
+Two points per iteration: a point's substep is one chain of dependent operations (each
+stage needs the one before's acceleration, and each acceleration a division and a square
+root), longer than the core's out-of-order window reaches, so with one point per iteration
+the core mostly waits on latencies. The point loop therefore takes points ``q`` and
+``q + n // 2`` together, their statements interleaved one by one (names suffixed ``_a`` and
+``_b``), and LLVM vectorises the pair as before: two independent chains, each point's
+operations unchanged and in its own order, so the results are the same to the bit. An odd
+last point runs alone. Measured on the vesta-j2j3 bank's sigma points, interleaved in one
+process: 1.32x (quartiles 1.29-1.35) faster than one point per iteration; three or four
+points per iteration were 0.37x and 0.30x (LLVM no longer vectorised the loop).
 """
 
 from __future__ import annotations
 
 import argparse
 import pathlib
+import re
 import sys
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -121,32 +133,66 @@ def _sum(target: str, first: str, terms: list[str], per_line: int = 6) -> list[s
     return lines
 
 
-def _point_body(n: int, acc: str, loads: list[str]) -> list[str]:
-    """One substep of one point p: load, the n stages, the step's sums, store."""
-    out = ["rx, ry, rz = ro[0, p], ro[1, p], ro[2, p]", "vx, vy, vz = vo[0, p], vo[1, p], vo[2, p]"] + loads
+LOCALS = ("rx", "ry", "rz", "vx", "vy", "vz", "j2", "j3", "c22", "s22", "xp", "yp", "zp", "xb", "yb", "ir2", "ir",
+          "ir3", "ir5", "sz", "s2", "two_body", "j2_term", "f_xy", "f_z", "g", "k5", "f22", "bx", "by", "p")
+_LOCAL = re.compile(r"\b(" + "|".join(LOCALS) + r"|a[xyz]\d+)\b")  # a point's own names (and its index p)
+
+
+def _point_statements(n: int, acc: str, loads: list[str]) -> list[list[str]]:
+    """One substep of one point p, as statements (each a list of lines): load, the n stages,
+    the step's sums, store."""
+    out = [["rx, ry, rz = ro[0, p], ro[1, p], ro[2, p]"], ["vx, vy, vz = vo[0, p], vo[1, p], vo[2, p]"]]
+    out += [[line] for line in loads]
     for s in range(n):
-        out.append(f"# stage {s}")
+        out.append([f"# stage {s}"])
         for c in "xyz":
-            out += _sum(f"{c}p", f"r{c} + cs{s} * v{c}", [f"a{s}_{j} * a{c}{j}" for j in range(s)])
-        out += acc.format(s=s).splitlines()
+            out.append(_sum(f"{c}p", f"r{c} + cs{s} * v{c}", [f"a{s}_{j} * a{c}{j}" for j in range(s)]))
+        out += [[line] for line in acc.format(s=s).splitlines()]
     for c in "xyz":
-        out.append(f"r{c} += h * v{c}")
+        out.append([f"r{c} += h * v{c}"])
     for c in "xyz":
-        out += _sum(f"r{c}", f"r{c}", [f"bb{j} * a{c}{j}" for j in range(n)])
-        out += _sum(f"v{c}", f"v{c}", [f"b{j} * a{c}{j}" for j in range(n)])
-    out += ["ro[0, p], ro[1, p], ro[2, p] = rx, ry, rz", "vo[0, p], vo[1, p], vo[2, p] = vx, vy, vz"]
+        out.append(_sum(f"r{c}", f"r{c}", [f"bb{j} * a{c}{j}" for j in range(n)]))
+        out.append(_sum(f"v{c}", f"v{c}", [f"b{j} * a{c}{j}" for j in range(n)]))
+    out += [["ro[0, p], ro[1, p], ro[2, p] = rx, ry, rz"], ["vo[0, p], vo[1, p], vo[2, p] = vx, vy, vz"]]
+    return out
+
+
+def _point_body(n: int, acc: str, loads: list[str]) -> list[str]:
+    """One substep of one point p."""
+    return [line for statement in _point_statements(n, acc, loads) for line in statement]
+
+
+def _pair_body(n: int, acc: str, loads: list[str]) -> list[str]:
+    """One substep of the two points p_a and p_b, statement by statement (module docstring)."""
+    out = []
+    for statement in _point_statements(n, acc, loads):
+        if statement[0].startswith("#"):
+            out += statement
+            continue
+        for sfx in ("_a", "_b"):
+            out += [_LOCAL.sub(lambda m: m.group(1) + sfx, line) for line in statement]
+    return out
+
+
+def _point_loops(n: int, acc: str, loads: list[str], level: int) -> list[str]:
+    """The loop over the points: pairs (q, q + n // 2), then an odd last point alone."""
+    out = _indent("half = n // 2", level) + _indent("for q in range(half):", level)
+    out += _indent("p_a = q\np_b = q + half", level + 1)
+    out += _indent("\n".join(_pair_body(n, acc, loads)), level + 1)
+    out += _indent("for p in range(2 * half, n):", level)
+    out += _indent("\n".join(_point_body(n, acc, loads)), level + 1)
     return out
 
 
 def _zonal(n: int) -> list[str]:
     out = ["", "", "def rkn8(r, v, dt, mu, R, J2, J3, substeps, A2, C, B, BBAR):",
            '    """RKN8 over dt, zonal field (module docstring). The points are independent: each',
-           '    substep runs over every point, its stages written out."""']
+           '    substep runs over every point, two at a time, its stages written out."""']
     body = ["n = r.shape[1]", "h = dt / substeps", "hh = h * h", "k2 = 1.5 * mu * R * R", "k3 = 2.5 * mu * R * R * R",
             "k3z = 0.5 * mu * R * R * R"] + _coefficients(n) + ["ro = r.copy()", "vo = v.copy()"]
     out += _indent("\n".join(body), 1)
-    out += _indent("for _ in range(substeps):", 1) + _indent("for p in range(n):", 2)
-    out += _indent("\n".join(_point_body(n, ZONAL_ACC, ["j2 = J2[p]", "j3 = J3[p]"])), 3)
+    out += _indent("for _ in range(substeps):", 1)
+    out += _point_loops(n, ZONAL_ACC, ["j2 = J2[p]", "j3 = J3[p]"], 2)
     out += _indent("return ro, vo", 1)
     return out
 
@@ -165,9 +211,8 @@ def _rotating(n: int) -> list[str]:
     for s in range(n):
         angles += [f"th = W0 + omega * (t0 + (i + C[{s}]) * h)", f"ct{s} = np.cos(th)", f"st{s} = np.sin(th)"]
     out += _indent("\n".join(angles), 2)
-    out += _indent("for p in range(n):", 2)
     loads = ["j2 = J2[p]", "j3 = J3[p]", "c22 = C22[p]", "s22 = S22[p]"]
-    out += _indent("\n".join(_point_body(n, ROTATING_ACC, loads)), 3)
+    out += _point_loops(n, ROTATING_ACC, loads, 2)
     out += _indent("return ro, vo", 1)
     return out
 

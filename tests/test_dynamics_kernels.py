@@ -62,7 +62,8 @@ def test_generated_stages_module_is_up_to_date():
     gen = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(gen)
     assert gen.main(["--check"]) == 0
-    assert gen.source().count("# stage ") == 2 * dynamics.N_STAGES  # both kernels, every stage written out
+    # both kernels, every stage written out in the loop over pairs of points and for an odd last point
+    assert gen.source().count("# stage ") == 4 * dynamics.N_STAGES
 
 
 @pytest.mark.skipif(not _kernels.AVAILABLE, reason="numba not installed")
@@ -79,3 +80,28 @@ def test_kernel_is_the_same_arithmetic_as_its_python_source():
     args = (r, v, 231.8, 17.2883, 261.385, J2, J3, 2, dynamics.RKN_A, dynamics.RKN_C, dynamics.RKN_B, dynamics.RKN_BBAR)
     compiled, interpreted = _kernels.rkn8(*args), _kernels.rkn8.py_func(*args)
     assert np.array_equal(compiled[0], interpreted[0]) and np.array_equal(compiled[1], interpreted[1])
+
+
+@pytest.mark.skipif(not _kernels.AVAILABLE, reason="numba not installed")
+def test_points_taken_in_pairs_give_what_each_point_gives_alone():
+    """The compiled kernels take points q and q + n // 2 together (their statements
+    interleaved, scripts/generate_rkn8_stages.py): each point's result is, to the bit, what
+    the kernel gives for that point alone (n = 1 runs the single-point loop)."""
+    rng = np.random.default_rng(7)
+    n = 9
+    r = rng.normal(size=(3, n)) * 20 + np.array([[300.0], [0.0], [50.0]])
+    v = rng.normal(size=(3, n)) * 0.01 + np.array([[0.0], [0.28], [0.0]])
+    J2, J3 = rng.uniform(0.001, 0.1, n), rng.uniform(-0.01, -1e-4, n)
+    C22, S22 = rng.uniform(1e-3, 5e-3, n), rng.uniform(-2e-3, 2e-3, n)
+    tab = (dynamics.RKN_A, dynamics.RKN_C, dynamics.RKN_B, dynamics.RKN_BBAR)
+    zonal = _kernels.rkn8(r, v, 231.8, 17.2883, 261.385, J2, J3, 2, *tab)
+    turning = _kernels.rkn8_rotating(r, v, 50.0, 231.8, 17.2883, 261.385, J2, J3, C22, S22, 3.3e-4, 0.2, 2, *tab)
+    for p in range(n):
+        one = slice(p, p + 1)
+        alone = _kernels.rkn8(r[:, one].copy(), v[:, one].copy(), 231.8, 17.2883, 261.385, J2[one].copy(),
+                              J3[one].copy(), 2, *tab)
+        assert np.array_equal(zonal[0][:, one], alone[0]) and np.array_equal(zonal[1][:, one], alone[1])
+        alone = _kernels.rkn8_rotating(r[:, one].copy(), v[:, one].copy(), 50.0, 231.8, 17.2883, 261.385,
+                                       J2[one].copy(), J3[one].copy(), C22[one].copy(), S22[one].copy(), 3.3e-4, 0.2,
+                                       2, *tab)
+        assert np.array_equal(turning[0][:, one], alone[0]) and np.array_equal(turning[1][:, one], alone[1])
