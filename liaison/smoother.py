@@ -254,6 +254,32 @@ def _fit_from_filter(z, dts, x0_prior, P0, filter_x, J_start, names, fixed, mu, 
     return PassFit(best, alpha <= 0, limit, tried)
 
 
+PRIOR_ARC_STEPS = 5  # the fine continuation from the prior adds this many steps per arc
+
+
+def prior_arcs(steps: int, arc_steps: int = PRIOR_ARC_STEPS) -> list[int]:
+    """The fine arc lengths of :func:`fit_from_prior`: every ``arc_steps`` steps, ending at ``steps``."""
+    return [*range(arc_steps, steps, arc_steps), steps]
+
+
+def fit_from_prior(z, dts, x0_prior, P0, J_start, names, fixed, mu, R, R_meas, substeps, arcs, priors=None,
+                   rotation=None, should_stop=None) -> SmootherResult:
+    """The fit of the whole pass by arc continuation from the prior itself: the first of
+    ``arcs`` (increasing numbers of leading steps, the last ``len(dts)``: :func:`continuation_arcs`
+    or the finer :func:`prior_arcs`) started from x0_prior (12,) at t0 and J_start (nJ,), each
+    later arc from the last one's solution. It reads no filter state, so a filter that diverged
+    cannot spoil it (a degree-N set's further starts, :mod:`liaison.estimator.smoother`;
+    docs/method.md, "A degree-N estimated set"). Raises ``np.linalg.LinAlgError`` when an arc's
+    normal equations are singular."""
+    x0, J = np.asarray(x0_prior, float).copy(), np.asarray(J_start, float).copy()
+    fit = None
+    for m in arcs:
+        fit = smooth(z[:m], dts[:m], x0_prior, P0, x0, J, names, fixed, mu, R, R_meas, substeps,
+                     priors=priors, rotation=rotation, should_stop=should_stop)
+        x0, J = fit.x0, fit.J
+    return fit
+
+
 def fit_from_state(z, dts, x0_prior, P0, x_k, k, J_start, names, fixed, mu, R, R_meas, substeps,
                    priors=None, rotation=None, should_stop=None) -> SmootherResult:
     """The fit of the whole pass from a state known at step k: x_k (12,) propagated back to t0

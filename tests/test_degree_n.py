@@ -4,6 +4,8 @@ differences, the model reducing to the J2/J3/C22/S22 one, the hand-over's change
 coordinates, the bound against finite differences of the truth propagator, and one short
 end-to-end run."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 from pydantic import ValidationError
@@ -362,3 +364,84 @@ def test_a_monte_carlo_trial_of_a_degree_set_is_judged_against_its_realised_fiel
                                                                         s.body.radius))
     np.testing.assert_allclose(tr.crlb_sigma_J, crlb.degree_set_bound(s, sim.nu0_deg, sim.field), rtol=1e-12)
     assert np.all(np.isfinite(tr.crlb_sigma_J)) and tr.criteria and tr.self_check is not None
+
+
+# --- the smoother's starts from the prior ----------------------------------------------------------
+
+def _diverged_onboard(s, offset_km=200.0):
+    """A trial of ``s`` and an onboard answer that diverged: the true states moved by
+    +-``offset_km`` in each position axis of the two spacecraft, J 1000 bound sigmas off
+    (the bound only for a degree set)."""
+    from liaison.estimator.results import Series
+    from liaison.simulate import simulate, trial_rng
+    sim = simulate(s, trial_rng(43, 0))
+    config = FilterConfig.from_scenario(s)
+    x = sim.x_true.copy()
+    x[:, 0:3] += offset_km
+    x[:, 6:9] -= offset_km
+    return sim, config, Series(sim.t[1:], sim.z, sim.x0_est, sim.P0, 0.0), x
+
+
+def _fit_pass_alone(series, x, J, config):
+    """The smoother's fit as the presets run it (the filter-started fit and its continuation)."""
+    from liaison import smoother
+    from liaison.estimator.checks import off_grid_priors, rotation
+    dts = np.diff(np.concatenate([[series.t0], series.times]))
+    return smoother.fit_pass(series.z, dts, series.x0, series.P0, x, J, config.names, config.fixed, config.mu,
+                             config.radius, config.R, config.substeps, config.smoother_alpha,
+                             priors=off_grid_priors(config), rotation=rotation(series.t0, config))
+
+
+def test_a_diverged_onboard_answer_is_recovered_from_the_prior():
+    """A degree-2 set whose onboard filter diverged (states 200 km off, J 1000 bound sigmas off):
+    the fit started from it is refused (the check can fail), the continuation from the prior
+    (the filter's initial estimate and the step-0 J) passes its chi-square test within 5 bound
+    sigmas of the truth, and it is the stage's answer (seed 43: trials 2, 22, 32, 33)."""
+    from liaison.estimator import smoother as stage
+    d = _payload(estimate_degree=2)
+    d["mmae"]["grids"].pop("J3")
+    d["truth"]["coefficients"] = ["J2", "C22", "S22"]
+    d["truth"]["field"] = {"degree": 2, "power_law": {"K": 0.015, "from_degree": 2}}
+    d.update(steps=80, duration_periods=2.0)
+    s = Scenario.model_validate(d)
+    sim, config, series, x = _diverged_onboard(s)
+    truth = shfield.values_from_tables(config.names, *sim.field, s.true_field_radius, s.body.radius)
+    bound = crlb.degree_set_bound(s, sim.nu0_deg, sim.field)
+    J = truth + 1000.0 * bound
+    alone = _fit_pass_alone(series, x, J, config)
+    assert not alone.accepted
+    result, adopted, found = stage.run(series, x, J, config.names, config)
+    rec = result.as_record()
+    assert adopted and rec["accepted"] and rec["from_prior"] == "eighths" and rec["starts"] == alone.starts + 1
+    assert rec["chi2"] <= rec["chi2_limit"] and rec["chi2"] < alone.fit.cost
+    assert np.all(np.abs((result.J - truth) / bound) < 5.0)
+
+
+def test_the_initial_J_is_the_step_0_J_of_the_history():
+    from liaison.estimator import estimate
+    from liaison.estimator import smoother as stage
+    from liaison.simulate import simulate, trial_rng
+    d = _payload(estimate_degree=2)
+    d["mmae"]["grids"].pop("J3")
+    d.update(steps=3)
+    s = Scenario.model_validate(d)
+    config = FilterConfig.from_scenario(s)
+    sim = simulate(s, trial_rng(43, 0))
+    est = estimate(sim.t[1:], sim.z, sim.x0_est, sim.P0, dataclasses.replace(config, smoother=False))
+    np.testing.assert_array_equal(stage.initial_J(config), est.J[0])
+
+
+def test_a_preset_smoother_has_no_start_from_the_prior():
+    """The presets' sets are not degree sets: their smoother stage is the filter-started fit alone,
+    bit for bit, refused when that is refused (tests/test_pinned_answers.py pins their answers)."""
+    from liaison.estimator import smoother as stage
+    s = get_preset("vesta-j2").model_copy(update={"steps": 40})
+    sim, config, series, x = _diverged_onboard(s)
+    J = np.array([0.5 * config.grid.values[:, 0].max()])
+    alone = _fit_pass_alone(series, x, J, config)
+    result, adopted, found = stage.run(series, x, J, config.names, config)
+    rec = result.as_record()
+    assert "from_prior" not in rec and found.starts == alone.starts
+    assert adopted == alone.accepted and rec["chi2"] == alone.fit.cost
+    np.testing.assert_array_equal(result.J, alone.fit.J)
+    np.testing.assert_array_equal(result.sigma_J, alone.fit.sigma_J)
