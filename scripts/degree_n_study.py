@@ -15,6 +15,11 @@ fused state NEES.
     python scripts/degree_n_study.py report /tmp/degree_n.jsonl docs/data/degree_n_study.json
     python scripts/degree_n_study.py gap --trial 1 docs/data/degree_n_gap.json          # the filter's loss
     python scripts/degree_n_study.py smoother-start docs/data/degree_n_smoother_start.json --trials 13 16
+    python scripts/degree_n_study.py run --trials 60 --seed 44 --out docs/data/degree_n_trials_s44.jsonl
+    python scripts/degree_n_study.py report docs/data/degree_n_trials_s44.jsonl docs/data/degree_n_study_s44.json
+
+Seed 44 is the held-out run of docs/decisions.md row 25 (the smoother's starts from the prior,
+a degree set's path only, :mod:`liaison.estimator.smoother`), its criterion fixed before the run.
 
 The criterion, fixed before the run (the issue's target): the RMS over trials of each
 coefficient's error divided by the RMS of its trial bounds, within 1.2 for the estimated set;
@@ -71,7 +76,7 @@ def run_trial(s, index: int) -> dict:
     window = slice(int(0.8 * s.steps), None)
     stages = {name: {"J": np.asarray(st["J"]).tolist(), "sigma_J": np.asarray(st["sigma_J"]).tolist(),
                      **{k: (float(v) if isinstance(v, (float, np.floating)) else v) for k, v in st.items()
-                        if k in ("step", "accepted", "chi2", "chi2_limit", "starts", "resets")}}
+                        if k in ("step", "accepted", "chi2", "chi2_limit", "starts", "resets", "from_prior")}}
               for name, st in est.stages.items()}
     return {"trial": index, "seed": s.seed, "names": list(names), "nu0_deg": sim.nu0_deg.tolist(),
             "J_true": truth.tolist(), "bound": bound.tolist(), "stages": stages,
@@ -119,6 +124,8 @@ def report(args) -> None:
            "command": "python scripts/degree_n_study.py run --trials N --out F; ... report F OUT", "stages": {}}
     accepted = np.array([bool(r["stages"]["smoother"].get("accepted")) for r in recs])
     out["smoother_refused_trials"] = [r["trial"] for r, a in zip(recs, accepted) if not a]
+    out["smoother_from_prior_trials"] = {r["trial"]: r["stages"]["smoother"]["from_prior"] for r in recs
+                                         if r["stages"]["smoother"].get("from_prior")}
     for stage in ("handover", "smoother", "final", "final, smoother accepted"):
         key = "final" if stage.startswith("final") else stage
         keep = accepted if stage == "final, smoother accepted" else np.ones(len(recs), bool)
@@ -160,6 +167,8 @@ def report(args) -> None:
             "NEES of the set (expected nJ = %d when the sigmas are right and the correlations small)" % len(names)}
     out["per_trial"] = [{"trial": r["trial"], "nu0_deg": r["nu0_deg"], "handover_step": r["handover_step"],
                          "smoother_accepted": r["stages"].get("smoother", {}).get("accepted"),
+                         "smoother_from_prior": r["stages"].get("smoother", {}).get("from_prior"),
+                         "smoother_chi2": r["stages"].get("smoother", {}).get("chi2"),
                          "resets": r["resets"], "nees_window_mean": r["nees_window_mean"],
                          "max_abs_z_crlb_final": float(np.max(np.abs((np.array(r["J_final"]) - np.array(r["J_true"]))
                                                                      / np.array(r["bound"])))),
