@@ -15,6 +15,7 @@ fused state NEES.
     python scripts/degree_n_study.py report /tmp/degree_n.jsonl docs/data/degree_n_study.json
     python scripts/degree_n_study.py gap --trial 1 docs/data/degree_n_gap.json          # the filter's loss
     python scripts/degree_n_study.py smoother-start docs/data/degree_n_smoother_start.json --trials 13 16
+    python scripts/degree_n_study.py prior-start --seed 43 --trials 2 22 32 33 55 docs/data/degree_n_prior_start.json
     python scripts/degree_n_study.py run --trials 60 --seed 44 --out docs/data/degree_n_trials_s44.jsonl
     python scripts/degree_n_study.py report docs/data/degree_n_trials_s44.jsonl docs/data/degree_n_study_s44.json
 
@@ -275,6 +276,52 @@ def smoother_start(args) -> None:
     Path(args.out).write_text(json.dumps(out, indent=1) + "\n")
 
 
+def prior_start(args) -> None:
+    """Why the refused trials do not come back and the starts from the prior that do: on each
+    trial given, the onboard filter's hand-over step, its batch fits (step, chi-square, accepted),
+    its largest |error| / bound, and the smoother's fit from each start alone: the filter's
+    (:func:`liaison.smoother.fit_pass`, the presets' smoother), and the arc continuations from the
+    prior over the eighths and over 5-step arcs (:func:`liaison.smoother.fit_from_prior`)."""
+    from liaison import crlb, shfield
+    from liaison import smoother as ground
+    from liaison.estimator import estimate
+    from liaison.estimator import smoother as stage
+    from liaison.estimator.checks import off_grid_priors, rotation
+    from liaison.estimator.settings import FilterConfig
+    from liaison.simulate import simulate, trial_rng
+
+    s = scenario(seed=args.seed)
+    config = FilterConfig.from_scenario(s)
+    common = dict(priors=off_grid_priors(config), rotation=rotation(0.0, config))
+    args_fit = (config.names, config.fixed, config.mu, config.radius, config.R, config.substeps)
+    out = {"seed": s.seed, "trials": {}}
+    for i in args.trials:
+        sim = simulate(s, trial_rng(s.seed, i))
+        est = estimate(sim.t[1:], sim.z, sim.x0_est, sim.P0, config)
+        truth = shfield.values_from_tables(config.names, *sim.field, s.true_field_radius, s.body.radius)
+        bound = crlb.degree_set_bound(s, sim.nu0_deg, sim.field)
+        dts = np.diff(np.concatenate([[0.0], sim.t[1:]]))
+        worst = lambda J: float(np.max(np.abs((np.asarray(J) - truth) / bound)))  # noqa: E731
+        alone = ground.fit_pass(sim.z, dts, sim.x0_est, sim.P0, est.x, est.J[-1], *args_fit, config.smoother_alpha,
+                                **common)
+        row = {"handover_step": est.handover_step, "batch_fits": [list(f) for f in est.batch_fits],
+               "onboard_max_abs_error_over_bound": worst(est.J[-1]),
+               "position_error_km": {str(k): float(np.linalg.norm(est.x[k, :3] - sim.x_true[k, :3]))
+                                     for k in (est.handover_step, 60, 100, 150, s.steps)},
+               "starts": {"filter (fit_pass)": {"chi2": float(alone.fit.cost), "chi2_limit": float(alone.limit),
+                                                "max_abs_error_over_bound": worst(alone.fit.J)}}}
+        for name, arcs in (("prior, eighths", ground.continuation_arcs(s.steps)), ("prior, 5-step arcs",
+                                                                                   ground.prior_arcs(s.steps))):
+            fit = ground.fit_from_prior(sim.z, dts, sim.x0_est, sim.P0, stage.initial_J(config), *args_fit, arcs,
+                                        **common)
+            row["starts"][name] = {"chi2": float(fit.cost), "max_abs_error_over_bound": worst(fit.J)}
+        row["pipeline"] = {k: est.stages["smoother"].get(k) for k in ("chi2", "accepted", "starts", "from_prior")}
+        row["pipeline"]["max_abs_error_over_bound"] = worst(est.J_final)
+        out["trials"][str(i)] = row
+        print(i, json.dumps(row, default=float), flush=True)
+    Path(args.out).write_text(json.dumps(out, indent=1, default=float) + "\n")
+
+
 def _set(path, value):
     def edit(d):
         node = d
@@ -318,6 +365,11 @@ def main(argv=None) -> None:
     m.add_argument("--trials", type=int, nargs="+", required=True)
     m.add_argument("out")
     m.set_defaults(fn=smoother_start)
+    f = sub.add_parser("prior-start")
+    f.add_argument("--seed", type=int, default=43)
+    f.add_argument("--trials", type=int, nargs="+", required=True)
+    f.add_argument("out")
+    f.set_defaults(fn=prior_start)
     args = p.parse_args(argv)
     args.fn(args)
 
