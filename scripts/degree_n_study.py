@@ -15,7 +15,7 @@ fused state NEES.
     python scripts/degree_n_study.py report /tmp/degree_n.jsonl docs/data/degree_n_study.json
     python scripts/degree_n_study.py gap --trial 1 docs/data/degree_n_gap.json          # the filter's loss
     python scripts/degree_n_study.py smoother-start docs/data/degree_n_smoother_start.json --trials 13 16
-    python scripts/degree_n_study.py prior-start --seed 43 --trials 2 22 32 33 55 docs/data/degree_n_prior_start.json
+    python scripts/degree_n_study.py prior-start docs/data/degree_n_prior_start.json --seed 43 --trials 2 22 32 33 55
     python scripts/degree_n_study.py run --trials 60 --seed 44 --out docs/data/degree_n_trials_s44.jsonl
     python scripts/degree_n_study.py report docs/data/degree_n_trials_s44.jsonl docs/data/degree_n_study_s44.json
 
@@ -281,7 +281,9 @@ def prior_start(args) -> None:
     trial given, the onboard filter's hand-over step, its batch fits (step, chi-square, accepted),
     its largest |error| / bound, and the smoother's fit from each start alone: the filter's
     (:func:`liaison.smoother.fit_pass`, the presets' smoother), and the arc continuations from the
-    prior over the eighths and over 5-step arcs (:func:`liaison.smoother.fit_from_prior`)."""
+    prior over the eighths and over 5-step arcs (:func:`liaison.smoother.fit_from_prior`); and, as a
+    diagnostic that reads the truth, the fit started from the true x0 and J (whether the minimum
+    the data support passes the test at all)."""
     from liaison import crlb, shfield
     from liaison import smoother as ground
     from liaison.estimator import estimate
@@ -315,6 +317,10 @@ def prior_start(args) -> None:
             fit = ground.fit_from_prior(sim.z, dts, sim.x0_est, sim.P0, stage.initial_J(config), *args_fit, arcs,
                                         **common)
             row["starts"][name] = {"chi2": float(fit.cost), "max_abs_error_over_bound": worst(fit.J)}
+        fit = ground.smooth(sim.z, dts, sim.x0_est, sim.P0, sim.x_true[0], truth, *args_fit, **common)
+        row["starts"]["truth (a diagnostic: it reads the truth)"] = {
+            "chi2": float(fit.cost), "max_abs_error_over_bound": worst(fit.J), "iterations": fit.iterations,
+            "converged": bool(fit.converged)}
         row["pipeline"] = {k: est.stages["smoother"].get(k) for k in ("chi2", "accepted", "starts", "from_prior")}
         row["pipeline"]["max_abs_error_over_bound"] = worst(est.J_final)
         out["trials"][str(i)] = row
