@@ -281,7 +281,9 @@ def prior_start(args) -> None:
     trial given, the onboard filter's hand-over step, its batch fits (step, chi-square, accepted),
     its largest |error| / bound, and the smoother's fit from each start alone: the filter's
     (:func:`liaison.smoother.fit_pass`, the presets' smoother), and the arc continuations from the
-    prior over the eighths and over 5-step arcs (:func:`liaison.smoother.fit_from_prior`); and, as a
+    prior over the eighths and over 5-step arcs (:func:`liaison.smoother.fit_from_prior`); the eighths
+    from the prior's x0 with the onboard filter's final J (a candidate found after seed 44's run,
+    not in the pipeline); and, as a
     diagnostic that reads the truth, the fit started from the true x0 and J (whether the minimum
     the data support passes the test at all)."""
     from liaison import crlb, shfield
@@ -317,6 +319,10 @@ def prior_start(args) -> None:
             fit = ground.fit_from_prior(sim.z, dts, sim.x0_est, sim.P0, stage.initial_J(config), *args_fit, arcs,
                                         **common)
             row["starts"][name] = {"chi2": float(fit.cost), "max_abs_error_over_bound": worst(fit.J)}
+        fit = ground.fit_from_prior(sim.z, dts, sim.x0_est, sim.P0, est.J[-1], *args_fit,
+                                    ground.continuation_arcs(s.steps), **common)
+        row["starts"]["prior x0 with the onboard J, eighths (a candidate, not in the pipeline)"] = {
+            "chi2": float(fit.cost), "max_abs_error_over_bound": worst(fit.J)}
         fit = ground.smooth(sim.z, dts, sim.x0_est, sim.P0, sim.x_true[0], truth, *args_fit, **common)
         row["starts"]["truth (a diagnostic: it reads the truth)"] = {
             "chi2": float(fit.cost), "max_abs_error_over_bound": worst(fit.J), "iterations": fit.iterations,
