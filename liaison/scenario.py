@@ -859,6 +859,12 @@ class Scenario(_Strict):
             name = sorted(e.priors)[0]
             raise _located("Scenario", ("estimator", "priors", name), "the degree-N set's priors are the power "
                            "law's (estimator.prior_K): remove estimator.priors", e.priors[name].model_dump())
+        for g in self.mmae.grids:
+            if g not in ("J2", "J3") or int(g[1:]) > N:
+                raise _located("Scenario", ("mmae", "grids", g), f"the bank's grid axis {g} has no entry in the "
+                               f"degree-{N} set: with estimator.estimate_degree the grid is over J2"
+                               + (" and J3" if N >= 3 else "") + f" (the set's Cbar_n0, n <= {N}); remove {g} "
+                               f"or raise estimator.estimate_degree", self.mmae.grids[g].model_dump())
         if e.handover == "none":
             raise _located("Scenario", ("estimator", "handover"), f"the degree-{N} set is estimated in the "
                            "hand-over filter's state: estimator.handover cannot be 'none'", "none")

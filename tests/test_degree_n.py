@@ -445,3 +445,13 @@ def test_a_preset_smoother_has_no_start_from_the_prior():
     assert adopted == alone.accepted and rec["chi2"] == alone.fit.cost
     np.testing.assert_array_equal(result.J, alone.fit.J)
     np.testing.assert_array_equal(result.sigma_J, alone.fit.sigma_J)
+
+
+def test_a_grid_axis_outside_the_set_is_refused_naming_the_axis():
+    """A degree-2 set beside a J3 grid axis validated, then failed in a batch fit (shapes 18 against
+    17); a grid axis without an entry in the set is now refused at its own field."""
+    d = _payload(estimate_degree=2)
+    msg = _errors(d)
+    assert msg.startswith("mmae.grids.J3:") and "no entry in the degree-2 set" in msg, msg
+    del d["mmae"]["grids"]["J3"]
+    assert Scenario.model_validate(d).estimated_set_model().names == shfield.degree_names(2)
