@@ -37,12 +37,34 @@ rtol 1e-12.
 
 from __future__ import annotations
 
+import importlib.util
+import sys
+
 import numpy as np
-from scipy.integrate._ivp import dop853_coefficients as _dop853
 
 from liaison import _kernels
 
+_DOP853 = "scipy.integrate._ivp.dop853_coefficients"
+
+
+def _dop853_tableau():
+    """SciPy's DOP853 tableau module (numbers only; it imports NumPy alone). Imported by its
+    dotted name it would first run ``scipy.integrate``'s ``__init__`` (0.5-0.9 s: the ODE,
+    quadrature and BVP solvers, scipy.optimize, scipy.special), which only the tests use;
+    so it is loaded from its own file, and the already imported module is used if there is one."""
+    if _DOP853 in sys.modules:
+        return sys.modules[_DOP853]
+    scipy_dir = importlib.util.find_spec("scipy").submodule_search_locations[0]
+    spec = importlib.util.spec_from_file_location(_DOP853, f"{scipy_dir}/integrate/_ivp/dop853_coefficients.py")
+    if spec is None or spec.loader is None:  # not a plain file (a zipped SciPy): the ordinary import
+        return importlib.import_module(_DOP853)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 # --- Dormand-Prince 8 tableau in Nystrom form --------------------------------------
+_dop853 = _dop853_tableau()
 N_STAGES = _dop853.N_STAGES  # 12 function evaluations per step
 _A = np.asarray(_dop853.A[:N_STAGES, :N_STAGES], dtype=float)
 RKN_C = np.asarray(_dop853.C[:N_STAGES], dtype=float)

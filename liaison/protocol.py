@@ -46,7 +46,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.stats import chi2, norm
 
 CRITERIA = ("rule", "paper_3sigma", "nees", "nis", "crlb5", "converged")
 HEADLINE = "converged"
@@ -135,6 +134,8 @@ def nis_verdict(nis_window, false_alarm: float = NIS_FALSE_ALARM) -> Verdict:
     values = values[np.isfinite(values)]
     if values.size == 0:
         return Verdict(False, "no innovation in the steady window")
+    from scipy.stats import chi2  # imported late: scipy.stats adds ~1 s to importing the service
+
     limit = float(chi2.isf(false_alarm, NIS_DOF * values.size))
     if values.sum() <= limit:
         return Verdict(True)
@@ -194,6 +195,8 @@ def wilson_interval(successes: int, n: int, probability: float = INTERVAL_PROBAB
     """Wilson score interval of a binomial proportion (two-sided, ``probability``)."""
     if n <= 0:
         return 0.0, 1.0
+    from scipy.stats import norm  # imported late: scipy.stats adds ~1 s to importing the service
+
     zq = norm.ppf(0.5 + probability / 2.0)
     p = successes / n
     denom = 1.0 + zq * zq / n

@@ -54,7 +54,6 @@ from enum import Enum
 from typing import Mapping
 
 import numpy as np
-from scipy.stats import chi2
 
 NIS_DOF = 2  # range and range-rate
 # Calibrated on seed 1 (scripts/calibrate_selfcheck.py, docs/data/selfcheck_calibration.json):
@@ -174,6 +173,8 @@ def nis_ratio(nis, window_fraction: float = WINDOW_FRACTION, false_alarm: float 
     w = nis_window(nis, window_fraction)
     if w.size == 0:
         return np.inf
+    from scipy.stats import chi2  # imported late: scipy.stats adds ~1 s to importing the service
+
     return float(w.sum() / chi2.isf(false_alarm, NIS_DOF * w.size))
 
 

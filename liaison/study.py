@@ -30,10 +30,9 @@ import json
 import math
 import re
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
-import xarray as xr
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from liaison.budgets import DEFAULT_BUDGET_MEMORY_BYTES, DEFAULT_BUDGET_STORED_BYTES, DEFAULT_BUDGET_WORK, BudgetError, check_bound_resources, check_resources
@@ -41,6 +40,9 @@ from liaison.errors import ScenarioError, describe_error
 from liaison.catalog import PRESET_NAMES, get_preset
 from liaison.scenario import Name, Scenario, WholeNumber
 from liaison.upgrade import upgrade_axis_path
+
+if TYPE_CHECKING:
+    import xarray as xr
 
 MAX_AXES = 4
 MAX_AXIS_VALUES = 1000
@@ -475,6 +477,8 @@ def study_dataset(spec: StudySpec, cells: list[CellKey], records: dict[int, dict
     records : {cell index: record} (:func:`campaign_record` / :func:`bounds_record`, plus
     ``wall_time_s``);  extra : {cell index: {"job_id": int, "status": str}} (service)
     """
+    import xarray as xr  # imported here: xarray (and pandas) add ~0.8 s to importing the service
+
     from liaison import __version__
 
     shape = shape_of(spec, cells)

@@ -25,7 +25,6 @@ Paired comparisons
 from __future__ import annotations
 
 import numpy as np
-from scipy.stats import binomtest
 
 from liaison import metrics, protocol, selfcheck
 
@@ -172,6 +171,8 @@ def mcnemar(a: np.ndarray, b: np.ndarray) -> dict:
     """Exact McNemar test on paired verdicts a, b : (n,) bool (two-sided binomial test of the
     discordant pairs against 1/2). Returns ``a_only`` (a passes, b fails), ``b_only`` and
     ``p`` (1 when no pair is discordant)."""
+    from scipy.stats import binomtest  # imported late: scipy.stats adds ~1 s to importing the service
+
     n01, n10 = int(np.sum(~a & b)), int(np.sum(a & ~b))
     p = binomtest(n01, n01 + n10, 0.5).pvalue if n01 + n10 else 1.0
     return {"a_only": n10, "b_only": n01, "p": float(p)}
