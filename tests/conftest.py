@@ -23,3 +23,15 @@ def small_scenario(preset: str = "vesta-j2", steps: int = 20, count: int = 20, t
 @pytest.fixture
 def small():
     return small_scenario()
+
+
+# Modules whose every test is slow and whose import alone is costly: building the schemathesis
+# tests (one per API operation, with their coverage cases) takes ~5 s of collection. The quick
+# local run, ``-m "not slow"``, would deselect all of them, so it does not import them at all.
+SLOW_ONLY_MODULES = {"test_service_schemathesis.py"}
+
+
+def pytest_ignore_collect(collection_path, config):
+    if collection_path.name in SLOW_ONLY_MODULES and " ".join(config.option.markexpr.split()) == "not slow":
+        return True
+    return None
