@@ -27,9 +27,18 @@ def _known_j2(steps=30, **update) -> Scenario:
 TIGHT_P0 = {"position_variance": 0.12e-4, "velocity_variance": 7.5e-13}  # the paper's P0 / 1e4
 
 
-def test_single_filter_nees_and_nis_in_band():
+@pytest.fixture(scope="module")
+def tight_campaign():
+    """The known-J2 campaign with P0 / 1e4 and the preset's 2 RKN8 substeps (read-only: two
+    tests judge the same 40 trials, which it runs once)."""
+    s = _known_j2(initial_covariance=TIGHT_P0)
+    assert s.propagator_substeps == 2
+    return run_monte_carlo(s, workers=1)
+
+
+def test_single_filter_nees_and_nis_in_band(tight_campaign):
     """Near-linear regime (P0 / 1e4): the averaged NEES and NIS sit in their 95 % bands."""
-    mc = run_monte_carlo(_known_j2(initial_covariance=TIGHT_P0), workers=1)
+    mc = tight_campaign
     nees = np.array([t.nees for t in mc.trials])  # (N, K+1)
     nis = np.array([t.nis for t in mc.trials])  # (N, K)
     lo, hi = chi2_band(12, N_TRIALS)
@@ -56,13 +65,14 @@ def test_single_filter_with_the_papers_p0():
     assert nees[:, 1:].mean() < 20  # mean over trials and steps, against 12 for a perfect filter
 
 
-def test_one_rkn8_substep_is_not_enough_for_the_papers_tiny_q():
+def test_one_rkn8_substep_is_not_enough_for_the_papers_tiny_q(tight_campaign):
     """Why the presets use 2 substeps: with 1, the integration error (3-6e-9 km per step)
     exceeds the process noise (about 2e-9 km per step) and the NEES drifts out of band."""
     p = _known_j2(steps=30).model_dump()
     p["initial_covariance"] = TIGHT_P0
     one = run_monte_carlo(Scenario.model_validate({**p, "propagator_substeps": 1}), workers=1)
-    two = run_monte_carlo(Scenario.model_validate({**p, "propagator_substeps": 2}), workers=1)
+    two = tight_campaign  # the same scenario with 2 substeps, run once for the module
+    assert Scenario.model_validate({**p, "propagator_substeps": 2}) == _known_j2(initial_covariance=TIGHT_P0)
     final = lambda mc: np.median([t.nees[-1] for t in mc.trials])  # noqa: E731
     lo, hi = chi2.ppf([0.005, 0.995], 12)
     assert lo < final(two) < hi
