@@ -53,6 +53,74 @@ def chromium():
             browser.close()
 
 
+VIEWPORT = {"width": 1366, "height": 768}  # a laptop screen
+
+
+@contextmanager
+def guarded_page(browser, *, timeout_ms: float = 30_000, **context):
+    """A page in a new context of ``browser`` (``context``: ``new_context``'s arguments), with
+    a :class:`Guard` on it as ``page.guard``. On a normal exit the context is closed and the
+    guard's checks run (after a failing block only the context is closed)."""
+    ctx = browser.new_context(**context)
+    try:
+        page = ctx.new_page()
+        page.set_default_timeout(timeout_ms)
+        page.guard = Guard(page)
+        yield page
+    finally:
+        ctx.close()
+    page.guard.check()
+
+
+def service_fixture(data_name: str):
+    """A module-scoped ``service`` fixture: the real service (:class:`Service`, one worker) on
+    its own data dir under ``data_name``, stopped after the module."""
+    import pytest
+
+    @pytest.fixture(scope="module")
+    def service(tmp_path_factory):
+        svc = Service(tmp_path_factory.mktemp(data_name) / "data").start()
+        yield svc
+        svc.stop()
+
+    return service
+
+
+def browser_fixture():
+    """A module-scoped ``browser`` fixture: one headless Chromium (:func:`chromium`) for the module."""
+    import pytest
+
+    @pytest.fixture(scope="module")
+    def browser():
+        with chromium() as b:
+            yield b
+
+    return browser
+
+
+def page_fixture(**page_options):
+    """A ``page`` fixture: a fresh :func:`guarded_page` of the module's ``browser`` per test
+    (``page_options``: its ``timeout_ms`` and context arguments; the viewport is
+    :data:`VIEWPORT` unless given)."""
+    import pytest
+
+    page_options.setdefault("viewport", VIEWPORT)
+
+    @pytest.fixture
+    def page(browser):
+        with guarded_page(browser, **page_options) as pg:
+            yield pg
+
+    return page
+
+
+def browser_fixtures(data_name: str, **page_options):
+    """The three fixtures of a browser test module, bound at its top level:
+    ``service, browser, page = browser_fixtures("name", timeout_ms=60_000)``
+    (:func:`service_fixture`, :func:`browser_fixture`, :func:`page_fixture`)."""
+    return service_fixture(data_name), browser_fixture(), page_fixture(**page_options)
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

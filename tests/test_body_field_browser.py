@@ -15,36 +15,14 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from dashboard_utils import chromium, Guard, Service, plot_report, require_browser, shot  # noqa: E402
+from dashboard_utils import browser_fixtures, plot_report, require_browser, shot  # noqa: E402
 
 pytestmark = [pytest.mark.browser, pytest.mark.timeout(300)]
 
 playwright_sync = require_browser()
 
 
-@pytest.fixture(scope="module")
-def service(tmp_path_factory):
-    svc = Service(tmp_path_factory.mktemp("bodyfield") / "data").start()
-    yield svc
-    svc.stop()
-
-
-@pytest.fixture(scope="module")
-def browser():
-    with chromium() as b:
-        yield b
-
-
-@pytest.fixture
-def page(browser):
-    ctx = browser.new_context(viewport={"width": 1366, "height": 768})
-    pg = ctx.new_page()
-    pg.set_default_timeout(60_000)
-    guard = Guard(pg)
-    pg.guard = guard
-    yield pg
-    ctx.close()
-    guard.check()
+service, browser, page = browser_fixtures("bodyfield", timeout_ms=60_000)
 
 
 def _sh_plots(page):

@@ -11,36 +11,14 @@ from pathlib import Path
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from dashboard_utils import chromium, Guard, Service, require_browser  # noqa: E402
+from dashboard_utils import browser_fixtures, require_browser  # noqa: E402
 
 pytestmark = [pytest.mark.browser, pytest.mark.timeout(300)]
 
 playwright_sync = require_browser()
 
 
-@pytest.fixture(scope="module")
-def service(tmp_path_factory):
-    svc = Service(tmp_path_factory.mktemp("homefield") / "data").start()
-    yield svc
-    svc.stop()
-
-
-@pytest.fixture(scope="module")
-def browser():
-    with chromium() as b:
-        yield b
-
-
-@pytest.fixture
-def page(browser):
-    ctx = browser.new_context(viewport={"width": 1366, "height": 768})
-    pg = ctx.new_page()
-    pg.set_default_timeout(60_000)
-    guard = Guard(pg)
-    pg.guard = guard
-    yield pg
-    ctx.close()
-    guard.check()
+service, browser, page = browser_fixtures("homefield", timeout_ms=60_000)
 
 
 def _open(page, service):

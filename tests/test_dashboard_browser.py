@@ -23,14 +23,12 @@ from pathlib import Path
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from dashboard_utils import (chromium, Guard, Service, plot_report, require_browser, shot,  # noqa: E402
+from dashboard_utils import (browser_fixtures, plot_report, require_browser, shot,  # noqa: E402
                              wait_page_following_job)
 
 pytestmark = [pytest.mark.browser, pytest.mark.timeout(400)]
 
 playwright_sync = require_browser()
-
-VIEWPORT = {"width": 1366, "height": 768}  # a laptop screen
 
 # Figures the finished job page must show (ids of the plot elements).
 DONE_FIGURES = [
@@ -40,30 +38,7 @@ DONE_FIGURES = [
 ]
 
 
-@pytest.fixture(scope="module")
-def service(tmp_path_factory):
-    root = tmp_path_factory.mktemp("dashboard")
-    svc = Service(root / "data").start()
-    yield svc
-    svc.stop()
-
-
-@pytest.fixture(scope="module")
-def browser():
-    with chromium() as b:
-        yield b
-
-
-@pytest.fixture
-def page(browser):
-    ctx = browser.new_context(viewport=VIEWPORT, accept_downloads=True)
-    pg = ctx.new_page()
-    pg.set_default_timeout(30_000)
-    guard = Guard(pg)
-    pg.guard = guard
-    yield pg
-    ctx.close()
-    guard.check()
+service, browser, page = browser_fixtures("dashboard", timeout_ms=30_000, accept_downloads=True)
 
 
 def open_form(page, service):

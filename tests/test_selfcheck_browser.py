@@ -9,16 +9,13 @@ import json
 
 import pytest
 
-from dashboard_utils import chromium, Guard, require_browser
+from dashboard_utils import Guard, browser_fixture, require_browser
 from service_utils import run_migrate, running_server, small_scenario, wait_for
 
 playwright_sync = require_browser()
 
 
-@pytest.fixture(scope="module")
-def browser():
-    with chromium() as b:
-        yield b
+browser = browser_fixture()
 
 
 def _edited(body: bytes) -> str:

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import pytest
 
-from dashboard_utils import chromium, Guard, require_browser
+from dashboard_utils import Guard, browser_fixture, require_browser
 from service_utils import run_migrate, running_server, small_scenario, start_worker, stop, wait_for
 
 playwright_sync = require_browser()
@@ -25,10 +25,7 @@ new MutationObserver(() => {
 """
 
 
-@pytest.fixture(scope="module")
-def browser():
-    with chromium() as b:
-        yield b
+browser = browser_fixture()
 
 
 def test_workers_starting_then_a_finished_page_without_the_live_heading(tmp_path, browser):

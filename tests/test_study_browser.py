@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from dashboard_utils import chromium, Guard, Service, plot_report, require_browser, shot  # noqa: E402
+from dashboard_utils import browser_fixtures, plot_report, require_browser, shot  # noqa: E402
 from service_utils import small_scenario  # noqa: E402
 
 pytestmark = [pytest.mark.browser, pytest.mark.timeout(300)]
@@ -19,25 +19,8 @@ playwright_sync = require_browser()
 FIGURES = ["plot-study-convergence", "plot-study-efficiency", "plot-study-crlb", "plot-study-rmse"]
 
 
-@pytest.fixture(scope="module")
-def service(tmp_path_factory):
-    svc = Service(tmp_path_factory.mktemp("study-browser") / "data").start()
-    yield svc
-    svc.stop()
-
-
-@pytest.fixture
-def page(service):
-    with chromium() as b:
-        ctx = b.new_context(viewport={"width": 1366, "height": 768}, accept_downloads=True)
-        pg = ctx.new_page()
-        pg.set_default_timeout(60_000)
-        guard = Guard(pg)
-        pg.guard = guard
-        yield pg
-        ctx.close()
-        b.close()
-        guard.check()
+# one Chromium for the module (it was one per test), a new context per test
+service, browser, page = browser_fixtures("study-browser", timeout_ms=60_000, accept_downloads=True)
 
 
 def body(axes, name="browser"):
