@@ -107,11 +107,14 @@ def test_mismatch_preset_keeps_its_rotating_truth(page, service):
     assert scen["name"] == "vesta-mismatch" and scen["steps"] == 4
 
 
-# The live phase, recorded by the page itself: Plotly.extendTraces is wrapped (as Plotly is
-# defined, before the page's scripts use it) so that every extension of the live Psi plot logs, once
-# done, its points, the live title, the plot element, the J plot's points and what the checks read;
-# an extension of the J2 plot logs the same (the page extends Psi, then J: on an idle machine a
-# whole trial can arrive in one batch, and a log written only after the Psi extension never saw J).
+# The live phase, recorded by the page itself: Plotly.extendTraces and Plotly.react are wrapped (as
+# Plotly is defined, before the page's scripts use it) so that every extension or redraw of the live
+# Psi plot logs, once done, its points, the live title, the plot element, the J plot's points and
+# what the checks read; one of the J2 plot logs the same (the page extends Psi, then J: on an idle
+# machine a whole trial can arrive in one batch, and a log written only after the Psi extension
+# never saw J). The redraws count because the page, when its plots are behind the stream, starts
+# the newest trial's plots with the points that trial has sent (frontend/static/job.js): on an idle
+# machine every live update can be such a start, with no extension at all.
 # A loaded machine can leave the page's timers starved while it works through the stream (measured:
 # 8 ticks of a 50 ms timer in 19 s) and its end comes before any poll; the log is written in the
 # page's own work, so the checks read what the page showed, whenever they read it.
@@ -130,12 +133,14 @@ LIVE_RECORDER = """(() => {
       step_title: document.getElementById('step-title')?.textContent});
   };
   Object.defineProperty(window, 'Plotly', {configurable: true, get: () => plotly, set: (p) => {
-    const extend = p.extendTraces;
-    p.extendTraces = function (gd, ...rest) {
-      const out = extend.call(this, gd, ...rest);
-      Promise.resolve(out).then(() => record(typeof gd === 'string' ? document.getElementById(gd) : gd));
-      return out;
-    };
+    for (const name of ['extendTraces', 'react']) {
+      const call = p[name];
+      p[name] = function (gd, ...rest) {
+        const out = call.call(this, gd, ...rest);
+        Promise.resolve(out).then(() => record(typeof gd === 'string' ? document.getElementById(gd) : gd));
+        return out;
+      };
+    }
     plotly = p;
   }});
 })();"""

@@ -13,6 +13,9 @@ needs a test before it lands. How the blocks are covered:
   interpreter's ``liaison`` first on PATH (the long-running ``liaison serve`` and
   ``liaison worker`` lines are started as written, checked to serve and to stay up, then
   stopped). A block that needs data runs after the block that makes them, as the doc says.
+* ``pytest``: README's selections of the suite (``-m EXPR``); not run here (this is the suite):
+  each line is the README's test command with a marker expression that pytest can compile and
+  that names only the markers pyproject.toml registers.
 * ``python``: the file's python blocks in order, in one namespace, in the same folder.
 * ``notebook``: docs/notebook.md's blocks run in tests/test_notebook_example.py; here, the
   numbers its prose quotes are checked against what its blocks print.
@@ -37,6 +40,7 @@ import socket
 import subprocess
 import sys
 import time
+import tomllib
 from pathlib import Path
 
 import httpx
@@ -47,7 +51,7 @@ BIN = Path(sys.executable).parent
 FENCE = re.compile(r"^```(\w*)[^\n]*\n(.*?)^```", re.S | re.M)
 
 COVERAGE = {
-    "README.md": ["ci", "python", "bash", "docker"],
+    "README.md": ["ci", "python", "bash", "docker", "pytest"],
     "docs/decisions.md": [],
     "docs/engine-api.md": ["python"] * 6 + ["text", "python"],
     "docs/fault-study.md": [],
@@ -116,7 +120,7 @@ def test_every_block_is_claimed():
         langs = [lang for lang, _ in blocks(rel)]
         assert len(langs) == len(kinds), f"{rel}: {len(langs)} blocks, {len(kinds)} claimed; claim the new one"
         for lang, kind in zip(langs, kinds):
-            expected = {"ci": "bash", "docker": "bash", "notebook": "python", "study-file": "json", "settings-fragment": "json",
+            expected = {"ci": "bash", "docker": "bash", "pytest": "bash", "notebook": "python", "study-file": "json", "settings-fragment": "json",
                         "text": ""}.get(kind, kind)
             assert lang == expected or (kind == "text" and lang == "text"), (rel, lang, kind)
 
@@ -130,6 +134,23 @@ def test_readme_starts_with_the_two_install_lines_ci_runs():
     assert 'pip install' in ci and "pytest" in ci and "wheel_smoke.py" in ci
     smoke = (ROOT / ".ci" / "wheel_smoke.py").read_text()
     assert "serve" in smoke
+
+
+def test_readme_selections_of_the_suite_are_valid_marker_expressions():
+    from _pytest.mark.expression import Expression
+
+    kinds = COVERAGE["README.md"]
+    (lang, code), = [b for b, kind in zip(blocks("README.md"), kinds) if kind == "pytest"]
+    registered = {m.split(":")[0].strip() for m in
+                  tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["pytest"]["ini_options"]["markers"]}
+    lines = commands(code)
+    assert lines, "the block has no command"
+    for line in lines:
+        m = re.fullmatch(r'\.venv/bin/python -m pytest -m "([^"]+)"', line)
+        assert m, f"not the README's test command with -m: {line!r}"
+        names = set(re.findall(r"[A-Za-z_]\w*", m.group(1))) - {"and", "or", "not"}
+        assert names <= registered, f"{line!r}: {names - registered} not registered in pyproject.toml"
+        Expression.compile(m.group(1))  # raises on a malformed expression
 
 
 def test_readme_compose_block_is_what_the_docker_e2e_runs():
