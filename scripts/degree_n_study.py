@@ -59,20 +59,27 @@ def scenario(degree: int = 4, truth_degree: int = 4, seed: int = SEED):
     return Scenario.model_validate(d)
 
 
-def run_trial(s, index: int) -> dict:
+def _trial_inputs(s, config, index: int):
+    """Trial ``index`` of ``s``: its simulation, the pipeline's estimate, the set's true values
+    in the realised field and the trial's bound (sim, est, truth (nJ,), bound (nJ,))."""
     from liaison import crlb, shfield
     from liaison.estimator import estimate
-    from liaison.estimator.settings import FilterConfig
-    from liaison.montecarlo import fused_nees
     from liaison.simulate import simulate, trial_rng
 
-    t0 = time.time()
     sim = simulate(s, trial_rng(s.seed, index))
-    config = FilterConfig.from_scenario(s)
     est = estimate(sim.t[1:], sim.z, sim.x0_est, sim.P0, config)
+    truth = shfield.values_from_tables(config.names, *sim.field, s.true_field_radius, s.body.radius)
+    return sim, est, truth, crlb.degree_set_bound(s, sim.nu0_deg, sim.field)
+
+
+def run_trial(s, index: int) -> dict:
+    from liaison.estimator.settings import FilterConfig
+    from liaison.montecarlo import fused_nees
+
+    t0 = time.time()
+    config = FilterConfig.from_scenario(s)
+    sim, est, truth, bound = _trial_inputs(s, config, index)
     names = config.names
-    truth = shfield.values_from_tables(names, *sim.field, s.true_field_radius, s.body.radius)
-    bound = crlb.degree_set_bound(s, sim.nu0_deg, sim.field)
     nees = fused_nees(est.x, est.P, sim.x_true)
     window = slice(int(0.8 * s.steps), None)
     stages = {name: {"J": np.asarray(st["J"]).tolist(), "sigma_J": np.asarray(st["sigma_J"]).tolist(),
@@ -237,13 +244,11 @@ def smoother_start(args) -> None:
     S22 from the names, so a degree set goes back in a two-body field) and with that start
     back-propagated in the set's own field (:func:`liaison.shfield.back_propagate`, patched in for
     this diagnostic only): accepted, chi-square, and the largest |error| / bound."""
-    from liaison import crlb, shfield
     from liaison import smoother as ground
-    from liaison.estimator import estimate
     from liaison.estimator import smoother as stage
+    from liaison import shfield
     from liaison.estimator.results import Series
     from liaison.estimator.settings import FilterConfig
-    from liaison.simulate import simulate, trial_rng
 
     s = scenario()
     config = FilterConfig.from_scenario(s)
@@ -256,10 +261,7 @@ def smoother_start(args) -> None:
 
     out = {"seed": s.seed, "trials": {}}
     for i in args.trials:
-        sim = simulate(s, trial_rng(s.seed, i))
-        est = estimate(sim.t[1:], sim.z, sim.x0_est, sim.P0, config)
-        truth = shfield.values_from_tables(config.names, *sim.field, s.true_field_radius, s.body.radius)
-        bound = crlb.degree_set_bound(s, sim.nu0_deg, sim.field)
+        sim, est, truth, bound = _trial_inputs(s, config, i)
         series = Series(sim.t[1:], sim.z, sim.x0_est, sim.P0, 0.0)
         row = {}
         for name, fn in (("as it runs", original), ("start back-propagated in the set", in_the_set)):
@@ -286,13 +288,10 @@ def prior_start(args) -> None:
     not in the pipeline); and, as a
     diagnostic that reads the truth, the fit started from the true x0 and J (whether the minimum
     the data support passes the test at all)."""
-    from liaison import crlb, shfield
     from liaison import smoother as ground
-    from liaison.estimator import estimate
     from liaison.estimator import smoother as stage
     from liaison.estimator.checks import off_grid_priors, rotation
     from liaison.estimator.settings import FilterConfig
-    from liaison.simulate import simulate, trial_rng
 
     s = scenario(seed=args.seed)
     config = FilterConfig.from_scenario(s)
@@ -300,10 +299,7 @@ def prior_start(args) -> None:
     args_fit = (config.names, config.fixed, config.mu, config.radius, config.R, config.substeps)
     out = {"seed": s.seed, "trials": {}}
     for i in args.trials:
-        sim = simulate(s, trial_rng(s.seed, i))
-        est = estimate(sim.t[1:], sim.z, sim.x0_est, sim.P0, config)
-        truth = shfield.values_from_tables(config.names, *sim.field, s.true_field_radius, s.body.radius)
-        bound = crlb.degree_set_bound(s, sim.nu0_deg, sim.field)
+        sim, est, truth, bound = _trial_inputs(s, config, i)
         dts = np.diff(np.concatenate([[0.0], sim.t[1:]]))
         worst = lambda J: float(np.max(np.abs((np.asarray(J) - truth) / bound)))  # noqa: E731
         alone = ground.fit_pass(sim.z, dts, sim.x0_est, sim.P0, est.x, est.J[-1], *args_fit, config.smoother_alpha,

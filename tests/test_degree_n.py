@@ -277,6 +277,16 @@ def test_the_prior_of_the_bound_is_the_power_law_off_the_grid():
 
 # --- end to end ----------------------------------------------------------------------------------
 
+def _degree_2_scenario() -> Scenario:
+    """A degree-2 set (its grid over J2 alone) about a degree-2 power-law truth, 80 steps."""
+    d = _payload(estimate_degree=2)
+    d["mmae"]["grids"].pop("J3")
+    d["truth"]["coefficients"] = ["J2", "C22", "S22"]
+    d["truth"]["field"] = {"degree": 2, "power_law": {"K": 0.015, "from_degree": 2}}
+    d.update(steps=80, duration_periods=2.0)
+    return Scenario.model_validate(d)
+
+
 def test_a_short_degree_2_run_estimates_the_set():
     """Vesta with a degree-2 truth (the preset's J2, C22, S22 and drawn C21, S21; J3 kept), the
     degree-2 set estimated: the pipeline runs through the bank, the hand-over and the smoother
@@ -285,12 +295,7 @@ def test_a_short_degree_2_run_estimates_the_set():
     from liaison.estimator import estimate
     from liaison.simulate import simulate, trial_rng
 
-    d = _payload(estimate_degree=2)
-    d["mmae"]["grids"].pop("J3")
-    d["truth"]["coefficients"] = ["J2", "C22", "S22"]
-    d["truth"]["field"] = {"degree": 2, "power_law": {"K": 0.015, "from_degree": 2}}
-    d.update(steps=80, duration_periods=2.0)
-    s = Scenario.model_validate(d)
+    s = _degree_2_scenario()
     sim = simulate(s, trial_rng(43, 0))
     config = FilterConfig.from_scenario(s)
     est = estimate(sim.t[1:], sim.z, sim.x0_est, sim.P0, config)
@@ -398,12 +403,7 @@ def test_a_diverged_onboard_answer_is_recovered_from_the_prior():
     (the filter's initial estimate and the step-0 J) passes its chi-square test within 5 bound
     sigmas of the truth, and it is the stage's answer (seed 43: trials 2, 22, 32, 33)."""
     from liaison.estimator import smoother as stage
-    d = _payload(estimate_degree=2)
-    d["mmae"]["grids"].pop("J3")
-    d["truth"]["coefficients"] = ["J2", "C22", "S22"]
-    d["truth"]["field"] = {"degree": 2, "power_law": {"K": 0.015, "from_degree": 2}}
-    d.update(steps=80, duration_periods=2.0)
-    s = Scenario.model_validate(d)
+    s = _degree_2_scenario()
     sim, config, series, x = _diverged_onboard(s)
     truth = shfield.values_from_tables(config.names, *sim.field, s.true_field_radius, s.body.radius)
     bound = crlb.degree_set_bound(s, sim.nu0_deg, sim.field)
