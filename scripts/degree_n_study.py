@@ -267,7 +267,7 @@ def smoother_start(args) -> None:
         for name, fn in (("as it runs", original), ("start back-propagated in the set", in_the_set)):
             ground.back_propagate = fn
             try:
-                res, adopted = stage.run(series, est.x, est.J[-1], config.names, config)
+                res, adopted, _ = stage.run(series, est.x, est.J[-1], config.names, config)
             finally:
                 ground.back_propagate = original
             rec = res.as_record()
