@@ -277,7 +277,7 @@ def render(arms, data: Path, out: Path, readme: Path | None) -> None:
           f"{sum(c['flagged'] for c in healthy)} of {sum(c['trials'] for c in healthy)} healthy trials, data 3x "
           f"noisier than the model on {nine}, and {caught} of the {bad} catastrophic trials of all the cells.\n")
 
-    L += bias_section(Path(__file__).resolve().parent.parent / "docs" / "data")
+    L += bias_section(data)
 
     # 6. every seed
     w("## The default on every seed\n")
