@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from liaison import _mmae_kernels
+
 
 def range_rangerate(x) -> np.ndarray:
     """rho = |r1 - r2| and rhodot = (r1 - r2).(v1 - v2) / rho.
@@ -41,7 +43,17 @@ def close_approach(x, P, w, gate: float) -> bool:
 
     x : (N, 12) predicted states;  P : (N, 12, 12);  w : (N,) prior weights;  gate : sigmas
     """
+    if _mmae_kernels.AVAILABLE:  # the same operations in one loop (liaison._mmae_kernels)
+        rho, sigma = _mmae_kernels.relative_range_and_sigma(np.ascontiguousarray(x, dtype=float),
+                                                            np.ascontiguousarray(P, dtype=float))
+    else:
+        rho, sigma = relative_range_and_sigma(x, P)
+    return bool(w @ (rho < gate * sigma) > 0.5)
+
+
+def relative_range_and_sigma(x, P):
+    """The NumPy reference of :func:`liaison._mmae_kernels.relative_range_and_sigma`: x (N, 12),
+    P (N, 12, 12) -> the predicted range (N,) km and sqrt(trace(P_rel)) (N,) km."""
     P_rel = P[:, 0:3, 0:3] + P[:, 6:9, 6:9] - P[:, 0:3, 6:9] - P[:, 6:9, 0:3]
     rho = np.linalg.norm(x[:, 0:3] - x[:, 6:9], axis=1)
-    sigma = np.sqrt(np.clip(np.trace(P_rel, axis1=1, axis2=2), 0.0, None))
-    return bool(w @ (rho < gate * sigma) > 0.5)
+    return rho, np.sqrt(np.clip(np.trace(P_rel, axis1=1, axis2=2), 0.0, None))

@@ -36,6 +36,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import logsumexp
 
+from liaison import _mmae_kernels
+
 SIGMA_SPAN = 3.0  # new grid half-span in sigma_J
 
 
@@ -73,7 +75,24 @@ def uniform_log_weights(n: int) -> np.ndarray:
 def bayes_update(log_w: np.ndarray, loglik: np.ndarray) -> np.ndarray:
     """Bayes rule in log space: log w_k = log w_{k-1} + log L_k - logsumexp(...). (N,)."""
     log_w = log_w + loglik
-    return log_w - logsumexp(log_w)
+    return log_w - log_sum_exp(log_w)
+
+
+def log_sum_exp(a: np.ndarray) -> np.ndarray:
+    """log(sum(exp(a))) of a (N,) array, (1,): SciPy's ``logsumexp`` (1.15 and later, the
+    locked 1.17) operation for operation, without its generic array-API layers (a quarter of
+    its time on the bank's 400 weights). The largest terms are split out of the sum
+    (Blanchard, Higham & Higham 2021): log(m) + log1p(sum of the others' exp(a - max) / m),
+    m the count of terms equal to the largest. A non-finite largest term goes to SciPy's own
+    rules. ``tests/test_mmae_kernels.py`` holds the two to each other to the bit."""
+    a_max = np.max(a, keepdims=True)
+    if not np.isfinite(a_max[0]):
+        return np.reshape(logsumexp(a), (1,))
+    at_max = a == a_max
+    m = np.sum(at_max.astype(a.dtype), keepdims=True, dtype=a.dtype)
+    s = np.sum(np.exp(np.where(at_max, -np.inf, a) - a_max), keepdims=True)
+    s = np.where(s == 0, s, s / m)
+    return np.log1p(s) + np.log(m) + a_max
 
 
 def psi(w: np.ndarray) -> float:
@@ -86,6 +105,9 @@ def mixture_moments(w, x, P):
     x (N, n) means, P (N, n, n) covariances -> (n,), (n, n); P = sum_i w_i (P_i + d_i d_i^T)."""
     mean = w @ x
     d = x - mean
+    if _mmae_kernels.AVAILABLE:  # the same sums in the same order (liaison._mmae_kernels)
+        return mean, _mmae_kernels.mixture_covariance(np.ascontiguousarray(w, dtype=float), np.ascontiguousarray(d),
+                                                      np.ascontiguousarray(P, dtype=float))
     return mean, np.einsum("n,nij->ij", w, P) + np.einsum("n,ni,nj->ij", w, d, d)
 
 

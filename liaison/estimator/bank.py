@@ -18,7 +18,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from liaison import _kernels, ekf, mmae, ukf
+from liaison import _kernels, _mmae_kernels, ekf, mmae, ukf
 from liaison.dynamics import RKN_A, RKN_B, RKN_BBAR, RKN_C, propagate_components
 from liaison.errors import Cancelled, DivergenceError
 from liaison.estimator import checks, handover
@@ -320,6 +320,8 @@ def _iterate_update(step, z, config: FilterConfig):
 
 def _finite_states(x, P) -> np.ndarray:
     """(N,) True where hypothesis n's state (N, 12) and covariance (N, 12, 12) are finite."""
+    if _mmae_kernels.AVAILABLE:
+        return _mmae_kernels.finite_states(np.ascontiguousarray(x, dtype=float), np.ascontiguousarray(P, dtype=float))
     return np.all(np.isfinite(x), axis=1) & np.all(np.isfinite(P), axis=(1, 2))
 
 
