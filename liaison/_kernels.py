@@ -388,6 +388,7 @@ def _bank_step_rotating(x, P, J2, J3, C22, S22, z, t0, dt, mu, R, omega, W0, Q, 
 # deviations, 12 x 24 x 16 doubles, are 36 kB.
 
 LANES = 16  # hypotheses per block
+ITER_LANES = 64  # hypotheses per block of the iterated update (measured: 16 lanes 2.3 us per hypothesis, 32 1.7, 64 1.56)
 
 
 def _lane_point(k, q):
@@ -396,33 +397,42 @@ def _lane_point(k, q):
     return (k * N_POINTS + q) * LANES
 
 
-def _cholesky_lower_lanes(C, L, s, okl):
-    """:func:`_cholesky_lower` of LANES matrices at once, C, L : (n, n, LANES), s : (LANES,)
-    scratch; okl (LANES,) False where a pivot is not positive (that lane's L is then not a
-    factor; the caller replaces it, as the per-hypothesis kernel does)."""
-    n = C.shape[0]
-    for l in range(LANES):
-        okl[l] = True
-    for j in range(n):
-        for l in range(LANES):
-            s[l] = C[j, j, l]
-        for k in range(j):
-            for l in range(LANES):
-                s[l] -= L[j, k, l] * L[j, k, l]
-        for l in range(LANES):
-            okl[l] = okl[l] & (s[l] > 0.0)
-            L[j, j, l] = np.sqrt(s[l])
-        for i in range(j + 1, n):
-            for l in range(LANES):
-                s[l] = C[i, j, l]
+def _lanes_cholesky(n_lanes):
+    """:func:`_cholesky_lower` over n_lanes matrices at once, as a function of (C, L, s, okl)
+    with n_lanes a constant to Numba (the bank step's blocks and the iterated update's differ)."""
+
+    def cholesky_lower_lanes(C, L, s, okl):
+        """C, L : (n, n, n_lanes), s : (n_lanes,)
+        scratch; okl (n_lanes,) False where a pivot is not positive (that lane's L is then not a
+        factor; the caller replaces it, as the per-hypothesis kernel does)."""
+        n = C.shape[0]
+        for l in range(n_lanes):
+            okl[l] = True
+        for j in range(n):
+            for l in range(n_lanes):
+                s[l] = C[j, j, l]
             for k in range(j):
-                for l in range(LANES):
-                    s[l] -= L[i, k, l] * L[j, k, l]
-            for l in range(LANES):
-                L[i, j, l] = s[l] / L[j, j, l]
-        for i in range(j):
-            for l in range(LANES):
-                L[i, j, l] = 0.0
+                for l in range(n_lanes):
+                    s[l] -= L[j, k, l] * L[j, k, l]
+            for l in range(n_lanes):
+                okl[l] = okl[l] & (s[l] > 0.0)
+                L[j, j, l] = np.sqrt(s[l])
+            for i in range(j + 1, n):
+                for l in range(n_lanes):
+                    s[l] = C[i, j, l]
+                for k in range(j):
+                    for l in range(n_lanes):
+                        s[l] -= L[i, k, l] * L[j, k, l]
+                for l in range(n_lanes):
+                    L[i, j, l] = s[l] / L[j, j, l]
+            for i in range(j):
+                for l in range(n_lanes):
+                    L[i, j, l] = 0.0
+
+    return cholesky_lower_lanes
+
+
+_cholesky_lower_lanes = _lanes_cholesky(LANES)
 
 
 def _correlation_cholesky_lanes(Pl, d, Cm, Lc, s, okl):
@@ -733,6 +743,7 @@ if AVAILABLE:  # compile the pieces and rebind their names before bank_step is c
     _lane_point = _inl(_lane_point)
     _lane_hypothesis = _inl(_lane_hypothesis)
     _cholesky_lower_lanes = _inl(_cholesky_lower_lanes)
+    _cholesky_lower_iter_lanes = _inl(_lanes_cholesky(ITER_LANES))
     _correlation_cholesky_lanes = _inl(_correlation_cholesky_lanes)
     _spacecraft_sigma_states_lanes = _inl(_spacecraft_sigma_states_lanes)
     _sigma_inputs_lanes = _jit(_sigma_inputs_lanes)
@@ -939,8 +950,233 @@ def _iterated_bank_update(x_pred, P_pred, x_post, P_post, z, Rm, iterations, x_o
     return x_out, P_out
 
 
+def _iterated_bank_update_lanes(x_pred, P_pred, x_post, P_post, z, Rm, iterations, x_out, P_out):
+    """:func:`_iterated_bank_update` with the hypotheses in the vector lanes, blocks of
+    :data:`ITER_LANES` (the same arguments and returns, the same to the bit).
+
+    Every lane does its hypothesis' operations in the per-hypothesis kernel's order, so its
+    bits are the same; the loops over the lanes are innermost, where LLVM vectorises them.
+    A lane whose 6 x 6 factor fails (a pivot not positive) takes the per-hypothesis guarded
+    factor, with its repair. The last block's spare lanes hold copies of the last hypothesis;
+    their results are dropped."""
+    M = x_pred.shape[0]
+    root6 = np.sqrt(6.0)
+    xj = np.empty((12, ITER_LANES))
+    xp = np.empty((12, ITER_LANES))
+    Pj = np.empty((12, 12, ITER_LANES))
+    Pp = np.empty((12, 12, ITER_LANES))
+    Py = np.empty((6, 6, ITER_LANES))
+    d6 = np.empty((6, ITER_LANES))
+    C6 = np.empty((6, 6, ITER_LANES))
+    Lc6 = np.empty((6, 6, ITER_LANES))
+    Lf = np.empty((6, 6, ITER_LANES))
+    y = np.empty((6, ITER_LANES))
+    pts = np.empty((12, 6, ITER_LANES))
+    Z0 = np.empty((12, ITER_LANES))
+    Z1 = np.empty((12, ITER_LANES))
+    zbar0 = np.empty(ITER_LANES)
+    zbar1 = np.empty(ITER_LANES)
+    Pyz = np.empty((6, 2, ITER_LANES))
+    W = np.empty((6, 2, ITER_LANES))
+    Ay = np.empty((2, 6, ITER_LANES))
+    PAt = np.empty((12, 2, ITER_LANES))
+    K = np.empty((12, 2, ITER_LANES))
+    (E0, E1, p00, p01, p11, q00, q01, q10, q11, by0, by1, g00, g01, g10, g11, ax0, ax1, S00, S01, S10, S11, I00, I01,
+     I10, I11) = np.empty((25, ITER_LANES))
+    sc = np.empty(ITER_LANES)
+    okl = np.empty(ITER_LANES, dtype=np.bool_)
+    P1 = np.empty((6, 6))
+    d1 = np.empty(6)
+    C1 = np.empty((6, 6))
+    L1 = np.empty((6, 6))
+    nblk = (M + ITER_LANES - 1) // ITER_LANES
+    for blk in range(nblk):
+        for l in range(ITER_LANES):
+            m = min(blk * ITER_LANES + l, M - 1)
+            for i in range(12):
+                xj[i, l] = x_post[m, i]
+                xp[i, l] = x_pred[m, i]
+                for j in range(12):
+                    Pj[i, j, l] = P_post[m, i, j]
+                    Pp[i, j, l] = P_pred[m, i, j]
+        for _ in range(iterations):
+            for i in range(6):
+                for l in range(ITER_LANES):
+                    y[i, l] = xj[i, l] - xj[6 + i, l]
+                for j in range(6):
+                    for l in range(ITER_LANES):
+                        Py[i, j, l] = Pj[i, j, l] + Pj[6 + i, 6 + j, l] - Pj[i, 6 + j, l] - Pj[6 + i, j, l]
+            # the guarded factor (_guarded_correlation_factor), its Cholesky in lanes
+            for i in range(6):
+                for l in range(ITER_LANES):
+                    d6[i, l] = np.sqrt(max(0.5 * (Py[i, i, l] + Py[i, i, l]), _TINY))
+            for i in range(6):
+                for j in range(6):
+                    for l in range(ITER_LANES):
+                        C6[i, j, l] = 0.5 * (Py[i, j, l] + Py[j, i, l]) / (d6[i, l] * d6[j, l])
+            _cholesky_lower_iter_lanes(C6, Lc6, sc, okl)
+            for l in range(ITER_LANES):
+                if not okl[l]:
+                    for i in range(6):
+                        for j in range(6):
+                            P1[i, j] = Py[i, j, l]
+                    _guarded_correlation_factor(P1, d1, C1, L1)
+                    for i in range(6):
+                        d6[i, l] = d1[i]
+                        for j in range(6):
+                            Lc6[i, j, l] = L1[i, j]
+            for i in range(6):
+                for j in range(6):
+                    for l in range(ITER_LANES):
+                        Lf[i, j, l] = d6[i, l] * Lc6[i, j, l]
+            for i in range(6):
+                for s in range(6):
+                    for l in range(ITER_LANES):
+                        pts[i, s, l] = y[s, l] + root6 * Lf[s, i, l]
+                        pts[6 + i, s, l] = y[s, l] - root6 * Lf[s, i, l]
+            for l in range(ITER_LANES):
+                zbar0[l] = 0.0
+                zbar1[l] = 0.0
+            for p in range(12):
+                for l in range(ITER_LANES):
+                    rho = np.sqrt(pts[p, 0, l] ** 2 + pts[p, 1, l] ** 2 + pts[p, 2, l] ** 2)
+                    Z0[p, l] = rho
+                    Z1[p, l] = (pts[p, 0, l] * pts[p, 3, l] + pts[p, 1, l] * pts[p, 4, l]
+                                + pts[p, 2, l] * pts[p, 5, l]) / rho
+                    zbar0[l] += Z0[p, l]
+                    zbar1[l] += Z1[p, l]
+            for l in range(ITER_LANES):
+                zbar0[l] /= 12.0
+                zbar1[l] /= 12.0
+            for s in range(6):
+                for l in range(ITER_LANES):
+                    Pyz[s, 0, l] = 0.0
+                    Pyz[s, 1, l] = 0.0
+            for l in range(ITER_LANES):
+                p00[l] = 0.0
+                p01[l] = 0.0
+                p11[l] = 0.0
+            for p in range(12):
+                for l in range(ITER_LANES):
+                    E0[l] = Z0[p, l] - zbar0[l]
+                    E1[l] = Z1[p, l] - zbar1[l]
+                for s in range(6):
+                    for l in range(ITER_LANES):
+                        dy = pts[p, s, l] - y[s, l]
+                        Pyz[s, 0, l] += dy * E0[l]
+                        Pyz[s, 1, l] += dy * E1[l]
+                for l in range(ITER_LANES):
+                    p00[l] += E0[l] * E0[l]
+                    p01[l] += E0[l] * E1[l]
+                    p11[l] += E1[l] * E1[l]
+            # Py^-1 Pyz by the factor: Lf W = Pyz, then Lf^T X = W
+            for a in range(2):
+                for i in range(6):
+                    for l in range(ITER_LANES):
+                        W[i, a, l] = Pyz[i, a, l] / 12.0
+                    for k in range(i):
+                        for l in range(ITER_LANES):
+                            W[i, a, l] -= Lf[i, k, l] * W[k, a, l]
+                    for l in range(ITER_LANES):
+                        W[i, a, l] = W[i, a, l] / Lf[i, i, l]
+                for i in range(5, -1, -1):
+                    for l in range(ITER_LANES):
+                        Ay[a, i, l] = W[i, a, l]
+                    for k in range(i + 1, 6):
+                        for l in range(ITER_LANES):
+                            Ay[a, i, l] -= Lf[k, i, l] * Ay[a, k, l]
+                    for l in range(ITER_LANES):
+                        Ay[a, i, l] = Ay[a, i, l] / Lf[i, i, l]
+            # Omega = Pzz - Ay Py Ay^T (symmetrised), and R_j = R + Omega
+            for l in range(ITER_LANES):
+                q00[l] = 0.0
+                q01[l] = 0.0
+                q10[l] = 0.0
+                q11[l] = 0.0
+                by0[l] = 0.0
+                by1[l] = 0.0
+            for i in range(6):
+                for j in range(6):
+                    for l in range(ITER_LANES):
+                        q00[l] += Ay[0, i, l] * Py[i, j, l] * Ay[0, j, l]
+                        q01[l] += Ay[0, i, l] * Py[i, j, l] * Ay[1, j, l]
+                        q10[l] += Ay[1, i, l] * Py[i, j, l] * Ay[0, j, l]
+                        q11[l] += Ay[1, i, l] * Py[i, j, l] * Ay[1, j, l]
+            for s in range(6):
+                for l in range(ITER_LANES):
+                    by0[l] += Ay[0, s, l] * y[s, l]
+                    by1[l] += Ay[1, s, l] * y[s, l]
+            # A = [Ay, -Ay]: P A^T, S = A P A^T + R_j, K = P A^T S^-1, e = z - (A x + b)
+            for i in range(12):
+                for l in range(ITER_LANES):
+                    PAt[i, 0, l] = 0.0
+                    PAt[i, 1, l] = 0.0
+                for j in range(6):
+                    for l in range(ITER_LANES):
+                        d = Pp[i, j, l] - Pp[i, 6 + j, l]
+                        PAt[i, 0, l] += d * Ay[0, j, l]
+                        PAt[i, 1, l] += d * Ay[1, j, l]
+            for l in range(ITER_LANES):
+                g00[l] = 0.0
+                g01[l] = 0.0
+                g10[l] = 0.0
+                g11[l] = 0.0
+                ax0[l] = 0.0
+                ax1[l] = 0.0
+            for j in range(6):
+                for l in range(ITER_LANES):
+                    g00[l] += Ay[0, j, l] * (PAt[j, 0, l] - PAt[6 + j, 0, l])
+                    g01[l] += Ay[0, j, l] * (PAt[j, 1, l] - PAt[6 + j, 1, l])
+                    g10[l] += Ay[1, j, l] * (PAt[j, 0, l] - PAt[6 + j, 0, l])
+                    g11[l] += Ay[1, j, l] * (PAt[j, 1, l] - PAt[6 + j, 1, l])
+                    dx = xp[j, l] - xp[6 + j, l]
+                    ax0[l] += Ay[0, j, l] * dx
+                    ax1[l] += Ay[1, j, l] * dx
+            for l in range(ITER_LANES):
+                o01 = 0.5 * ((p01[l] / 12.0 - q01[l]) + (p01[l] / 12.0 - q10[l]))
+                S00[l] = g00[l] + (Rm[0, 0] + (p00[l] / 12.0 - q00[l]))
+                S01[l] = g01[l] + (Rm[0, 1] + o01)
+                S10[l] = g10[l] + (Rm[1, 0] + o01)
+                S11[l] = g11[l] + (Rm[1, 1] + (p11[l] / 12.0 - q11[l]))
+                det = S00[l] * S11[l] - S01[l] * S10[l]
+                I00[l], I01[l], I10[l], I11[l] = S11[l] / det, -S01[l] / det, -S10[l] / det, S00[l] / det
+                E0[l] = z[0] - (ax0[l] + (zbar0[l] - by0[l]))
+                E1[l] = z[1] - (ax1[l] + (zbar1[l] - by1[l]))
+            for i in range(12):
+                for l in range(ITER_LANES):
+                    K[i, 0, l] = PAt[i, 0, l] * I00[l] + PAt[i, 1, l] * I10[l]
+                    K[i, 1, l] = PAt[i, 0, l] * I01[l] + PAt[i, 1, l] * I11[l]
+                    xj[i, l] = xp[i, l] + (K[i, 0, l] * E0[l] + K[i, 1, l] * E1[l])
+            for i in range(12):
+                for l in range(ITER_LANES):
+                    Pj[i, i, l] = (Pp[i, i, l] - (K[i, 0, l] * PAt[i, 0, l] + K[i, 1, l] * PAt[i, 1, l])
+                                   - (PAt[i, 0, l] * K[i, 0, l] + PAt[i, 1, l] * K[i, 1, l])
+                                   + K[i, 0, l] * (S00[l] * K[i, 0, l] + S01[l] * K[i, 1, l])
+                                   + K[i, 1, l] * (S10[l] * K[i, 0, l] + S11[l] * K[i, 1, l]))
+                for j in range(i + 1, 12):
+                    for l in range(ITER_LANES):
+                        v = (Pp[i, j, l] - (K[i, 0, l] * PAt[j, 0, l] + K[i, 1, l] * PAt[j, 1, l])
+                             - (PAt[i, 0, l] * K[j, 0, l] + PAt[i, 1, l] * K[j, 1, l])
+                             + K[i, 0, l] * (S00[l] * K[j, 0, l] + S01[l] * K[j, 1, l])
+                             + K[i, 1, l] * (S10[l] * K[j, 0, l] + S11[l] * K[j, 1, l]))
+                        w = (Pp[j, i, l] - (K[j, 0, l] * PAt[i, 0, l] + K[j, 1, l] * PAt[i, 1, l])
+                             - (PAt[j, 0, l] * K[i, 0, l] + PAt[j, 1, l] * K[i, 1, l])
+                             + K[j, 0, l] * (S00[l] * K[i, 0, l] + S01[l] * K[i, 1, l])
+                             + K[j, 1, l] * (S10[l] * K[i, 0, l] + S11[l] * K[i, 1, l]))
+                        Pj[i, j, l] = 0.5 * (v + w)
+                        Pj[j, i, l] = Pj[i, j, l]
+        for l in range(min(ITER_LANES, M - blk * ITER_LANES)):
+            m = blk * ITER_LANES + l
+            for i in range(12):
+                x_out[m, i] = xj[i, l]
+                for j in range(12):
+                    P_out[m, i, j] = Pj[i, j, l]
+    return x_out, P_out
+
+
 if AVAILABLE:
     _guarded_correlation_factor = _inl(_guarded_correlation_factor)
-    iterated_bank_update = _jit(_iterated_bank_update)
+    iterated_bank_update_by_hypothesis = _jit(_iterated_bank_update)
+    iterated_bank_update = _jit(_iterated_bank_update_lanes)
 else:  # pragma: no cover
-    iterated_bank_update = None
+    iterated_bank_update = iterated_bank_update_by_hypothesis = None

@@ -103,3 +103,27 @@ def test_lane_kernel_equals_per_hypothesis_kernel_to_the_bit(M):
     r = a[:4] + (C22, S22, a[4], 3 * s.dt) + a[5:8] + (3.3e-4, 0.2) + a[8:]
     for got, want in zip(_kernels.bank_step_rotating(*r), _kernels.bank_step_rotating_by_hypothesis(*r)):
         assert got.shape == want.shape and np.array_equal(got, want)
+
+
+@pytest.mark.parametrize("M, iterations", [(20, 3), (32, 1), (7, 3), (1, 2)])
+def test_iterated_update_in_lanes_equals_per_hypothesis_kernel_to_the_bit(M, iterations):
+    """The iterated update with the hypotheses in the vector lanes (blocks of 16, the last one
+    padded) gives the per-hypothesis kernel's outputs exactly, a hypothesis whose 6 x 6 factor
+    needs the repair among them."""
+    from liaison import _kernels
+    rng = np.random.default_rng(12 + M)
+    base = np.array([300.0, 0, 50, 0, 0.24, 0.1, 250.0, 100, -30, 0.05, 0.2, 0.0])
+    x_pred = base + rng.normal(size=(M, 12)) * np.array([1, 1, 1, 1e-3, 1e-3, 1e-3] * 2)
+    F = rng.normal(size=(M, 12, 12)) * 10 ** rng.uniform(-3, 0, size=(M, 1, 1))
+    P_pred = F @ F.transpose(0, 2, 1) + np.eye(12) * 1e-5
+    x_post, P_post = x_pred + rng.normal(size=(M, 12)) * 1e-2, P_pred * rng.uniform(0.2, 0.9, size=(M, 1, 1))
+    T = np.hstack([np.eye(6), -np.eye(6)])  # the relative state: a negative eigenvalue in one's P_rel, repaired
+    lam, vec = np.linalg.eigh(T @ P_post[M // 2] @ T.T)
+    g = np.concatenate([vec[:, 0], -vec[:, 0]]) / 2
+    P_post[M // 2] -= 2 * lam[0] * np.outer(g, g)
+    z, Rm = np.array([np.linalg.norm(base[:3] - base[6:9]), 0.01]), np.diag([1e-6, 1e-12])
+    args = (x_pred, P_pred, x_post, P_post, z, Rm, iterations)
+    lanes = _kernels.iterated_bank_update(*args, np.empty((M, 12)), np.empty((M, 12, 12)))
+    each = _kernels.iterated_bank_update_by_hypothesis(*args, np.empty((M, 12)), np.empty((M, 12, 12)))
+    assert np.isfinite(lanes[0]).all() and np.isfinite(lanes[1]).all()
+    assert np.array_equal(lanes[0], each[0]) and np.array_equal(lanes[1], each[1])
