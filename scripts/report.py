@@ -266,8 +266,8 @@ def render(arms, data: Path, out: Path, readme: Path | None) -> None:
       + (": a zonal filter at this body fails rather than giving slightly biased coefficients" if m.v["crlb5"].mean() < 0.05
          else "") + f". Estimating C22 and S22, the pipeline converges on {rate(c22.converged)}, RMS z {zr(c22)}.\n")
 
-    fault_file = Path(__file__).resolve().parent.parent / "docs" / "data" / "fault_study.json"
-    if fault_file.exists():  # the fault study's committed figures (scripts/fault_study.py)
+    fault_file = data / "fault_study.json"
+    if fault_file.exists():  # the fault study's committed figures (scripts/fault_study.py), from the data folder given
         cells = json.loads(fault_file.read_text())["cells"].values()
         nine = ", ".join(f"{c['preset']} {pct(c['flagged_share'])}" for c in cells if c["fault"] == "noise 9R")
         healthy = [c for c in cells if c["fault"] == "healthy"]
