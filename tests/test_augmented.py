@@ -333,8 +333,8 @@ def test_a_bank_check_hands_a_diverged_bank_over_from_the_fit(monkeypatch):
     real = bank._iterate_update
     calls = []
 
-    def knocked(step, z, config):
-        x, P = real(step, z, config)
+    def knocked(step, z, config, finite):
+        x, P = real(step, z, config, finite)
         calls.append(1)
         if len(calls) == 10:
             x = x.copy()

@@ -158,12 +158,13 @@ def step(state: BankState, dt, t_start, Q, z, config: FilterConfig):
     if config.close_approach_gate > 0 and close_approach(result.x_pred, result.P_pred, w_prior,
                                                          config.close_approach_gate):
         return replace(state, x=result.x_pred, P=result.P_pred), w_prior, w_prior, post, repairs, True
-    loglik, dropped = _finite_loglik(post)
+    finite = _finite_states(post.x, post.P)
+    loglik, dropped = _finite_loglik(post, finite)
     log_w = mmae.bayes_update(state.log_w, loglik)
     w = np.exp(log_w)
     x, P = post.x, post.P
     if config.update_iterations and config.filter == "ukf":  # ukf.* settings: the UKF's own
-        x, P = _iterate_update(result, z, config)
+        x, P = _iterate_update(result, z, config, finite)
     if dropped:
         x, P = _replace_nonfinite(x, P, w)
     return replace(state, x=x, P=P, log_w=log_w), w_prior, w, post, repairs + dropped, False
@@ -296,9 +297,10 @@ def rotating_bank_step_numpy(x, P, dt, t, model, Q, z, config: FilterConfig) -> 
                         repairs=pred.repairs)
 
 
-def _finite_loglik(post: ukf.Update):
-    """Log-likelihoods with non-finite hypotheses set to -inf; returns (loglik, count)."""
-    ok = np.isfinite(post.loglik) & _finite_states(post.x, post.P)
+def _finite_loglik(post: ukf.Update, finite: np.ndarray):
+    """Log-likelihoods with non-finite hypotheses set to -inf; returns (loglik, count).
+    finite (N,): :func:`_finite_states` of the posterior."""
+    ok = np.isfinite(post.loglik) & finite
     if ok.all():
         return post.loglik, 0
     if not ok.any():
@@ -306,11 +308,10 @@ def _finite_loglik(post: ukf.Update):
     return np.where(ok, post.loglik, -np.inf), int((~ok).sum())
 
 
-def _iterate_update(step, z, config: FilterConfig):
+def _iterate_update(step, z, config: FilterConfig, ok: np.ndarray):
     """The bank's posterior refined by :func:`liaison.ukf.iterated_bank_update`, for the
-    hypotheses whose unscented posterior is finite (the others are re-seeded later)."""
+    hypotheses whose unscented posterior is finite (ok (N,); the others are re-seeded later)."""
     post, n = step.post, config.update_iterations
-    ok = _finite_states(post.x, post.P)
     if ok.all():  # the usual case: no masked copies of the bank
         return ukf.iterated_bank_update(step.x_pred, step.P_pred, post.x, post.P, z, config.R, n)
     x, P = post.x.copy(), post.P.copy()
