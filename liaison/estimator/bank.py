@@ -219,8 +219,7 @@ def zonal_bank_step(x, P, dt, J2, J3, mu, R_body, Q, Rm, z, weights: ukf.Weights
     """
     if not _kernels.AVAILABLE:
         return zonal_bank_step_numpy(x, P, dt, J2, J3, mu, R_body, Q, Rm, z, weights, substeps)
-    J2 = np.ascontiguousarray(np.broadcast_to(np.asarray(J2, float), x.shape[:1]))
-    J3 = np.ascontiguousarray(np.broadcast_to(np.asarray(J3, float), x.shape[:1]))
+    J2, J3 = _per_hypothesis(J2, x.shape[0]), _per_hypothesis(J3, x.shape[0])
     x_pred, P_pred, x_post, P_post, z_pred, S, e, loglik, ok = _kernels.bank_step(
         np.ascontiguousarray(x), np.ascontiguousarray(P), J2, J3, np.asarray(z, float), float(dt), float(mu),
         float(R_body), Q, Rm, weights.spread, weights.w, weights.extra, int(substeps), RKN_A, RKN_C, RKN_B, RKN_BBAR)
@@ -228,6 +227,13 @@ def zonal_bank_step(x, P, dt, J2, J3, mu, R_body, Q, Rm, z, weights: ukf.Weights
                         post=ukf.Update(x=x_post, P=P_post, innovation=e, S=S, z_pred=z_pred, loglik=loglik))
     return _with_redone(step, ok, lambda bad: zonal_bank_step_numpy(x[bad], P[bad], dt, J2[bad], J3[bad], mu, R_body,
                                                                     Q, Rm, z, weights, substeps))
+
+
+def _per_hypothesis(c, n: int) -> np.ndarray:
+    """A coefficient as the kernels take it: a contiguous (n,) float array (a scalar is repeated)."""
+    if isinstance(c, np.ndarray) and c.shape == (n,) and c.dtype == float and c.flags.c_contiguous:
+        return c
+    return np.ascontiguousarray(np.broadcast_to(np.asarray(c, float), (n,)))
 
 
 def _with_redone(step: ukf.BankStep, ok: np.ndarray, redo) -> ukf.BankStep:
@@ -260,7 +266,7 @@ def rotating_bank_step(x, P, dt, t, model, Q, z, config: FilterConfig) -> ukf.Ba
     """
     if not _kernels.AVAILABLE:
         return rotating_bank_step_numpy(x, P, dt, t, model, Q, z, config)
-    J2, J3, C22, S22 = (np.ascontiguousarray(np.broadcast_to(np.asarray(c, float), x.shape[:1])) for c in model)
+    J2, J3, C22, S22 = (_per_hypothesis(c, x.shape[0]) for c in model)
     w = config.weights
     x_pred, P_pred, x_post, P_post, z_pred, S, e, loglik, ok = _kernels.bank_step_rotating(
         np.ascontiguousarray(x), np.ascontiguousarray(P), J2, J3, C22, S22, np.asarray(z, float), float(t), float(dt),

@@ -102,7 +102,7 @@ class FilterConfig:
 
     def dynamics_coefficients(self, J: np.ndarray):
         """(N, nJ) estimated values -> (J2, J3) arrays (N,) for the dynamics model."""
-        cols = {name: J[:, c] for c, name in enumerate(self.grid.names)}
+        cols = {name: np.ascontiguousarray(J[:, c]) for c, name in enumerate(self.grid.names)}  # as the kernels take them
         n = J.shape[0]
         return tuple(cols.get(name, np.full(n, self.fixed.get(name, 0.0))) for name in COEFFICIENTS)
 
@@ -111,7 +111,7 @@ class FilterConfig:
         grid's columns, the off-grid coefficients at their prior mean, the fixed ones, else 0
         (a degree-N set's off-grid terms are normalised, at prior mean 0: the bank's model is zonal)."""
         values = {**self.fixed, **({} if self.sh is not None else dict(zip(self.off_grid, self.prior_mean)))}
-        cols = {name: J[:, c] for c, name in enumerate(self.grid.names)}
+        cols = {name: np.ascontiguousarray(J[:, c]) for c, name in enumerate(self.grid.names)}  # as the kernels take them
         n = J.shape[0]
         return tuple(cols.get(name, np.full(n, values.get(name, 0.0))) for name in TRUTH_COEFFICIENTS)
 
