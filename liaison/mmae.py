@@ -85,14 +85,17 @@ def log_sum_exp(a: np.ndarray) -> np.ndarray:
     (Blanchard, Higham & Higham 2021): log(m) + log1p(sum of the others' exp(a - max) / m),
     m the count of terms equal to the largest. A non-finite largest term goes to SciPy's own
     rules. ``tests/test_mmae_kernels.py`` holds the two to each other to the bit."""
-    a_max = np.max(a, keepdims=True)
-    if not np.isfinite(a_max[0]):
+    a_max = a.max()
+    if not np.isfinite(a_max):
         return np.reshape(logsumexp(a), (1,))
     at_max = a == a_max
-    m = np.sum(at_max.astype(a.dtype), keepdims=True, dtype=a.dtype)
-    s = np.sum(np.exp(np.where(at_max, -np.inf, a) - a_max), keepdims=True)
-    s = np.where(s == 0, s, s / m)
-    return np.log1p(s) + np.log(m) + a_max
+    m = float(np.count_nonzero(at_max))
+    e = np.exp(a - a_max)
+    e[at_max] = 0.0  # SciPy's exp(-inf): the largest terms are out of the sum
+    s = e.sum()
+    if s != 0:
+        s = s / m
+    return np.array([np.log1p(s) + np.log(m) + a_max])
 
 
 def psi(w: np.ndarray) -> float:
