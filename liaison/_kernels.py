@@ -388,7 +388,7 @@ def _bank_step_rotating(x, P, J2, J3, C22, S22, z, t0, dt, mu, R, omega, W0, Q, 
 # deviations, 12 x 24 x 16 doubles, are 36 kB.
 
 LANES = 16  # hypotheses per block
-ITER_LANES = 64  # hypotheses per block of the iterated update (measured: 16 lanes 2.3 us per hypothesis, 32 1.7, 64 1.56)
+ITER_LANES = 100  # hypotheses per block of the iterated update: the presets' banks (200, 400) in whole blocks; 2 iterations on 400 hypotheses measured 1.22 us per hypothesis at 64 lanes, 0.92 at 80, 0.81 at 100, 0.86 at 200
 
 
 def _lane_point(k, q):
