@@ -14,9 +14,7 @@ docs/method.md; ``tests/test_protocol.py`` re-checks the false-alarm rate and th
 from __future__ import annotations
 
 import numpy as np
-from scipy.stats import chi2
-
-from liaison import protocol
+from liaison import distributions, protocol
 from liaison.estimator import FilterConfig, estimate
 from liaison.montecarlo import fused_nees
 from liaison.scenario import Scenario
@@ -53,7 +51,7 @@ def scaled_chi2_quantile(samples: np.ndarray, probability: float) -> float:
     h = 2 mean^2 / var. Smoother than an empirical 99.9 % point of a few thousand draws."""
     m, v = float(np.mean(samples)), float(np.var(samples, ddof=1))
     g, h = v / (2.0 * m), 2.0 * m * m / v
-    return float(g * chi2.ppf(probability, h))
+    return float(g * distributions.chi2_ppf(probability, h))
 
 
 def false_alarm_and_power(samples: np.ndarray, threshold: float, shrink: float = 1.5) -> tuple[float, float]:

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from liaison import __version__, protocol, selfcheck
+from liaison import __version__, distributions, protocol, selfcheck
 from liaison.scenario import Scenario
 
 BAND_PROBABILITY = 0.95
@@ -24,10 +24,8 @@ def chi2_band(dof: int, n_trials: int, p: float = BAND_PROBABILITY) -> tuple[flo
 
     n_trials * mean ~ chi2(n_trials * dof), so the band is chi2.ppf([a, 1-a], N dof) / N.
     """
-    from scipy.stats import chi2  # imported late: scipy.stats adds ~1 s to importing the service
-
     a = (1.0 - p) / 2.0
-    lo, hi = chi2.ppf([a, 1.0 - a], n_trials * dof) / n_trials
+    lo, hi = distributions.chi2_ppf([a, 1.0 - a], n_trials * dof) / n_trials
     return float(lo), float(hi)
 
 

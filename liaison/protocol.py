@@ -47,6 +47,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from liaison import distributions
+
 CRITERIA = ("rule", "paper_3sigma", "nees", "nis", "crlb5", "converged")
 HEADLINE = "converged"
 CRLB_SIGMAS = 5.0  # crlb5: |J error| <= 5 trial-matched sigmas
@@ -134,9 +136,7 @@ def nis_verdict(nis_window, false_alarm: float = NIS_FALSE_ALARM) -> Verdict:
     values = values[np.isfinite(values)]
     if values.size == 0:
         return Verdict(False, "no innovation in the steady window")
-    from scipy.stats import chi2  # imported late: scipy.stats adds ~1 s to importing the service
-
-    limit = float(chi2.isf(false_alarm, NIS_DOF * values.size))
+    limit = float(distributions.chi2_isf(false_alarm, NIS_DOF * values.size))
     if values.sum() <= limit:
         return Verdict(True)
     return Verdict(False, f"steady-window mean NIS/2 = {values.mean() / NIS_DOF:.3g} > "
@@ -195,9 +195,7 @@ def wilson_interval(successes: int, n: int, probability: float = INTERVAL_PROBAB
     """Wilson score interval of a binomial proportion (two-sided, ``probability``)."""
     if n <= 0:
         return 0.0, 1.0
-    from scipy.stats import norm  # imported late: scipy.stats adds ~1 s to importing the service
-
-    zq = norm.ppf(0.5 + probability / 2.0)
+    zq = distributions.norm_ppf(0.5 + probability / 2.0)
     p = successes / n
     denom = 1.0 + zq * zq / n
     centre = (p + zq * zq / (2 * n)) / denom

@@ -55,6 +55,8 @@ from typing import Mapping
 
 import numpy as np
 
+from liaison import distributions
+
 NIS_DOF = 2  # range and range-rate
 # Calibrated on seed 1 (scripts/calibrate_selfcheck.py, docs/data/selfcheck_calibration.json):
 # each the strictest of its candidates with at most 0.5 % false alarms on every paper preset's
@@ -173,9 +175,7 @@ def nis_ratio(nis, window_fraction: float = WINDOW_FRACTION, false_alarm: float 
     w = nis_window(nis, window_fraction)
     if w.size == 0:
         return np.inf
-    from scipy.stats import chi2  # imported late: scipy.stats adds ~1 s to importing the service
-
-    return float(w.sum() / chi2.isf(false_alarm, NIS_DOF * w.size))
+    return float(w.sum() / distributions.chi2_isf(false_alarm, NIS_DOF * w.size))
 
 
 def stage_answers(stages: Mapping) -> dict[str, tuple[np.ndarray, np.ndarray]]:
