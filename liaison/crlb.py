@@ -55,7 +55,7 @@ from __future__ import annotations
 import numpy as np
 
 from liaison import gravity
-from liaison.dynamics import propagate_components
+from liaison.dynamics import CHUNK, propagate_recorded
 from liaison.errors import Cancelled
 from liaison.measurements import range_rangerate
 from liaison.orbits import elements_to_cartesian
@@ -162,11 +162,13 @@ def _propagate_steps(scenario, states, coeffs, should_stop=None, field=None) -> 
     r, v = np.ascontiguousarray(flat[:3]), np.ascontiguousarray(flat[3:])
     c = {name: np.ascontiguousarray(np.broadcast_to(np.asarray(coeffs[name], float), shape).reshape(-1))
          for name in ("J2", "J3", "C22", "S22")}
-    for k in range(scenario.steps):
+    for k in range(0, scenario.steps, CHUNK):  # CHUNK steps in one compiled call
         _poll(should_stop, k)
-        r, v = propagate_components(r, v, scenario.dt, mu, body.radius, c["J2"], c["J3"], scenario.propagator_substeps,
-                                    C22=c["C22"], S22=c["S22"], t=k * scenario.dt, omega=body.omega, W0=body.W0)
-        out[k] = np.concatenate([r, v]).T.reshape(states.shape)
+        n = min(CHUNK, scenario.steps - k)
+        moved = propagate_recorded(r, v, scenario.dt, n, mu, body.radius, c["J2"], c["J3"], scenario.propagator_substeps,
+                                   C22=c["C22"], S22=c["S22"], omega=body.omega, W0=body.W0, first=k)
+        out[k:k + n] = moved.transpose(0, 2, 1).reshape((n,) + states.shape)
+        r, v = np.ascontiguousarray(moved[-1, :3]), np.ascontiguousarray(moved[-1, 3:])
     return out
 
 

@@ -313,3 +313,63 @@ def propagate_rk4(x, dt, mu, R, J2=0.0, J3=0.0, substeps=10):
         k4 = f(x + h * k3)
         x = x + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
     return x
+
+
+CHUNK = 256  # steps per compiled propagate_recorded call where a caller polls a stop request between calls
+
+
+def propagate_recorded(r, v, dt, steps, mu, R, J2, J3, substeps=1, *, C22, S22, omega=0.0, W0=0.0, noise=None,
+                       first=0):
+    """``steps`` calls of :func:`propagate_components` over dt, step k from absolute time (first + k) dt,
+    each step's end recorded (and, with ``noise``, noise[k] added to it before the next step
+    starts there): in one compiled call when the kernels are there (the same kernel calls in
+    the same order, so the same bits), else that loop of calls, the reference.
+
+    r, v : (3, n) km, km/s;  J2, J3, C22, S22 : (n,) float64;  noise : (steps, 6, n) or None.
+    Returns (steps, 6, n): rows 0-2 the positions, 3-5 the velocities after each step."""
+    J2, J3, C22, S22 = (np.ascontiguousarray(np.broadcast_to(np.asarray(c, float), r.shape[1:])) for c in (J2, J3, C22,
+                                                                                                          S22))
+    r, v = np.ascontiguousarray(r, dtype=float), np.ascontiguousarray(v, dtype=float)
+    with_noise = noise is not None
+    noise = np.ascontiguousarray(noise, dtype=float) if with_noise else np.zeros((0, 6, r.shape[1]))
+    if not _kernels.AVAILABLE:
+        out = np.empty((steps, 6, r.shape[1]))
+        for k in range(steps):
+            r, v = propagate_components(r, v, dt, mu, R, J2, J3, substeps, C22=C22, S22=S22, t=(first + k) * dt,
+                                        omega=omega, W0=W0)
+            out[k, :3], out[k, 3:] = r, v
+            if with_noise:
+                out[k] += noise[k]
+                r, v = np.ascontiguousarray(out[k, :3]), np.ascontiguousarray(out[k, 3:])
+        return out
+    return _steps_recorded(r, v, float(dt), int(steps), int(first), float(mu), float(R), J2, J3, C22, S22, float(omega),
+                           float(W0), _has_tesseral(C22, S22), int(substeps), with_noise, noise, RKN_A, RKN_C, RKN_B,
+                           RKN_BBAR)
+
+
+def _steps_recorded(r, v, dt, steps, first, mu, R, J2, J3, C22, S22, omega, W0, tesseral, substeps, with_noise, noise,
+                    A2, C, B, BBAR):
+    """The loop of :func:`propagate_recorded` (compiled): the kernel calls of :func:`propagate_components`."""
+    n = r.shape[1]
+    out = np.empty((steps, 6, n))
+    for k in range(steps):
+        if tesseral:
+            r, v = _kernels.rkn8_rotating(r, v, (first + k) * dt, dt, mu, R, J2, J3, C22, S22, omega, W0, substeps, A2, C,
+                                          B, BBAR)
+        else:
+            r, v = _kernels.rkn8(r, v, dt, mu, R, J2, J3, substeps, A2, C, B, BBAR)
+        for c in range(3):
+            for p in range(n):
+                out[k, c, p] = r[c, p]
+                out[k, 3 + c, p] = v[c, p]
+        if with_noise:
+            for c in range(6):
+                for p in range(n):
+                    out[k, c, p] += noise[k, c, p]
+            r = np.ascontiguousarray(out[k, :3])
+            v = np.ascontiguousarray(out[k, 3:])
+    return out
+
+
+if _kernels.AVAILABLE:
+    _steps_recorded = _kernels.numba.njit(cache=True, error_model="numpy")(_steps_recorded)

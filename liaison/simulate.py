@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from liaison import gravity
-from liaison.dynamics import process_noise, propagate
+from liaison.dynamics import CHUNK, process_noise, propagate_recorded
 from liaison.errors import Cancelled
 from liaison.measurements import measurement_noise, range_rangerate
 from liaison.orbits import elements_to_cartesian
@@ -178,14 +178,17 @@ def simulate(s: Scenario, rng: np.random.Generator, should_stop=None) -> Simulat
     x = np.empty((K + 1, 12))
     x[0] = x0
     substeps = s.propagator_substeps * TRUTH_SUBSTEP_FACTOR
-    for k in range(1, K + 1):
+    for k in range(1, K + 1, 1 if prepared is not None else CHUNK):
         if should_stop is not None and should_stop():
             raise Cancelled(f"stopped while simulating step {k}")
         pair = x[k - 1].reshape(2, 6)
-        if prepared is None:
-            x[k] = propagate(pair, dt, mu, s.body.radius, truth["J2"], truth["J3"], substeps,
-                             C22=truth["C22"], S22=truth["S22"], t=t[k - 1], omega=s.body.omega,
-                             W0=s.body.W0).reshape(12) + w[k - 1]
+        if prepared is None:  # CHUNK steps in one compiled call, the process noise added after each
+            n = min(CHUNK, K + 1 - k)
+            moved = propagate_recorded(np.ascontiguousarray(pair[:, :3].T), np.ascontiguousarray(pair[:, 3:].T), dt, n,
+                                       mu, s.body.radius, truth["J2"], truth["J3"], substeps, C22=truth["C22"],
+                                       S22=truth["S22"], omega=s.body.omega, W0=s.body.W0, first=k - 1,
+                                       noise=w[k - 1:k - 1 + n].reshape(n, 2, 6).transpose(0, 2, 1))
+            x[k:k + n] = moved.transpose(0, 2, 1).reshape(n, 12)
         else:
             r, v = gravity.propagate_prepared(np.ascontiguousarray(pair[:, :3].T), np.ascontiguousarray(pair[:, 3:].T),
                                               dt, mu, s.true_field_radius, prepared, substeps, t=t[k - 1],
