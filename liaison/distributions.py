@@ -10,12 +10,13 @@ compute them with these ``scipy.special`` functions (SciPy 1.17: ``chi2_gen._isf
 ``tests/test_distributions.py`` holds each to ``scipy.stats`` to the bit.
 
 Arguments broadcast as NumPy arrays; a 0-d result is a NumPy scalar, as SciPy returns.
+``scipy.special`` is imported at the first call (the service imports this module and never
+needs it).
 """
 
 from __future__ import annotations
 
 import numpy as np
-from scipy import special
 
 
 def _quantile(values, p, valid, at_zero, at_one):
@@ -31,16 +32,22 @@ def _quantile(values, p, valid, at_zero, at_one):
 
 def chi2_isf(p, df):
     """``scipy.stats.chi2.isf(p, df)``: the x with P(chi2_df > x) = p."""
+    from scipy import special
+
     df = np.asarray(df)
     return _quantile(special.chdtri(df, p), p, df > 0, np.inf, 0.0)
 
 
 def chi2_ppf(p, df):
     """``scipy.stats.chi2.ppf(p, df)``: the x with P(chi2_df <= x) = p."""
+    from scipy import special
+
     df = np.asarray(df)
     return _quantile(2 * special.gammaincinv(df / 2, p), p, df > 0, 0.0, np.inf)
 
 
 def norm_ppf(p):
     """``scipy.stats.norm.ppf(p)``: the standard normal quantile."""
+    from scipy import special
+
     return _quantile(special.ndtri(p), p, np.True_, -np.inf, np.inf)
