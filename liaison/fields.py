@@ -38,8 +38,6 @@ from numbers import Integral, Real
 
 import numpy as np
 
-from liaison.dynamics import acceleration
-
 PLANES = {"xz": (0, 2), "xy": (0, 1), "yz": (1, 2)}  # plane -> indices of (axis1, axis2)
 N_MIN, N_MAX = 11, 401
 
@@ -108,6 +106,8 @@ def contributions(r, mu, radius, J2, J3, C22=0.0, S22=0.0):
     acceleration(J=0); the tesseral term (C22 and S22 together) is
     acceleration(C22, S22) - acceleration(0, 0), and exactly zero when both are 0.
     """
+    from liaison.dynamics import acceleration  # here: the service imports this module, and dynamics loads Numba
+
     a_tb = acceleration(r, mu, radius, 0.0, 0.0)
     a_j2 = J2 * (acceleration(r, mu, radius, 1.0, 0.0) - a_tb)
     a_j3 = J3 * (acceleration(r, mu, radius, 0.0, 1.0) - a_tb)

@@ -201,7 +201,7 @@ class TruthFieldSpec(_Strict):
 
     @model_validator(mode="after")
     def _tables(self) -> "TruthFieldSpec":
-        from liaison.gravity import MAX_DEGREE, GravityInputError, _field_arrays
+        from liaison.gravity_checks import MAX_DEGREE, GravityInputError, _field_arrays
 
         if self.degree > MAX_DEGREE:
             raise _located("TruthFieldSpec", ("degree",), f"degree {self.degree} is beyond gravity.MAX_DEGREE = "

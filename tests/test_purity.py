@@ -14,6 +14,16 @@ def test_engine_imports_no_service_code():
     assert out == "", f"engine imported {out}"
 
 
+def test_the_service_imports_without_the_numerical_stack():
+    """Importing the service (every request handler) loads neither Numba nor scipy.stats nor
+    xarray: they cost it about a second and the memory of every process that starts it; the
+    worker loads them with the first trial."""
+    code = ("import sys, app.main; print(','.join(m for m in ('numba', 'scipy.stats', 'scipy.special', 'xarray', "
+            "'liaison._kernels') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
+    assert out == "", f"app.main imported {out}"
+
+
 def _module_imports() -> dict[str, set[str]]:
     """Every module of liaison/ -> the liaison modules it imports (at any depth of its code:
     a function-level import is an edge too, as the circle it hides is still one). The

@@ -14,7 +14,7 @@ from app.api.errors import located_error
 from liaison.bodies import CERES, CERES_DAWN, VESTA, VESTA_DAWN, Body
 from liaison.catalog import PRESET_NAMES, get_preset
 from liaison.fields import SPLIT_MAX, field_maps_sh, kaula_field
-from liaison.gravity import MAX_DEGREE, GravityInputError, _field_arrays
+from liaison.gravity_checks import MAX_DEGREE, GravityInputError, _field_arrays
 from liaison.gravity_data import VESTA20H
 
 router = APIRouter(prefix="/api/bodies", tags=["bodies"])
