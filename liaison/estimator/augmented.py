@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from liaison.errors import Cancelled, DivergenceError
-from liaison.estimator import checks, gaussian, mixture
+from liaison.estimator import _small, checks, gaussian, mixture
 from liaison.estimator.mixture import Mixture
 from liaison.estimator.results import History, ProcessNoise, Series
 from liaison.estimator.settings import FilterConfig
@@ -110,7 +110,7 @@ def _step(series: Series, config: FilterConfig, handed, k, t_start, dt, Q, histo
                                   should_stop)
         handed, a_c, P_c = check.handed, check.a_c, check.P_c
     e, S = post.innovation[0], post.S[0]
-    return _Step(handed, handed[0], handed[1], a_c, P_c, float(e @ np.linalg.solve(S, e)), e, gated, repairs, check)
+    return _Step(handed, handed[0], handed[1], a_c, P_c, float(e @ _small.solve(S, e)), e, gated, repairs, check)
 
 
 def _record(history: History, k, series: Series, s: _Step, on_step) -> None:

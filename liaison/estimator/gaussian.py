@@ -13,6 +13,7 @@ import numpy as np
 
 from liaison import augmented, ekf
 from liaison.errors import DivergenceError
+from liaison.estimator import _small
 from liaison.estimator.settings import FilterConfig
 
 
@@ -45,11 +46,28 @@ def as_handed(a, P, aug, config: FilterConfig):
 
 
 def cartesian(handed, config: FilterConfig):
-    """The filter's mean and covariance in Cartesian coordinates: (12 + nJ,), (12 + nJ, 12 + nJ)."""
+    """The filter's mean and covariance in Cartesian coordinates: (12 + nJ,), (12 + nJ, 12 + nJ).
+
+    Each step asks this of the same Gaussian twice (for the step's record or the mixture's
+    moments, then for the next step's split test), so the last few conversions are kept,
+    keyed by the identity of the (never modified) arrays a and P: the second ask returns
+    the first one's arrays, which the callers do not modify either."""
     a, P, aug, coordinates = handed
     if coordinates == "elements":
-        return augmented.elements_to_cartesian_gaussian(a, P, config.mu, aug.weights)
+        key = (id(a), id(P))
+        kept = _CONVERSIONS.get(key)
+        if kept is not None and kept[0] is a and kept[1] is P and kept[2] == config.mu and kept[3] is aug.weights:
+            return kept[4]
+        out = augmented.elements_to_cartesian_gaussian(a, P, config.mu, aug.weights)
+        if len(_CONVERSIONS) >= _KEPT_CONVERSIONS:
+            _CONVERSIONS.clear()
+        _CONVERSIONS[key] = (a, P, config.mu, aug.weights, out)  # a, P held: their ids are not reused meanwhile
+        return out
     return a, P
+
+
+_CONVERSIONS: dict = {}  # (id(a), id(P)) -> (a, P, mu, weights, (a_c, P_c)), for cartesian
+_KEPT_CONVERSIONS = 64  # more than a mixture's components by default (24; with more, some are converted again)
 
 
 def advance(handed, k, t_start, dt, Q, z, config: FilterConfig):
@@ -85,6 +103,6 @@ def advance(handed, k, t_start, dt, Q, z, config: FilterConfig):
 def squared_distance(d, P) -> float:
     """d^T P^-1 d (inf when P is singular): d (n,), P (n, n)."""
     try:
-        return float(d @ np.linalg.solve(P, d))
+        return float(d @ _small.solve(P, d))  # np.linalg.solve's bits
     except np.linalg.LinAlgError:
         return float("inf")

@@ -16,7 +16,7 @@ import numpy as np
 
 from liaison import mmae, ukf
 from liaison.errors import DivergenceError
-from liaison.estimator import gaussian
+from liaison.estimator import _small, gaussian
 from liaison.estimator.gaussian import as_handed, cartesian, squared_distance
 from liaison.estimator.settings import FilterConfig
 from liaison.scenario import SplitPasses
@@ -106,10 +106,17 @@ def split_components(mix: Mixture, range_km: float, config: FilterConfig):
     split = config.handover.split
     components, log_w = [], []
     count = len(mix.components)
+    range_variance = float(config.R[0, 0])
+    never_at_zero = not 0.0 > split.threshold  # a ratio of 0 (no spread along v) does not split
     for i in np.argsort(-mix.log_w):  # the heaviest first, while there is room
         c, lw = mix.components[i], mix.log_w[i]
         a, P = cartesian(c, config)
-        ratio, v = curvature_ratio(a, P, range_km, float(config.R[0, 0]))
+        lam, U = _relative_eigh(P)
+        if never_at_zero and not _ratio(lam, range_km, range_variance) > split.threshold:
+            components.append(c)  # what split_weights says of this ratio, or of 0, without v
+            log_w.append(lw)
+            continue
+        ratio, v = _direction(a, P, lam, U, range_km, range_variance)
         parts = split_weights(ratio, split, split.max_components - count + 1)
         if parts is None:
             components.append(c)
@@ -133,15 +140,30 @@ def curvature_ratio(a, P, range_km: float, range_variance: float):
     (km) and sigma_R the range noise (km). Returns (ratio, v): v (12 + nJ,) the state direction
     of one sigma along that eigenvector u of the relative position, v = P h / sqrt(h^T P h)
     with h^T a = u . (r1 - r2)."""
+    lam, U = _relative_eigh(P)
+    return _direction(a, P, lam, U, range_km, range_variance)
+
+
+def _relative_eigh(P):
+    """The eigenvalues (3,) and eigenvectors (3, 3) of the relative-position covariance in P."""
     P_rel = P[0:3, 0:3] + P[6:9, 6:9] - P[0:3, 6:9] - P[6:9, 0:3]
-    lam, U = np.linalg.eigh(P_rel)
+    return _small.eigh(P_rel)  # np.linalg.eigh's bits
+
+
+def _ratio(lam, range_km, range_variance) -> float:
+    """:func:`curvature_ratio`'s ratio from the eigenvalues lam (3,), when v has a spread."""
+    return float(lam[-1] / (2.0 * max(range_km, 1e-9) * np.sqrt(range_variance)))
+
+
+def _direction(a, P, lam, U, range_km, range_variance):
+    """:func:`curvature_ratio` from the relative position's eigen-decomposition lam, U."""
     h = np.zeros(a.size)
     h[0:3], h[6:9] = U[:, -1], -U[:, -1]
     Ph = P @ h
     variance = float(h @ Ph)
     if not variance > 0:
         return 0.0, Ph
-    return float(lam[-1] / (2.0 * max(range_km, 1e-9) * np.sqrt(range_variance))), Ph / np.sqrt(variance)
+    return _ratio(lam, range_km, range_variance), Ph / np.sqrt(variance)
 
 
 def split_weights(ratio: float, split: SplitPasses = SplitPasses(), max_children: int | None = None):
@@ -218,7 +240,7 @@ def step(mix: Mixture, k, t_start, dt, Q, z, config: FilterConfig) -> MixtureSte
     split = config.handover.split
     loglik = fit_loglik(e_i, S_i) if split.weights == "innovation-fit" else ukf.gaussian_loglik(e_i, S_i)
     loglik = np.where(np.isfinite(loglik), loglik, -np.inf) if np.any(np.isfinite(loglik)) else np.zeros(loglik.size)
-    log_w = mmae.bayes_update(np.log(w_prior), loglik)
+    log_w = _small.bayes_update(np.log(w_prior), loglik)  # mmae.bayes_update's bits
     nis, e = mmae.fused_innovation(w_prior, z_pred, S_i, np.asarray(z, float))
     merged = Mixture([s[0] for s in steps], log_w).merged(split).pruned(split)
     a_c, P_c = merged.moments(config)
