@@ -269,6 +269,40 @@ def propagate_components(r, v, dt, mu, R, J2, J3, substeps=1, *, C22=0.0, S22=0.
     return propagate_components_numpy(r, v, dt, mu, R, J2, J3, substeps, C22=C22, S22=S22, t=t, omega=omega, W0=W0)
 
 
+def propagate_back(r, v, dts, ends, mu, R, J2, J3, substeps=1, *, C22, S22, omega=0.0, W0=0.0):
+    """Step by step backwards: for k = K - 1 down to 0, :func:`propagate_components` of (r, v)
+    over -dts[k] from absolute time ends[k] (the end of step k), in one compiled call when the
+    kernels are there (the same kernel calls in the same order, so the same bits), else
+    that loop of :func:`propagate_components` calls, the reference.
+
+    r, v : (3, n) contiguous;  dts, ends : (K,) s;  J2, J3, C22, S22 : (n,) contiguous float64.
+    Returns r, v (3, n) at the start of step 0."""
+    dts, ends = np.ascontiguousarray(dts, dtype=float), np.ascontiguousarray(ends, dtype=float)
+    if not _kernels.AVAILABLE:
+        for k in range(dts.size - 1, -1, -1):
+            r, v = propagate_components(r, v, -dts[k], mu, R, J2, J3, substeps, C22=C22, S22=S22, t=ends[k],
+                                        omega=omega, W0=W0)
+        return r, v
+    r, v = np.ascontiguousarray(r, dtype=float), np.ascontiguousarray(v, dtype=float)
+    return _steps_back(r, v, dts, ends, float(mu), float(R), J2, J3, C22, S22, float(omega), float(W0),
+                       _has_tesseral(C22, S22), int(substeps), RKN_A, RKN_C, RKN_B, RKN_BBAR)
+
+
+def _steps_back(r, v, dts, ends, mu, R, J2, J3, C22, S22, omega, W0, tesseral, substeps, A2, C, B, BBAR):
+    """The loop of :func:`propagate_back` (compiled): the kernel calls of :func:`propagate_components`."""
+    for k in range(dts.size - 1, -1, -1):
+        if tesseral:
+            r, v = _kernels.rkn8_rotating(r, v, ends[k], -dts[k], mu, R, J2, J3, C22, S22, omega, W0, substeps, A2, C,
+                                          B, BBAR)
+        else:
+            r, v = _kernels.rkn8(r, v, -dts[k], mu, R, J2, J3, substeps, A2, C, B, BBAR)
+    return r, v
+
+
+if _kernels.AVAILABLE:
+    _steps_back = _kernels.numba.njit(cache=True, error_model="numpy")(_steps_back)
+
+
 def propagate_components_numpy(r, v, dt, mu, R, J2, J3, substeps=1, *, C22=0.0, S22=0.0, t=0.0, omega=0.0, W0=0.0):
     """The NumPy reference of :func:`propagate_components` (same arguments)."""
     with_j3 = np.any(np.asarray(J3) != 0.0)

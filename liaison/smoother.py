@@ -21,7 +21,7 @@ Units: km, s, km/s; J dimensionless.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -29,10 +29,10 @@ from scipy.stats import chi2
 
 from liaison import shfield
 from liaison.crlb import bound_from_fisher
-from liaison.dynamics import propagate_components
+from liaison.dynamics import propagate_back
 from liaison.errors import Cancelled
 from liaison.measurements import range_rangerate
-from liaison.variational import measurement_jacobian, trajectory_sensitivities
+from liaison.variational import measurement_jacobian, rotates, trajectory_sensitivities
 
 MAX_ITERATIONS = 20
 DECREMENT_TOLERANCE = 1e-6  # converged when a step could lower the chi-square by less than this
@@ -44,7 +44,8 @@ DECREMENT_TOLERANCE = 1e-6  # converged when a step could lower the chi-square b
 @dataclass(frozen=True)
 class SmootherResult:
     """x0 : (12,) and J : (nJ,) at the minimum;  cov : (12 + nJ, 12 + nJ) inverse information;
-    sigma_J : (nJ,);  cost : final chi-square (data + prior);  iterations;  converged."""
+    sigma_J : (nJ,);  cost : final chi-square (data + prior);  iterations;  converged;
+    arc : the :class:`Arc` the fit integrated at (x0, J) (None when it is not known)."""
 
     x0: np.ndarray
     J: np.ndarray
@@ -53,6 +54,33 @@ class SmootherResult:
     cost: float
     iterations: int
     converged: bool
+    arc: "Arc | None" = field(default=None, repr=False, compare=False)
+
+
+@dataclass(frozen=True)
+class Arc:
+    """The trajectory a fit integrated at its solution: X (K, 12), D (K, 12, 12 + nJ), the
+    returns of :func:`liaison.variational.trajectory_sensitivities` over the steps ``dts``
+    (K,) from absolute time t0 with the rotation (omega, W0), for the fit's names and fixed
+    coefficients. A caller that needs that trajectory again takes it from here
+    (:meth:`same`) instead of integrating it twice (the pass checks' batch fits)."""
+
+    X: np.ndarray
+    D: np.ndarray
+    dts: np.ndarray
+    t0: float
+    omega: float
+    W0: float
+    rotating: bool
+
+    def same(self, dts, t0=0.0, omega=0.0, W0=0.0) -> bool:
+        """Whether trajectory_sensitivities(x0, J, names, fixed, dts, ..., t0=t0, omega=omega, W0=W0)
+        at the fit's own (x0, J, names, fixed, mu, R, substeps) returns this arc: the same
+        steps, and the same rotation unless the field does not turn (then the time and the
+        rotation cannot matter)."""
+        dts = np.asarray(dts, float)
+        return (dts.shape == self.dts.shape and np.array_equal(dts, self.dts)
+                and (not self.rotating or (float(t0), float(omega), float(W0)) == (self.t0, self.omega, self.W0)))
 
 
 def back_propagate(x_final, J, names, fixed, dts, mu, R, substeps, rotation=None) -> np.ndarray:
@@ -70,18 +98,25 @@ def back_propagate(x_final, J, names, fixed, dts, mu, R, substeps, rotation=None
     t0, omega, W0 = (0.0, 0.0, 0.0) if rotation is None else rotation
     ends = t0 + np.cumsum(dts)
     J2, J3, C22, S22 = (np.full(2, float(values.get(c, 0.0))) for c in ("J2", "J3", "C22", "S22"))
-    for k in range(dts.size - 1, -1, -1):
-        r, v = propagate_components(r, v, -dts[k], mu, R, J2, J3, substeps, C22=C22, S22=S22, t=ends[k], omega=omega,
-                                    W0=W0)
+    r, v = propagate_back(r, v, dts, ends, mu, R, J2, J3, substeps, C22=C22, S22=S22, omega=omega, W0=W0)
     return np.concatenate([r, v]).T.reshape(12)
 
 
 def _normal_equations(theta, z, x0_prior, P0_inv, R_inv, names, fixed, dts, mu, R, substeps, priors, rotation):
     """Cost, information F and gradient g at theta (all over the K measurements), with the
     Gaussian ``priors`` {name: (mean, sigma)} of off-grid coefficients."""
+    return _normal_equations_on_arc(theta, z, x0_prior, P0_inv, R_inv, names, fixed, dts, mu, R, substeps, priors,
+                                    rotation)[:3]
+
+
+def _normal_equations_on_arc(theta, z, x0_prior, P0_inv, R_inv, names, fixed, dts, mu, R, substeps, priors,
+                             rotation):
+    """:func:`_normal_equations` and the :class:`Arc` it integrated: (cost, F, g, arc)."""
     t0, omega, W0 = (0.0, 0.0, 0.0) if rotation is None else rotation
     X, D = trajectory_sensitivities(theta[:12], theta[12:], names, fixed, dts, mu, R, substeps, t0=t0, omega=omega,
                                     W0=W0)
+    arc = Arc(X, D, np.asarray(dts, float), float(t0), float(omega), float(W0),
+              shfield.is_degree_set(names) or rotates(theta[12:], names, fixed))
     H = measurement_jacobian(X) @ D  # (K, 2, 12 + nJ)
     res = z - range_rangerate(X)  # (K, 2)
     d0 = theta[:12] - x0_prior
@@ -97,11 +132,12 @@ def _normal_equations(theta, z, x0_prior, P0_inv, R_inv, names, fixed, dts, mu, 
             cost += float(dJ * dJ / sigma ** 2)
             F[12 + c, 12 + c] += 1.0 / sigma ** 2
             g[12 + c] -= dJ / sigma ** 2
-    return cost, 0.5 * (F + F.T), g
+    return cost, 0.5 * (F + F.T), g, arc
 
 
 def smooth(z, dts, x0_prior, P0, x0_start, J_start, names, fixed, mu, R, R_meas, substeps,
-           max_iterations: int = MAX_ITERATIONS, priors=None, rotation=None, should_stop=None) -> SmootherResult:
+           max_iterations: int = MAX_ITERATIONS, priors=None, rotation=None, should_stop=None,
+           keep_arc: bool = False) -> SmootherResult:
     """Levenberg-Marquardt batch fit of (x0, J) to the measurements after the steps ``dts``.
 
     Parameters
@@ -113,13 +149,15 @@ def smooth(z, dts, x0_prior, P0, x0_start, J_start, names, fixed, mu, R, R_meas,
     rotation : None, or (t0 s, omega rad/s, W0 rad) for a field with C22/S22 (:func:`back_propagate`)
     should_stop : optional callable() -> bool, polled before each iteration; True raises
       :class:`liaison.errors.Cancelled` (an iteration of a long pass can take seconds)
+    keep_arc : the result keeps the trajectory at its solution (``arc``, :class:`Arc`; some
+      hundred kB over a long pass, so only on request)
     """
     P0_inv = np.linalg.inv(P0)
     R_inv = 1.0 / np.diag(R_meas)
     args = (z, np.asarray(x0_prior, float), P0_inv, R_inv, list(names), fixed, dts, mu, R, substeps,
             dict(priors or {}), rotation)
     theta = np.concatenate([x0_start, J_start]).astype(float)
-    cost, F, g = _normal_equations(theta, *args)
+    cost, F, g, arc = _normal_equations_on_arc(theta, *args)
     lam, converged, it = 0.0, False, 0  # pure Gauss-Newton until a step fails to lower the cost
     for it in range(1, max_iterations + 1):
         if should_stop is not None and should_stop():
@@ -131,9 +169,9 @@ def smooth(z, dts, x0_prior, P0, x0_start, J_start, names, fixed, mu, R, R_meas,
             converged = True
             break
         trial = theta + step
-        t_cost, t_F, t_g = _normal_equations(trial, *args)
+        t_cost, t_F, t_g, t_arc = _normal_equations_on_arc(trial, *args)
         if np.isfinite(t_cost) and t_cost <= cost + 1e-9 * abs(cost):
-            theta, cost, F, g = trial, t_cost, t_F, t_g
+            theta, cost, F, g, arc = trial, t_cost, t_F, t_g, t_arc
             lam = lam / 10.0 if lam > 1e-9 else 0.0
         else:
             lam = max(10.0 * lam, 1e-6)
@@ -144,7 +182,7 @@ def smooth(z, dts, x0_prior, P0, x0_start, J_start, names, fixed, mu, R, R_meas,
         cov = np.full_like(F, np.nan)
     return SmootherResult(x0=theta[:12], J=theta[12:], cov=cov,
                           sigma_J=np.sqrt(np.clip(np.diag(cov)[12:], 0.0, None)), cost=cost,
-                          iterations=it, converged=converged)
+                          iterations=it, converged=converged, arc=arc if keep_arc else None)
 
 
 # The re-start of fit_pass: arc continuation. The first arc is the leading eighth of the pass
@@ -185,7 +223,8 @@ def chi2_limit(measurements: int, estimated: int, alpha: float, priors: int = 0)
 
 
 def fit_pass(z, dts, x0_prior, P0, filter_x, J_start, names, fixed, mu, R, R_meas, substeps,
-             alpha: float, priors=None, rotation=None, warm_starts=(), should_stop=None) -> PassFit:
+             alpha: float, priors=None, rotation=None, warm_starts=(), should_stop=None,
+             keep_arc: bool = False) -> PassFit:
     """The smoother over a pass, started from the filter, with a chi-square acceptance test.
 
     The fit from the filter's final state propagated back to t0 can land in a distant
@@ -209,15 +248,16 @@ def fit_pass(z, dts, x0_prior, P0, filter_x, J_start, names, fixed, mu, R, R_mea
     Parameters
     ----------
     filter_x : (K + 1, 12) the filter's state at t0 and after each step (km, km/s)
-    J_start : (nJ,) the filter's final J;  the rest (priors, rotation, should_stop too) as in :func:`smooth`
+    J_start : (nJ,) the filter's final J;  the rest (priors, rotation, should_stop, keep_arc too) as
+    in :func:`smooth` (keep_arc: the fits of the whole pass)
     """
     found = _fit_from_filter(z, dts, x0_prior, P0, filter_x, J_start, names, fixed, mu, R, R_meas, substeps,
-                             alpha, priors, rotation, should_stop)
+                             alpha, priors, rotation, should_stop, keep_arc)
     for x0_start, J_warm in warm_starts:
         found = replace(found, starts=found.starts + 1)
         try:
             fit = smooth(z, dts, x0_prior, P0, x0_start, J_warm, names, fixed, mu, R, R_meas, substeps,
-                         priors=priors, rotation=rotation, should_stop=should_stop)
+                         priors=priors, rotation=rotation, should_stop=should_stop, keep_arc=keep_arc)
         except np.linalg.LinAlgError:
             continue  # a singular start: tried, not kept
         if np.isfinite(fit.cost) and not fit.cost >= found.fit.cost:  # also replaces a non-finite answer
@@ -226,7 +266,7 @@ def fit_pass(z, dts, x0_prior, P0, filter_x, J_start, names, fixed, mu, R, R_mea
 
 
 def _fit_from_filter(z, dts, x0_prior, P0, filter_x, J_start, names, fixed, mu, R, R_meas, substeps,
-                     alpha, priors, rotation, should_stop=None) -> PassFit:
+                     alpha, priors, rotation, should_stop=None, keep_arc: bool = False) -> PassFit:
     """:func:`fit_pass` without its warm starts: the filter-started fit, then the continuation."""
     K = len(dts)
     limit = chi2_limit(K, len(J_start), alpha, len(priors or {}))
@@ -241,7 +281,7 @@ def _fit_from_filter(z, dts, x0_prior, P0, filter_x, J_start, names, fixed, mu, 
         try:
             for m in arcs:
                 fit = smooth(z[:m], dts[:m], x0_prior, P0, x0, J, names, fixed, mu, R, R_meas, substeps,
-                             priors=priors, rotation=rotation, should_stop=should_stop)
+                             priors=priors, rotation=rotation, should_stop=should_stop, keep_arc=keep_arc and m == K)
                 x0, J = fit.x0, fit.J
         except np.linalg.LinAlgError:
             if tried == 1:

@@ -312,6 +312,15 @@ def rotating_gravity(r, t, mu, R, J2=0.0, J3=0.0, C22=0.0, S22=0.0, omega=0.0, W
     return a, G, *d
 
 
+def rotates(J, names, fixed) -> bool:
+    """Whether :func:`trajectory_sensitivities` of the coefficients J (nJ,) of ``names`` (not a
+    degree-N set) and the ``fixed`` others runs the rotating kernel (C22 or S22 nonzero or
+    estimated); when it does not, t0, omega and W0 cannot change its returns."""
+    values = {**fixed, **dict(zip(names, J))}
+    C22, S22 = float(values.get("C22", 0.0)), float(values.get("S22", 0.0))
+    return C22 != 0.0 or S22 != 0.0 or "C22" in names or "S22" in names
+
+
 def trajectory_sensitivities(x0, J, names, fixed, dts, mu, R, substeps, *, t0=0.0, omega=0.0, W0=0.0):
     """States and sensitivities of both spacecraft at steps 1..K.
 
@@ -336,7 +345,7 @@ def trajectory_sensitivities(x0, J, names, fixed, dts, mu, R, substeps, *, t0=0.
     values = {**fixed, **dict(zip(names, J))}
     J2, J3 = float(values.get("J2", 0.0)), float(values.get("J3", 0.0))
     C22, S22 = float(values.get("C22", 0.0)), float(values.get("S22", 0.0))
-    rotating = C22 != 0.0 or S22 != 0.0 or "C22" in names or "S22" in names
+    rotating = rotates(J, names, fixed)
     nJ = len(names)
     p = 6 + nJ
     r = np.array([x0[0:3], x0[6:9]], float)

@@ -93,3 +93,48 @@ def test_a_kept_cartesian_conversion_is_the_conversion_of_those_very_arrays():
     assert not _same(gaussian.cartesian((moved, Pe, aug, "elements"), config)[0], want[0])
 
 
+@pytest.mark.parametrize("names, fixed, rotation", [
+    (["J2", "J3"], {}, None),
+    (["J2", "C22", "S22"], {"J3": 0.0}, (120.0, 3.3e-4, 0.2)),
+])
+def test_the_kept_arc_is_the_trajectory_at_the_solution(names, fixed, rotation):
+    s = get_preset("vesta-j2j3")
+    mu, radius = s.body.mu, s.body.radius
+    truth = {"J2": s.body.J2, "J3": s.body.J3, "C22": 1e-3, "S22": -5e-4}
+    J = np.array([truth[n] for n in names])
+    x0 = initial_true_state(s, [10.0, 100.0])
+    dts = np.full(40, s.dt)
+    t0, omega, W0 = (0.0, 0.0, 0.0) if rotation is None else rotation
+    X, _ = trajectory_sensitivities(x0, J, names, fixed, dts, mu, radius, 2, t0=t0, omega=omega, W0=W0)
+    z = range_rangerate(X)
+    P0 = np.diag([0.12] * 3 + [7.5e-9] * 3 + [0.12] * 3 + [7.5e-9] * 3)
+    start = x0 + np.random.default_rng(2).standard_normal(12) * np.sqrt(np.diag(P0)) * 0.3
+    fit = smooth(z, dts, x0, P0, start, 1.01 * J, names, fixed, mu, radius, np.diag([1e-5, 1e-7]), 2,
+                 rotation=rotation, keep_arc=True)
+    assert smooth(z, dts, x0, P0, start, 1.01 * J, names, fixed, mu, radius, np.diag([1e-5, 1e-7]), 2,
+                  rotation=rotation).arc is None  # only on request
+    X_fit, D_fit = trajectory_sensitivities(fit.x0, fit.J, names, fixed, dts, mu, radius, 2, t0=t0, omega=omega,
+                                            W0=W0)
+    assert fit.arc.same(dts, t0, omega, W0)
+    assert _same(fit.arc.X, X_fit) and _same(fit.arc.D, D_fit)
+    assert not fit.arc.same(dts[:-1], t0, omega, W0)
+    assert fit.arc.same(dts, t0 + 10.0, omega, W0) == (rotation is None)  # time matters to a turning field only
+
+
+@pytest.mark.parametrize("C22, S22", [(0.0, 0.0), (1e-3, -5e-4)])
+def test_propagate_back_is_the_loop_of_propagate_components(C22, S22):
+    from liaison.dynamics import propagate_back, propagate_components
+    s = get_preset("vesta-j2j3")
+    mu, radius = s.body.mu, s.body.radius
+    x = initial_true_state(s, [10.0, 100.0])
+    r, v = np.ascontiguousarray(x.reshape(2, 6).T[:3]), np.ascontiguousarray(x.reshape(2, 6).T[3:])
+    dts = np.full(25, s.dt) * np.linspace(0.5, 1.5, 25)
+    ends = 40.0 + np.cumsum(dts)
+    coefficients = [np.full(2, c) for c in (s.body.J2, s.body.J3, C22, S22)]
+    got = propagate_back(r, v, dts, ends, mu, radius, *coefficients[:2], 2, C22=coefficients[2], S22=coefficients[3],
+                         omega=3.3e-4, W0=0.2)
+    want = r, v
+    for k in range(dts.size - 1, -1, -1):
+        want = propagate_components(*want, -dts[k], mu, radius, *coefficients[:2], 2, C22=coefficients[2],
+                                    S22=coefficients[3], t=ends[k], omega=3.3e-4, W0=0.2)
+    assert _same(got[0], want[0]) and _same(got[1], want[1])

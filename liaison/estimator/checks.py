@@ -69,7 +69,8 @@ def batch_fit(series: Series, k, J_start, filter_x, config: FilterConfig, warm_s
     try:
         found = smoother.fit_pass(z[:k], dts, x0, P0, filter_x, J_start, config.names, config.fixed, config.mu,
                                   config.radius, config.R, config.substeps, config.handover.fit_test_alpha, priors=priors,
-                                  rotation=rotation(t0, config), warm_starts=warm_starts, should_stop=should_stop)
+                                  rotation=rotation(t0, config), warm_starts=warm_starts, should_stop=should_stop,
+                                  keep_arc=True)
     except np.linalg.LinAlgError:
         return FitOutcome(BatchFit(k, float("nan"), False))
     fit = found.fit
@@ -77,9 +78,12 @@ def batch_fit(series: Series, k, J_start, filter_x, config: FilterConfig, warm_s
     record = BatchFit(k, float(fit.cost), accepted)
     if not accepted:
         return FitOutcome(record)
-    X, D = variational.trajectory_sensitivities(fit.x0, fit.J, config.names, config.fixed, dts, config.mu,
-                                                config.radius, config.substeps, t0=t0, omega=config.omega,
-                                                W0=config.W0)
+    if fit.arc is not None and fit.arc.same(dts, t0, config.omega, config.W0):  # the fit's own last integration
+        X, D = fit.arc.X, fit.arc.D
+    else:
+        X, D = variational.trajectory_sensitivities(fit.x0, fit.J, config.names, config.fixed, dts, config.mu,
+                                                    config.radius, config.substeps, t0=t0, omega=config.omega,
+                                                    W0=config.W0)
     n = 12 + fit.J.size
     M = np.eye(n)
     M[:12] = D[-1]
