@@ -280,6 +280,25 @@ def _element_step(a, P, dt, mu, radius, Q, Rm, z, columns, fixed, spread, w, ext
     return x_post, _sym(P_post), x_pred, P_pred, e, S, False, repairs
 
 
+def _element_steps(a, P, dt, mu, radius, Q, Rm, z, columns, fixed, spread, w, extra, substeps, gate, iterations, t,
+                   omega, W0, A2, C, B, BBAR):
+    """:func:`_element_step` of each of C Gaussians a (C, L), P (C, L, L) (a mixture's
+    components, the same step), in one call: the same compiled step on each, in turn.
+    Returns its returns stacked: (C, L), (C, L, L), (C, L), (C, L, L), (C, 2), (C, 2, 2),
+    gated (C,) bool, repairs (C,) int."""
+    count, n = a.shape
+    a_post, P_post = np.empty((count, n)), np.empty((count, n, n))
+    x_pred, P_pred = np.empty((count, n)), np.empty((count, n, n))
+    e, S = np.empty((count, 2)), np.empty((count, 2, 2))
+    gated, repairs = np.zeros(count, dtype=np.bool_), np.zeros(count, dtype=np.int64)
+    for c in range(count):
+        out = element_step(a[c], P[c], dt, mu, radius, Q, Rm, z, columns, fixed, spread, w, extra, substeps, gate,
+                           iterations, t, omega, W0, A2, C, B, BBAR)
+        a_post[c], P_post[c], x_pred[c], P_pred[c], e[c], S[c] = out[0], out[1], out[2], out[3], out[4], out[5]
+        gated[c], repairs[c] = out[6], out[7]
+    return a_post, P_post, x_pred, P_pred, e, S, gated, repairs
+
+
 if AVAILABLE:
     _inl = _kernels.numba.njit(cache=True, error_model="numpy", inline="always")
     _jit = _kernels.numba.njit(cache=True, error_model="numpy")
@@ -302,8 +321,9 @@ if AVAILABLE:
     elements_to_cartesian_gaussian = _elements_to_cartesian_gaussian
     _close_approach = _inl(_close_approach)
     element_step = _jit(_element_step)
+    element_steps = _jit(_element_steps)
 else:  # pragma: no cover
-    elements_to_cartesian_gaussian = element_step = None
+    elements_to_cartesian_gaussian = element_step = element_steps = None
 
 
 @contextlib.contextmanager

@@ -359,10 +359,15 @@ def augmented_step(a, P, dt, mu, radius, Q, Rm, z, config: AugmentedConfig, subs
 
 def _field_layout(config: AugmentedConfig) -> tuple[np.ndarray, np.ndarray]:
     """For J2, J3, C22, S22 (the kernel's order): the state column of each estimated one
-    (-1: not estimated), and the fixed value of each other one (0 when unknown)."""
+    (-1: not estimated), and the fixed value of each other one (0 when unknown). Kept on
+    the configuration after the first step (as ``degree_n`` is); the kernels do not write to them."""
+    cached = config.__dict__.get("_field_layout")
+    if cached is not None and cached[0] == config.fixed:
+        return cached[1]
     columns = np.array([ukf.L_STATE + config.names.index(n) if n in config.names else -1
                         for n in TRUTH_COEFFICIENTS], dtype=np.int64)
     fixed = np.array([config.fixed.get(n, 0.0) for n in TRUTH_COEFFICIENTS], dtype=float)
+    object.__setattr__(config, "_field_layout", (dict(config.fixed), (columns, fixed)))
     return columns, fixed
 
 
@@ -374,7 +379,7 @@ def _compiled_element_step(a, P, dt, mu, radius, Q, Rm, z, config: AugmentedConf
     w = config.weights
     zf = np.asarray(z, float)
     try:
-        x_post, P_post, x_pred, P_pred, e, S, gated, repairs = _augmented_kernels.element_step(
+        out = _augmented_kernels.element_step(
             np.ascontiguousarray(a, dtype=float), np.ascontiguousarray(P, dtype=float), float(dt), float(mu),
             float(radius), np.ascontiguousarray(Q, dtype=float), np.ascontiguousarray(Rm, dtype=float), zf, columns,
             fixed, w.spread, w.w, w.extra, int(substeps), float(gate), int(iterations), float(t), float(config.omega),
@@ -382,7 +387,33 @@ def _compiled_element_step(a, P, dt, mu, radius, Q, Rm, z, config: AugmentedConf
     except np.linalg.LinAlgError:  # a non-finite point (the compiled solve refuses it): the reference gives the NaNs
         return augmented_step_numpy(a, P, dt, mu, radius, Q, Rm, z, config, substeps, gate, nis_gate, iterations,
                                     "cubature", 1, "elements", t)
-    pred = ukf.Prediction(chi0=x_pred[None], D=np.empty((1, 0, a.size)), x=x_pred[None], P=P_pred[None],
+    return _element_step_returns(*out, zf, nis_gate)
+
+
+def compiled_element_steps(a, P, dt, mu, radius, Q, Rm, z, config: AugmentedConfig, substeps, gate, nis_gate,
+                           iterations, t):
+    """:func:`augmented_step` of each of C Gaussians a (C, 12 + nJ), P (C, 12 + nJ, 12 + nJ)
+    with the settings of its compiled path (:func:`_compiled_element_step`), in one compiled
+    call (:func:`liaison._augmented_kernels.element_steps`, the same compiled step on each):
+    the list of the C returns, or None when the kernel refuses one of them (a non-finite
+    point; each then takes :func:`augmented_step`)."""
+    columns, fixed = _field_layout(config)
+    w = config.weights
+    zf = np.asarray(z, float)
+    try:
+        out = _augmented_kernels.element_steps(
+            np.ascontiguousarray(a, dtype=float), np.ascontiguousarray(P, dtype=float), float(dt), float(mu),
+            float(radius), np.ascontiguousarray(Q, dtype=float), np.ascontiguousarray(Rm, dtype=float), zf, columns,
+            fixed, w.spread, w.w, w.extra, int(substeps), float(gate), int(iterations), float(t), float(config.omega),
+            float(config.W0), RKN_A, RKN_C, RKN_B, RKN_BBAR)
+    except np.linalg.LinAlgError:
+        return None
+    return [_element_step_returns(*(o[c] for o in out), zf, nis_gate) for c in range(len(a))]
+
+
+def _element_step_returns(x_post, P_post, x_pred, P_pred, e, S, gated, repairs, zf, nis_gate):
+    """:func:`augmented_step`'s returns from the compiled step's."""
+    pred = ukf.Prediction(chi0=x_pred[None], D=np.empty((1, 0, x_pred.size)), x=x_pred[None], P=P_pred[None],
                           repairs=int(repairs))
     post = ukf.Update(x=x_post[None], P=P_post[None], innovation=e[None], S=S[None], z_pred=(zf - e)[None],
                       loglik=np.zeros(1))

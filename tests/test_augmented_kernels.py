@@ -98,3 +98,38 @@ def test_other_settings_take_the_numpy_path():
     for kw in ({"iterations": 0}, {"parts": 2}, {"rule": "gauss-hermite"}):
         fast, ref = _both(ae, Pe, cfg, z, **kw)
         np.testing.assert_array_equal(fast[0], ref[0])
+
+
+@pytest.mark.parametrize("names, fixed, omega", [
+    (("J2", "J3"), {}, 0.0),
+    (("J2",), {"J3": -0.003, "C22": 1e-4, "S22": -2e-5}, 3e-4),
+])
+@pytest.mark.parametrize("gate, nis_gate", [(0.0, 0.0), (3.0, 0.0), (1e6, 0.0), (0.0, 1e-9)])
+def test_the_steps_of_several_gaussians_in_one_call_are_each_ones_step_to_the_bit(names, fixed, omega, gate,
+                                                                                   nis_gate):
+    """compiled_element_steps (a mixture's components in one compiled call) returns what
+    augmented_step returns for each component, bit for bit, gated ones too."""
+    ae, Pe, cfg, z = _gaussian(names, fixed, omega=omega)
+    rng = np.random.default_rng(5)
+    a = np.array([ae + rng.normal(size=ae.size) * np.sqrt(np.diag(Pe)) * s for s in (0.0, 0.5, 1.0, 2.0)])
+    P = np.array([Pe * s for s in (1.0, 0.3, 2.0, 1.0)])
+    args = (S.dt, MU, RADIUS, Q, RM, z, cfg, 2, gate, nis_gate, 3, 500.0)
+    batch = augmented.compiled_element_steps(a, P, *args)
+    for c in range(len(a)):
+        one = augmented.augmented_step(a[c], P[c], S.dt, MU, RADIUS, Q, RM, z, cfg, 2, gate, nis_gate, 3,
+                                       coordinates="elements", t=500.0)
+        for got, want in zip(batch[c][:2], one[:2]):
+            np.testing.assert_array_equal(got, want)
+        assert batch[c][4:] == one[4:]
+        for field in ("x", "P", "innovation", "S", "z_pred"):
+            np.testing.assert_array_equal(getattr(batch[c][3], field), getattr(one[3], field))
+        np.testing.assert_array_equal(batch[c][2].x, one[2].x)
+        np.testing.assert_array_equal(batch[c][2].P, one[2].P)
+
+
+def test_a_point_the_kernel_refuses_leaves_the_batch_to_each_step():
+    ae, Pe, cfg, z = _gaussian(("J2",), {"J3": 0.0})
+    P = np.array([Pe, Pe.copy()])
+    P[1, 3, 3] = np.nan
+    assert augmented.compiled_element_steps(np.array([ae, ae]), P, S.dt, MU, RADIUS, Q, RM, z, cfg, 2, 0.0, 0.0, 3,
+                                            500.0) is None

@@ -100,6 +100,39 @@ def advance(handed, k, t_start, dt, Q, z, config: FilterConfig):
     return (a, P, aug, coordinates), post, gated, repairs
 
 
+def advance_all(components, k, t_start, dt, Q, z, config: FilterConfig) -> list:
+    """:func:`advance` of each of a mixture's components: a list of its returns, or of the
+    ``np.linalg.LinAlgError`` or ``FloatingPointError`` (:class:`DivergenceError` too) it
+    raised, component by component. When every component is in elements with the compiled
+    step's settings, their element steps run as one compiled call
+    (:func:`liaison.augmented.compiled_element_steps`, the same step on each); a component
+    whose step leaves the bound orbits, or a call the kernel refuses, takes :func:`advance`."""
+    rule, tried = config.handover, config.experimental
+    aug = components[0][2] if components else None
+    batched = (len(components) > 1 and config.filter == "ukf" and augmented._augmented_kernels.AVAILABLE
+               and rule.update_iterations > 0 and tried.update_parts == 1 and tried.linearisation == "cubature"
+               and not aug.degree_n and all(c[3] == "elements" and c[2] is aug for c in components))
+    steps = None
+    if batched:
+        steps = augmented.compiled_element_steps(
+            np.array([c[0] for c in components]), np.array([c[1] for c in components]), dt, config.mu, config.radius,
+            Q, config.R, z, aug, config.substeps, config.close_approach_gate, tried.nis_gate, rule.update_iterations,
+            t_start)
+    out = []
+    for i, c in enumerate(components):
+        try:
+            if steps is None or not finite(steps[i][0], steps[i][1]):  # (advance redoes it in Cartesian)
+                out.append(advance(c, k, t_start, dt, Q, z, config))
+                continue
+            a, P, _, post, gated, repairs = steps[i]
+            if not finite(post.z_pred, post.S):
+                raise DivergenceError(f"the augmented filter produced a non-finite predicted measurement at step {k}")
+            out.append(((a, P, aug, "elements"), post, gated, repairs))
+        except (np.linalg.LinAlgError, FloatingPointError) as err:
+            out.append(err)
+    return out
+
+
 def squared_distance(d, P) -> float:
     """d^T P^-1 d (inf when P is singular): d (n,), P (n, n)."""
     try:

@@ -220,13 +220,14 @@ def step(mix: Mixture, k, t_start, dt, Q, z, config: FilterConfig) -> MixtureSte
     bound orbits or loses its covariance is dropped, as the bank drops hypotheses; when every
     one is, :class:`DivergenceError` (its ``repairs``: how many were dropped)."""
     steps, log_w, dropped = [], [], 0
-    for c, lw in zip(mix.components, mix.log_w):
-        try:
-            with np.errstate(over="ignore", invalid="ignore"):  # a child far out may leave the bound orbits
-                steps.append(gaussian.advance(c, k, t_start, dt, Q, z, config))
-            log_w.append(lw)
-        except (np.linalg.LinAlgError, FloatingPointError):  # DivergenceError too
+    with np.errstate(over="ignore", invalid="ignore"):  # a child far out may leave the bound orbits
+        advanced = gaussian.advance_all(mix.components, k, t_start, dt, Q, z, config)
+    for s, lw in zip(advanced, mix.log_w):
+        if isinstance(s, Exception):  # np.linalg.LinAlgError, FloatingPointError (DivergenceError too)
             dropped += 1
+        else:
+            steps.append(s)
+            log_w.append(lw)
     if not steps:
         err = DivergenceError(f"every component of the augmented filter diverged at step {k}")
         err.repairs = dropped
