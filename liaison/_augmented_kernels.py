@@ -299,6 +299,17 @@ def _element_steps(a, P, dt, mu, radius, Q, Rm, z, columns, fixed, spread, w, ex
     return a_post, P_post, x_pred, P_pred, e, S, gated, repairs
 
 
+def _all_finite(a, P):
+    """Whether every value of a (n,) and P (m,) is finite (``np.isfinite(.).all()`` of both)."""
+    for i in range(a.size):
+        if not np.isfinite(a[i]):
+            return False
+    for i in range(P.size):
+        if not np.isfinite(P[i]):
+            return False
+    return True
+
+
 if AVAILABLE:
     _inl = _kernels.numba.njit(cache=True, error_model="numpy", inline="always")
     _jit = _kernels.numba.njit(cache=True, error_model="numpy")
@@ -322,8 +333,9 @@ if AVAILABLE:
     _close_approach = _inl(_close_approach)
     element_step = _jit(_element_step)
     element_steps = _jit(_element_steps)
+    all_finite = _jit(_all_finite)
 else:  # pragma: no cover
-    elements_to_cartesian_gaussian = element_step = element_steps = None
+    elements_to_cartesian_gaussian = element_step = element_steps = all_finite = None
 
 
 @contextlib.contextmanager

@@ -138,3 +138,56 @@ def test_propagate_back_is_the_loop_of_propagate_components(C22, S22):
         want = propagate_components(*want, -dts[k], mu, radius, *coefficients[:2], 2, C22=coefficients[2],
                                     S22=coefficients[3], t=ends[k], omega=3.3e-4, W0=0.2)
     assert _same(got[0], want[0]) and _same(got[1], want[1])
+
+
+def test_a_stacked_solve_is_each_solve_to_the_bit():
+    rng = np.random.default_rng(6)
+    A = rng.normal(size=(7, 14, 14))
+    P = A @ A.transpose(0, 2, 1) + 1e-3 * np.eye(14)
+    b = rng.normal(size=(7, 14))
+    x = _small.solve_stacked(P, b)
+    for j in range(7):
+        assert _same(x[j], np.linalg.solve(P[j], b[j]))
+    P[3] = 0.0
+    with pytest.raises(np.linalg.LinAlgError):
+        _small.solve_stacked(P, b)
+
+
+def _merged_one_by_one(mix, split):
+    """Mixture.merged's grouping as it was: each distance by its own solve, lazily."""
+    groups = []
+    for i in np.argsort(-mix.log_w):
+        a, _, _, coordinates = mix.components[i]
+        for g in groups:
+            a_r, P_r, _, coordinates_r = mix.components[g[0]]
+            if coordinates == coordinates_r and gaussian.squared_distance(a - a_r, P_r) < split.merge_distance2:
+                g.append(i)
+                break
+        else:
+            groups.append([i])
+    return groups
+
+
+def test_merging_with_stacked_distances_groups_as_one_by_one():
+    from liaison.estimator.mixture import Mixture
+    from liaison.scenario import SplitPasses
+    split = SplitPasses()
+    rng = np.random.default_rng(7)
+    for trial in range(40):
+        C = int(rng.integers(2, 10))
+        P = np.array([np.diag(rng.uniform(0.5, 2.0, 14)) for _ in range(C)])
+        if trial % 5 == 0:
+            P[int(rng.integers(0, C))] = 0.0  # a singular covariance: its distances are inf
+        a = rng.normal(size=(C, 14)) * np.sqrt(split.merge_distance2) * rng.uniform(0.02, 0.6)
+        coordinates = rng.choice(["elements", "cartesian"], size=C, p=[0.8, 0.2])
+        mix = Mixture([(a[c], P[c], None, str(coordinates[c])) for c in range(C)], np.log(rng.dirichlet(np.ones(C))))
+        want = _merged_one_by_one(mix, split)
+        got = mix.merged(split)
+        if len(want) == C:
+            assert got is mix
+            continue
+        assert len(got.components) == len(want)
+        for g, component, lw in zip(want, got.components, got.log_w):
+            assert _same(lw, np.logaddexp.reduce(mix.log_w[g]))
+            if len(g) == 1:
+                assert component is mix.components[g[0]]

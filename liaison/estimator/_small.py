@@ -53,6 +53,15 @@ def solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
         return _umath_linalg.solve1(a, b, signature="dd->d")
 
 
+def solve_stacked(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.linalg.solve`` of each a[j] (m, n, n) with b[j] (m, n): (m, n), the gufunc's loop over
+    the stack (the same LAPACK solve of each as :func:`solve` of one). Raises
+    ``np.linalg.LinAlgError`` when any a[j] is singular."""
+    with np.errstate(call=_raise_linalgerror_singular, invalid="call", over="ignore", divide="ignore",
+                     under="ignore"):
+        return _umath_linalg.solve1(a, b, signature="dd->d")
+
+
 def eigh(a: np.ndarray):
     """``np.linalg.eigh(a)`` of a float64 (n, n) a: (eigenvalues (n,), eigenvectors (n, n)), its
     LAPACK gufunc and error state."""

@@ -26,7 +26,15 @@ def aug_config(config: FilterConfig, rule) -> augmented.AugmentedConfig:
 
 
 def finite(a, P) -> bool:
+    """Whether every value of the arrays a and P is finite (compiled for float64 arrays when
+    Numba is there: the NumPy form costs more in calls than the filter's step in arithmetic)."""
+    if (_all_finite is not None and isinstance(a, np.ndarray) and isinstance(P, np.ndarray)
+            and a.dtype == np.float64 and P.dtype == np.float64):
+        return _all_finite(a.reshape(-1), P.reshape(-1))
     return bool(np.isfinite(a).all() and np.isfinite(P).all())
+
+
+_all_finite = augmented._augmented_kernels.all_finite if augmented._augmented_kernels.AVAILABLE else None
 
 
 def in_elements(config: FilterConfig) -> bool:

@@ -54,9 +54,9 @@ class Mixture:
         groups = []
         for i in np.argsort(-self.log_w):
             a, _, _, coordinates = self.components[i]
-            for g in groups:
-                a_r, P_r, _, coordinates_r = self.components[g[0]]
-                if coordinates == coordinates_r and squared_distance(a - a_r, P_r) < split.merge_distance2:
+            same = [g for g in groups if self.components[g[0]][3] == coordinates]
+            for g, d2 in zip(same, self._distances(a, [g[0] for g in same])):
+                if d2 < split.merge_distance2:
                     g.append(i)
                     break
             else:
@@ -74,6 +74,19 @@ class Mixture:
             components.append(first)
             log_w.append(total)
         return Mixture(components, np.array(log_w))
+
+    def _distances(self, a, refs):
+        """:func:`squared_distance` of a from each component of ``refs`` (indices) in its
+        covariance, as one stacked solve (the same LAPACK solve of each), lazily one by one
+        when a covariance is singular (its distance is then inf)."""
+        if len(refs) < 2:
+            return (squared_distance(a - self.components[r][0], self.components[r][1]) for r in refs)
+        d = np.array([a - self.components[r][0] for r in refs])
+        try:
+            x = _small.solve_stacked(np.array([self.components[r][1] for r in refs]), d)
+        except np.linalg.LinAlgError:
+            return (squared_distance(a - self.components[r][0], self.components[r][1]) for r in refs)
+        return (float(d[j] @ x[j]) for j in range(len(refs)))
 
     def moments(self, config: FilterConfig):
         """The mixture's Cartesian mean (12 + nJ,) and covariance (12 + nJ, 12 + nJ)."""
