@@ -310,6 +310,23 @@ def _all_finite(a, P):
     return True
 
 
+def _relative_covariance(P):
+    """liaison.estimator.mixture._relative_covariance: P_rel (3, 3) = ((P11 + P22) - P12) - P21
+    (NumPy's elementwise order) and its largest absolute row sum (NaN when P_rel is not finite)."""
+    P_rel = np.empty((3, 3))
+    finite = True
+    bound = 0.0
+    for i in range(3):
+        row = 0.0
+        for j in range(3):
+            v = ((P[i, j] + P[6 + i, 6 + j]) - P[i, 6 + j]) - P[6 + i, j]
+            P_rel[i, j] = v
+            finite = finite and np.isfinite(v)
+            row += abs(v)
+        bound = max(bound, row)
+    return P_rel, bound if finite else np.nan
+
+
 if AVAILABLE:
     _inl = _kernels.numba.njit(cache=True, error_model="numpy", inline="always")
     _jit = _kernels.numba.njit(cache=True, error_model="numpy")
@@ -334,8 +351,9 @@ if AVAILABLE:
     element_step = _jit(_element_step)
     element_steps = _jit(_element_steps)
     all_finite = _jit(_all_finite)
+    relative_covariance = _jit(_relative_covariance)
 else:  # pragma: no cover
-    elements_to_cartesian_gaussian = element_step = element_steps = all_finite = None
+    elements_to_cartesian_gaussian = element_step = element_steps = all_finite = relative_covariance = None
 
 
 @contextlib.contextmanager

@@ -191,3 +191,29 @@ def test_merging_with_stacked_distances_groups_as_one_by_one():
             assert _same(lw, np.logaddexp.reduce(mix.log_w[g]))
             if len(g) == 1:
                 assert component is mix.components[g[0]]
+
+
+def test_the_eigenvalue_bound_is_never_below_the_largest_computed_eigenvalue():
+    """The split test skips the eigen-decomposition when the bound's ratio is at most the
+    threshold (mixture._may_exceed): the bound (times its margin) must never fall below the
+    largest eigenvalue LAPACK computes, whatever P_rel (indefinite, tiny, huge, nearly
+    rank one). The compiled P_rel is NumPy's to the bit."""
+    from liaison.estimator import mixture
+    rng = np.random.default_rng(8)
+    for trial in range(3000):
+        A = rng.normal(size=(14, 14)) * 10.0 ** rng.uniform(-8, 8)
+        P = A @ A.T if trial % 3 else A + A.T  # also indefinite
+        if trial % 7 == 0:
+            u = rng.normal(size=14)
+            P = np.outer(u, u) * 10.0 ** rng.uniform(-6, 6)
+        P_rel, bound = mixture._relative_covariance(P)
+        want = P[0:3, 0:3] + P[6:9, 6:9] - P[0:3, 6:9] - P[6:9, 0:3]
+        assert _same(P_rel, want)
+        lam = np.linalg.eigh(want)[0]
+        assert lam[-1] <= bound * mixture.BOUND_MARGIN
+        for rho in (1.0, 50.0):
+            r = mixture._ratio(lam[-1], rho, 1e-6)
+            assert not (r > 0.5 * r + 1e-300 and not mixture._may_exceed(bound, rho, 1e-6, 0.5 * r))
+    P = np.eye(14)
+    P[7, 7] = np.nan
+    assert np.isnan(mixture._relative_covariance(P)[1]) and mixture._may_exceed(np.nan, 10.0, 1e-6, 1.0)

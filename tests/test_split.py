@@ -151,8 +151,8 @@ def test_split_passes_change_nothing_where_no_component_needs_a_split(monkeypatc
                                             "weights": "innovation-fit"}
     plain = run_trial(s, 0, seed=2)
     measured = []
-    real = mixture._relative_eigh  # each component's curvature, measured once per step
-    monkeypatch.setattr(mixture, "_relative_eigh", lambda *a: measured.append(1) or real(*a))
+    real = mixture._relative_covariance  # each component's curvature, measured once per step
+    monkeypatch.setattr(mixture, "_relative_covariance", lambda *a: measured.append(1) or real(*a))
     split = run_trial(Scenario.model_validate(d), 0, seed=2)
     assert plain.handover_step > 0 and len(measured) == s.steps - plain.handover_step
     for key, v in plain.to_arrays().items():

@@ -101,6 +101,9 @@ def split_pass_ahead(x_f, P_f, z_next, config: FilterConfig) -> bool:
     (``handover.passes.bank_hands_over``): the augmented filter can be split there
     (:func:`split_components`), the bank cannot."""
     threshold = config.handover.split.threshold
+    if not 0.0 > threshold and not _may_exceed(_relative_covariance(P_f)[1], float(z_next[0]),
+                                               float(config.R[0, 0]), threshold):
+        return False
     return curvature_ratio(x_f, P_f, float(z_next[0]), float(config.R[0, 0]))[0] > threshold
 
 
@@ -124,8 +127,13 @@ def split_components(mix: Mixture, range_km: float, config: FilterConfig):
     for i in np.argsort(-mix.log_w):  # the heaviest first, while there is room
         c, lw = mix.components[i], mix.log_w[i]
         a, P = cartesian(c, config)
-        lam, U = _relative_eigh(P)
-        if never_at_zero and not _ratio(lam, range_km, range_variance) > split.threshold:
+        P_rel, bound = _relative_covariance(P)
+        if never_at_zero and not _may_exceed(bound, range_km, range_variance, split.threshold):
+            components.append(c)  # what split_weights says of every ratio up to the bound's, or of 0
+            log_w.append(lw)
+            continue
+        lam, U = _small.eigh(P_rel)  # np.linalg.eigh's bits
+        if never_at_zero and not _ratio(lam[-1], range_km, range_variance) > split.threshold:
             components.append(c)  # what split_weights says of this ratio, or of 0, without v
             log_w.append(lw)
             continue
@@ -159,13 +167,38 @@ def curvature_ratio(a, P, range_km: float, range_variance: float):
 
 def _relative_eigh(P):
     """The eigenvalues (3,) and eigenvectors (3, 3) of the relative-position covariance in P."""
+    return _small.eigh(_relative_covariance(P)[0])  # np.linalg.eigh's bits
+
+
+def _relative_covariance(P):
+    """The relative-position covariance P_rel (3, 3) = P11 + P22 - P12 - P21 in P (summed in
+    that order), and a bound on its eigenvalues: its largest absolute row sum (Gershgorin),
+    NaN when P_rel is not finite. Compiled when Numba is there (the same sums)."""
+    if _relative_kernel is not None and isinstance(P, np.ndarray) and P.dtype == np.float64:
+        return _relative_kernel(P)
     P_rel = P[0:3, 0:3] + P[6:9, 6:9] - P[0:3, 6:9] - P[6:9, 0:3]
-    return _small.eigh(P_rel)  # np.linalg.eigh's bits
+    bound = float(np.abs(P_rel).sum(axis=1).max())
+    return P_rel, bound if np.isfinite(P_rel).all() else float("nan")
 
 
-def _ratio(lam, range_km, range_variance) -> float:
-    """:func:`curvature_ratio`'s ratio from the eigenvalues lam (3,), when v has a spread."""
-    return float(lam[-1] / (2.0 * max(range_km, 1e-9) * np.sqrt(range_variance)))
+_relative_kernel = (gaussian.augmented._augmented_kernels.relative_covariance
+                    if gaussian.augmented._augmented_kernels.AVAILABLE else None)
+BOUND_MARGIN = 1.0 + 1e-6  # far above LAPACK's eigenvalue round-off (some n eps of the norm) and the sums'
+
+
+def _may_exceed(bound, range_km, range_variance, threshold) -> bool:
+    """Whether a ratio (:func:`_ratio`) of P_rel's largest computed eigenvalue can exceed
+    ``threshold``, given the eigenvalue bound of :func:`_relative_covariance`. The computed
+    eigenvalues of the symmetric P_rel are those of P_rel + E with |E| some n eps |P_rel|
+    (backward stable LAPACK), so none exceeds the bound times :data:`BOUND_MARGIN`, and the
+    ratio is monotone in the eigenvalue: False means the eigen-decomposition would not split
+    (it is then not computed). A NaN bound says True (the decomposition decides, as before)."""
+    return not _ratio(bound * BOUND_MARGIN, range_km, range_variance) <= threshold
+
+
+def _ratio(lam_max, range_km, range_variance) -> float:
+    """:func:`curvature_ratio`'s ratio from the largest eigenvalue lam_max, when v has a spread."""
+    return float(lam_max / (2.0 * max(range_km, 1e-9) * np.sqrt(range_variance)))
 
 
 def _direction(a, P, lam, U, range_km, range_variance):
@@ -176,7 +209,7 @@ def _direction(a, P, lam, U, range_km, range_variance):
     variance = float(h @ Ph)
     if not variance > 0:
         return 0.0, Ph
-    return _ratio(lam, range_km, range_variance), Ph / np.sqrt(variance)
+    return _ratio(lam[-1], range_km, range_variance), Ph / np.sqrt(variance)
 
 
 def split_weights(ratio: float, split: SplitPasses = SplitPasses(), max_children: int | None = None):
