@@ -21,6 +21,7 @@ Units: km, s, km/s; J dimensionless.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -213,13 +214,21 @@ class PassFit:
     starts: int
 
 
+@functools.lru_cache(maxsize=4096)
+def chi2_isf(alpha, dof):
+    """``scipy.stats.chi2.isf(alpha, dof)`` of scalars, kept per (alpha, dof): SciPy's
+    distribution machinery takes most of a millisecond a call, for the few limits a trial
+    asks again and again (the fits' tests here, the pass checks')."""
+    return chi2.isf(alpha, dof)
+
+
 def chi2_limit(measurements: int, estimated: int, alpha: float, priors: int = 0) -> float:
     """Upper chi-square limit of a fit's cost at false-alarm probability ``alpha``: the
     cost of the minimum is chi-square with 2K + 12 + nP - (12 + nJ) = 2K - nJ + nP degrees
     of freedom (K two-component measurements plus the 12 prior pseudo-measurements and the
     nP priors of off-grid coefficients, less the parameters) when the model and the noise
     are right. ``alpha`` 0 gives inf (no test)."""
-    return float(chi2.isf(alpha, 2 * measurements - estimated + priors)) if alpha > 0 else np.inf
+    return float(chi2_isf(alpha, 2 * measurements - estimated + priors)) if alpha > 0 else np.inf
 
 
 def fit_pass(z, dts, x0_prior, P0, filter_x, J_start, names, fixed, mu, R, R_meas, substeps,

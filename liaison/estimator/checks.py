@@ -12,7 +12,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.stats import chi2
 
 from liaison import smoother, variational
 from liaison.estimator.gaussian import as_handed, finite, squared_distance
@@ -165,7 +164,7 @@ def pass_check(series: Series, k, handed, a_c, P_c, aug, filter_x, config: Filte
     if found.start is None:
         return CheckOutcome(handed, a_c, P_c, False, found)
     a_b, P_b = found.start
-    if squared_distance(a_c - a_b, P_c) <= chi2.isf(config.handover.check_alpha, a_c.size):
+    if squared_distance(a_c - a_b, P_c) <= smoother.chi2_isf(config.handover.check_alpha, a_c.size):
         return CheckOutcome(handed, a_c, P_c, False, found)
     return CheckOutcome(as_handed(a_b, P_b, aug, config), a_b, P_b, True, found)
 
@@ -186,5 +185,5 @@ def bank_check(series: Series, k, x_f, P_f, J_f, filter_x, config: FilterConfig,
         return None
     found = batch_fit(series, k, J_f, filter_x, config, warm_starts(last_fit, config), should_stop)
     diverged = (found.start is not None
-                and squared_distance(x_f - found.start[0][:12], P_f) > chi2.isf(config.handover.check_alpha, 12))
+                and squared_distance(x_f - found.start[0][:12], P_f) > smoother.chi2_isf(config.handover.check_alpha, 12))
     return found, diverged

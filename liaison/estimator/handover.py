@@ -32,9 +32,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.stats import chi2
 
-from liaison import mmae, variational
+from liaison import mmae, smoother, variational
 from liaison.estimator import checks, gaussian, mixture
 from liaison.estimator.results import ProcessNoise, Series, frozen
 from liaison.estimator.settings import FilterConfig
@@ -205,7 +204,7 @@ def start(request: Request, series: Series, filter_x, config: FilterConfig, last
         handed, repairs = replay_from_t0(series, k, a, P, config)
         distance = restart_distance(handed, a, P, config)
         diagnostics["restart_distance"] = distance
-        if distance <= chi2.isf(config.experimental.restart_test_alpha, a.size):
+        if distance <= smoother.chi2_isf(config.experimental.restart_test_alpha, a.size):
             return Start(handed, frozen(diagnostics), fits, last_fit, repairs)
         return Start(gaussian.as_handed(a, P, aug, config), frozen(diagnostics), fits, last_fit, repairs)
     return Start(gaussian.as_handed(a, P, aug, config), frozen(diagnostics), fits, last_fit)
