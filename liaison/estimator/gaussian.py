@@ -62,7 +62,7 @@ def cartesian(handed, config: FilterConfig):
     the first one's arrays, which the callers do not modify either."""
     a, P, aug, coordinates = handed
     if coordinates == "elements":
-        key = (id(a), id(P))
+        key = (id(a), id(P), augmented._augmented_kernels.AVAILABLE)  # (the reference's own under numpy_reference)
         kept = _CONVERSIONS.get(key)
         if kept is not None and kept[0] is a and kept[1] is P and kept[2] == config.mu and kept[3] is aug.weights:
             return kept[4]
@@ -74,7 +74,7 @@ def cartesian(handed, config: FilterConfig):
     return a, P
 
 
-_CONVERSIONS: dict = {}  # (id(a), id(P)) -> (a, P, mu, weights, (a_c, P_c)), for cartesian
+_CONVERSIONS: dict = {}  # (id(a), id(P), compiled) -> (a, P, mu, weights, (a_c, P_c)), for cartesian
 _KEPT_CONVERSIONS = 64  # more than a mixture's components by default (24; with more, some are converted again)
 
 
