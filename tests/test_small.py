@@ -217,3 +217,23 @@ def test_the_eigenvalue_bound_is_never_below_the_largest_computed_eigenvalue():
     P = np.eye(14)
     P[7, 7] = np.nan
     assert np.isnan(mixture._relative_covariance(P)[1]) and mixture._may_exceed(np.nan, 10.0, 1e-6, 1.0)
+
+
+def test_distances_at_the_merge_limit_compare_as_squared_distance_does():
+    """Components placed at the limit to within round-off: mixture._first_within decides
+    each comparison as squared_distance's own float(d @ x) < limit does."""
+    from liaison.estimator import mixture
+    rng = np.random.default_rng(9)
+    for trial in range(400):
+        C = int(rng.integers(2, 8))
+        B = rng.normal(size=(C, 14, 14))
+        Ps = B @ B.transpose(0, 2, 1) + 1e-2 * np.eye(14)
+        A = rng.normal(size=(C, 14))
+        a = rng.normal(size=14)
+        limit = float(rng.uniform(0.5, 2.0))
+        for r in range(C):  # scale a - A[r] so that its distance is the limit, give or take an ulp or two
+            d = a - A[r]
+            A[r] = a - d * np.sqrt(limit / gaussian.squared_distance(d, Ps[r])) * (1 + rng.integers(-3, 4) * 1e-16)
+        refs = list(rng.permutation(C))
+        want = next((j for j, r in enumerate(refs) if gaussian.squared_distance(a - A[r], Ps[r]) < limit), None)
+        assert mixture._first_within(a, A, Ps, refs, limit) == want

@@ -51,16 +51,7 @@ class Mixture:
         coordinates) merged into it, moment-preserving."""
         if len(self.components) == 1:
             return self
-        groups = []
-        for i in np.argsort(-self.log_w):
-            a, _, _, coordinates = self.components[i]
-            same = [g for g in groups if self.components[g[0]][3] == coordinates]
-            for g, d2 in zip(same, self._distances(a, [g[0] for g in same])):
-                if d2 < split.merge_distance2:
-                    g.append(i)
-                    break
-            else:
-                groups.append([i])
+        groups = self._groups(split.merge_distance2)
         if len(groups) == len(self.components):
             return self
         components, log_w = [], []
@@ -75,24 +66,57 @@ class Mixture:
             log_w.append(total)
         return Mixture(components, np.array(log_w))
 
-    def _distances(self, a, refs):
-        """:func:`squared_distance` of a from each component of ``refs`` (indices) in its
-        covariance, as one stacked solve (the same LAPACK solve of each), lazily one by one
-        when a covariance is singular (its distance is then inf)."""
-        if len(refs) < 2:
-            return (squared_distance(a - self.components[r][0], self.components[r][1]) for r in refs)
-        d = np.array([a - self.components[r][0] for r in refs])
-        try:
-            x = _small.solve_stacked(np.array([self.components[r][1] for r in refs]), d)
-        except np.linalg.LinAlgError:
-            return (squared_distance(a - self.components[r][0], self.components[r][1]) for r in refs)
-        return (float(d[j] @ x[j]) for j in range(len(refs)))
+    def _groups(self, limit) -> list:
+        """The merge's groups of component indices: the components taken heaviest first, each
+        joins the first group (its first component the reference, same coordinates) within
+        ``limit`` of it, :func:`squared_distance` (a - a_r)^T P_r^-1 (a - a_r), else starts one."""
+        comps = self.components
+        A, Ps = np.array([c[0] for c in comps]), np.array([c[1] for c in comps])
+        coordinates = [c[3] for c in comps]
+        groups = []
+        for i in np.argsort(-self.log_w):
+            same = [g for g in groups if coordinates[g[0]] == coordinates[i]]
+            j = _first_within(A[i], A, Ps, [g[0] for g in same], limit) if same else None
+            if j is None:
+                groups.append([i])
+            else:
+                same[j].append(i)
+        return groups
 
     def moments(self, config: FilterConfig):
         """The mixture's Cartesian mean (12 + nJ,) and covariance (12 + nJ, 12 + nJ)."""
         if len(self.components) == 1:
             return cartesian(self.components[0], config)
         return mixture_moments(np.exp(self.log_w), [cartesian(c, config) for c in self.components])
+
+
+DOT_SLACK = 1e-12  # of sum |d_i x_i|: far above the gap between two summation orders of d . x (2 n eps of it)
+
+
+def _first_within(a, A, Ps, refs, limit):
+    """The first position j in ``refs`` (component indices into A (C, n), Ps (C, n, n)) with
+    squared_distance(a - A[r], Ps[r]) < limit, or None. The distances come from one stacked
+    solve (the same LAPACK solve of each as np.linalg.solve of one; one by one when a
+    covariance is singular, its distance then inf); each d . x is summed in one vectorised
+    pass, and only where that sum lies within DOT_SLACK sum |d_i x_i| of the limit is the
+    comparison made on squared_distance's own float(d @ x): two summation orders of a dot
+    product differ by at most 2 n eps sum |d_i x_i|, so every comparison comes out as
+    squared_distance's does."""
+    d = a - A[refs]
+    try:
+        x = _small.solve_stacked(Ps[refs], d)
+    except np.linalg.LinAlgError:
+        for j, r in enumerate(refs):
+            if squared_distance(a - A[r], Ps[r]) < limit:
+                return j
+        return None
+    terms = d * x
+    approx = terms.sum(axis=1)
+    slack = DOT_SLACK * np.abs(terms).sum(axis=1) + 1e-290
+    for j in np.flatnonzero(approx - slack < limit):  # the others are surely not within (NaN: not either)
+        if approx[j] + slack[j] < limit or float(d[j] @ x[j]) < limit:
+            return int(j)
+    return None
 
 
 def split_pass_ahead(x_f, P_f, z_next, config: FilterConfig) -> bool:
