@@ -280,6 +280,53 @@ def _element_step(a, P, dt, mu, radius, Q, Rm, z, columns, fixed, spread, w, ext
     return x_post, _sym(P_post), x_pred, P_pred, e, S, False, repairs
 
 
+def _element_steps(a, P, dt, mu, radius, Q, Rm, z, columns, fixed, spread, w, extra, substeps, gate, iterations, t,
+                   omega, W0, A2, C, B, BBAR):
+    """:func:`_element_step` of each of C Gaussians a (C, L), P (C, L, L) (a mixture's
+    components, the same step), in one call: the same compiled step on each, in turn.
+    Returns its returns stacked: (C, L), (C, L, L), (C, L), (C, L, L), (C, 2), (C, 2, 2),
+    gated (C,) bool, repairs (C,) int."""
+    count, n = a.shape
+    a_post, P_post = np.empty((count, n)), np.empty((count, n, n))
+    x_pred, P_pred = np.empty((count, n)), np.empty((count, n, n))
+    e, S = np.empty((count, 2)), np.empty((count, 2, 2))
+    gated, repairs = np.zeros(count, dtype=np.bool_), np.zeros(count, dtype=np.int64)
+    for c in range(count):
+        out = element_step(a[c], P[c], dt, mu, radius, Q, Rm, z, columns, fixed, spread, w, extra, substeps, gate,
+                           iterations, t, omega, W0, A2, C, B, BBAR)
+        a_post[c], P_post[c], x_pred[c], P_pred[c], e[c], S[c] = out[0], out[1], out[2], out[3], out[4], out[5]
+        gated[c], repairs[c] = out[6], out[7]
+    return a_post, P_post, x_pred, P_pred, e, S, gated, repairs
+
+
+def _all_finite(a, P):
+    """Whether every value of a (n,) and P (m,) is finite (``np.isfinite(.).all()`` of both)."""
+    for i in range(a.size):
+        if not np.isfinite(a[i]):
+            return False
+    for i in range(P.size):
+        if not np.isfinite(P[i]):
+            return False
+    return True
+
+
+def _relative_covariance(P):
+    """liaison.estimator.mixture._relative_covariance: P_rel (3, 3) = ((P11 + P22) - P12) - P21
+    (NumPy's elementwise order) and its largest absolute row sum (NaN when P_rel is not finite)."""
+    P_rel = np.empty((3, 3))
+    finite = True
+    bound = 0.0
+    for i in range(3):
+        row = 0.0
+        for j in range(3):
+            v = ((P[i, j] + P[6 + i, 6 + j]) - P[i, 6 + j]) - P[6 + i, j]
+            P_rel[i, j] = v
+            finite = finite and np.isfinite(v)
+            row += abs(v)
+        bound = max(bound, row)
+    return P_rel, bound if finite else np.nan
+
+
 if AVAILABLE:
     _inl = _kernels.numba.njit(cache=True, error_model="numpy", inline="always")
     _jit = _kernels.numba.njit(cache=True, error_model="numpy")
@@ -302,8 +349,11 @@ if AVAILABLE:
     elements_to_cartesian_gaussian = _elements_to_cartesian_gaussian
     _close_approach = _inl(_close_approach)
     element_step = _jit(_element_step)
+    element_steps = _jit(_element_steps)
+    all_finite = _jit(_all_finite)
+    relative_covariance = _jit(_relative_covariance)
 else:  # pragma: no cover
-    elements_to_cartesian_gaussian = element_step = None
+    elements_to_cartesian_gaussian = element_step = element_steps = all_finite = relative_covariance = None
 
 
 @contextlib.contextmanager

@@ -12,7 +12,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.stats import chi2
 
 from liaison import smoother, variational
 from liaison.estimator.gaussian import as_handed, finite, squared_distance
@@ -69,7 +68,8 @@ def batch_fit(series: Series, k, J_start, filter_x, config: FilterConfig, warm_s
     try:
         found = smoother.fit_pass(z[:k], dts, x0, P0, filter_x, J_start, config.names, config.fixed, config.mu,
                                   config.radius, config.R, config.substeps, config.handover.fit_test_alpha, priors=priors,
-                                  rotation=rotation(t0, config), warm_starts=warm_starts, should_stop=should_stop)
+                                  rotation=rotation(t0, config), warm_starts=warm_starts, should_stop=should_stop,
+                                  keep_arc=True)
     except np.linalg.LinAlgError:
         return FitOutcome(BatchFit(k, float("nan"), False))
     fit = found.fit
@@ -77,9 +77,12 @@ def batch_fit(series: Series, k, J_start, filter_x, config: FilterConfig, warm_s
     record = BatchFit(k, float(fit.cost), accepted)
     if not accepted:
         return FitOutcome(record)
-    X, D = variational.trajectory_sensitivities(fit.x0, fit.J, config.names, config.fixed, dts, config.mu,
-                                                config.radius, config.substeps, t0=t0, omega=config.omega,
-                                                W0=config.W0)
+    if fit.arc is not None and fit.arc.same(dts, t0, config.omega, config.W0):  # the fit's own last integration
+        X, D = fit.arc.X, fit.arc.D
+    else:
+        X, D = variational.trajectory_sensitivities(fit.x0, fit.J, config.names, config.fixed, dts, config.mu,
+                                                    config.radius, config.substeps, t0=t0, omega=config.omega,
+                                                    W0=config.W0)
     n = 12 + fit.J.size
     M = np.eye(n)
     M[:12] = D[-1]
@@ -161,7 +164,7 @@ def pass_check(series: Series, k, handed, a_c, P_c, aug, filter_x, config: Filte
     if found.start is None:
         return CheckOutcome(handed, a_c, P_c, False, found)
     a_b, P_b = found.start
-    if squared_distance(a_c - a_b, P_c) <= chi2.isf(config.handover.check_alpha, a_c.size):
+    if squared_distance(a_c - a_b, P_c) <= smoother.chi2_isf(config.handover.check_alpha, a_c.size):
         return CheckOutcome(handed, a_c, P_c, False, found)
     return CheckOutcome(as_handed(a_b, P_b, aug, config), a_b, P_b, True, found)
 
@@ -182,5 +185,5 @@ def bank_check(series: Series, k, x_f, P_f, J_f, filter_x, config: FilterConfig,
         return None
     found = batch_fit(series, k, J_f, filter_x, config, warm_starts(last_fit, config), should_stop)
     diverged = (found.start is not None
-                and squared_distance(x_f - found.start[0][:12], P_f) > chi2.isf(config.handover.check_alpha, 12))
+                and squared_distance(x_f - found.start[0][:12], P_f) > smoother.chi2_isf(config.handover.check_alpha, 12))
     return found, diverged

@@ -16,7 +16,7 @@ import numpy as np
 
 from liaison import mmae, ukf
 from liaison.errors import DivergenceError
-from liaison.estimator import gaussian
+from liaison.estimator import _small, gaussian
 from liaison.estimator.gaussian import as_handed, cartesian, squared_distance
 from liaison.estimator.settings import FilterConfig
 from liaison.scenario import SplitPasses
@@ -51,16 +51,7 @@ class Mixture:
         coordinates) merged into it, moment-preserving."""
         if len(self.components) == 1:
             return self
-        groups = []
-        for i in np.argsort(-self.log_w):
-            a, _, _, coordinates = self.components[i]
-            for g in groups:
-                a_r, P_r, _, coordinates_r = self.components[g[0]]
-                if coordinates == coordinates_r and squared_distance(a - a_r, P_r) < split.merge_distance2:
-                    g.append(i)
-                    break
-            else:
-                groups.append([i])
+        groups = self._groups(split.merge_distance2)
         if len(groups) == len(self.components):
             return self
         components, log_w = [], []
@@ -75,11 +66,57 @@ class Mixture:
             log_w.append(total)
         return Mixture(components, np.array(log_w))
 
+    def _groups(self, limit) -> list:
+        """The merge's groups of component indices: the components taken heaviest first, each
+        joins the first group (its first component the reference, same coordinates) within
+        ``limit`` of it, :func:`squared_distance` (a - a_r)^T P_r^-1 (a - a_r), else starts one."""
+        comps = self.components
+        A, Ps = np.array([c[0] for c in comps]), np.array([c[1] for c in comps])
+        coordinates = [c[3] for c in comps]
+        groups = []
+        for i in np.argsort(-self.log_w):
+            same = [g for g in groups if coordinates[g[0]] == coordinates[i]]
+            j = _first_within(A[i], A, Ps, [g[0] for g in same], limit) if same else None
+            if j is None:
+                groups.append([i])
+            else:
+                same[j].append(i)
+        return groups
+
     def moments(self, config: FilterConfig):
         """The mixture's Cartesian mean (12 + nJ,) and covariance (12 + nJ, 12 + nJ)."""
         if len(self.components) == 1:
             return cartesian(self.components[0], config)
         return mixture_moments(np.exp(self.log_w), [cartesian(c, config) for c in self.components])
+
+
+DOT_SLACK = 1e-12  # of sum |d_i x_i|: far above the gap between two summation orders of d . x (2 n eps of it)
+
+
+def _first_within(a, A, Ps, refs, limit):
+    """The first position j in ``refs`` (component indices into A (C, n), Ps (C, n, n)) with
+    squared_distance(a - A[r], Ps[r]) < limit, or None. The distances come from one stacked
+    solve (the same LAPACK solve of each as np.linalg.solve of one; one by one when a
+    covariance is singular, its distance then inf); each d . x is summed in one vectorised
+    pass, and only where that sum lies within DOT_SLACK sum |d_i x_i| of the limit is the
+    comparison made on squared_distance's own float(d @ x): two summation orders of a dot
+    product differ by at most 2 n eps sum |d_i x_i|, so every comparison comes out as
+    squared_distance's does."""
+    d = a - A[refs]
+    try:
+        x = _small.solve_stacked(Ps[refs], d)
+    except np.linalg.LinAlgError:
+        for j, r in enumerate(refs):
+            if squared_distance(a - A[r], Ps[r]) < limit:
+                return j
+        return None
+    terms = d * x
+    approx = terms.sum(axis=1)
+    slack = DOT_SLACK * np.abs(terms).sum(axis=1) + 1e-290
+    for j in np.flatnonzero(approx - slack < limit):  # the others are surely not within (NaN: not either)
+        if approx[j] + slack[j] < limit or float(d[j] @ x[j]) < limit:
+            return int(j)
+    return None
 
 
 def split_pass_ahead(x_f, P_f, z_next, config: FilterConfig) -> bool:
@@ -88,6 +125,9 @@ def split_pass_ahead(x_f, P_f, z_next, config: FilterConfig) -> bool:
     (``handover.passes.bank_hands_over``): the augmented filter can be split there
     (:func:`split_components`), the bank cannot."""
     threshold = config.handover.split.threshold
+    if not 0.0 > threshold and not _may_exceed(_relative_covariance(P_f)[1], float(z_next[0]),
+                                               float(config.R[0, 0]), threshold):
+        return False
     return curvature_ratio(x_f, P_f, float(z_next[0]), float(config.R[0, 0]))[0] > threshold
 
 
@@ -106,10 +146,22 @@ def split_components(mix: Mixture, range_km: float, config: FilterConfig):
     split = config.handover.split
     components, log_w = [], []
     count = len(mix.components)
+    range_variance = float(config.R[0, 0])
+    never_at_zero = not 0.0 > split.threshold  # a ratio of 0 (no spread along v) does not split
     for i in np.argsort(-mix.log_w):  # the heaviest first, while there is room
         c, lw = mix.components[i], mix.log_w[i]
         a, P = cartesian(c, config)
-        ratio, v = curvature_ratio(a, P, range_km, float(config.R[0, 0]))
+        P_rel, bound = _relative_covariance(P)
+        if never_at_zero and not _may_exceed(bound, range_km, range_variance, split.threshold):
+            components.append(c)  # what split_weights says of every ratio up to the bound's, or of 0
+            log_w.append(lw)
+            continue
+        lam, U = _small.eigh(P_rel)  # np.linalg.eigh's bits
+        if never_at_zero and not _ratio(lam[-1], range_km, range_variance) > split.threshold:
+            components.append(c)  # what split_weights says of this ratio, or of 0, without v
+            log_w.append(lw)
+            continue
+        ratio, v = _direction(a, P, lam, U, range_km, range_variance)
         parts = split_weights(ratio, split, split.max_components - count + 1)
         if parts is None:
             components.append(c)
@@ -133,15 +185,55 @@ def curvature_ratio(a, P, range_km: float, range_variance: float):
     (km) and sigma_R the range noise (km). Returns (ratio, v): v (12 + nJ,) the state direction
     of one sigma along that eigenvector u of the relative position, v = P h / sqrt(h^T P h)
     with h^T a = u . (r1 - r2)."""
+    lam, U = _relative_eigh(P)
+    return _direction(a, P, lam, U, range_km, range_variance)
+
+
+def _relative_eigh(P):
+    """The eigenvalues (3,) and eigenvectors (3, 3) of the relative-position covariance in P."""
+    return _small.eigh(_relative_covariance(P)[0])  # np.linalg.eigh's bits
+
+
+def _relative_covariance(P):
+    """The relative-position covariance P_rel (3, 3) = P11 + P22 - P12 - P21 in P (summed in
+    that order), and a bound on its eigenvalues: its largest absolute row sum (Gershgorin),
+    NaN when P_rel is not finite. Compiled when Numba is there (the same sums)."""
+    if _relative_kernel is not None and isinstance(P, np.ndarray) and P.dtype == np.float64:
+        return _relative_kernel(P)
     P_rel = P[0:3, 0:3] + P[6:9, 6:9] - P[0:3, 6:9] - P[6:9, 0:3]
-    lam, U = np.linalg.eigh(P_rel)
+    bound = float(np.abs(P_rel).sum(axis=1).max())
+    return P_rel, bound if np.isfinite(P_rel).all() else float("nan")
+
+
+_relative_kernel = (gaussian.augmented._augmented_kernels.relative_covariance
+                    if gaussian.augmented._augmented_kernels.AVAILABLE else None)
+BOUND_MARGIN = 1.0 + 1e-6  # far above LAPACK's eigenvalue round-off (some n eps of the norm) and the sums'
+
+
+def _may_exceed(bound, range_km, range_variance, threshold) -> bool:
+    """Whether a ratio (:func:`_ratio`) of P_rel's largest computed eigenvalue can exceed
+    ``threshold``, given the eigenvalue bound of :func:`_relative_covariance`. The computed
+    eigenvalues of the symmetric P_rel are those of P_rel + E with |E| some n eps |P_rel|
+    (backward stable LAPACK), so none exceeds the bound times :data:`BOUND_MARGIN`, and the
+    ratio is monotone in the eigenvalue: False means the eigen-decomposition would not split
+    (it is then not computed). A NaN bound says True (the decomposition decides, as before)."""
+    return not _ratio(bound * BOUND_MARGIN, range_km, range_variance) <= threshold
+
+
+def _ratio(lam_max, range_km, range_variance) -> float:
+    """:func:`curvature_ratio`'s ratio from the largest eigenvalue lam_max, when v has a spread."""
+    return float(lam_max / (2.0 * max(range_km, 1e-9) * np.sqrt(range_variance)))
+
+
+def _direction(a, P, lam, U, range_km, range_variance):
+    """:func:`curvature_ratio` from the relative position's eigen-decomposition lam, U."""
     h = np.zeros(a.size)
     h[0:3], h[6:9] = U[:, -1], -U[:, -1]
     Ph = P @ h
     variance = float(h @ Ph)
     if not variance > 0:
         return 0.0, Ph
-    return float(lam[-1] / (2.0 * max(range_km, 1e-9) * np.sqrt(range_variance))), Ph / np.sqrt(variance)
+    return _ratio(lam[-1], range_km, range_variance), Ph / np.sqrt(variance)
 
 
 def split_weights(ratio: float, split: SplitPasses = SplitPasses(), max_children: int | None = None):
@@ -198,13 +290,14 @@ def step(mix: Mixture, k, t_start, dt, Q, z, config: FilterConfig) -> MixtureSte
     bound orbits or loses its covariance is dropped, as the bank drops hypotheses; when every
     one is, :class:`DivergenceError` (its ``repairs``: how many were dropped)."""
     steps, log_w, dropped = [], [], 0
-    for c, lw in zip(mix.components, mix.log_w):
-        try:
-            with np.errstate(over="ignore", invalid="ignore"):  # a child far out may leave the bound orbits
-                steps.append(gaussian.advance(c, k, t_start, dt, Q, z, config))
-            log_w.append(lw)
-        except (np.linalg.LinAlgError, FloatingPointError):  # DivergenceError too
+    with np.errstate(over="ignore", invalid="ignore"):  # a child far out may leave the bound orbits
+        advanced = gaussian.advance_all(mix.components, k, t_start, dt, Q, z, config)
+    for s, lw in zip(advanced, mix.log_w):
+        if isinstance(s, Exception):  # np.linalg.LinAlgError, FloatingPointError (DivergenceError too)
             dropped += 1
+        else:
+            steps.append(s)
+            log_w.append(lw)
     if not steps:
         err = DivergenceError(f"every component of the augmented filter diverged at step {k}")
         err.repairs = dropped
@@ -218,7 +311,7 @@ def step(mix: Mixture, k, t_start, dt, Q, z, config: FilterConfig) -> MixtureSte
     split = config.handover.split
     loglik = fit_loglik(e_i, S_i) if split.weights == "innovation-fit" else ukf.gaussian_loglik(e_i, S_i)
     loglik = np.where(np.isfinite(loglik), loglik, -np.inf) if np.any(np.isfinite(loglik)) else np.zeros(loglik.size)
-    log_w = mmae.bayes_update(np.log(w_prior), loglik)
+    log_w = _small.bayes_update(np.log(w_prior), loglik)  # mmae.bayes_update's bits
     nis, e = mmae.fused_innovation(w_prior, z_pred, S_i, np.asarray(z, float))
     merged = Mixture([s[0] for s in steps], log_w).merged(split).pruned(split)
     a_c, P_c = merged.moments(config)
