@@ -26,9 +26,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from scipy.stats import chi2
-
-from liaison import shfield
+from liaison import distributions, shfield
 from liaison.crlb import bound_from_fisher
 from liaison.dynamics import propagate_back
 from liaison.errors import Cancelled
@@ -216,10 +214,10 @@ class PassFit:
 
 @functools.lru_cache(maxsize=4096)
 def chi2_isf(alpha, dof):
-    """``scipy.stats.chi2.isf(alpha, dof)`` of scalars, kept per (alpha, dof): SciPy's
-    distribution machinery takes most of a millisecond a call, for the few limits a trial
-    asks again and again (the fits' tests here, the pass checks')."""
-    return chi2.isf(alpha, dof)
+    """``scipy.stats.chi2.isf(alpha, dof)`` of scalars (:func:`liaison.distributions.chi2_isf`,
+    the same bits), kept per (alpha, dof): a trial asks for the same few limits again and
+    again (the fits' tests here, the pass checks')."""
+    return distributions.chi2_isf(alpha, dof)
 
 
 def chi2_limit(measurements: int, estimated: int, alpha: float, priors: int = 0) -> float:

@@ -36,15 +36,17 @@ def _log_weights(rng, n):
     return a
 
 
-def test_logsumexp_and_bayes_rule_are_scipys_and_mmaes_to_the_bit():
+def test_the_mixtures_bayes_rule_is_scipys_logsumexp_to_the_bit():
+    """A mixture's few log weights (with -inf, inf, NaN and ties among them) through
+    mmae.log_sum_exp and mmae.bayes_update, the bank's and the mixture's Bayes rule."""
     rng = np.random.default_rng(3)
     for _ in range(3000):
         n = int(rng.integers(1, 12))
         a, loglik = _log_weights(rng, n), rng.normal(size=n) * 50.0
         with np.errstate(all="ignore"):
-            want, got = logsumexp(a), _small.logsumexp(a)
-            assert _same(got, want) and type(got) is type(want), a
-            assert _same(_small.bayes_update(a, loglik), mmae.bayes_update(a, loglik)), a
+            want = logsumexp(a)
+            assert _same(mmae.log_sum_exp(a)[0], want), a
+            assert _same(mmae.bayes_update(a, loglik), (a + loglik) - logsumexp(a + loglik)), a
 
 
 def test_solve_and_eigh_are_numpys_to_the_bit():

@@ -311,7 +311,7 @@ def step(mix: Mixture, k, t_start, dt, Q, z, config: FilterConfig) -> MixtureSte
     split = config.handover.split
     loglik = fit_loglik(e_i, S_i) if split.weights == "innovation-fit" else ukf.gaussian_loglik(e_i, S_i)
     loglik = np.where(np.isfinite(loglik), loglik, -np.inf) if np.any(np.isfinite(loglik)) else np.zeros(loglik.size)
-    log_w = _small.bayes_update(np.log(w_prior), loglik)  # mmae.bayes_update's bits
+    log_w = mmae.bayes_update(np.log(w_prior), loglik)
     nis, e = mmae.fused_innovation(w_prior, z_pred, S_i, np.asarray(z, float))
     merged = Mixture([s[0] for s in steps], log_w).merged(split).pruned(split)
     a_c, P_c = merged.moments(config)
