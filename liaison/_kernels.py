@@ -1052,10 +1052,8 @@ def _iterated_bank_update_lanes(x_pred, P_pred, x_post, P_post, z, Rm, iteration
                 for l in range(ITER_LANES):
                     Pyz[s, 0, l] = 0.0
                     Pyz[s, 1, l] = 0.0
-            for l in range(ITER_LANES):
-                p00[l] = 0.0
-                p01[l] = 0.0
-                p11[l] = 0.0
+            for acc in (p00, p01, p11):
+                acc[:] = 0.0
             for p in range(12):
                 for l in range(ITER_LANES):
                     E0[l] = Z0[p, l] - zbar0[l]
@@ -1088,13 +1086,8 @@ def _iterated_bank_update_lanes(x_pred, P_pred, x_post, P_post, z, Rm, iteration
                     for l in range(ITER_LANES):
                         Ay[a, i, l] = Ay[a, i, l] / Lf[i, i, l]
             # Omega = Pzz - Ay Py Ay^T (symmetrised), and R_j = R + Omega
-            for l in range(ITER_LANES):
-                q00[l] = 0.0
-                q01[l] = 0.0
-                q10[l] = 0.0
-                q11[l] = 0.0
-                by0[l] = 0.0
-                by1[l] = 0.0
+            for acc in (q00, q01, q10, q11, by0, by1):
+                acc[:] = 0.0
             for i in range(6):
                 for j in range(6):
                     for l in range(ITER_LANES):
@@ -1116,13 +1109,8 @@ def _iterated_bank_update_lanes(x_pred, P_pred, x_post, P_post, z, Rm, iteration
                         d = Pp[i, j, l] - Pp[i, 6 + j, l]
                         PAt[i, 0, l] += d * Ay[0, j, l]
                         PAt[i, 1, l] += d * Ay[1, j, l]
-            for l in range(ITER_LANES):
-                g00[l] = 0.0
-                g01[l] = 0.0
-                g10[l] = 0.0
-                g11[l] = 0.0
-                ax0[l] = 0.0
-                ax1[l] = 0.0
+            for acc in (g00, g01, g10, g11, ax0, ax1):
+                acc[:] = 0.0
             for j in range(6):
                 for l in range(ITER_LANES):
                     g00[l] += Ay[0, j, l] * (PAt[j, 0, l] - PAt[6 + j, 0, l])

@@ -371,19 +371,25 @@ def _field_layout(config: AugmentedConfig) -> tuple[np.ndarray, np.ndarray]:
     return columns, fixed
 
 
+def _kernel_args(a, P, dt, mu, radius, Q, Rm, zf, config: AugmentedConfig, substeps, gate, iterations, t) -> tuple:
+    """The arguments of the compiled element step (:func:`liaison._augmented_kernels.element_step`,
+    and ``element_steps`` of a stack of Gaussians a, P)."""
+    columns, fixed = _field_layout(config)
+    w = config.weights
+    return (np.ascontiguousarray(a, dtype=float), np.ascontiguousarray(P, dtype=float), float(dt), float(mu),
+            float(radius), np.ascontiguousarray(Q, dtype=float), np.ascontiguousarray(Rm, dtype=float), zf, columns,
+            fixed, w.spread, w.w, w.extra, int(substeps), float(gate), int(iterations), float(t), float(config.omega),
+            float(config.W0), RKN_A, RKN_C, RKN_B, RKN_BBAR)
+
+
 def _compiled_element_step(a, P, dt, mu, radius, Q, Rm, z, config: AugmentedConfig, substeps, gate, nis_gate,
                            iterations, t):
     """:func:`augmented_step` in elements with the iterated cubature update, in one
     compiled call (:func:`liaison._augmented_kernels.element_step`); same returns."""
-    columns, fixed = _field_layout(config)
-    w = config.weights
     zf = np.asarray(z, float)
     try:
-        out = _augmented_kernels.element_step(
-            np.ascontiguousarray(a, dtype=float), np.ascontiguousarray(P, dtype=float), float(dt), float(mu),
-            float(radius), np.ascontiguousarray(Q, dtype=float), np.ascontiguousarray(Rm, dtype=float), zf, columns,
-            fixed, w.spread, w.w, w.extra, int(substeps), float(gate), int(iterations), float(t), float(config.omega),
-            float(config.W0), RKN_A, RKN_C, RKN_B, RKN_BBAR)
+        out = _augmented_kernels.element_step(*_kernel_args(a, P, dt, mu, radius, Q, Rm, zf, config, substeps, gate,
+                                                            iterations, t))
     except np.linalg.LinAlgError:  # a non-finite point (the compiled solve refuses it): the reference gives the NaNs
         return augmented_step_numpy(a, P, dt, mu, radius, Q, Rm, z, config, substeps, gate, nis_gate, iterations,
                                     "cubature", 1, "elements", t)
@@ -397,15 +403,10 @@ def compiled_element_steps(a, P, dt, mu, radius, Q, Rm, z, config: AugmentedConf
     call (:func:`liaison._augmented_kernels.element_steps`, the same compiled step on each):
     the list of the C returns, or None when the kernel refuses one of them (a non-finite
     point; each then takes :func:`augmented_step`)."""
-    columns, fixed = _field_layout(config)
-    w = config.weights
     zf = np.asarray(z, float)
     try:
-        out = _augmented_kernels.element_steps(
-            np.ascontiguousarray(a, dtype=float), np.ascontiguousarray(P, dtype=float), float(dt), float(mu),
-            float(radius), np.ascontiguousarray(Q, dtype=float), np.ascontiguousarray(Rm, dtype=float), zf, columns,
-            fixed, w.spread, w.w, w.extra, int(substeps), float(gate), int(iterations), float(t), float(config.omega),
-            float(config.W0), RKN_A, RKN_C, RKN_B, RKN_BBAR)
+        out = _augmented_kernels.element_steps(*_kernel_args(a, P, dt, mu, radius, Q, Rm, zf, config, substeps, gate,
+                                                             iterations, t))
     except np.linalg.LinAlgError:
         return None
     return [_element_step_returns(*(o[c] for o in out), zf, nis_gate) for c in range(len(a))]
