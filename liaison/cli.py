@@ -111,7 +111,8 @@ def _parser() -> argparse.ArgumentParser:
     se = sub.add_parser("serve", help="start the API, dashboard and local workers",
                         description="Apply migrations, then serve the API and dashboard with N local worker processes.")
     se.add_argument("--host", default="127.0.0.1", help="interface to listen on (default 127.0.0.1)")
-    se.add_argument("--port", type=int, default=8000, help="TCP port (default 8000)")
+    se.add_argument("--port", type=int, default=os.environ.get("LIAISON_PORT", 8000),
+                    help="TCP port (default $LIAISON_PORT or 8000)")
     se.add_argument("--data-dir", default=None, help="data directory (default $LIAISON_DATA_DIR or ./data)")
     se.add_argument("--workers", type=int, default=None, help="local worker processes (default: CPU count; 0 = API only)")
     se.add_argument("--demo", action="store_true",

@@ -102,13 +102,16 @@ def exec_blocks(rel: str, cwd: Path, monkeypatch) -> dict:
     return ns
 
 
-def _port_free(port: int) -> bool:
-    with socket.socket() as s:
+def _worker_records(folder: Path) -> list[dict]:
+    """The pid and state of each worker's record in ``folder`` (app/worker_state.py)."""
+    out = []
+    for f in folder.glob("*.json"):
         try:
-            s.bind(("127.0.0.1", port))
-        except OSError:
-            return False
-    return True
+            info = json.loads(f.read_text())
+        except (OSError, ValueError):  # removed or replaced meanwhile
+            continue
+        out.append({"pid": info.get("pid"), "state": info.get("state")})
+    return out
 
 
 # --- the inventory ---------------------------------------------------------------------------
@@ -190,33 +193,44 @@ def test_readme_slow_commands_run_as_written(tmp_path):
 
 
 def test_readme_serve_and_worker_start_as_written(tmp_path):
-    """``liaison serve`` (127.0.0.1:8000, data in ./data) answers, and ``liaison worker --data-dir
-    data`` runs against its database; both are then stopped."""
+    """``liaison serve`` (data in ./data) answers, and ``liaison worker --data-dir data`` runs
+    against its database; both are then stopped. The lines run as written; the port is a free
+    one given by ``$LIAISON_PORT`` (serve's default when set; 8000 otherwise, as README says),
+    so that the test never needs 8000 free and runs beside other servers."""
     lines = [c for c in _readme_cli_lines() if c.startswith(LONG_RUNNING)]
     assert lines == ["liaison serve", "liaison worker --data-dir data"]
-    if not _port_free(8000):
-        pytest.skip("port 8000 is in use on this machine: `liaison serve` as written needs it")
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    env = {**_env(), "LIAISON_PORT": str(port)}
     procs = []
     try:
-        serve = subprocess.Popen(shlex.split(lines[0]), cwd=tmp_path, env=_env(), stdout=subprocess.DEVNULL,
+        serve = subprocess.Popen(shlex.split(lines[0]), cwd=tmp_path, env=env, stdout=subprocess.DEVNULL,
                                  stderr=subprocess.PIPE, text=True, start_new_session=True)
         procs.append(serve)
         deadline = time.monotonic() + 90
         while True:
             try:
-                if httpx.get("http://127.0.0.1:8000/api/health", timeout=2).status_code == 200:
+                if httpx.get(f"http://127.0.0.1:{port}/api/health", timeout=2).status_code == 200:
                     break
             except httpx.HTTPError:
                 pass
             assert serve.poll() is None, serve.stderr.read()
             assert time.monotonic() < deadline, "liaison serve did not answer within 90 s"
             time.sleep(0.2)
-        worker = subprocess.Popen(shlex.split(lines[1]), cwd=tmp_path, env=_env(), stdout=subprocess.DEVNULL,
+        assert (tmp_path / "data" / "liaison.sqlite").is_file()
+        worker = subprocess.Popen(shlex.split(lines[1]), cwd=tmp_path, env=env, stdout=subprocess.DEVNULL,
                                   stderr=subprocess.PIPE, text=True, start_new_session=True)
         procs.append(worker)
-        time.sleep(3.0)
+        # the wait follows the work: the worker records itself ready (app/worker_state.py) once it
+        # has found the schema in ./data's database and loaded the engine, then claims from it
+        record = tmp_path / "data" / ".workers"
+        deadline = time.monotonic() + 120
+        while {"pid": worker.pid, "state": "ready"} not in _worker_records(record):
+            assert worker.poll() is None, worker.stderr.read()
+            assert time.monotonic() < deadline, "liaison worker did not get ready within 120 s"
+            time.sleep(0.1)
         assert worker.poll() is None, worker.stderr.read()
-        assert (tmp_path / "data" / "liaison.sqlite").is_file()
     finally:
         for p in reversed(procs):
             if p.poll() is None:
