@@ -1,6 +1,7 @@
 """Shared test configuration: small scenarios and a single BLAS thread."""
 
 import os
+import sys
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -35,3 +36,18 @@ def pytest_ignore_collect(collection_path, config):
     if collection_path.name in SLOW_ONLY_MODULES and " ".join(config.option.markexpr.split()) == "not slow":
         return True
     return None
+
+
+# The browser tests (marker ``browser``) run one after another, in their order, after the others,
+# so that they share one Chromium (dashboard_utils.shared_browser), closed after the last of them.
+def pytest_collection_modifyitems(config, items):
+    items[:] = sorted(items, key=lambda item: item.get_closest_marker("browser") is not None)
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_teardown(item, nextitem):
+    yield
+    if nextitem is None or nextitem.get_closest_marker("browser") is None:
+        utils = sys.modules.get("dashboard_utils")
+        if utils is not None:
+            utils.close_shared_browser()

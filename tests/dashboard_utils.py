@@ -86,14 +86,39 @@ def service_fixture(data_name: str):
     return service
 
 
+_SHARED: dict = {}  # the Chromium the browser tests share while they run one after another
+
+
+def shared_browser():
+    """The headless Chromium (:func:`chromium`) that the browser tests of a run share, launched
+    on first use (again if it was lost). Each test opens its own context in it, so no page,
+    cookie or storage passes from one test to the next; what is shared is only the browser
+    process, whose launch costs seconds. conftest.py runs the browser tests one after another
+    and closes it (:func:`close_shared_browser`) before the next test that is not one: while
+    Playwright's sync API is open, ``asyncio.run`` cannot run in the process."""
+    b = _SHARED.get("browser")
+    if b is None or not b.is_connected():
+        close_shared_browser()
+        cm = chromium()
+        _SHARED["browser"] = cm.__enter__()
+        _SHARED["cm"] = cm
+    return _SHARED["browser"]
+
+
+def close_shared_browser() -> None:
+    cm = _SHARED.pop("cm", None)
+    _SHARED.pop("browser", None)
+    if cm is not None:
+        cm.__exit__(None, None, None)
+
+
 def browser_fixture():
-    """A module-scoped ``browser`` fixture: one headless Chromium (:func:`chromium`) for the module."""
+    """A module-scoped ``browser`` fixture: the run's one headless Chromium (:func:`shared_browser`)."""
     import pytest
 
     @pytest.fixture(scope="module")
     def browser():
-        with chromium() as b:
-            yield b
+        yield shared_browser()
 
     return browser
 

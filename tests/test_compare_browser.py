@@ -16,11 +16,13 @@ import pytest
 from liaison import protocol
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from dashboard_utils import chromium, Guard, Service, require_browser, shot  # noqa: E402
+from dashboard_utils import browser_fixture, Guard, Service, require_browser, shot  # noqa: E402
 
 pytestmark = [pytest.mark.browser, pytest.mark.timeout(400)]
 
 playwright_sync = require_browser()
+
+browser = browser_fixture()
 
 
 def _small(service, preset, **ukf):
@@ -31,7 +33,7 @@ def _small(service, preset, **ukf):
     return s
 
 
-def test_compare_shows_a_paired_verdict_and_refuses_unpaired_jobs(tmp_path):
+def test_compare_shows_a_paired_verdict_and_refuses_unpaired_jobs(tmp_path, browser):
     svc = Service(tmp_path / "data").start()
     try:
         ids = [svc.request("POST", "/api/jobs", {"scenario": sc, "trials": 4, "seed": 5})["id"]
@@ -40,8 +42,9 @@ def test_compare_shows_a_paired_verdict_and_refuses_unpaired_jobs(tmp_path):
             assert svc.wait_job(i, timeout=240)["status"] == "succeeded"
         expected = svc.get(f"/api/protocol/paired?a={ids[0]}&b={ids[1]}")
         assert expected["paired"]
-        with chromium() as browser:
-            page = browser.new_page(viewport={"width": 1366, "height": 768})
+        ctx = browser.new_context(viewport={"width": 1366, "height": 768})
+        try:
+            page = ctx.new_page()
             page.set_default_timeout(30_000)
             guard = Guard(page)
             page.goto(f"{svc.base}/compare?jobs={','.join(map(str, ids))}")
@@ -73,7 +76,8 @@ def test_compare_shows_a_paired_verdict_and_refuses_unpaired_jobs(tmp_path):
             assert f"J within {protocol.CRLB_SIGMAS:g} trial-matched" in words and "(J within J2 1 %, RMS e/σ ≤ 3)" in words
             assert "95 % Wilson interval" in words and "over the last 20 %" in words
             assert "consistency target is [0.85, 1.15]" in page.inner_text("#anees-hint")
-            browser.close()
-            guard.check()
+        finally:
+            ctx.close()
+        guard.check()
     finally:
         svc.stop()

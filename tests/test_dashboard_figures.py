@@ -10,12 +10,14 @@ from pathlib import Path
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from dashboard_utils import chromium, Guard, Service, plot_report, require_browser, shot  # noqa: E402
+from dashboard_utils import browser_fixture, Guard, Service, plot_report, require_browser, shot  # noqa: E402
 from service_utils import small_scenario  # noqa: E402
 
 pytestmark = [pytest.mark.browser, pytest.mark.timeout(300)]
 
 playwright_sync = require_browser()
+
+browser = browser_fixture()
 
 SERVER_FIGURES = {  # element id -> liaison.figures name
     "rmse-pos": "rmse_position", "rmse-vel": "rmse_velocity", "rmse-J": "rmse_J",
@@ -32,13 +34,14 @@ def _expected(svc, job_id, name, over):
     return fig["layout"]["title"]["text"], [[t.get("name"), list(t.get("y") or [])[-3:]] for t in fig["data"]]
 
 
-def test_finished_job_page_draws_the_python_figures(tmp_path):
+def test_finished_job_page_draws_the_python_figures(tmp_path, browser):
     svc = Service(tmp_path / "data").start()
     try:
         job = svc.request("POST", "/api/jobs", {"scenario": small_scenario(trials=3, steps=12, seed=7)})  # both verdicts
         assert svc.wait_job(job["id"], timeout=180)["status"] == "succeeded"
-        with chromium() as browser:
-            page = browser.new_page(viewport={"width": 1366, "height": 768})
+        ctx = browser.new_context(viewport={"width": 1366, "height": 768})
+        try:
+            page = ctx.new_page()
             page.set_default_timeout(30_000)
             guard = Guard(page)
             page.goto(f"{svc.base}/jobs/{job['id']}")
@@ -64,7 +67,8 @@ def test_finished_job_page_draws_the_python_figures(tmp_path):
             assert "all trials" in title or " all " in title
             assert page.evaluate(TRACES, "nees") == traces
             shot(page, "job-python-figures")
-            browser.close()
-            guard.check()
+        finally:
+            ctx.close()
+        guard.check()
     finally:
         svc.stop()

@@ -10,22 +10,25 @@ from pathlib import Path
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from dashboard_utils import chromium, Guard, Service, plot_report, require_browser, shot  # noqa: E402
+from dashboard_utils import browser_fixture, Guard, Service, plot_report, require_browser, shot  # noqa: E402
 
 pytestmark = [pytest.mark.browser, pytest.mark.timeout(300)]
 
 playwright_sync = require_browser()
 
+browser = browser_fixture()
 
-def test_job_page_shows_the_protocol_and_switches_sets(tmp_path):
+
+def test_job_page_shows_the_protocol_and_switches_sets(tmp_path, browser):
     svc = Service(tmp_path / "data").start()
     try:
         job = svc.request("POST", "/api/jobs", {"preset": "vesta-j2", "trials": 4, "seed": 5})
         done = svc.wait_job(job["id"], timeout=180)
         assert done["status"] == "succeeded", done
         results = svc.get(f"/api/jobs/{job['id']}/results")
-        with chromium() as browser:
-            page = browser.new_page(viewport={"width": 1366, "height": 768})
+        ctx = browser.new_context(viewport={"width": 1366, "height": 768})
+        try:
+            page = ctx.new_page()
             page.set_default_timeout(30_000)
             guard = Guard(page)
             page.goto(f"{svc.base}/jobs/{job['id']}")
@@ -54,7 +57,8 @@ def test_job_page_shows_the_protocol_and_switches_sets(tmp_path):
             if n_conv < 4:
                 assert after != before
             shot(page, "job-protocol")
-            browser.close()
-            guard.check()
+        finally:
+            ctx.close()
+        guard.check()
     finally:
         svc.stop()

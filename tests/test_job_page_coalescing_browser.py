@@ -33,7 +33,7 @@ from pathlib import Path
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from dashboard_utils import chromium, Guard, Service, require_browser, wait_page_following_job  # noqa: E402
+from dashboard_utils import browser_fixture, Guard, Service, require_browser, wait_page_following_job  # noqa: E402
 
 pytestmark = [pytest.mark.browser, pytest.mark.timeout(400)]
 
@@ -127,10 +127,7 @@ def service(tmp_path_factory):
     svc.stop()
 
 
-@pytest.fixture(scope="module")
-def browser():
-    with chromium() as b:
-        yield b
+browser = browser_fixture()
 
 
 @pytest.fixture

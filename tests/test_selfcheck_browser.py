@@ -12,6 +12,8 @@ import pytest
 from dashboard_utils import Guard, browser_fixture, require_browser
 from service_utils import run_migrate, running_server, small_scenario, wait_for
 
+pytestmark = [pytest.mark.browser]
+
 playwright_sync = require_browser()
 
 

@@ -10,6 +10,8 @@ import pytest
 from dashboard_utils import Guard, browser_fixture, require_browser
 from service_utils import run_migrate, running_server, small_scenario, start_worker, stop, wait_for
 
+pytestmark = [pytest.mark.browser]
+
 playwright_sync = require_browser()
 
 SLOW_WARM_UP = ("import time, app.executors as e\n"
