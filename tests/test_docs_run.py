@@ -148,9 +148,12 @@ def test_readme_selections_of_the_suite_are_valid_marker_expressions():
                   tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["pytest"]["ini_options"]["markers"]}
     lines = commands(code)
     assert lines, "the block has no command"
+    extra = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["optional-dependencies"]["test"]
     for line in lines:
-        m = re.fullmatch(r'\.venv/bin/python -m pytest -m "([^"]+)"', line)
-        assert m, f"not the README's test command with -m: {line!r}"
+        m = re.fullmatch(r'\.venv/bin/python -m pytest -m "([^"]+)"( -n 2 --dist loadfile)?', line)
+        assert m, f"not the README's test command with -m (and, to run in 2 processes, -n 2 --dist loadfile): {line!r}"
+        if m.group(2):  # pytest-xdist's options: the test extra installs it
+            assert any(re.match(r"pytest-xdist\b", req) for req in extra), "pytest-xdist is not in the test extra"
         names = set(re.findall(r"[A-Za-z_]\w*", m.group(1))) - {"and", "or", "not"}
         assert names <= registered, f"{line!r}: {names - registered} not registered in pyproject.toml"
         Expression.compile(m.group(1))  # raises on a malformed expression
