@@ -38,10 +38,19 @@ def pytest_ignore_collect(collection_path, config):
     return None
 
 
-# The browser tests (marker ``browser``) run one after another, in their order, after the others,
+# The browser tests (marker ``browser``) run one after another, in their order, before the others,
 # so that they share one Chromium (dashboard_utils.shared_browser), closed after the last of them.
+# First, because they are the longest files: in 2 processes (-n 2 --dist loadfile) the short ones
+# then fill both processes to the end, instead of one process finishing a long file alone.
 def pytest_collection_modifyitems(config, items):
-    items[:] = sorted(items, key=lambda item: item.get_closest_marker("browser") is not None)
+    items[:] = sorted(items, key=lambda item: item.get_closest_marker("browser") is None)
+
+
+def pytest_configure(config):
+    # --dist loadfile would otherwise hand out the files by their number of tests, most first,
+    # which puts the few-test, long browser files last
+    if hasattr(config.option, "loadscopereorder"):
+        config.option.loadscopereorder = False
 
 
 @pytest.hookimpl(hookwrapper=True)
