@@ -288,18 +288,24 @@ def propagate_back(r, v, dts, ends, mu, R, J2, J3, substeps=1, *, C22, S22, omeg
                        _has_tesseral(C22, S22), int(substeps), RKN_A, RKN_C, RKN_B, RKN_BBAR)
 
 
+def _kernel_step(r, v, t, dt, mu, R, J2, J3, C22, S22, omega, W0, tesseral, substeps, A2, C, B, BBAR):
+    """The kernel call of one :func:`propagate_components` step from absolute time t over dt
+    (compiled and inlined into the step loops below): the rotating kernel when ``tesseral``."""
+    if tesseral:
+        return _kernels.rkn8_rotating(r, v, t, dt, mu, R, J2, J3, C22, S22, omega, W0, substeps, A2, C, B, BBAR)
+    return _kernels.rkn8(r, v, dt, mu, R, J2, J3, substeps, A2, C, B, BBAR)
+
+
 def _steps_back(r, v, dts, ends, mu, R, J2, J3, C22, S22, omega, W0, tesseral, substeps, A2, C, B, BBAR):
     """The loop of :func:`propagate_back` (compiled): the kernel calls of :func:`propagate_components`."""
     for k in range(dts.size - 1, -1, -1):
-        if tesseral:
-            r, v = _kernels.rkn8_rotating(r, v, ends[k], -dts[k], mu, R, J2, J3, C22, S22, omega, W0, substeps, A2, C,
-                                          B, BBAR)
-        else:
-            r, v = _kernels.rkn8(r, v, -dts[k], mu, R, J2, J3, substeps, A2, C, B, BBAR)
+        r, v = _kernel_step(r, v, ends[k], -dts[k], mu, R, J2, J3, C22, S22, omega, W0, tesseral, substeps, A2, C, B,
+                            BBAR)
     return r, v
 
 
 if _kernels.AVAILABLE:
+    _kernel_step = _kernels.numba.njit(cache=True, error_model="numpy", inline="always")(_kernel_step)
     _steps_back = _kernels.numba.njit(cache=True, error_model="numpy")(_steps_back)
 
 
@@ -387,11 +393,8 @@ def _steps_recorded(r, v, dt, steps, first, mu, R, J2, J3, C22, S22, omega, W0, 
     n = r.shape[1]
     out = np.empty((steps, 6, n))
     for k in range(steps):
-        if tesseral:
-            r, v = _kernels.rkn8_rotating(r, v, (first + k) * dt, dt, mu, R, J2, J3, C22, S22, omega, W0, substeps, A2, C,
-                                          B, BBAR)
-        else:
-            r, v = _kernels.rkn8(r, v, dt, mu, R, J2, J3, substeps, A2, C, B, BBAR)
+        r, v = _kernel_step(r, v, (first + k) * dt, dt, mu, R, J2, J3, C22, S22, omega, W0, tesseral, substeps, A2, C,
+                            B, BBAR)
         for c in range(3):
             for p in range(n):
                 out[k, c, p] = r[c, p]
